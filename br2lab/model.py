@@ -181,8 +181,8 @@ def _check_range(field: str, values: np.ndarray, low: float, high: float, unit: 
     if bad.any():
         i = int(np.argmax(bad))
         raise ModelInputError(
-            f"{field} = {values[i]!r} at index {i} is outside [{low}, {high}] {unit}"
-            if np.isfinite(values[i]) else f"{field} = {values[i]!r} at index {i} is not finite")
+            f"{field} = {float(values[i])!r} at index {i} is outside [{low}, {high}] {unit}"
+            if np.isfinite(values[i]) else f"{field} = {float(values[i])!r} at index {i} is not finite")
 
 
 class BR2Model:

@@ -1,0 +1,74 @@
+"""The ``br2lab`` command line: one subcommand per job, heavy imports deferred to the command.
+
+Bad input exits with status 2 and a message naming the field (argparse's own convention).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _loads(text: str) -> list[float]:
+    try:
+        loads = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0,6,9,12,18, got {text!r}")
+    if not loads:
+        raise argparse.ArgumentTypeError("give at least one load in grams")
+    return loads
+
+
+def cmd_workspace(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from br2lab.model import BR2Model
+    from br2lab.workspace import load_workspaces
+
+    model = BR2Model()
+    print(f"model {model.hash()}  cache {args.cache_dir or '(default)'}")
+    rows = []
+    with tqdm(total=len(args.loads), desc="workspace", unit="load", file=sys.stderr) as bar:
+        def progress(load, workspace):
+            rows.append(workspace)
+            bar.update(1)
+        workspaces = load_workspaces(model, args.loads, cache_dir=args.cache_dir,
+                                     progress=progress)
+    print(f"{'load (g)':>8}  {'points':>6}  {'x (cm)':>15}  {'y (cm)':>15}  {'z (cm)':>15}  "
+          f"{'seconds':>8}")
+    for ws in rows:
+        low, high = ws.bounding_box()
+        span = "  ".join(f"{lo * 100:6.2f} .. {hi * 100:5.2f}" for lo, hi in zip(low, high))
+        source = "cached" if ws.cached else f"{ws.seconds:8.3f}"
+        print(f"{ws.load_g:8g}  {len(ws.points):6d}  {span}  {source:>8}")
+    if args.plot:
+        from br2lab.plots import plot_workspace_figures
+
+        print(f"wrote {plot_workspace_figures(workspaces, args.plot)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="br2lab", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ws = sub.add_parser("workspace", help="compute (or load from cache) the tip tables per load")
+    ws.add_argument("--loads", type=_loads, default=[0.0, 6.0, 9.0, 12.0, 18.0],
+                    help="tip loads in grams, comma separated (default 0,6,9,12,18)")
+    ws.add_argument("--plot", metavar="FILE", help="draw Fig. 2 and Fig. 5 into FILE (png/pdf/svg)")
+    ws.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")
+    ws.set_defaults(func=cmd_workspace)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as error:  # bad input found past argparse: same exit status, named field
+        parser.exit(2, f"br2lab {args.command}: error: {error}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Figures of the paper drawn from our own model: Fig. 2 (half workspace) and Fig. 5 (load).
+
+Matplotlib with the Agg backend: figures are files, never windows, so this runs headless in CI.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (backend first)
+import numpy as np  # noqa: E402
+
+from br2lab.workspace import Workspace  # noqa: E402
+
+CM = 100.0
+
+
+def _manifold(ax, workspace: Workspace, half: int = 0, color="tab:blue", alpha=0.35, label=None):
+    """The tips of one half as a surface over the (bend, rot) lattice, in centimetres."""
+    tips = workspace.tips_m[half] * CM
+    ax.plot_surface(tips[..., 0], tips[..., 1], tips[..., 2], color=color, alpha=alpha,
+                    linewidth=0.2, edgecolor=color, shade=False)
+    if label:
+        ax.plot([], [], color=color, label=label)
+
+
+def _label(ax, title: str) -> None:
+    ax.set_title(title)
+    ax.set_xlabel("x (cm)")
+    ax.set_ylabel("y (cm)")
+    ax.set_zlabel("z (cm)")
+
+
+def plot_workspace_figures(workspaces: Mapping[float, Workspace], path: str | Path) -> Path:
+    """Fig. 2 (the unloaded half workspace) beside Fig. 5 (its attenuation with tip load)."""
+    loads = sorted(workspaces)
+    fig = plt.figure(figsize=(13, 6))
+    ax2 = fig.add_subplot(1, 2, 1, projection="3d")
+    base = workspaces[loads[0]]
+    _manifold(ax2, base, color="tab:blue", alpha=0.45)
+    _label(ax2, f"Fig. 2: half workspace (bend, rot1), {base.load_g:g} g")
+    ax5 = fig.add_subplot(1, 2, 2, projection="3d")
+    colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(loads)))
+    for load, color in zip(loads, colors):
+        _manifold(ax5, workspaces[load], color=color, alpha=0.25, label=f"{load:g} g")
+    _label(ax5, "Fig. 5: attenuation of the workspace with tip load")
+    ax5.legend(loc="upper left")
+    for ax in (ax2, ax5):
+        ax.view_init(elev=18, azim=-60)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
