@@ -1,0 +1,319 @@
+"""The run store: every run, its plan, each applied setpoint, each digitizer sample, each event.
+
+SQLite in WAL mode, one file in the data folder (``$BR2LAB_DATA_DIR`` or ``~/.local/share/br2lab``),
+nothing to set up. Every write is its own committed transaction, made as it happens, so a crash
+of the service loses nothing that was acknowledged: a setpoint is stored before the executor
+reports it applied, a typed-in sample before the HTTP reply. ``synchronous=FULL`` also survives
+an operating-system crash or a power cut, at the price of one fsync per write.
+
+On open, runs that were live (``running``, ``paused``, ``aborting``) when the previous process
+died are marked ``interrupted``: a run never resumes by itself after a restart.
+
+Events carry one global, increasing id: the Server-Sent-Events stream uses it as its event id, so
+a client that reconnects with ``Last-Event-ID`` resumes exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+LIVE_STATES = ("running", "paused", "aborting")
+"""Run states that hold the rig."""
+
+END_STATES = ("done", "failed", "interrupted")
+"""Terminal run states: done (every step applied), failed (fault, e-stop or abort, with a
+reason), interrupted (the service died while the run was live)."""
+
+RUN_STATES = ("pending",) + LIVE_STATES + END_STATES
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS runs (
+    id          INTEGER PRIMARY KEY,
+    label       TEXT NOT NULL DEFAULT '',
+    state       TEXT NOT NULL,
+    reason      TEXT NOT NULL DEFAULT '',
+    load_g      REAL NOT NULL,
+    policy      TEXT NOT NULL DEFAULT '',
+    method      TEXT NOT NULL DEFAULT '',
+    settle_s    REAL NOT NULL DEFAULT 0,
+    plan        TEXT NOT NULL,            -- the PressurePlan as JSON
+    meta        TEXT NOT NULL DEFAULT '{}', -- rig identity, calibration id, model and policy hashes
+    created_at  REAL NOT NULL,            -- wall clock, seconds since the epoch
+    started_at  REAL,
+    ended_at    REAL
+);
+CREATE TABLE IF NOT EXISTS setpoints (
+    id          INTEGER PRIMARY KEY,
+    run_id      INTEGER NOT NULL REFERENCES runs(id),
+    step        INTEGER NOT NULL,         -- index into the plan's flat list of steps
+    waypoint    INTEGER NOT NULL,
+    bend_kpa    REAL NOT NULL,
+    rot1_kpa    REAL NOT NULL,
+    rot2_kpa    REAL NOT NULL,
+    applied     TEXT NOT NULL DEFAULT '{}', -- what the regulator driver reported applied
+    t_mono      REAL NOT NULL,
+    t_wall      REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS samples (
+    id          INTEGER PRIMARY KEY,
+    run_id      INTEGER NOT NULL REFERENCES runs(id),
+    step        INTEGER NOT NULL,
+    waypoint    INTEGER NOT NULL,
+    x_m         REAL NOT NULL,
+    y_m         REAL NOT NULL,
+    z_m         REAL NOT NULL,
+    source      TEXT NOT NULL,            -- sim | microscribe | manual
+    n_averaged  INTEGER NOT NULL DEFAULT 1,
+    t_mono      REAL NOT NULL,
+    t_wall      REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS events (
+    id          INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id      INTEGER,                  -- NULL for rig-wide events (e-stop, clear)
+    kind        TEXT NOT NULL,            -- state | setpoint | sample | fault | info
+    data        TEXT NOT NULL,
+    t_wall      REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS setpoints_run ON setpoints(run_id, step);
+CREATE INDEX IF NOT EXISTS samples_run ON samples(run_id, step);
+CREATE INDEX IF NOT EXISTS events_run ON events(run_id, id);
+"""
+
+
+def default_data_dir() -> Path:
+    """``$BR2LAB_DATA_DIR``, else ``~/.local/share/br2lab`` (read when called, never at import)."""
+    env = os.environ.get("BR2LAB_DATA_DIR")
+    return Path(env) if env else Path.home() / ".local" / "share" / "br2lab"
+
+
+class RunNotFound(KeyError):
+    """No run with that id."""
+
+
+@dataclass(frozen=True)
+class Event:
+    id: int
+    run_id: int | None
+    kind: str
+    data: dict[str, Any]
+    t_wall: float
+
+
+class RunStore:
+    """Thread-safe access to the SQLite run store (one connection behind a lock)."""
+
+    def __init__(self, path: str | Path | None = None, *, synchronous: str = "FULL"):
+        self.path = Path(path) if path is not None else default_data_dir() / "runs.sqlite3"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute(f"PRAGMA synchronous={synchronous}")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.executescript(SCHEMA)
+        self.interrupted_on_open = self._mark_interrupted()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def _mark_interrupted(self) -> list[int]:
+        now = time.time()
+        with self._transaction() as db:
+            ids = [row["id"] for row in db.execute(
+                f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(LIVE_STATES))})",
+                LIVE_STATES)]
+            for run_id in ids:
+                reason = "the service stopped while the run was live; it is not resumed"
+                db.execute("UPDATE runs SET state='interrupted', reason=?, ended_at=? WHERE id=?",
+                           (reason, now, run_id))
+                self._insert_event(db, run_id, "state", {"state": "interrupted", "reason": reason})
+        return ids
+
+    # -- writes ------------------------------------------------------------------------------
+
+    def create_run(self, *, plan: dict, load_g: float, policy: str = "", method: str = "",
+                   settle_s: float = 0.0, label: str = "", meta: dict | None = None) -> int:
+        with self._transaction() as db:
+            cursor = db.execute(
+                "INSERT INTO runs (label, state, load_g, policy, method, settle_s, plan, meta, "
+                "created_at) VALUES (?, 'pending', ?, ?, ?, ?, ?, ?, ?)",
+                (label, load_g, policy, method, settle_s, json.dumps(plan),
+                 json.dumps(meta or {}), time.time()))
+            run_id = int(cursor.lastrowid)
+            self._insert_event(db, run_id, "state", {"state": "pending"})
+        return run_id
+
+    def set_state(self, run_id: int, state: str, reason: str = "") -> Event:
+        if state not in RUN_STATES:
+            raise ValueError(f"state must be one of {RUN_STATES}, got {state!r}")
+        now = time.time()
+        with self._transaction() as db:
+            self._require(db, run_id)
+            db.execute("UPDATE runs SET state=?, reason=? WHERE id=?", (state, reason, run_id))
+            if state == "running":
+                db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?) WHERE id=?",
+                           (now, run_id))
+            if state in END_STATES:
+                db.execute("UPDATE runs SET ended_at=? WHERE id=?", (now, run_id))
+            data = {"state": state, **({"reason": reason} if reason else {})}
+            return self._insert_event(db, run_id, "state", data)
+
+    def record_setpoint(self, run_id: int, *, step: int, waypoint: int, bend_kpa: float,
+                        rot1_kpa: float, rot2_kpa: float, applied: dict | None = None,
+                        t_mono: float | None = None) -> Event:
+        t_mono = time.monotonic() if t_mono is None else t_mono
+        now = time.time()
+        data = {"step": step, "waypoint": waypoint, "bend_kpa": bend_kpa, "rot1_kpa": rot1_kpa,
+                "rot2_kpa": rot2_kpa, "applied": applied or {}, "t_mono": t_mono}
+        with self._transaction() as db:
+            db.execute(
+                "INSERT INTO setpoints (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, "
+                "applied, t_mono, t_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, json.dumps(applied or {}),
+                 t_mono, now))
+            return self._insert_event(db, run_id, "setpoint", data)
+
+    def record_sample(self, run_id: int, *, step: int, waypoint: int, tip_m, source: str,
+                      n_averaged: int = 1, t_mono: float | None = None) -> Event:
+        x, y, z = (float(v) for v in tip_m)
+        t_mono = time.monotonic() if t_mono is None else t_mono
+        now = time.time()
+        data = {"step": step, "waypoint": waypoint, "tip_m": [x, y, z], "source": source,
+                "n_averaged": n_averaged, "t_mono": t_mono}
+        with self._transaction() as db:
+            db.execute(
+                "INSERT INTO samples (run_id, step, waypoint, x_m, y_m, z_m, source, n_averaged, "
+                "t_mono, t_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (run_id, step, waypoint, x, y, z, source, n_averaged, t_mono, now))
+            return self._insert_event(db, run_id, "sample", data)
+
+    def record_event(self, run_id: int | None, kind: str, data: dict) -> Event:
+        with self._transaction() as db:
+            return self._insert_event(db, run_id, kind, data)
+
+    def _insert_event(self, db, run_id, kind, data) -> Event:
+        now = time.time()
+        cursor = db.execute("INSERT INTO events (run_id, kind, data, t_wall) VALUES (?, ?, ?, ?)",
+                            (run_id, kind, json.dumps(data), now))
+        return Event(int(cursor.lastrowid), run_id, kind, data, now)
+
+    # -- reads -------------------------------------------------------------------------------
+
+    def _require(self, db, run_id: int) -> sqlite3.Row:
+        row = db.execute("SELECT * FROM runs WHERE id=?", (run_id,)).fetchone()
+        if row is None:
+            raise RunNotFound(run_id)
+        return row
+
+    def get_run(self, run_id: int) -> dict[str, Any]:
+        with self._lock:
+            row = self._require(self._db, run_id)
+            counts = self._db.execute(
+                "SELECT (SELECT COUNT(*) FROM setpoints WHERE run_id=?) AS setpoints, "
+                "(SELECT COUNT(*) FROM samples WHERE run_id=?) AS samples",
+                (run_id, run_id)).fetchone()
+        return _run_dict(row) | {"n_setpoints": counts["setpoints"], "n_samples": counts["samples"]}
+
+    def list_runs(self, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM runs ORDER BY id DESC LIMIT ? OFFSET ?",
+                                    (limit, offset)).fetchall()
+        return [_run_dict(row, with_plan=False) for row in rows]
+
+    def live_runs(self) -> list[int]:
+        with self._lock:
+            return [row["id"] for row in self._db.execute(
+                f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(LIVE_STATES))})",
+                LIVE_STATES)]
+
+    def setpoints(self, run_id: int) -> list[dict[str, Any]]:
+        with self._lock:
+            self._require(self._db, run_id)
+            rows = self._db.execute("SELECT * FROM setpoints WHERE run_id=? ORDER BY id",
+                                    (run_id,)).fetchall()
+        return [dict(row) | {"applied": json.loads(row["applied"])} for row in rows]
+
+    def samples(self, run_id: int) -> list[dict[str, Any]]:
+        with self._lock:
+            self._require(self._db, run_id)
+            rows = self._db.execute("SELECT * FROM samples WHERE run_id=? ORDER BY id",
+                                    (run_id,)).fetchall()
+        return [dict(row) for row in rows]
+
+    def events(self, run_id: int | None = None, after_id: int = 0,
+               limit: int = 1000) -> list[Event]:
+        """Events with id > ``after_id``, of one run (and the rig-wide ones) or of all runs."""
+        with self._lock:
+            if run_id is None:
+                rows = self._db.execute("SELECT * FROM events WHERE id>? ORDER BY id LIMIT ?",
+                                        (after_id, limit)).fetchall()
+            else:
+                rows = self._db.execute(
+                    "SELECT * FROM events WHERE id>? AND (run_id=? OR run_id IS NULL) "
+                    "ORDER BY id LIMIT ?", (after_id, run_id, limit)).fetchall()
+        return [Event(row["id"], row["run_id"], row["kind"], json.loads(row["data"]),
+                      row["t_wall"]) for row in rows]
+
+    # -- export ------------------------------------------------------------------------------
+
+    def export_json(self, run_id: int) -> dict[str, Any]:
+        """The whole run as one document: run, plan, setpoints, samples, events."""
+        run = self.get_run(run_id)
+        return {"run": run, "setpoints": self.setpoints(run_id), "samples": self.samples(run_id),
+                "events": [e.__dict__ for e in self.events(run_id)]}
+
+    def export_csv(self, run_id: int) -> str:
+        """One row per applied setpoint, with the mean digitizer sample of that step if any."""
+        samples: dict[int, list[dict]] = {}
+        for sample in self.samples(run_id):
+            samples.setdefault(sample["step"], []).append(sample)
+        out = io.StringIO()
+        writer = csv.writer(out)
+        writer.writerow(["run_id", "step", "waypoint", "bend_kpa", "rot1_kpa", "rot2_kpa",
+                         "t_wall", "measured_x_m", "measured_y_m", "measured_z_m",
+                         "sample_source"])
+        for sp in self.setpoints(run_id):
+            step_samples = samples.get(sp["step"], [])
+            if step_samples:
+                last = step_samples[-1]
+                measured = [last["x_m"], last["y_m"], last["z_m"]]
+                source = last["source"]
+            else:
+                measured, source = ["", "", ""], ""
+            writer.writerow([run_id, sp["step"], sp["waypoint"], sp["bend_kpa"], sp["rot1_kpa"],
+                             sp["rot2_kpa"], sp["t_wall"], *measured, source])
+        return out.getvalue()
+
+
+def _run_dict(row: sqlite3.Row, with_plan: bool = True) -> dict[str, Any]:
+    run = dict(row)
+    run["meta"] = json.loads(run["meta"])
+    if with_plan:
+        run["plan"] = json.loads(run["plan"])
+    else:
+        run.pop("plan")
+    return run
