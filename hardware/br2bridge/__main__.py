@@ -1,0 +1,235 @@
+"""``python -m br2bridge``: start the bridge (one command, one process).
+
+Examples::
+
+    python -m br2bridge --backend sim --zmq tcp://127.0.0.1:5555 --pub tcp://127.0.0.1:5556
+    python -m br2bridge --backend sim --serial /dev/ttyUSB0 --baud 115200
+    python -m br2bridge --config /home/admin/br2bridge.json          # on the myRIO
+
+Configuration is a JSON file (``--config``) and/or flags; flags win. The bridge prints one line
+``br2bridge ready ...`` on stdout when it listens, vents on SIGTERM/SIGINT/SIGHUP and on exit,
+and exits 2 on a bad configuration (the message names the field).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+
+from . import __version__
+from .backends import NiFpgaBackend, SimBackend
+from .calibration import CalibrationError, load_calibration
+from .core import BridgeConfig, BridgeCore, ChannelConfig, SetpointLog
+
+DEFAULT_CHANNELS = [
+    # The paper's limits (br2lab.units.MAX_KPA; duplicated here because the bridge is deployed
+    # without br2lab, and checked equal by tests/rig).
+    {"name": "bend", "limit_kpa": 172.36, "ao": "A_0", "monitor": "A_0"},
+    {"name": "rot1", "limit_kpa": 193.05, "ao": "A_1", "monitor": "A_1"},
+    {"name": "rot2", "limit_kpa": 193.05, "ao": "B_0", "monitor": "B_0"},
+]
+
+CONFIG_KEYS = {"channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq", "pub",
+               "serial", "baud", "log", "tick_ms", "telemetry_hz"}
+CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
+SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
+NIFPGA_KEYS = {"bitfile", "resource"}
+
+
+class ConfigError(ValueError):
+    """A configuration the bridge refuses to start with; the message names the field."""
+
+
+def _parse_pairs(items, flag: str, convert=float) -> dict:
+    out = {}
+    for item in items or []:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError("%s expects CHANNEL=VALUE, got %r" % (flag, item))
+        try:
+            out[name] = convert(value)
+        except ValueError:
+            raise ConfigError("%s %s: %r is not valid" % (flag, name, value))
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="br2bridge", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version="br2bridge %s" % __version__)
+    p.add_argument("--config", help="JSON configuration file (see hardware/README.md)")
+    p.add_argument("--backend", choices=("sim", "nifpga"), help="DAC backend (default sim)")
+    p.add_argument("--zmq", metavar="ENDPOINT", help="bind a ROUTER for commands, e.g. "
+                   "tcp://*:5555 (tcp://127.0.0.1:* picks a free port)")
+    p.add_argument("--pub", metavar="ENDPOINT", help="bind a PUB for status telemetry")
+    p.add_argument("--serial", metavar="PORT", help="serve the line protocol on a serial port")
+    p.add_argument("--baud", type=int, help="serial baud rate (default 115200)")
+    p.add_argument("--heartbeat-timeout", type=float, metavar="S",
+                   help="vent after this much host silence while armed (default 1.0 s)")
+    p.add_argument("--limit", action="append", metavar="CH=KPA", help="override a channel limit")
+    p.add_argument("--cal", action="append", metavar="CH=SPEC",
+                   help="calibration per channel: nominal, nominal:<kPa/V> or a CSV volts,kpa")
+    p.add_argument("--slew", action="append", metavar="CH=KPA_S", help="slew limit, kPa/s")
+    p.add_argument("--log", metavar="PATH", help="append every applied setpoint (JSON lines)")
+    p.add_argument("--tick-ms", type=float, help="loop period, ms (default 5)")
+    p.add_argument("--telemetry-hz", type=float, help="PUB status rate (default 20)")
+    sim = p.add_argument_group("sim backend (the ITV0050 twin)")
+    sim.add_argument("--tau", type=float, help="regulator time constant, s (default 0.12)")
+    sim.add_argument("--hysteresis", type=float, help="hysteresis band, kPa (default 4.5)")
+    sim.add_argument("--noise", type=float, help="output noise sigma, kPa (default 0.5)")
+    sim.add_argument("--accuracy", type=float, help="static error bound, fraction of F.S. "
+                     "(default 0.01)")
+    sim.add_argument("--seed", type=int, help="seed of the static errors and noise (default 0)")
+    ni = p.add_argument_group("nifpga backend (myRIO default personality)")
+    ni.add_argument("--bitfile", help="default: NiFpga_MyRio1900Fpga60.lvbitx in "
+                    "/var/local/natinst/bitfiles")
+    ni.add_argument("--resource", help="RIO resource (default RIO0)")
+    return p
+
+
+def load_config(args) -> dict:
+    """Merge the JSON file and the flags into one validated plain dict."""
+    cfg = {}
+    base_dir = "."
+    if args.config:
+        try:
+            with open(args.config) as f:
+                cfg = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise ConfigError("--config %s: %s" % (args.config, exc))
+        if not isinstance(cfg, dict):
+            raise ConfigError("--config %s: the top level must be an object" % args.config)
+        base_dir = os.path.dirname(os.path.abspath(args.config))
+        unknown = set(cfg) - CONFIG_KEYS
+        if unknown:
+            raise ConfigError("config: unknown field(s) %s" % ", ".join(sorted(unknown)))
+    channels = [dict(c) for c in cfg.get("channels", DEFAULT_CHANNELS)]
+    for i, ch in enumerate(channels):
+        if not isinstance(ch, dict) or "name" not in ch or "limit_kpa" not in ch:
+            raise ConfigError("config: channels[%d] needs name and limit_kpa" % i)
+        unknown = set(ch) - CHANNEL_KEYS
+        if unknown:
+            raise ConfigError("config: channels[%d] (%s): unknown field(s) %s"
+                              % (i, ch["name"], ", ".join(sorted(unknown))))
+        cal = ch.get("calibration")
+        if isinstance(cal, str) and not cal.startswith("nominal") and not os.path.isabs(cal):
+            ch["calibration"] = os.path.join(base_dir, cal)
+    by_name = {c["name"]: c for c in channels}
+    for flag, field, convert in (("--limit", "limit_kpa", float), ("--cal", "calibration", str),
+                                 ("--slew", "slew_kpa_s", float)):
+        for name, value in _parse_pairs(getattr(args, flag[2:]), flag, convert).items():
+            if name not in by_name:
+                raise ConfigError("%s: unknown channel %s (channels: %s)"
+                                  % (flag, name, ", ".join(by_name)))
+            by_name[name][field] = value
+    cfg["channels"] = channels
+    for key, flag in (("backend", "backend"), ("zmq", "zmq"), ("pub", "pub"),
+                      ("serial", "serial"), ("baud", "baud"), ("log", "log"),
+                      ("heartbeat_timeout_s", "heartbeat_timeout"), ("tick_ms", "tick_ms"),
+                      ("telemetry_hz", "telemetry_hz")):
+        if getattr(args, flag) is not None:
+            cfg[key] = getattr(args, flag)
+    sim = dict(cfg.get("sim", {}))
+    for key, flag in (("tau_s", "tau"), ("hysteresis_kpa", "hysteresis"), ("noise_kpa", "noise"),
+                      ("accuracy_fs", "accuracy"), ("seed", "seed")):
+        if getattr(args, flag) is not None:
+            sim[key] = getattr(args, flag)
+    if set(sim) - SIM_KEYS:
+        raise ConfigError("config: sim: unknown field(s) %s" % ", ".join(sorted(set(sim) - SIM_KEYS)))
+    cfg["sim"] = sim
+    ni = dict(cfg.get("nifpga", {}))
+    for key in ("bitfile", "resource"):
+        if getattr(args, key) is not None:
+            ni[key] = getattr(args, key)
+    if set(ni) - NIFPGA_KEYS:
+        raise ConfigError("config: nifpga: unknown field(s) %s"
+                          % ", ".join(sorted(set(ni) - NIFPGA_KEYS)))
+    cfg["nifpga"] = ni
+    cfg.setdefault("backend", "sim")
+    if cfg["backend"] not in ("sim", "nifpga"):
+        raise ConfigError("config: backend must be sim or nifpga, got %r" % cfg["backend"])
+    if not cfg.get("zmq") and not cfg.get("serial"):
+        raise ConfigError("give a transport: --zmq ENDPOINT or --serial PORT")
+    if cfg.get("zmq") and cfg.get("serial"):
+        raise ConfigError("give one transport, --zmq or --serial, not both")
+    return cfg
+
+
+def build_core(cfg: dict, clock=None) -> BridgeCore:
+    """The core and its backend from a merged configuration (raises ConfigError)."""
+    try:
+        channels = [ChannelConfig(c["name"], c["limit_kpa"], load_calibration(c.get("calibration")),
+                                  slew_kpa_s=c.get("slew_kpa_s") or None, ao=c.get("ao"),
+                                  monitor=c.get("monitor"))
+                    for c in cfg["channels"]]
+        config = BridgeConfig(channels, cfg.get("heartbeat_timeout_s", 1.0))
+    except (CalibrationError, ValueError, TypeError) as exc:
+        raise ConfigError("config: %s" % exc)
+    max_volts = {c.name: c.volts_max for c in channels}
+    names = [c.name for c in channels]
+    try:
+        if cfg["backend"] == "sim":
+            backend = SimBackend(names, max_volts, **cfg.get("sim", {}))
+        else:
+            ao = {c.name: c.ao for c in channels if c.ao}
+            monitor = {c.name: c.monitor for c in channels if c.monitor}
+            backend = NiFpgaBackend(names, max_volts, ao, monitor=monitor, **cfg.get("nifpga", {}))
+    except (ValueError, TypeError) as exc:
+        raise ConfigError("config: %s" % exc)
+    kwargs = {} if clock is None else {"clock": clock}
+    return BridgeCore(config, backend, log=SetpointLog(cfg.get("log")), **kwargs)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_config(args)
+        core = build_core(cfg)
+    except ConfigError as exc:
+        print("br2bridge: %s" % exc, file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    for sig in (signal.SIGTERM, signal.SIGINT, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            signal.signal(sig, on_signal)
+    tick_s = float(cfg.get("tick_ms", 5.0)) / 1000.0
+    server = None
+    try:
+        core.start()  # vented before anything listens
+        if cfg.get("zmq"):
+            from .transports import ZmqServer
+            server = ZmqServer(core, cfg["zmq"], cfg.get("pub"), tick_s=tick_s,
+                               telemetry_hz=float(cfg.get("telemetry_hz", 20.0)))
+            where = "zmq=%s pub=%s" % (server.endpoint, server.pub_endpoint or "-")
+        else:
+            from .transports import SerialServer
+            server = SerialServer(core, cfg["serial"], int(cfg.get("baud", 115200)),
+                                  tick_s=tick_s)
+            where = "serial=%s baud=%s" % (cfg["serial"], cfg.get("baud", 115200))
+        print("br2bridge ready %s backend=%s boot=%s protocol=1 heartbeat_timeout_s=%g"
+              % (where, core.backend.name, core.boot_id, core.config.heartbeat_timeout_s),
+              flush=True)
+        server.serve(stop)
+        return 0
+    except Exception as exc:
+        print("br2bridge: %s: %s" % (type(exc).__name__, exc), file=sys.stderr)
+        return 1
+    finally:
+        try:
+            core.shutdown("exit")  # vent, whatever happened
+        finally:
+            if server is not None:
+                server.close()
+        print("br2bridge vented and stopped", file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""What stands behind the bridge's DAC: the myRIO FPGA, or a simulated ITV0050 twin.
+
+A backend takes volts per channel (already limit-checked in kPa and volts by the core) and
+writes them; it refuses, once more, any value above its own per-channel volt cap, so even a bug
+in the core cannot put more than the limit's voltage on a regulator's input.
+
+* ``SimBackend``: a simulated DAC feeding simulated ITV0050-2 regulators. Time-based on the
+  monotonic clock (a run on the sim rig takes as long as on the real one): first-order lag with
+  time constant ``tau_s``, a hysteresis band (play operator of width ``hysteresis_kpa``), a
+  static accuracy error within ``accuracy_fs`` of full scale (drawn once per channel from
+  ``seed``, the +-1 % F.S. linearity of the catalogue), Gaussian output noise ``noise_kpa``,
+  the 1 kPa set-pressure floor, and 0 V = vent (exhaust to atmosphere).
+* ``NiFpgaBackend``: the myRIO-1900 default FPGA personality through NI's ``nifpga`` Python
+  API (imported only when this backend is chosen): raw 12-bit codes to ``AO.<ch>.VAL``, latched
+  with ``AO.SYS.GO``; optional ITV monitor readback on ``AI.<ch>.VAL`` (1-5 V = 0-900 kPa).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import time
+
+ITV_FULL_SCALE_KPA = 900.0
+"""ITV0050: 0.9 MPa at 5 V."""
+
+ITV_INPUT_FULL_SCALE_V = 5.0
+"""ITV0050-2: 0-5 V input."""
+
+ITV_FLOOR_KPA = 1.0
+"""Smallest set pressure (0.001 MPa); any input above 0 V regulates to at least this."""
+
+MYRIO_AO_CODES = 4095
+"""12-bit MXP analog output: code 4095 = 5 V."""
+
+MYRIO_AO_FULL_SCALE_V = 5.0
+
+DEFAULT_BITFILE = "/var/local/natinst/bitfiles/NiFpga_MyRio1900Fpga60.lvbitx"
+"""Where NI Linux RT keeps the myRIO-1900 default personality (FPGA v6.0)."""
+
+
+class BackendError(RuntimeError):
+    """The DAC or its readback failed, or a value reached the backend above its volt cap."""
+
+
+def _check_volts(name: str, volts: float, cap: float) -> None:
+    ok = isinstance(volts, (int, float)) and not isinstance(volts, bool) and math.isfinite(volts)
+    if not ok or volts < 0.0 or volts > cap:
+        raise BackendError("channel %s: %r V is outside [0, %.4f] V; not written to the DAC"
+                           % (name, volts, cap))
+
+
+class SimBackend:
+    """Simulated DAC + ITV0050-2 regulators (see the module docstring for the physics)."""
+
+    name = "sim"
+
+    def __init__(self, channels, max_volts: dict, *, tau_s: float = 0.12,
+                 hysteresis_kpa: float = 4.5, noise_kpa: float = 0.5,
+                 accuracy_fs: float = 0.01, seed: int = 0, clock=time.monotonic):
+        for field, value in (("tau_s", tau_s), ("hysteresis_kpa", hysteresis_kpa),
+                             ("noise_kpa", noise_kpa), ("accuracy_fs", accuracy_fs)):
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError("sim %s must be a finite number >= 0, got %r" % (field, value))
+        if tau_s <= 0:
+            raise ValueError("sim tau_s must be > 0, got %r" % tau_s)
+        self.channels = tuple(channels)
+        self.max_volts = dict(max_volts)
+        self.tau_s = float(tau_s)
+        self.hysteresis_kpa = float(hysteresis_kpa)
+        self.noise_kpa = float(noise_kpa)
+        self.accuracy_fs = float(accuracy_fs)
+        self.clock = clock
+        self._rng = random.Random(seed)
+        error_kpa = self.accuracy_fs * ITV_FULL_SCALE_KPA
+        # static error err(V) = a + b V / 5 V, with |err| <= accuracy_fs * F.S. over 0-5 V
+        self._error = {ch: (self._rng.uniform(-0.5, 0.5) * error_kpa,
+                            self._rng.uniform(-0.5, 0.5) * error_kpa) for ch in self.channels}
+        now = self.clock()
+        self._volts = {ch: 0.0 for ch in self.channels}
+        self._target = {ch: 0.0 for ch in self.channels}   # after accuracy error and hysteresis
+        self._p = {ch: 0.0 for ch in self.channels}        # lag state, kPa
+        self._t = {ch: now for ch in self.channels}
+        self.writes = 0
+
+    def open(self) -> None:
+        self.write_volts({ch: 0.0 for ch in self.channels})
+
+    def _advance(self, ch: str, now: float) -> None:
+        dt = now - self._t[ch]
+        if dt > 0:
+            target = self._target[ch]
+            self._p[ch] = target + (self._p[ch] - target) * math.exp(-dt / self.tau_s)
+            self._t[ch] = now
+
+    def write_volts(self, volts: dict, now: float = None) -> None:
+        now = self.clock() if now is None else now
+        for ch, v in volts.items():
+            _check_volts(ch, v, self.max_volts[ch])
+        for ch, v in volts.items():
+            self._advance(ch, now)
+            self._volts[ch] = v
+            if v <= 0.0:
+                self._target[ch] = 0.0  # 0 V: the exhaust valve opens, output to atmosphere
+                continue
+            a, b = self._error[ch]
+            nominal = ITV_FULL_SCALE_KPA * v / ITV_INPUT_FULL_SCALE_V
+            raw = min(ITV_FULL_SCALE_KPA, max(ITV_FLOOR_KPA, nominal + a + b * v / 5.0))
+            half = self.hysteresis_kpa / 2.0
+            self._target[ch] = min(raw + half, max(raw - half, self._target[ch]))
+        self.writes += 1
+
+    def true_kpa(self, now: float = None) -> dict:
+        """Output pressures without the noise term (for tests and the sim digitizer's truth)."""
+        now = self.clock() if now is None else now
+        for ch in self.channels:
+            self._advance(ch, now)
+        return dict(self._p)
+
+    def read_kpa(self, now: float = None) -> dict:
+        """The pressures the regulators reached, with output noise while regulating."""
+        p = self.true_kpa(now)
+        out = {}
+        for ch in self.channels:
+            noise = self._rng.gauss(0.0, self.noise_kpa) if self._target[ch] > 0 else 0.0
+            out[ch] = max(0.0, p[ch] + noise)
+        return out
+
+    def volts(self) -> dict:
+        return dict(self._volts)
+
+    def close(self) -> None:
+        self.write_volts({ch: 0.0 for ch in self.channels})
+
+
+class NiFpgaBackend:
+    """The myRIO-1900 default FPGA personality via ``nifpga`` (needs NI-RIO on the target).
+
+    ``ao`` maps channel -> MXP/MSP AO name (``"A_0"``, ``"A_1"``, ``"B_0"``, ``"B_1"``);
+    ``monitor`` optionally maps channel -> AI name carrying the ITV monitor output (pin 4).
+    """
+
+    name = "nifpga"
+
+    def __init__(self, channels, max_volts: dict, ao: dict, *, monitor: dict = None,
+                 bitfile: str = DEFAULT_BITFILE, resource: str = "RIO0",
+                 ready_timeout_s: float = 5.0):
+        self.channels = tuple(channels)
+        self.max_volts = dict(max_volts)
+        missing = [ch for ch in self.channels if ch not in ao]
+        if missing:
+            raise ValueError("nifpga backend: no AO register given for channel(s) %s"
+                             % ", ".join(missing))
+        self.ao = dict(ao)
+        self.monitor = dict(monitor or {})
+        self.bitfile = bitfile
+        self.resource = resource
+        self.ready_timeout_s = ready_timeout_s
+        self._session = None
+        self._volts = {ch: 0.0 for ch in self.channels}
+
+    def open(self) -> None:
+        try:
+            import nifpga  # imported only when this backend is chosen
+        except ImportError as exc:
+            raise BackendError("the nifpga backend needs NI's nifpga package "
+                               "(pip install nifpga on the myRIO): %s" % exc)
+        try:
+            self._session = nifpga.Session(self.bitfile, self.resource)
+            ready = self._session.registers["SYS.RDY"]
+            deadline = time.monotonic() + self.ready_timeout_s
+            while not ready.read():
+                if time.monotonic() > deadline:
+                    raise BackendError("FPGA personality did not report SYS.RDY within %.1f s"
+                                       % self.ready_timeout_s)
+                time.sleep(0.01)
+        except BackendError:
+            raise
+        except Exception as exc:
+            raise BackendError("could not open the FPGA session %s on %s: %s"
+                               % (self.bitfile, self.resource, exc))
+        self.write_volts({ch: 0.0 for ch in self.channels})
+
+    @staticmethod
+    def volts_to_code(volts: float) -> int:
+        code = int(round(volts / MYRIO_AO_FULL_SCALE_V * MYRIO_AO_CODES))
+        return min(MYRIO_AO_CODES, max(0, code))
+
+    def write_volts(self, volts: dict, now: float = None) -> None:
+        if self._session is None:
+            raise BackendError("nifpga backend is not open")
+        for ch, v in volts.items():
+            _check_volts(ch, v, self.max_volts[ch])
+        try:
+            regs = self._session.registers
+            for ch, v in volts.items():
+                code = self.volts_to_code(v)
+                cap = self.volts_to_code(self.max_volts[ch])
+                if code > cap:  # rounding can never lift a value over its cap
+                    raise BackendError("channel %s: code %d above cap %d" % (ch, code, cap))
+                regs["AO.%s.VAL" % self.ao[ch]].write(code)
+            regs["AO.SYS.GO"].write(True)
+        except BackendError:
+            raise
+        except Exception as exc:
+            raise BackendError("FPGA write failed: %s" % exc)
+        self._volts.update(volts)
+
+    def read_kpa(self, now: float = None):
+        if not self.monitor or self._session is None:
+            return None
+        out = {}
+        try:
+            for ch, ai in self.monitor.items():
+                code = self._session.registers["AI.%s.VAL" % ai].read()
+                v = code * MYRIO_AO_FULL_SCALE_V / MYRIO_AO_CODES
+                out[ch] = max(0.0, ITV_FULL_SCALE_KPA * (v - 1.0) / 4.0)  # 1-5 V = 0-F.S.
+        except Exception as exc:
+            raise BackendError("monitor readback failed: %s" % exc)
+        return out
+
+    def volts(self) -> dict:
+        return dict(self._volts)
+
+    def close(self) -> None:
+        if self._session is None:
+            return
+        try:
+            self.write_volts({ch: 0.0 for ch in self.channels})
+        finally:
+            try:
+                self._session.close()
+            finally:
+                self._session = None
