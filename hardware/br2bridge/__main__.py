@@ -139,7 +139,8 @@ def load_config(args) -> dict:
         if getattr(args, flag) is not None:
             sim[key] = getattr(args, flag)
     if set(sim) - SIM_KEYS:
-        raise ConfigError("config: sim: unknown field(s) %s" % ", ".join(sorted(set(sim) - SIM_KEYS)))
+        raise ConfigError("config: sim: unknown field(s) %s"
+                          % ", ".join(sorted(set(sim) - SIM_KEYS)))
     cfg["sim"] = sim
     ni = dict(cfg.get("nifpga", {}))
     for key in ("bitfile", "resource"):

@@ -361,7 +361,8 @@ class BridgeCore:
             value = applied[ch.name]
             v = 0.0 if value == 0.0 else float(ch.calibration.kpa_to_volts(value))
             if not (math.isfinite(v) and 0.0 <= v <= ch.volts_max):
-                raise RuntimeError("ramp value %s = %g kPa calibrated to %r V" % (ch.name, value, v))
+                raise RuntimeError("ramp value %s = %g kPa calibrated to %r V"
+                                   % (ch.name, value, v))
             volts[ch.name] = v
         self._write(volts, now, "ramp" if seq is None else "set", seq, applied)
 

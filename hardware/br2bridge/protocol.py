@@ -374,6 +374,25 @@ def decode_request_line(line) -> dict:
     return obj
 
 
+def encode_request_line(obj: dict) -> bytes:
+    """A request object (JSON form) as one line: ``op id=.. field=.. <channel>=<kPa> ..\\n``."""
+    op = obj["op"]
+    parts = [op]
+    if obj.get("id") is not None:
+        parts.append("id=%s" % _quote(str(obj["id"])))
+    for key, value in obj.items():
+        if key in ("v", "op", "id") or value is None:
+            continue
+        if key == "kpa":
+            parts.extend("%s=%s" % (ch, _format_number(x)) for ch, x in value.items())
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            text = str(value) if isinstance(value, int) else _format_number(value)
+            parts.append("%s=%s" % (key, text))
+        else:
+            parts.append("%s=%s" % (key, _quote(str(value))))
+    return (" ".join(parts) + "\n").encode("ascii", "replace")
+
+
 def _format_number(x: float) -> str:
     return repr(round(float(x), 6))
 

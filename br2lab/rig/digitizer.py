@@ -1,0 +1,464 @@
+"""Digitizers: where the tip went. A small protocol, three implementations.
+
+* ``SimDigitizer``: the simulated arm's tip. It reads the pressures the regulators actually
+  reached (``regulator.read()``: on the sim rig the ITV0050 twin's output, lag, hysteresis and
+  static error included), puts them through the rod model with a *true* tip load that may
+  differ from the one the planner assumed, and adds a constant offset and Gaussian noise: the
+  sim-to-real gap, rehearsable.
+* ``MicroScribeDigitizer``: the MicroScribe-3D over its HCI serial protocol (``hci.py``) with
+  pyserial: auto-baud, session, DH parameters and counts per revolution read from the device,
+  the tip from the joint angles. ``stream`` uses the device's *respond to motion* mode.
+* ``ManualDigitizer``: readings typed by the operator (a ruler, a camera, another tracker).
+
+Samples are in the arm's base frame when a registration is given (``frame = "base"``), else
+in the digitizer's own frame (``frame = "digitizer"``): the executor should refuse to score
+unregistered samples.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from br2lab.rig import hci
+from br2lab.rig.registration import RigidTransform
+from br2lab.units import MAX_KPA
+
+__all__ = ["Digitizer", "DigitizerDisconnected", "DigitizerError", "DigitizerInfo",
+           "ManualDigitizer", "MicroScribeDigitizer", "SimDigitizer", "TipSample"]
+
+
+class DigitizerError(RuntimeError):
+    """A digitizer that answered wrongly (bad packet, wrong product, protocol breach)."""
+
+
+class DigitizerDisconnected(DigitizerError):
+    """The digitizer is gone: port closed / unplugged, or no answer within the timeout."""
+
+
+@dataclass(frozen=True)
+class TipSample:
+    """One tip position with the host's monotonic time of receipt."""
+
+    tip_m: tuple[float, float, float]
+    t_host_s: float
+    seq: int
+    frame: str                                  # "base" or "digitizer"
+    source: str
+    t_device_s: float | None = None             # device clock, unwrapped (MicroScribe)
+    joints_rad: tuple[float, ...] | None = None
+    buttons: int = 0
+    pressures_kpa: dict[str, float] | None = None  # sim: the reached pressures used
+
+
+@dataclass(frozen=True)
+class DigitizerInfo:
+    """What ``connect()`` learnt about the device."""
+
+    kind: str
+    model: str
+    serial: str = ""
+    firmware: str = ""
+    details: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Digitizer(Protocol):
+    """A source of tip samples."""
+
+    def connect(self) -> DigitizerInfo: ...
+    def read(self) -> TipSample: ...
+    def stream(self, rate_hz: float, *, count: int | None = None,
+               duration_s: float | None = None) -> Iterator[TipSample]: ...
+    def close(self) -> None: ...
+
+
+def _check_stream_args(rate_hz: float, count: int | None, duration_s: float | None) -> None:
+    if not (isinstance(rate_hz, (int, float)) and 0 < rate_hz <= 1000):
+        raise ValueError(f"rate_hz must be in (0, 1000], got {rate_hz!r}")
+    if count is None and duration_s is None:
+        raise ValueError("stream needs count or duration_s (an endless stream is a bug)")
+    if count is not None and count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+
+
+def _paced(read: Callable[[], TipSample], rate_hz: float, count: int | None,
+           duration_s: float | None) -> Iterator[TipSample]:
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    n = 0
+    while (count is None or n < count) and (duration_s is None
+                                            or time.monotonic() - start < duration_s):
+        due = start + n * period
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        yield read()
+        n += 1
+
+
+# -- sim ---------------------------------------------------------------------------------------
+
+class SimDigitizer:
+    """The simulated arm's tip at the pressures the regulator reached (see module docstring).
+
+    The rod model refuses pressures outside the limits and both rotating FREEs at once; the
+    regulators can briefly reach either (static error, or one FREE still venting while the
+    other fills), so reached pressures are clamped to the limits and opposite twists are netted
+    (rot1 - rot2, the model's own combination for the rest twist) before solving.
+    """
+
+    def __init__(self, regulator, model=None, *, true_load_g: float = 0.0,
+                 noise_m: float = 0.0003, offset_m: Sequence[float] = (0.0, 0.0, 0.0),
+                 seed: int = 0):
+        from br2lab.model import LOAD_MAX_G, BR2Model
+        if not (math.isfinite(true_load_g) and 0 <= true_load_g <= LOAD_MAX_G):
+            raise ValueError(f"true_load_g must be in [0, {LOAD_MAX_G}] g, got {true_load_g}")
+        if not (math.isfinite(noise_m) and noise_m >= 0):
+            raise ValueError(f"noise_m must be >= 0, got {noise_m}")
+        offset = np.asarray(offset_m, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ValueError(f"offset_m must be 3 finite numbers, got {offset_m!r}")
+        self.regulator = regulator
+        self.model = model or BR2Model()
+        self.true_load_g = float(true_load_g)
+        self.noise_m = float(noise_m)
+        self.offset_m = offset
+        self._rng = np.random.default_rng(seed)
+        self._seq = 0
+        self._cache: dict[tuple, np.ndarray] = {}
+
+    def connect(self) -> DigitizerInfo:
+        return DigitizerInfo(kind="sim", model="BR2Model rod", details={
+            "true_load_g": self.true_load_g, "noise_m": self.noise_m,
+            "offset_m": self.offset_m.tolist(), "model_hash": self.model.hash()})
+
+    def tip_at(self, kpa: dict[str, float]) -> np.ndarray:
+        """The noiseless tip (m) at reached pressures (clamped and netted as documented)."""
+        bend = min(max(kpa.get("bend", 0.0), 0.0), MAX_KPA["bend"])
+        net = kpa.get("rot1", 0.0) - kpa.get("rot2", 0.0)
+        rot1 = min(max(net, 0.0), MAX_KPA["rot1"])
+        rot2 = min(max(-net, 0.0), MAX_KPA["rot2"])
+        key = (round(bend, 2), round(rot1, 2), round(rot2, 2))
+        tip = self._cache.get(key)
+        if tip is None:
+            tip = self.model.tip_positions(key[0], key[1], key[2], self.true_load_g)[0]
+            if len(self._cache) > 4096:
+                self._cache.clear()
+            self._cache[key] = tip
+        return tip
+
+    def read(self) -> TipSample:
+        reading = self.regulator.read()
+        tip = self.tip_at(reading.kpa) + self.offset_m
+        if self.noise_m:
+            tip = tip + self._rng.normal(0.0, self.noise_m, 3)
+        self._seq += 1
+        return TipSample(tip_m=tuple(float(x) for x in tip), t_host_s=time.monotonic(),
+                         seq=self._seq, frame="base", source="sim",
+                         pressures_kpa=dict(reading.kpa))
+
+    def stream(self, rate_hz: float, *, count: int | None = None,
+               duration_s: float | None = None) -> Iterator[TipSample]:
+        _check_stream_args(rate_hz, count, duration_s)
+        return _paced(self.read, rate_hz, count, duration_s)
+
+    def close(self) -> None:
+        pass
+
+
+# -- MicroScribe --------------------------------------------------------------------------------
+
+class MicroScribeDigitizer:
+    """A MicroScribe-3D on a serial port, via the HCI protocol (``hci.py``)."""
+
+    def __init__(self, port: str, *, baud: int | None = None, timeout_s: float = 1.0,
+                 registration: RigidTransform | None = None, autobaud_wait_s: float = 0.15,
+                 autobaud_tries: int = 3):
+        if baud is not None and baud not in hci.BAUD_RATES:
+            raise ValueError(f"baud must be one of {hci.BAUD_RATES} or None (auto), got {baud}")
+        self.port = port
+        self.baud = baud
+        self.timeout_s = timeout_s
+        self.registration = registration
+        self.autobaud_wait_s = autobaud_wait_s
+        self.autobaud_tries = autobaud_tries
+        self.ser = None
+        self.dh: hci.DHParams | None = None
+        self.counts_per_rev: tuple[int, ...] = ()
+        self.info: DigitizerInfo | None = None
+        self._seq = 0
+        self._last_ticks: int | None = None
+        self._wraps = 0
+
+    # -- low level -------------------------------------------------------------------------------
+
+    def _io(self, fn, *args):
+        import serial
+        if self.ser is None:
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+        try:
+            return fn(*args)
+        except (serial.SerialException, OSError) as exc:
+            self._drop()
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} disconnected: {exc}") from exc
+
+    def _drop(self) -> None:
+        try:
+            if self.ser is not None:
+                self.ser.close()
+        except Exception:
+            pass
+        self.ser = None
+
+    def _read_exact(self, n: int, what: str) -> bytes:
+        data = bytearray()
+        end = time.monotonic() + self.timeout_s
+        while len(data) < n:
+            remaining = end - time.monotonic()
+            if remaining <= 0:
+                raise DigitizerDisconnected(f"MicroScribe on {self.port}: no {what} within "
+                                            f"{self.timeout_s:g} s (got {len(data)}/{n} bytes)")
+            self.ser.timeout = remaining
+            data += self._io(self.ser.read, n - len(data))
+        return bytes(data)
+
+    def _read_string(self, what: str) -> str:
+        data = bytearray()
+        while True:
+            b = self._read_exact(1, what)
+            if b == b"\0":
+                return data.decode("ascii", "replace")
+            data += b
+            if len(data) > 255:
+                raise DigitizerError(f"MicroScribe {what}: unterminated string")
+
+    def _expect_echo(self, cmd: int) -> None:
+        """Skip to the echoed command byte (stale packet bytes before it are dropped)."""
+        end = time.monotonic() + self.timeout_s
+        while True:
+            if time.monotonic() > end:
+                raise DigitizerDisconnected(f"MicroScribe on {self.port}: no echo of 0x{cmd:02X}")
+            if self._read_exact(1, f"echo of 0x{cmd:02X}")[0] == cmd:
+                return
+
+    def _config(self, cmd: int, args: bytes = b"") -> None:
+        self._io(self.ser.write, bytes((cmd,)) + args)
+        self._expect_echo(cmd)
+
+    def _query_string(self, cmd: int, what: str) -> str:
+        self._config(cmd)
+        return self._read_string(what)
+
+    # -- protocol ----------------------------------------------------------------------------------
+
+    def _open(self, baud: int) -> None:
+        import serial
+        try:
+            self.ser = serial.serial_for_url(self.port, baudrate=baud, timeout=self.timeout_s,
+                                             write_timeout=self.timeout_s)
+        except (serial.SerialException, OSError) as exc:
+            self.ser = None
+            raise DigitizerDisconnected(f"cannot open MicroScribe port {self.port}: {exc}") from exc
+
+    def _autobaud(self) -> int:
+        for baud in ([self.baud] if self.baud else list(hci.BAUD_RATES)):
+            if self.ser is None:
+                self._open(baud)
+            else:
+                self._io(setattr, self.ser, "baudrate", baud)
+            self._io(self.ser.reset_input_buffer)
+            for _ in range(self.autobaud_tries):
+                self._io(self.ser.write, hci.AUTOBAUD)
+                self.ser.timeout = self.autobaud_wait_s
+                got = self._io(self.ser.read, 64)
+                if hci.AUTOBAUD in got:
+                    return baud
+        raise DigitizerDisconnected(f"no MicroScribe answered IMMC on {self.port} at "
+                                    f"{self.baud or 'any of ' + str(hci.BAUD_RATES)} baud")
+
+    def connect(self) -> DigitizerInfo:
+        """Auto-baud, BEGIN/MSCR, then read identity, DH parameters and counts per rev."""
+        self.close()
+        baud = self._autobaud()
+        self._io(self.ser.reset_input_buffer)
+        self._io(self.ser.write, hci.BEGIN)
+        ident = self._read_exact(len(hci.PRODUCT_ID) + 1, "product id after BEGIN")
+        if ident != hci.PRODUCT_ID + b"\0":
+            raise DigitizerError(f"device on {self.port} answered BEGIN with {ident!r}, "
+                                 "not MSCR: not a MicroScribe-3D")
+        strings = {name: self._query_string(cmd, name) for name, cmd in (
+            ("name", hci.GET_PRODUCT_NAME), ("model", hci.GET_MODEL),
+            ("serial", hci.GET_SERIAL), ("comment", hci.GET_COMMENT),
+            ("param_format", hci.GET_PARAM_FORMAT), ("firmware", hci.GET_VERSION))}
+        if "DH" not in strings["param_format"] and "DH" not in strings["firmware"]:
+            raise DigitizerError(f"MicroScribe parameter format {strings['param_format']!r} is "
+                                 "not a Denavit-Hartenberg format this driver reads")
+        self._config(hci.GET_PARAMS)
+        dh = hci.decode_dh(self._read_exact(37, "DH parameters"))
+        if "Beta" in strings["comment"]:
+            self._config(hci.GET_EXT_PARAMS)
+            beta = hci.decode_beta(self._read_exact(3, "extended parameters"))
+            dh = hci.DHParams(dh.alpha_rad, dh.a_m, dh.d_m, beta)
+        self.dh = dh
+        self._config(hci.GET_MAXES)
+        self.counts_per_rev = hci.decode_maxes(self._read_exact(hci.MAXES_LEN - 1, "max values"))
+        if any(c <= 0 for c in self.counts_per_rev[:5]):
+            raise DigitizerError(f"MicroScribe reports no encoder for a joint: counts per rev "
+                                 f"{self.counts_per_rev}")
+        self.info = DigitizerInfo(kind="microscribe", model=f"{strings['name']} {strings['model']}",
+                                  serial=strings["serial"], firmware=strings["firmware"],
+                                  details={"baud": baud, "comment": strings["comment"],
+                                           "param_format": strings["param_format"],
+                                           "counts_per_rev": self.counts_per_rev,
+                                           "dh": {"alpha_rad": dh.alpha_rad, "a_m": dh.a_m,
+                                                  "d_m": dh.d_m, "beta_rad": dh.beta_rad}})
+        return self.info
+
+    def _read_packet(self, cmd: int) -> hci.Packet:
+        n = hci.packet_length(cmd)
+        end = time.monotonic() + self.timeout_s
+        buf = bytearray()
+        while True:
+            if time.monotonic() > end:
+                raise DigitizerDisconnected(f"MicroScribe on {self.port}: no packet within "
+                                            f"{self.timeout_s:g} s")
+            buf += self._read_exact(1 if not buf else n - len(buf), "packet")
+            # resync: a packet starts at the header byte; a high byte inside restarts it
+            starts = [i for i, b in enumerate(buf) if b & hci.PACKET_MARKER]
+            if not starts:
+                buf.clear()
+                continue
+            buf = buf[starts[-1]:]
+            if buf[0] != cmd:
+                buf.clear()
+                continue
+            if len(buf) == n:
+                return hci.decode_packet(bytes(buf))
+
+    def _sample(self, packet: hci.Packet) -> TipSample:
+        joints = hci.counts_to_radians(packet.angles[:5], self.counts_per_rev)
+        tip = np.asarray(hci.tip_position(self.dh, joints))
+        frame = "digitizer"
+        if self.registration is not None:
+            tip = self.registration.apply(tip)
+            frame = "base"
+        t_device = None
+        if packet.timestamp is not None:
+            if self._last_ticks is not None and packet.timestamp < self._last_ticks:
+                self._wraps += 1
+            self._last_ticks = packet.timestamp
+            t_device = (self._wraps * hci.TIMESTAMP_WRAP + packet.timestamp) * hci.TICK_S
+        self._seq += 1
+        return TipSample(tip_m=tuple(float(x) for x in tip), t_host_s=time.monotonic(),
+                         seq=self._seq, frame=frame, source="microscribe", t_device_s=t_device,
+                         joints_rad=joints, buttons=packet.buttons)
+
+    def read(self) -> TipSample:
+        """One foreground query (time-stamped angles 0-4) and its tip."""
+        if self.dh is None:
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+        self._io(self.ser.write, bytes((hci.CMD_TS_ANGLES_0_4,)))
+        return self._sample(self._read_packet(hci.CMD_TS_ANGLES_0_4))
+
+    def stream(self, rate_hz: float, *, count: int | None = None,
+               duration_s: float | None = None) -> Iterator[TipSample]:
+        """Fixed-rate packets from the device's respond-to-motion mode."""
+        _check_stream_args(rate_hz, count, duration_s)
+        if self.dh is None:
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+        delay_ticks = max(1, int(round(1000.0 / rate_hz)))
+        self._config(hci.RESPOND_TO_MOTION, hci.motion_args(delay_ticks, hci.CMD_TS_ANGLES_0_4))
+        start = time.monotonic()
+        n = 0
+        try:
+            while (count is None or n < count) and (duration_s is None
+                                                    or time.monotonic() - start < duration_s):
+                yield self._sample(self._read_packet(hci.CMD_TS_ANGLES_0_4))
+                n += 1
+        finally:
+            if self.ser is not None:
+                try:  # any command ends motion mode; the product id is a cheap one
+                    self._io(self.ser.write, bytes((hci.GET_PRODUCT_ID,)))
+                    self._expect_echo(hci.GET_PRODUCT_ID)
+                    self._read_string("product id")
+                except DigitizerError:
+                    pass
+
+    def close(self) -> None:
+        if self.ser is not None:
+            try:
+                self.ser.write(hci.END)
+                self.ser.flush()
+            except Exception:
+                pass
+            self._drop()
+        self.dh = None
+
+
+# -- manual ------------------------------------------------------------------------------------
+
+class ManualDigitizer:
+    """Tip positions typed by the operator: ``x y z`` in ``unit`` (mm by default)."""
+
+    UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+    def __init__(self, *, registration: RigidTransform | None = None, unit: str = "mm",
+                 input_fn: Callable[[str], str] = input, max_attempts: int = 3):
+        if unit not in self.UNITS:
+            raise ValueError(f"unit must be one of {sorted(self.UNITS)}, got {unit!r}")
+        self.registration = registration
+        self.unit = unit
+        self.input_fn = input_fn
+        self.max_attempts = max_attempts
+        self._seq = 0
+
+    def connect(self) -> DigitizerInfo:
+        return DigitizerInfo(kind="manual", model="operator", details={"unit": self.unit})
+
+    @classmethod
+    def parse(cls, text: str, unit: str = "mm") -> tuple[float, float, float]:
+        """``"x y z"`` (spaces or commas) in ``unit`` -> metres; ValueError naming the problem."""
+        parts = text.replace(",", " ").split()
+        if len(parts) != 3:
+            raise ValueError(f"expected 3 numbers x y z in {unit}, got {text!r}")
+        try:
+            values = [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"expected 3 numbers x y z in {unit}, got {text!r}") from None
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"tip coordinates must be finite, got {text!r}")
+        scale = cls.UNITS[unit]
+        return (values[0] * scale, values[1] * scale, values[2] * scale)
+
+    def read(self) -> TipSample:
+        last = None
+        for _ in range(self.max_attempts):
+            text = self.input_fn(f"tip x y z ({self.unit}): ")
+            try:
+                tip = np.asarray(self.parse(text, self.unit))
+                break
+            except ValueError as exc:
+                last = exc
+        else:
+            raise ValueError(f"no valid reading after {self.max_attempts} attempts: {last}")
+        frame = "digitizer"
+        if self.registration is not None:
+            tip = self.registration.apply(tip)
+            frame = "base"
+        self._seq += 1
+        return TipSample(tip_m=tuple(float(x) for x in tip), t_host_s=time.monotonic(),
+                         seq=self._seq, frame=frame, source="manual")
+
+    def stream(self, rate_hz: float, *, count: int | None = None,
+               duration_s: float | None = None) -> Iterator[TipSample]:
+        _check_stream_args(rate_hz, count, duration_s)
+        return _paced(self.read, rate_hz, count, duration_s)
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,660 @@
+"""Regulator drivers: the host's side of the bridge, over ZeroMQ, a serial line, or in-process.
+
+All three implementations are one client (``BridgeClient``) over three links, speaking the
+messages of ``br2bridge.protocol``:
+
+* ``ZmqRegulator``: a DEALER to the bridge's ROUTER, Lazy Pirate (poll with a timeout; on
+  timeout close with LINGER 0, reopen, resend; give up after ``retries`` with BridgeLostError,
+  so a dead bridge is declared lost after at most ``request_timeout_s * (retries + 1)``);
+* ``SerialRegulator``: the line encoding over pyserial, with the same timeout and retry rule;
+* ``SimRegulator``: the very bridge core the bridge process runs, with the simulated ITV0050
+  backend, behind an in-process link that still encodes and decodes every message.
+
+While connected the driver sends heartbeats itself from a background thread (every
+``heartbeat_interval_s`` <= 0.25 s unless a set did the job); all socket use goes through one
+lock, since neither ZeroMQ sockets nor serial ports are thread-safe. Limits are checked on the
+host before anything is sent (``LimitError``, a ValueError naming channel, value and limit).
+
+Stale sets: each ``set`` carries ``deadline_ms`` in the *bridge's* monotonic clock. The driver
+learns the offset between its clock and the bridge's from every reply (``t_ms``), keeping the
+sample with the smallest round trip (error <= half that round trip), so a set delayed in a
+network queue past its ``ttl_s`` is refused by the bridge rather than applied late, with no
+synchronised clocks needed.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+from br2bridge import protocol as wire
+from br2lab.rig.safety import ChannelLimits, LimitError
+
+__all__ = ["Applied", "BridgeClient", "BridgeError", "BridgeInfo", "BridgeLostError",
+           "BridgeRestartedError", "Fault", "LimitError", "PressureReading", "Regulator",
+           "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator", "ZmqRegulator"]
+
+
+# -- errors -----------------------------------------------------------------------------------
+
+class RigError(RuntimeError):
+    """Base of the rig's run-time errors (not of bad input, which raises ValueError)."""
+
+
+class BridgeLostError(RigError):
+    """The bridge did not answer within the driver's bounded time; the run must stop.
+
+    The bridge vents on its own after its heartbeat timeout; call ``connect()`` to start over.
+    """
+
+
+class BridgeRestartedError(BridgeLostError):
+    """The bridge answered with a new boot id: it restarted (vented, disarmed) mid-session."""
+
+
+class BridgeError(RigError):
+    """The bridge refused a request; ``code`` is a ``br2bridge.protocol.ErrorCode``."""
+
+    def __init__(self, code: str, message: str, reply: dict | None = None):
+        super().__init__(f"bridge refused: {code}: {message}")
+        self.code = code
+        self.bridge_message = message
+        self.reply = reply or {}
+
+
+# -- what the drivers return --------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class BridgeInfo:
+    """What ``connect()`` learnt from the bridge's hello: identity, channels, limits."""
+
+    endpoint: str
+    bridge: str
+    protocol: int
+    backend: str
+    boot_id: str
+    channels: tuple[str, ...]
+    limits_kpa: dict[str, float]
+    volts_max: dict[str, float]
+    slew_kpa_s: dict[str, float]
+    cal_id: str
+    heartbeat_timeout_s: float
+    max_message_bytes: int
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A latched fault on the bridge (cleared only by ``clear_fault``)."""
+
+    code: str
+    message: str
+    t_bridge_s: float
+
+
+@dataclass(frozen=True)
+class Applied:
+    """The bridge's answer to a set: what is on the DAC now, stamped in both clocks.
+
+    ``applied_kpa`` differs from ``target_kpa`` only while a slew limit ramps the channel.
+    ``duplicate`` is True when the bridge recognised a resend of a set it had already applied.
+    """
+
+    seq: int
+    target_kpa: dict[str, float]
+    applied_kpa: dict[str, float]
+    volts: dict[str, float]
+    t_bridge_s: float
+    t_host_s: float
+    rtt_s: float
+    duplicate: bool = False
+
+
+@dataclass(frozen=True)
+class PressureReading:
+    """Pressures the regulators reached (sim: the twin's output; real: the ITV monitor, if
+    wired, else empty) next to what the DAC commands."""
+
+    kpa: dict[str, float]
+    commanded_kpa: dict[str, float]
+    t_bridge_s: float
+    t_host_s: float
+
+
+@dataclass(frozen=True)
+class RegulatorStatus:
+    """The bridge's state as the executor and the service need it."""
+
+    state: str                       # SAFE | ARMED | FAULT
+    armed: bool
+    applied_kpa: dict[str, float]
+    target_kpa: dict[str, float]
+    measured_kpa: dict[str, float]
+    volts: dict[str, float]
+    faults: tuple[Fault, ...]
+    heartbeat_age_s: float | None
+    last_seq: int
+    t_bridge_s: float
+    t_host_s: float
+    link_ok: bool = True
+
+
+@runtime_checkable
+class Regulator(Protocol):
+    """A set of pressure regulators behind a bridge. kPa on every method.
+
+    ``set`` checks limits before sending and returns what the bridge applied; ``estop`` vents
+    and latches a fault that only ``clear_fault`` releases.
+    """
+
+    channels: tuple[str, ...]
+    limits: ChannelLimits
+
+    def connect(self) -> BridgeInfo: ...
+    def arm(self) -> RegulatorStatus: ...
+    def set(self, setpoints_kpa: Mapping[str, float], *, ttl_s: float | None = None
+            ) -> Applied: ...
+    def read(self) -> PressureReading: ...
+    def vent(self) -> RegulatorStatus: ...
+    def estop(self, reason: str = "") -> RegulatorStatus: ...
+    def clear_fault(self) -> RegulatorStatus: ...
+    def status(self) -> RegulatorStatus: ...
+    def close(self) -> None: ...
+
+
+# -- links: how one request object reaches the bridge ---------------------------------------------
+
+class _Link(Protocol):
+    endpoint: str
+
+    def open(self) -> None: ...
+    def exchange(self, request: dict) -> dict: ...
+    def close(self) -> None: ...
+
+
+class _ZmqLink:
+    """DEALER with Lazy Pirate: poll, and on timeout close (LINGER 0), reopen and resend."""
+
+    def __init__(self, endpoint: str, request_timeout_s: float, retries: int, context=None):
+        import zmq
+        self.zmq = zmq
+        self.endpoint = endpoint
+        self.request_timeout_s = request_timeout_s
+        self.retries = retries
+        self.ctx = context or zmq.Context.instance()
+        self.sock = None
+
+    def _new_socket(self):
+        zmq = self.zmq
+        sock = self.ctx.socket(zmq.DEALER)
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.setsockopt(zmq.RECONNECT_IVL, 50)
+        sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
+        sock.setsockopt(zmq.SNDHWM, 100)
+        sock.connect(self.endpoint)
+        return sock
+
+    def open(self) -> None:
+        if self.sock is None:
+            self.sock = self._new_socket()
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close(0)
+            self.sock = None
+
+    def exchange(self, request: dict) -> dict:
+        return self._exchange(request, self)
+
+    def exchange_fresh(self, request: dict) -> dict:
+        """On a socket of its own (for e-stop: it does not wait for the shared socket's lock)."""
+        holder = _SocketHolder(self)
+        try:
+            return self._exchange(request, holder)
+        finally:
+            holder.close()
+
+    def _exchange(self, request: dict, holder) -> dict:
+        zmq = self.zmq
+        data = wire.encode_json(request)
+        for _attempt in range(self.retries + 1):
+            if holder.sock is None:
+                holder.sock = self._new_socket()
+            try:
+                holder.sock.send(data, zmq.NOBLOCK)
+            except zmq.Again:
+                pass  # queue full: counts as a lost request
+            end = time.monotonic() + self.request_timeout_s
+            while True:
+                remaining = end - time.monotonic()
+                if remaining <= 0 or not holder.sock.poll(max(1, int(remaining * 1000)),
+                                                          zmq.POLLIN):
+                    break
+                try:
+                    reply = wire.decode_json(holder.sock.recv(zmq.NOBLOCK))
+                except zmq.Again:
+                    continue
+                except wire.ProtocolError:
+                    continue  # garbage on the wire: keep waiting for our reply
+                if reply.get("id") == request.get("id"):
+                    return reply
+                # a late reply to an earlier request: drop it
+            holder.sock.close(0)
+            holder.sock = None
+        total = self.request_timeout_s * (self.retries + 1)
+        raise BridgeLostError(f"bridge at {self.endpoint} did not answer within {total:.2f} s "
+                              f"({self.retries + 1} attempts of {self.request_timeout_s:g} s, "
+                              f"op {request.get('op')})")
+
+
+class _SocketHolder:
+    def __init__(self, link: _ZmqLink):
+        self.sock = None
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close(0)
+            self.sock = None
+
+
+class _SerialLink:
+    """The line protocol over pyserial; resends after a timeout, reopens a vanished port."""
+
+    def __init__(self, port: str, baud: int, request_timeout_s: float, retries: int,
+                 open_serial=None):
+        self.endpoint = port
+        self.baud = baud
+        self.request_timeout_s = request_timeout_s
+        self.retries = retries
+        self._open_serial = open_serial
+        self.ser = None
+
+    def open(self) -> None:
+        import serial
+        if self.ser is None:
+            try:
+                if self._open_serial is not None:
+                    self.ser = self._open_serial()
+                else:
+                    self.ser = serial.serial_for_url(self.endpoint, baudrate=self.baud,
+                                                     timeout=self.request_timeout_s,
+                                                     write_timeout=self.request_timeout_s)
+                self.ser.reset_input_buffer()
+            except (serial.SerialException, OSError) as exc:
+                self.ser = None
+                raise BridgeLostError(f"bridge at {self.endpoint}: cannot open the serial "
+                                      f"port: {exc}") from exc
+
+    def close(self) -> None:
+        if self.ser is not None:
+            try:
+                self.ser.close()
+            finally:
+                self.ser = None
+
+    def exchange(self, request: dict) -> dict:
+        import serial
+        line = wire.encode_request_line(request)
+        for _attempt in range(self.retries + 1):
+            try:
+                if self.ser is None:
+                    self.open()
+                self.ser.write(line)
+                end = time.monotonic() + self.request_timeout_s
+                while True:
+                    remaining = end - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    self.ser.timeout = remaining
+                    raw = self.ser.read_until(b"\n")
+                    if not raw.endswith(b"\n"):
+                        break  # timed out mid-line
+                    try:
+                        reply = wire.decode_reply_line(raw)
+                    except wire.ProtocolError:
+                        continue
+                    if reply.get("id") == request.get("id"):
+                        return reply
+            except (serial.SerialException, OSError, BridgeLostError):
+                self.close()
+                time.sleep(min(0.05, self.request_timeout_s))
+        total = self.request_timeout_s * (self.retries + 1)
+        raise BridgeLostError(f"bridge at {self.endpoint} did not answer within {total:.2f} s "
+                              f"({self.retries + 1} attempts of {self.request_timeout_s:g} s, "
+                              f"op {request.get('op')})")
+
+
+class _InProcessLink:
+    """Encoded JSON bytes into an in-process bridge (no socket, same messages)."""
+
+    def __init__(self, server, endpoint: str = "inproc://sim"):
+        self.server = server
+        self.endpoint = endpoint
+
+    def open(self) -> None:
+        pass
+
+    def exchange(self, request: dict) -> dict:
+        return wire.decode_json(self.server.request_json(wire.encode_json(request)))
+
+    def close(self) -> None:
+        pass
+
+
+# -- the client ---------------------------------------------------------------------------------
+
+class BridgeClient:
+    """A Regulator over any link: limits, sequence numbers, deadlines, heartbeats, errors."""
+
+    def __init__(self, link: _Link, *, limits: ChannelLimits | None = None,
+                 heartbeat_interval_s: float = 0.2, ttl_s: float = 0.5,
+                 expected_cal_id: str | None = None):
+        if not 0.01 <= heartbeat_interval_s <= 0.25:
+            raise ValueError(f"heartbeat_interval_s must be in [0.01, 0.25] s (the bridge "
+                             f"vents after ~1 s of silence), got {heartbeat_interval_s}")
+        if not ttl_s > 0:
+            raise ValueError(f"ttl_s must be > 0, got {ttl_s}")
+        self._link = link
+        self.rig_limits = limits or ChannelLimits()
+        self.limits = self.rig_limits
+        self.channels: tuple[str, ...] = self.limits.channels
+        self.heartbeat_interval_s = heartbeat_interval_s
+        self.ttl_s = ttl_s
+        self.expected_cal_id = expected_cal_id
+        self.info: BridgeInfo | None = None
+        self._lock = threading.RLock()
+        self._ids = itertools.count(1)
+        self._seq = 0
+        self._offsets: collections.deque = collections.deque(maxlen=32)  # (rtt_s, offset_s)
+        self._last_feed = 0.0
+        self._lost: BridgeLostError | None = None
+        self._hb_thread: threading.Thread | None = None
+        self._hb_stop = threading.Event()
+
+    @property
+    def endpoint(self) -> str:
+        return self._link.endpoint
+
+    @property
+    def lost(self) -> BridgeLostError | None:
+        """The error that ended the session (heartbeat or request), or None while it lives."""
+        return self._lost
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def connect(self) -> BridgeInfo:
+        """Open the link, say hello, check protocol and channels, start heartbeats."""
+        self._stop_heartbeats()
+        with self._lock:
+            self._lost = None
+            self.info = None
+            self._offsets.clear()
+            self._link.open()
+            reply, _ = self._call_locked("hello")
+            if reply.get("protocol") != wire.PROTOCOL_VERSION:
+                raise RigError(f"bridge at {self.endpoint} speaks protocol "
+                               f"{reply.get('protocol')}, this host speaks "
+                               f"{wire.PROTOCOL_VERSION}")
+            channels = tuple(reply.get("channels", ()))
+            missing = [ch for ch in self.rig_limits.channels if ch not in channels]
+            if missing:
+                raise RigError(f"bridge at {self.endpoint} has no channel(s) {missing} "
+                               f"(it has {list(channels)})")
+            if self.expected_cal_id and reply.get("cal_id") != self.expected_cal_id:
+                raise RigError(f"bridge at {self.endpoint} runs calibration "
+                               f"{reply.get('cal_id')!r}, the rig file expects "
+                               f"{self.expected_cal_id!r}")
+            self.info = BridgeInfo(
+                endpoint=self.endpoint, bridge=reply["bridge"], protocol=reply["protocol"],
+                backend=reply["backend"], boot_id=reply["boot"], channels=channels,
+                limits_kpa=dict(reply["limits_kpa"]), volts_max=dict(reply["volts_max"]),
+                slew_kpa_s=dict(reply.get("slew_kpa_s", {})), cal_id=reply["cal_id"],
+                heartbeat_timeout_s=float(reply["heartbeat_timeout_s"]),
+                max_message_bytes=int(reply["max_message_bytes"]))
+            self.limits = self.rig_limits.tightened(self.info.limits_kpa)
+            self._seq = int(reply.get("last_seq", 0))
+        self._hb_stop.clear()
+        self._hb_thread = threading.Thread(target=self._heartbeat_loop, daemon=True,
+                                           name=f"br2lab-heartbeat {self.endpoint}")
+        self._hb_thread.start()
+        return self.info
+
+    def close(self, vent: bool = True) -> None:
+        """Stop heartbeats, vent (unless told not to, best effort), close the link."""
+        self._stop_heartbeats()
+        with self._lock:
+            if vent and self.info is not None and self._lost is None:
+                try:
+                    self._call_locked("vent")
+                except RigError:
+                    pass
+            self._link.close()
+            self.info = None
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- operations -------------------------------------------------------------------------------
+
+    def arm(self) -> RegulatorStatus:
+        self._call("arm")
+        return self.status()
+
+    def set(self, setpoints_kpa: Mapping[str, float], *, ttl_s: float | None = None) -> Applied:
+        """Send setpoints (kPa per channel; unnamed channels keep theirs); returns what the
+        bridge applied. LimitError before sending; BridgeError if the bridge refuses."""
+        kpa = self.limits.check(setpoints_kpa)
+        ttl = self.ttl_s if ttl_s is None else float(ttl_s)
+        if not ttl > 0:
+            raise ValueError(f"ttl_s must be > 0, got {ttl_s}")
+        with self._lock:
+            self._require_session()
+            self._seq += 1
+            seq = self._seq
+            deadline_ms = (time.monotonic() + self._offset_s() + ttl) * 1000.0
+            reply, (t0, t1) = self._call_locked("set", seq=seq, kpa=kpa, ttl_ms=ttl * 1000.0,
+                                                deadline_ms=round(deadline_ms, 3))
+        return Applied(seq=reply["seq"], target_kpa=dict(reply["target_kpa"]),
+                       applied_kpa=dict(reply["applied_kpa"]), volts=dict(reply["volts"]),
+                       t_bridge_s=reply["t_ms"] / 1000.0, t_host_s=t1, rtt_s=t1 - t0,
+                       duplicate=bool(reply.get("duplicate", False)))
+
+    def read(self) -> PressureReading:
+        s = self.status()
+        return PressureReading(kpa=s.measured_kpa, commanded_kpa=s.applied_kpa,
+                               t_bridge_s=s.t_bridge_s, t_host_s=s.t_host_s)
+
+    def heartbeat(self) -> None:
+        self._call("heartbeat")
+
+    def vent(self) -> RegulatorStatus:
+        self._call("vent")
+        return self.status()
+
+    def estop(self, reason: str = "") -> RegulatorStatus:
+        """Vent every channel and latch ESTOP. On ZeroMQ it uses a socket of its own, so it
+        does not wait behind a request that is timing out."""
+        reason = (reason or "emergency stop from host")[: wire.MAX_REASON_CHARS]
+        fresh = getattr(self._link, "exchange_fresh", None)
+        if fresh is not None:
+            request = wire.request("estop", id=f"estop-{next(self._ids)}", reason=reason)
+            t0 = time.monotonic()
+            reply = fresh(request)
+            self._check_reply(reply, t0, time.monotonic())
+        else:
+            self._call("estop", reason=reason)
+        return self.status()
+
+    def clear_fault(self) -> RegulatorStatus:
+        self._call("clear")
+        return self.status()
+
+    def status(self) -> RegulatorStatus:
+        reply, (_, t1) = self._call("status")
+        faults = tuple(Fault(f.get("code", "?"), f.get("message", ""),
+                             float(f.get("t_ms", 0.0)) / 1000.0) for f in reply.get("faults", []))
+        return RegulatorStatus(
+            state=reply["state"], armed=bool(reply["armed"]),
+            applied_kpa=dict(reply.get("applied_kpa", {})),
+            target_kpa=dict(reply.get("target_kpa", {})),
+            measured_kpa=dict(reply.get("measured_kpa") or {}), volts=dict(reply.get("volts", {})),
+            faults=faults, heartbeat_age_s=reply.get("heartbeat_age_s"),
+            last_seq=int(reply.get("last_seq", 0)), t_bridge_s=reply["t_ms"] / 1000.0,
+            t_host_s=t1, link_ok=self._lost is None)
+
+    def bridge_time_s(self) -> float:
+        """The host's estimate of the bridge's monotonic clock now."""
+        return time.monotonic() + self._offset_s()
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _require_session(self) -> None:
+        if self._lost is not None:
+            raise BridgeLostError(f"{self._lost} (the session is over: call connect() again)")
+        if self.info is None:
+            raise RigError(f"regulator at {self.endpoint} is not connected: call connect()")
+
+    def _call(self, op: str, **fields):
+        with self._lock:
+            self._require_session()
+            return self._call_locked(op, **fields)
+
+    def _call_locked(self, op: str, **fields):
+        request = wire.request(op, id=next(self._ids), **fields)
+        t0 = time.monotonic()
+        try:
+            reply = self._link.exchange(request)
+        except BridgeLostError as exc:
+            if self.info is not None:
+                self._lost = exc
+            raise
+        t1 = time.monotonic()
+        self._check_reply(reply, t0, t1)
+        if op in wire.WATCHDOG_OPS:
+            self._last_feed = t1
+        return reply, (t0, t1)
+
+    def _check_reply(self, reply: dict, t0: float, t1: float) -> None:
+        t_ms = reply.get("t_ms")
+        if isinstance(t_ms, (int, float)):
+            self._offsets.append((t1 - t0, t_ms / 1000.0 - (t0 + t1) / 2.0))
+        if self.info is not None and reply.get("boot") not in (None, self.info.boot_id):
+            err = BridgeRestartedError(
+                f"bridge at {self.endpoint} restarted (boot {self.info.boot_id} -> "
+                f"{reply.get('boot')}): it is vented and disarmed; connect() again")
+            self._lost = err
+            raise err
+        if not reply.get("ok"):
+            raise BridgeError(str(reply.get("error", "?")), str(reply.get("message", "")), reply)
+
+    def _offset_s(self) -> float:
+        if not self._offsets:
+            return 0.0
+        return min(self._offsets)[1]
+
+    def _heartbeat_loop(self) -> None:
+        while not self._hb_stop.wait(self.heartbeat_interval_s / 2):
+            if time.monotonic() - self._last_feed < self.heartbeat_interval_s * 0.75:
+                continue
+            try:
+                self._call("heartbeat")
+            except BridgeLostError:
+                return
+            except RigError:
+                continue  # e.g. a refused heartbeat; the next try decides
+
+    def _stop_heartbeats(self) -> None:
+        self._hb_stop.set()
+        thread, self._hb_thread = self._hb_thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
+
+
+# -- the three regulators ---------------------------------------------------------------------
+
+class ZmqRegulator(BridgeClient):
+    """The bridge over ZeroMQ (``tcp://host:5555``), Lazy Pirate on a DEALER socket."""
+
+    def __init__(self, endpoint: str, *, limits: ChannelLimits | None = None,
+                 request_timeout_s: float = 0.25, retries: int = 3,
+                 heartbeat_interval_s: float = 0.2, ttl_s: float = 0.5,
+                 expected_cal_id: str | None = None, context=None):
+        _check_link_params(request_timeout_s, retries)
+        super().__init__(_ZmqLink(endpoint, request_timeout_s, retries, context), limits=limits,
+                         heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
+                         expected_cal_id=expected_cal_id)
+
+
+class SerialRegulator(BridgeClient):
+    """The bridge over a serial line (device path or pyserial URL), the line encoding."""
+
+    def __init__(self, port: str, *, baud: int = 115200, limits: ChannelLimits | None = None,
+                 request_timeout_s: float = 0.25, retries: int = 3,
+                 heartbeat_interval_s: float = 0.2, ttl_s: float = 0.5,
+                 expected_cal_id: str | None = None):
+        _check_link_params(request_timeout_s, retries)
+        super().__init__(_SerialLink(port, baud, request_timeout_s, retries), limits=limits,
+                         heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
+                         expected_cal_id=expected_cal_id)
+
+
+def _check_link_params(request_timeout_s: float, retries: int) -> None:
+    if not 0.005 <= request_timeout_s <= 10:
+        raise ValueError(f"request_timeout_s must be in [0.005, 10] s, got {request_timeout_s}")
+    if not (isinstance(retries, int) and 0 <= retries <= 20):
+        raise ValueError(f"retries must be an integer in [0, 20], got {retries!r}")
+
+
+class SimRegulator(BridgeClient):
+    """The simulated rig: the bridge's own core and SimBackend (the ITV0050 twin) in-process.
+
+    ``channels`` maps channel -> limit kPa (default: the arm's limits); ``calibration`` maps
+    channel -> bridge calibration spec (default nominal). The twin's parameters are those of
+    ``br2bridge.backends.SimBackend``. ``backend`` and ``core`` are exposed for tests.
+    """
+
+    def __init__(self, *, limits: ChannelLimits | None = None,
+                 calibration: Mapping[str, object] | None = None,
+                 slew_kpa_s: Mapping[str, float] | None = None,
+                 heartbeat_timeout_s: float = 1.0, tau_s: float = 0.12,
+                 hysteresis_kpa: float = 4.5, noise_kpa: float = 0.5, accuracy_fs: float = 0.01,
+                 seed: int = 0, heartbeat_interval_s: float = 0.2, ttl_s: float = 0.5,
+                 expected_cal_id: str | None = None, log_path: str | None = None):
+        from br2bridge.backends import SimBackend
+        from br2bridge.calibration import load_calibration
+        from br2bridge.core import BridgeConfig, BridgeCore, ChannelConfig, SetpointLog
+        from br2bridge.transports import InProcessServer
+
+        limits = limits or ChannelLimits()
+        calibration = dict(calibration or {})
+        slew = dict(slew_kpa_s or {})
+        channels = [ChannelConfig(name, limit, load_calibration(calibration.get(name)),
+                                  slew_kpa_s=slew.get(name) or None)
+                    for name, limit in limits.limits_kpa.items()]
+        config = BridgeConfig(channels, heartbeat_timeout_s)
+        self.backend = SimBackend([c.name for c in channels],
+                                  {c.name: c.volts_max for c in channels}, tau_s=tau_s,
+                                  hysteresis_kpa=hysteresis_kpa, noise_kpa=noise_kpa,
+                                  accuracy_fs=accuracy_fs, seed=seed)
+        self.core = BridgeCore(config, self.backend, log=SetpointLog(log_path))
+        self.server = InProcessServer(self.core)
+        self.server.start()
+        super().__init__(_InProcessLink(self.server), limits=limits,
+                         heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
+                         expected_cal_id=expected_cal_id)
+
+    def close(self, vent: bool = True) -> None:
+        super().close(vent=vent)
+
+    def shutdown(self) -> None:
+        """Close and stop the in-process bridge (it vents, as the process does on exit)."""
+        self.close()
+        self.server.stop()
