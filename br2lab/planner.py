@@ -1,0 +1,271 @@
+"""Waypoints to an open-loop pressure plan, computed from the rod model alone.
+
+A ``PressurePlan`` is what the service shows (``POST /plan``) and what the executor runs
+(``POST /runs``): for each waypoint, the setpoints the greedy Q-network (or the exact planner of
+``br2lab.oracle``) takes on the model's lattice at the given tip load, the predicted tip after
+each, and whether the waypoint is reachable (a lattice tip within 1 cm; otherwise the nearest
+reachable point and its distance, as the paper's Table III).
+
+Rules the plan follows, and why:
+
+- It starts vented, at (0, 0, 0) kPa: the rig boots vented and every run begins there.
+- The policy is trained on the (bend, rot1) half. A target with y < 0 is mirrored (y -> -y),
+  planned on that half, and its rot pressures go to rot2 (the rod model is mirror symmetric).
+- rot1 and rot2 are never pressurised together. Switching halves first vents the old rotating
+  actuator along the shortest action path to 0 (its own steps, with their predicted tips).
+- Every waypoint has at least one step: a waypoint already reached holds the current setpoint, so
+  the executor always samples the tip at each waypoint.
+- Every setpoint is checked against the actuators' limits by the model's own validator before
+  the plan leaves this module; a plan that would cross a limit is a bug and raises.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from br2lab.env import check_target_m, to_rot1_half
+from br2lab.model import LOAD_MAX_G, BR2Model, validate_pressures
+from br2lab.oracle import axis_path, exact_plan, nearest_reachable
+from br2lab.workspace import Lattice, Workspace, load_workspace
+
+METHODS = ("policy", "exact")
+REACH_TOL_M = 0.01
+"""A waypoint is reachable when a lattice tip lies within 1 cm of it (the paper's success)."""
+MAX_WAYPOINTS = 1000
+HALVES = ("rot1", "rot2")
+
+
+class PlanError(ValueError):
+    """Input the planner refuses; ``field`` names what was wrong (for the HTTP 422 body)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+@dataclass(frozen=True)
+class PlanStep:
+    """One setpoint: the pressures sent to the regulators and the tip the model predicts."""
+
+    step: int
+    waypoint: int
+    bend_kpa: float
+    rot1_kpa: float
+    rot2_kpa: float
+    predicted_tip_m: tuple[float, float, float]
+    kind: str = "move"
+    """move (toward the waypoint), vent (the old rot going to 0 before switching halves), or
+    hold (the waypoint was already reached: the current setpoint again, to sample it)."""
+
+    @property
+    def kpa(self) -> dict[str, float]:
+        return {"bend": self.bend_kpa, "rot1": self.rot1_kpa, "rot2": self.rot2_kpa}
+
+
+@dataclass(frozen=True)
+class WaypointPlan:
+    """What the plan does for one waypoint, and what the model predicts it will achieve."""
+
+    index: int
+    target_m: tuple[float, float, float]
+    half: str
+    first_step: int
+    n_steps: int
+    bend_kpa: float
+    rot1_kpa: float
+    rot2_kpa: float
+    predicted_tip_m: tuple[float, float, float]
+    predicted_error_m: float
+    reachable: bool
+    nearest_reachable_m: tuple[float, float, float]
+    nearest_distance_m: float
+    optimal_steps: int
+    """Fewest actions the exact planner needs for this leg (venting steps excluded)."""
+
+    @property
+    def last_step(self) -> int:
+        return self.first_step + self.n_steps - 1
+
+
+@dataclass(frozen=True)
+class PressurePlan:
+    """A whole plan: its inputs, every step in order, and the per-waypoint summary."""
+
+    load_g: float
+    method: str
+    policy: str
+    model_hash: str
+    lattice_hash: str
+    waypoints: tuple[WaypointPlan, ...]
+    steps: tuple[PlanStep, ...]
+    policy_hash: str = ""
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PressurePlan:
+        """Rebuild a plan (from the run store or a client); the executor re-checks its limits."""
+        steps = tuple(PlanStep(**{**s, "predicted_tip_m": tuple(s["predicted_tip_m"])})
+                      for s in data["steps"])
+        waypoints = tuple(WaypointPlan(**{**w, **{k: tuple(w[k]) for k in (
+            "target_m", "predicted_tip_m", "nearest_reachable_m")}}) for w in data["waypoints"])
+        return cls(load_g=float(data["load_g"]), method=data["method"], policy=data["policy"],
+                   model_hash=data["model_hash"], lattice_hash=data["lattice_hash"],
+                   waypoints=waypoints, steps=steps, policy_hash=data.get("policy_hash", ""),
+                   meta=dict(data.get("meta", {})))
+
+    def check_limits(self) -> None:
+        """Raise ``ValueError`` if any setpoint crosses a limit or pressurises rot1 and rot2."""
+        if not self.steps:
+            raise ValueError("steps: a plan needs at least one step")
+        validate_pressures(np.array([s.bend_kpa for s in self.steps]),
+                           np.array([s.rot1_kpa for s in self.steps]),
+                           np.array([s.rot2_kpa for s in self.steps]))
+
+
+def _tuple3(v) -> tuple[float, float, float]:
+    return tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
+
+
+class Planner:
+    """Plans waypoints on the model. Keeps workspaces and policies loaded (thread safe)."""
+
+    def __init__(self, model: BR2Model | None = None, lattice: Lattice | None = None,
+                 default_policy: str | None = None, force_policy: bool = False):
+        self.model = model or BR2Model()
+        self.lattice = lattice or Lattice()
+        self.default_policy = default_policy
+        self.force_policy = force_policy
+        self._workspaces: dict[float, Workspace] = {}
+        self._policies: dict[str, Any] = {}
+        self._lock = threading.Lock()
+
+    # -- loaded artefacts --------------------------------------------------------------------
+
+    def workspace(self, load_g: float) -> Workspace:
+        load_g = check_load_g(load_g)
+        with self._lock:
+            ws = self._workspaces.get(load_g)
+            if ws is None:
+                if len(self._workspaces) >= 32:
+                    self._workspaces.pop(next(iter(self._workspaces)))
+                ws = self._workspaces[load_g] = load_workspace(self.model, load_g, self.lattice)
+            return ws
+
+    def policy(self, name: str | None = None):
+        """The loaded policy ``name`` (default policy when None); PlanError when unknown."""
+        from br2lab.policies import DEFAULT_POLICY, UnknownPolicyError, load_policy
+
+        name = name or self.default_policy or DEFAULT_POLICY
+        with self._lock:
+            policy = self._policies.get(name)
+            if policy is None:
+                try:
+                    policy = load_policy(name, model=self.model, force=self.force_policy)
+                except UnknownPolicyError as exc:
+                    raise PlanError("policy", str(exc)) from exc
+                self._policies[name] = policy
+            return policy
+
+    # -- planning ----------------------------------------------------------------------------
+
+    def plan(self, waypoints_m, load_g: float = 0.0, *, method: str = "policy",
+             policy: str | None = None) -> PressurePlan:
+        targets = check_waypoints(waypoints_m)
+        if method not in METHODS:
+            raise PlanError("method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+        ws = self.workspace(load_g)
+        pol = self.policy(policy) if method == "policy" else None
+        mirrored, halves = to_rot1_half(targets)
+        nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
+        nearest_idx, nearest_dist = np.atleast_2d(nearest_idx), np.atleast_1d(nearest_dist)
+
+        steps: list[PlanStep] = []
+        summaries: list[WaypointPlan] = []
+        current, half = (0, 0), 0
+        for w, (target, mirror, h) in enumerate(zip(targets, mirrored, halves)):
+            h = int(h)
+            first = len(steps)
+            if h != half and current[1] > 0:       # vent the old rot before switching halves
+                path = [current]
+                for stride in axis_path(-current[1]):
+                    path.append((path[-1][0], path[-1][1] + stride))
+                steps += self._steps(ws, path[1:], half, w, len(steps), "vent")
+                current = path[-1]
+            half = h
+            if pol is not None:
+                from br2lab.evaluation import rollout
+                path = [tuple(int(v) for v in p)
+                        for p in rollout(pol, ws, np.array([current]), mirror[None]).paths[0]]
+            else:
+                path = [tuple(int(v) for v in p) for p in exact_plan(ws, current, mirror).indices]
+            optimal = len(exact_plan(ws, current, mirror).actions)
+            moves = path[1:]
+            steps += (self._steps(ws, moves, half, w, len(steps), "move") if moves
+                      else self._steps(ws, [current], half, w, len(steps), "hold"))
+            current = path[-1]
+            tip = ws.tips_m[half][current]
+            near = ws.tips_m[half][tuple(nearest_idx[w])]
+            last = steps[-1]
+            summaries.append(WaypointPlan(
+                index=w, target_m=_tuple3(target), half=HALVES[half], first_step=first,
+                n_steps=len(steps) - first, bend_kpa=last.bend_kpa, rot1_kpa=last.rot1_kpa,
+                rot2_kpa=last.rot2_kpa, predicted_tip_m=_tuple3(tip),
+                predicted_error_m=float(np.linalg.norm(tip - target)),
+                reachable=bool(nearest_dist[w] <= REACH_TOL_M),
+                nearest_reachable_m=_tuple3(near), nearest_distance_m=float(nearest_dist[w]),
+                optimal_steps=optimal))
+        plan = PressurePlan(
+            load_g=float(load_g), method=method, policy=pol.name if pol is not None else "",
+            policy_hash=str(pol.card.get("hash", "")) if pol is not None else "",
+            model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
+            waypoints=tuple(summaries), steps=tuple(steps))
+        plan.check_limits()
+        return plan
+
+    def _steps(self, ws: Workspace, path, half: int, waypoint: int, start: int, kind: str):
+        idx = np.asarray(path, dtype=np.int64).reshape(-1, 2)
+        bend, rot1, rot2 = ws.lattice.pressures(idx[:, 0], idx[:, 1], half)
+        tips = ws.tips_m[half][idx[:, 0], idx[:, 1]]
+        return [PlanStep(step=start + i, waypoint=waypoint, bend_kpa=float(bend[i]),
+                         rot1_kpa=float(rot1[i]), rot2_kpa=float(rot2[i]),
+                         predicted_tip_m=_tuple3(tips[i]), kind=kind) for i in range(len(idx))]
+
+
+def check_load_g(load_g) -> float:
+    try:
+        load = float(load_g)
+    except (TypeError, ValueError):
+        raise PlanError("load_g", f"must be a number of grams, got {load_g!r}") from None
+    if not (np.isfinite(load) and 0.0 <= load <= LOAD_MAX_G):
+        raise PlanError("load_g", f"must be between 0 and {LOAD_MAX_G} g, got {load_g!r}")
+    return load
+
+
+def check_waypoints(waypoints_m) -> np.ndarray:
+    """(n, 3) finite targets in metres within reach of the base; PlanError naming the waypoint."""
+    try:
+        targets = np.asarray(waypoints_m, dtype=float)
+    except (TypeError, ValueError):
+        raise PlanError("waypoints", "must be a list of [x, y, z] positions in metres") from None
+    if targets.ndim != 2 or targets.shape[1] != 3:
+        raise PlanError("waypoints", f"must be a list of [x, y, z] positions in metres, got "
+                                     f"an array of shape {targets.shape}")
+    if not 1 <= len(targets) <= MAX_WAYPOINTS:
+        raise PlanError("waypoints", f"must hold 1 to {MAX_WAYPOINTS} waypoints, got "
+                                     f"{len(targets)}")
+    for i, target in enumerate(targets):
+        try:
+            check_target_m(target, field=f"waypoints[{i}]")
+        except ValueError as exc:
+            field = f"waypoints[{i}]"
+            raise PlanError(field, str(exc).removeprefix(field).lstrip(" :")) from None
+    return targets
+

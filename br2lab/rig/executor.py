@@ -1,0 +1,293 @@
+"""The executor: runs a PressurePlan on a Regulator, one setpoint at a time, and records it all.
+
+For each step: send the setpoint (the driver checks the limits again), store what the bridge
+applied, wait the settle time while sampling the digitizer, store the mean of the last k samples
+of that window. With a manual digitizer the run waits at each waypoint's last step for a reading
+typed in by the operator (``submit_sample``); no sampling happens elsewhere.
+
+States (``Executor.state``)::
+
+    idle -> running <-> paused
+               |-> aborting -> failed (reason "aborted: ...")
+               |-> done      (every step applied; regulators vented)
+               |-> failed    (any error: regulators vented, reason stored)
+               '-> faulted   (e-stop or a bridge fault: vented and latched until cleared)
+
+The store's run states mirror these (a faulted run is stored as failed with its reason). The
+regulators are vented at the end of every run, whatever the outcome: open loop means no one
+watches the arm once the plan is done. ``estop`` is meant to be called from any thread after
+the caller has already vented the regulator (the service does it without taking any lock).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+from br2lab.planner import PressurePlan
+from br2lab.runlog import RunStore
+
+EXECUTOR_STATES = ("idle", "running", "paused", "aborting", "done", "failed", "faulted")
+
+
+class RigBusy(RuntimeError):
+    """Another run holds the rig."""
+
+
+class _Stop(Exception):
+    """Raised inside the run loop when abort or e-stop was requested."""
+
+
+class Executor:
+    """Runs one plan at a time on a connected regulator (and digitizer, if any)."""
+
+    def __init__(self, regulator, digitizer, store: RunStore, *, settle_s: float = 0.3,
+                 samples_per_step: int = 5, sample_rate_hz: float = 50.0,
+                 manual: bool = False, manual_timeout_s: float | None = None):
+        if not (settle_s >= 0 and np.isfinite(settle_s)):
+            raise ValueError(f"settle_s must be >= 0, got {settle_s}")
+        if samples_per_step < 1:
+            raise ValueError(f"samples_per_step must be >= 1, got {samples_per_step}")
+        if not sample_rate_hz > 0:
+            raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
+        self.regulator = regulator
+        self.digitizer = digitizer
+        self.store = store
+        self.settle_s = float(settle_s)
+        self.samples_per_step = int(samples_per_step)
+        self.sample_rate_hz = float(sample_rate_hz)
+        self.manual = manual
+        self.manual_timeout_s = manual_timeout_s
+        self._cond = threading.Condition()
+        self._state = "idle"
+        self._run_id: int | None = None
+        self._step: int | None = None
+        self._awaiting: tuple[int, int] | None = None   # (step, waypoint) waiting for a reading
+        self._paused = False
+        self._stop_reason: str | None = None
+        self._faulted = False
+        self._thread: threading.Thread | None = None
+        self._waypoint_of: dict[int, int] = {}        # applied step -> its waypoint
+
+    # -- what the service reads --------------------------------------------------------------
+
+    @property
+    def state(self) -> str:
+        return self._state
+
+    @property
+    def run_id(self) -> int | None:
+        return self._run_id
+
+    @property
+    def busy(self) -> bool:
+        return self._state in ("running", "paused", "aborting")
+
+    def snapshot(self) -> dict:
+        with self._cond:
+            return {"state": self._state, "run_id": self._run_id, "step": self._step,
+                    "awaiting_sample": None if self._awaiting is None else
+                    {"step": self._awaiting[0], "waypoint": self._awaiting[1]}}
+
+    # -- control -----------------------------------------------------------------------------
+
+    def start(self, run_id: int, plan: PressurePlan) -> threading.Thread:
+        """Start running ``plan`` as run ``run_id`` in a thread of its own; RigBusy if busy."""
+        plan.check_limits()
+        with self._cond:
+            if self.busy:
+                raise RigBusy(f"run {self._run_id} holds the rig ({self._state})")
+            if self._faulted:
+                raise RigBusy("the rig is faulted (e-stop latched): clear the fault first")
+            self._state, self._run_id, self._step = "running", run_id, None
+            self._paused, self._stop_reason, self._awaiting = False, None, None
+            self._waypoint_of = {}
+            self._thread = threading.Thread(target=self._run, args=(run_id, plan),
+                                            name=f"run-{run_id}", daemon=True)
+            self._thread.start()
+            return self._thread
+
+    def _require_run(self, run_id: int) -> None:
+        if self._run_id != run_id or not self.busy:
+            raise RuntimeError(f"run {run_id} is not live (the executor is {self._state}"
+                               + (f" with run {self._run_id})" if self._run_id else ")"))
+
+    def pause(self, run_id: int) -> None:
+        with self._cond:
+            self._require_run(run_id)
+            self._paused = True
+            self._cond.notify_all()
+
+    def resume(self, run_id: int) -> None:
+        with self._cond:
+            self._require_run(run_id)
+            self._paused = False
+            self._cond.notify_all()
+
+    def abort(self, run_id: int, reason: str = "by the operator") -> None:
+        with self._cond:
+            self._require_run(run_id)
+            if self._stop_reason is None:
+                self._stop_reason = f"aborted: {reason}"
+                self._state = "aborting"
+                self.store.set_state(run_id, "aborting", self._stop_reason)
+            self._cond.notify_all()
+
+    def estop(self, reason: str) -> None:
+        """Stop the live run at once as faulted; latch until ``clear_fault``."""
+        with self._cond:
+            self._faulted = True
+            self._stop_reason = f"e-stop: {reason}"
+            if not self.busy:
+                self._state = "faulted"
+            self._cond.notify_all()
+
+    def clear_fault(self) -> None:
+        with self._cond:
+            if self.busy:
+                raise RigBusy(f"run {self._run_id} is still stopping")
+            self._faulted = False
+            if self._state == "faulted":
+                self._state = "idle"
+
+    def submit_sample(self, run_id: int, tip_m, step: int | None = None):
+        """Store a typed-in reading for ``step`` (default: the step the run waits at, else the
+        current one) and wake the run if it was waiting for it. Returns the stored event."""
+        tip = [float(v) for v in tip_m]
+        with self._cond:
+            self._require_run(run_id)
+            if step is None:
+                step = self._awaiting[0] if self._awaiting else self._step
+            if step is None:
+                raise RuntimeError(f"run {run_id} has not applied a setpoint yet")
+            waypoint = self._waypoint_of.get(step)
+            if waypoint is None or step > (self._step if self._step is not None else -1):
+                raise ValueError(f"step: {step} has not been applied in run {run_id}")
+            event = self.store.record_sample(run_id, step=step, waypoint=waypoint, tip_m=tip,
+                                             source="manual")
+            if self._awaiting and self._awaiting[0] == step:
+                self._awaiting = None
+            self._cond.notify_all()
+            return event
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for the live run's thread to end; True if it ended."""
+        thread = self._thread
+        if thread is None:
+            return True
+        thread.join(timeout)
+        return not thread.is_alive()
+
+    # -- the run loop ------------------------------------------------------------------------
+
+    def _check(self, run_id: int) -> None:
+        """Block while paused; raise _Stop when abort or e-stop was asked for."""
+        with self._cond:
+            if self._paused and self._stop_reason is None:
+                self._state = "paused"
+                self.store.set_state(run_id, "paused")
+                while self._paused and self._stop_reason is None:
+                    self._cond.wait(0.5)
+                if self._stop_reason is None:
+                    self._state = "running"
+                    self.store.set_state(run_id, "running")
+            if self._stop_reason is not None:
+                raise _Stop(self._stop_reason)
+
+    def _sleep(self, seconds: float) -> None:
+        """Interruptible sleep: returns early when abort or e-stop is asked for."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._stop_reason is not None, timeout=seconds)
+
+    def _run(self, run_id: int, plan: PressurePlan) -> None:
+        last_step = {w.last_step for w in plan.waypoints}
+        try:
+            self.store.set_state(run_id, "running")
+            self.regulator.arm()
+            for step in plan.steps:
+                self._check(run_id)
+                applied = self.regulator.set(step.kpa)
+                with self._cond:
+                    self._waypoint_of[step.step] = step.waypoint
+                    self._step = step.step
+                self.store.record_setpoint(
+                    run_id, step=step.step, waypoint=step.waypoint, bend_kpa=step.bend_kpa,
+                    rot1_kpa=step.rot1_kpa, rot2_kpa=step.rot2_kpa,
+                    applied={"seq": applied.seq, "applied_kpa": applied.applied_kpa,
+                             "rtt_ms": round(applied.rtt_s * 1000.0, 3)},
+                    t_mono=applied.t_host_s)
+                if self.manual:
+                    self._sleep(self.settle_s)
+                    if step.step in last_step:
+                        self._await_manual(run_id, step.step, step.waypoint)
+                else:
+                    self._settle_and_sample(run_id, step.step, step.waypoint)
+            self._check(run_id)
+            self.regulator.vent()
+            self._finish(run_id, "done", "")
+        except _Stop as stop:
+            self._vent_quietly()
+            self._finish(run_id, "faulted" if self._faulted else "failed", str(stop))
+        except Exception as exc:  # noqa: BLE001 - any failure must vent and be recorded
+            self._vent_quietly()
+            reason = self._stop_reason or f"{type(exc).__name__}: {exc}"
+            self._finish(run_id, "faulted" if self._faulted else "failed", reason)
+
+    def _settle_and_sample(self, run_id: int, step: int, waypoint: int) -> None:
+        """Sample through the settle window; store the mean of the last k samples."""
+        if self.digitizer is None:
+            self._sleep(self.settle_s)
+            return
+        window: deque = deque(maxlen=self.samples_per_step)
+        sample = None
+        period = 1.0 / self.sample_rate_hz
+        end = time.monotonic() + self.settle_s
+        while True:
+            sample = self.digitizer.read()
+            window.append(sample.tip_m)
+            now = time.monotonic()
+            if now >= end:
+                break
+            self._sleep(min(period, end - now))
+            self._check(run_id)
+        tip = np.mean(np.asarray(window), axis=0)
+        self.store.record_sample(run_id, step=step, waypoint=waypoint, tip_m=tip,
+                                 source=sample.source, n_averaged=len(window))
+
+    def _await_manual(self, run_id: int, step: int, waypoint: int) -> None:
+        with self._cond:
+            have = any(s["step"] == step for s in self.store.samples(run_id))
+            if have:
+                return
+            self._awaiting = (step, waypoint)
+        self.store.record_event(run_id, "awaiting_sample", {"step": step, "waypoint": waypoint})
+        deadline = None if self.manual_timeout_s is None else time.monotonic() + \
+            self.manual_timeout_s
+        with self._cond:
+            while self._awaiting is not None:
+                if self._stop_reason is not None:
+                    raise _Stop(self._stop_reason)
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"no tip reading typed in for step {step} within "
+                                       f"{self.manual_timeout_s} s")
+                self._cond.wait(0.5)
+
+    def _vent_quietly(self) -> None:
+        try:
+            self.regulator.vent()
+        except Exception:  # noqa: BLE001 - the bridge vents by itself when the host goes quiet
+            pass
+
+    def _finish(self, run_id: int, state: str, reason: str) -> None:
+        stored = "done" if state == "done" else "failed"
+        try:
+            self.store.set_state(run_id, stored, reason)
+        finally:
+            with self._cond:
+                self._state = state
+                self._awaiting = None
+                self._cond.notify_all()
+

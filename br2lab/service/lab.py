@@ -1,0 +1,213 @@
+"""The service's core: one ``Lab`` per process holds the planner, the run store, the rig's drivers
+and the executor, and does what the routes ask. Routes stay thin; everything here is plain Python
+that tests can drive without HTTP.
+
+The rig is connected at start; if the bridge cannot be reached the service still starts (plans
+need no hardware) and reports the rig as disconnected until a run or ``GET /rig`` reconnects.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+from br2lab.planner import PlanError, Planner, PressurePlan
+from br2lab.report import build_report
+from br2lab.rig.executor import Executor, RigBusy
+from br2lab.rig.rigfile import load_rig
+from br2lab.runlog import END_STATES, RunStore
+from br2lab.service.settings import Settings
+
+log = logging.getLogger("br2lab.service")
+
+
+class RigUnavailable(RuntimeError):
+    """The bridge cannot be reached (HTTP 503)."""
+
+
+class Lab:
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.rig = load_rig(settings.rig_path)
+        self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+        self.planner = Planner(default_policy=settings.policy, force_policy=settings.force_policy)
+        run = getattr(self.rig, "run", None)
+        self.settle_s = float(getattr(run, "settle_s", 0.3))
+        self.samples_per_step = int(getattr(run, "samples_per_step", 5))
+        self.sample_rate_hz = float(getattr(run, "sample_rate_hz", 50.0))
+        self.regulator = None
+        self.digitizer = None
+        self.bridge_info = None
+        self.digitizer_info = None
+        self.executor: Executor | None = None
+        self.connect_error: str | None = None
+        self._connect_lock = threading.Lock()
+        self._start_lock = threading.Lock()
+        self.try_connect()
+
+    # -- the rig -----------------------------------------------------------------------------
+
+    def try_connect(self) -> bool:
+        """Connect regulator and digitizer if not yet connected; remember the error if not."""
+        with self._connect_lock:
+            if self.executor is not None and (self.executor.busy
+                                              or getattr(self.regulator, "lost", None) is None):
+                return True
+            self._close_drivers()
+            try:
+                self.regulator = self.rig.make_regulator()
+                self.bridge_info = self.regulator.connect()
+                self.digitizer = self.rig.make_digitizer(self.regulator)
+                self.digitizer_info = self.digitizer.connect() if self.digitizer else None
+            except Exception as exc:  # noqa: BLE001 - reported to the operator, retried later
+                self.connect_error = f"{type(exc).__name__}: {exc}"
+                log.warning("rig %s not connected: %s", self.rig.name, self.connect_error)
+                self._close_drivers()
+                return False
+            self.connect_error = None
+            manual = self.digitizer_info is not None and self.digitizer_info.kind == "manual"
+            self.executor = Executor(self.regulator, None if manual else self.digitizer,
+                                     self.store, settle_s=self.settle_s,
+                                     samples_per_step=self.samples_per_step,
+                                     sample_rate_hz=self.sample_rate_hz, manual=manual)
+            return True
+
+    def _close_drivers(self) -> None:
+        for device in (self.digitizer, self.regulator):
+            if device is not None:
+                try:
+                    device.close()
+                except Exception:  # noqa: BLE001 - closing a lost device
+                    pass
+        self.regulator = self.digitizer = self.executor = None
+
+    def require_rig(self) -> Executor:
+        if self.executor is None and not self.try_connect():
+            raise RigUnavailable(f"the rig '{self.rig.name}' is not connected: "
+                                 f"{self.connect_error}")
+        return self.executor
+
+    def rig_status(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"rig": self.rig.name, "transport": self.rig.transport.kind,
+                               "connected": False, "error": self.connect_error,
+                               "executor": None, "settle_s": self.settle_s}
+        if self.executor is None and not self.try_connect():
+            out["error"] = self.connect_error
+            return out
+        out["executor"] = self.executor.snapshot()
+        try:
+            s = self.regulator.status()
+        except Exception as exc:  # noqa: BLE001 - a lost bridge is a status, not a crash
+            out["error"] = f"{type(exc).__name__}: {exc}"
+            return out
+        out.update({
+            "connected": True, "error": None, "state": s.state, "armed": s.armed,
+            "vented": all(abs(v) < 1e-9 for v in s.applied_kpa.values()),
+            "applied_kpa": s.applied_kpa, "measured_kpa": s.measured_kpa,
+            "faults": [f.__dict__ for f in s.faults], "heartbeat_age_s": s.heartbeat_age_s,
+            "bridge": self.bridge_info.__dict__ if self.bridge_info else None,
+            "digitizer": self.digitizer_info.__dict__ if self.digitizer_info else None,
+        })
+        return out
+
+    def estop(self, reason: str) -> dict[str, Any]:
+        """Vent and latch, bypassing the run lock: the executor is told after the bridge."""
+        vented, error = False, None
+        if self.regulator is not None:
+            try:
+                self.regulator.estop(reason)
+                vented = True
+            except Exception as exc:  # noqa: BLE001 - the bridge vents itself when silent
+                error = f"{type(exc).__name__}: {exc}"
+        if self.executor is not None:
+            self.executor.estop(reason)
+        self.store.record_event(None, "fault", {"fault": "estop", "reason": reason,
+                                                "vented": vented, "error": error})
+        return {"vented": vented, "latched": True, "error": error}
+
+    def clear_fault(self) -> dict[str, Any]:
+        executor = self.require_rig()
+        executor.clear_fault()
+        self.regulator.clear_fault()
+        self.store.record_event(None, "info", {"cleared": True})
+        return self.rig_status()
+
+    # -- plans and runs ----------------------------------------------------------------------
+
+    def plan(self, waypoints, load_g: float, method: str, policy: str | None) -> PressurePlan:
+        return self.planner.plan(waypoints, load_g, method=method, policy=policy)
+
+    def plan_from_dict(self, data: dict) -> PressurePlan:
+        try:
+            plan = PressurePlan.from_dict(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PlanError("plan", f"not a PressurePlan from POST /plan ({exc})") from None
+        if plan.model_hash != self.planner.model.hash():
+            raise PlanError("plan", f"was made on rod model {plan.model_hash}, the service's "
+                                    f"is {self.planner.model.hash()}: plan it again")
+        try:
+            plan.check_limits()
+        except ValueError as exc:
+            raise PlanError("plan", str(exc)) from None
+        return plan
+
+    def start_run(self, plan: PressurePlan, *, settle_s: float | None, label: str) -> int:
+        """Create the run and start it; RigBusy (409) when the rig is held or faulted."""
+        executor = self.require_rig()
+        with self._start_lock:
+            if executor.busy:
+                raise RigBusy(f"run {executor.run_id} holds the rig ({executor.state})")
+            settle = self.settle_s if settle_s is None else settle_s
+            run_id = self.store.create_run(
+                plan=plan.to_dict(), load_g=plan.load_g, policy=plan.policy, method=plan.method,
+                settle_s=settle, label=label, meta={
+                    "rig": self.rig.name, "bridge": getattr(self.bridge_info, "bridge", ""),
+                    "cal_id": getattr(self.bridge_info, "cal_id", ""),
+                    "model_hash": plan.model_hash, "policy_hash": plan.policy_hash})
+            executor.settle_s = settle
+            try:
+                executor.start(run_id, plan)
+            except RigBusy as exc:
+                self.store.set_state(run_id, "failed", f"not started: {exc}")
+                raise
+            return run_id
+
+    def control(self, run_id: int, action: str) -> dict[str, Any]:
+        self.store.get_run(run_id)   # RunNotFound (404) first
+        executor = self.require_rig()
+        try:
+            getattr(executor, action)(run_id)
+        except RuntimeError as exc:
+            raise RigBusy(str(exc)) from None
+        return self.store.get_run(run_id) | {"executor": executor.snapshot()}
+
+    def submit_sample(self, run_id: int, tip_m, step: int | None):
+        self.store.get_run(run_id)
+        executor = self.require_rig()
+        try:
+            return executor.submit_sample(run_id, tip_m, step)
+        except RuntimeError as exc:
+            raise RigBusy(str(exc)) from None
+
+    def report(self, run_id: int) -> dict[str, Any]:
+        return build_report(self.store.get_run(run_id), self.store.samples(run_id))
+
+    def run_ended(self, run_id: int) -> bool:
+        return self.store.get_run(run_id)["state"] in END_STATES
+
+    def close(self) -> None:
+        """Stop any live run, vent, close the drivers and the store."""
+        if self.executor is not None and self.executor.busy:
+            try:
+                self.executor.abort(self.executor.run_id, "the service is stopping")
+            except RuntimeError:
+                pass
+            self.executor.wait(5.0)
+        if self.regulator is not None:
+            try:
+                self.regulator.vent()
+            except Exception:  # noqa: BLE001
+                pass
+        self._close_drivers()
+        self.store.close()

@@ -1,0 +1,59 @@
+"""Service settings: typed, read once at the edge (``Settings.from_env``), injected into the app.
+
+Tests build ``Settings(...)`` directly and pass it to ``create_app``; nothing reads the
+environment at import time.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+WEB_DIR = Path(__file__).resolve().parents[2] / "web"
+"""The browser UI's files (served at ``/``); absent in an install without them."""
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+@dataclass(frozen=True)
+class Settings:
+    rig_path: str | None = None
+    """Rig file (TOML); None is the simulated rig."""
+    data_dir: Path | None = None
+    """Folder of the run store (``runs.sqlite3``); None is br2lab's default data folder."""
+    token: str = field(default_factory=new_token)
+    """Token that routes which move the arm or change state require (generated if not given)."""
+    policy: str | None = None
+    """Default policy; None is the shipped default."""
+    force_policy: bool = False
+    """Accept a policy trained on other rod parameters (its card's model hash differs)."""
+    web_dir: Path = WEB_DIR
+    synchronous: str = "FULL"
+    """SQLite ``synchronous`` of the run store: FULL survives power cuts, NORMAL a crash."""
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None, **overrides) -> Settings:
+        """Settings from ``BR2LAB_RIG``, ``BR2LAB_DATA_DIR``, ``BR2LAB_TOKEN``, ``BR2LAB_POLICY``;
+        keyword overrides (from the command line) win."""
+        env = os.environ if environ is None else environ
+        values: dict = {}
+        if env.get("BR2LAB_RIG"):
+            values["rig_path"] = env["BR2LAB_RIG"]
+        if env.get("BR2LAB_DATA_DIR"):
+            values["data_dir"] = Path(env["BR2LAB_DATA_DIR"])
+        if env.get("BR2LAB_TOKEN"):
+            values["token"] = env["BR2LAB_TOKEN"]
+        if env.get("BR2LAB_POLICY"):
+            values["policy"] = env["BR2LAB_POLICY"]
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**values)
+
+    def db_path(self) -> Path:
+        from br2lab.runlog import default_data_dir
+
+        return (self.data_dir or default_data_dir()) / "runs.sqlite3"
