@@ -1,0 +1,362 @@
+"""The paper's evaluation protocol (§III.B), batched, against the exact limits of the lattice.
+
+- ``rollout``: greedy rollouts of a policy on one load's (bend, rot1) lattice, many at once.
+- ``greedy_lookahead`` and ``exact_rollouts``: the two baselines run on the same pairs.
+- ``table_one``: Table I for one load: N source-target pairs drawn from that load's lattice
+  (seeded, shared by every method), the policy (trained without load) rolled out greedily on
+  the loaded lattice; counts by final error, success rate with a Wilson 95 % interval, mean
+  transitions and their ratio to the exact optimum.
+- ``waypoint_tables``: Tables II and III in simulation (the paper's four waypoints).
+- ``trajectory_legs``: the legs behind Figs. 3 and 4.
+
+The stop rule of a rollout (the same for the policy and the greedy baseline): a rollout ends
+when the tip is within ``tol_m`` (1 cm, the MDP's success), when the best error has not improved
+for ``patience`` steps, at ``max_steps``, or (for a policy trained with the paper's -100 rule and
+no masking) when it picks an action that would leave [0, P_max]. The plan is the path up to
+the closest point it visited: an open-loop planner knows the model's error at every point, so
+it never ends on a worse point than one it has passed. ``docs/policy.md`` discusses the rule.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from br2lab.env import ACTION_STEPS, N_ACTIONS, check_target_m, sample_pairs, transition, valid_actions
+from br2lab.oracle import min_actions, min_actions_within, nearest_reachable, shortest_path
+from br2lab.workspace import Workspace
+
+DEFAULT_MAX_STEPS = 100
+"""Five times the longest shortest path of the paper's lattice (20 actions)."""
+
+DEFAULT_PATIENCE = 8
+"""Steps without a new best error after which a rollout stops."""
+
+REACH_TOL_M = 0.01
+"""The MDP's success threshold (epsilon of eq. (1))."""
+
+PAPER_WAYPOINTS_KPA = ((48.26, 55.15), (151.68, 0.0), (158.58, 103.42), (124.1, 124.1))
+"""Table II: the four waypoints are the tips at these 0 g pressures (bend, rot1) in kPa."""
+
+SMALLEST_STEP_ACTIONS = np.array([abs(db) + abs(dr) == 1 for db, dr in ACTION_STEPS])
+"""The four actions of one lattice step (the 'fixed steps' of Fig. 4)."""
+
+
+@dataclass
+class Rollouts:
+    """Greedy rollouts of N source-target pairs on one lattice."""
+
+    paths: list[np.ndarray]
+    """Per rollout, the (k + 1, 2) lattice indices (i_bend, i_rot) visited, source first."""
+    steps: np.ndarray
+    """(N,) transitions taken (k)."""
+    final_error_m: np.ndarray
+    """(N,) distance from the last tip of the path to the target."""
+    reached: np.ndarray
+    """(N,) bool: final error <= 1 cm."""
+    hit_limit: np.ndarray
+    """(N,) bool: the rollout ended by choosing an action past a pressure limit."""
+
+    @property
+    def final_index(self) -> np.ndarray:
+        return np.array([p[-1] for p in self.paths], dtype=np.int64).reshape(-1, 2)
+
+
+Chooser = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""(i_bend, i_rot, target_m, allowed (n, 12)) -> actions (n,) for the active rollouts."""
+
+
+def _check_sources(workspace: Workspace, sources) -> np.ndarray:
+    src = np.asarray(sources)
+    if src.ndim != 2 or src.shape[1] != 2 or not np.issubdtype(src.dtype, np.integer):
+        raise ValueError(f"sources must be (N, 2) integer lattice indices, got {src.shape}")
+    lat = workspace.lattice
+    if np.any((src[:, 0] < 0) | (src[:, 0] >= lat.bend_count) | (src[:, 1] < 0)
+              | (src[:, 1] >= lat.rot_count)):
+        raise ValueError(f"sources: indices outside the lattice [0, {lat.bend_count - 1}] x "
+                         f"[0, {lat.rot_count - 1}]")
+    return src.astype(np.int64)
+
+
+def _run(choose: Chooser, workspace: Workspace, sources, targets_m, max_steps: int,
+         tol_m: float, patience: int, allowed: np.ndarray | None, stop_on_invalid: bool,
+         stop_when_stuck: bool = False) -> Rollouts:
+    src = _check_sources(workspace, sources)
+    target = check_target_m(targets_m, "targets_m").reshape(-1, 3)
+    if target.shape[0] != src.shape[0]:
+        raise ValueError(f"targets_m has {target.shape[0]} rows, sources {src.shape[0]}")
+    if int(max_steps) != max_steps or max_steps < 0:
+        raise ValueError(f"max_steps must be a non-negative integer, got {max_steps!r}")
+    tips = workspace.tips_m[0]
+    lattice = workspace.lattice
+    n = src.shape[0]
+    ib, ir = src[:, 0].copy(), src[:, 1].copy()
+    err = np.linalg.norm(tips[ib, ir] - target, axis=1)
+    best_err, best_t = err.copy(), np.zeros(n, dtype=np.int64)
+    hit = np.zeros(n, dtype=bool)
+    active = err > tol_m
+    hist_b, hist_r = [ib.copy()], [ir.copy()]
+    allowed = np.ones(N_ACTIONS, dtype=bool) if allowed is None else np.asarray(allowed, bool)
+    for t in range(1, int(max_steps) + 1):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
+            break
+        ok_mask = np.broadcast_to(allowed, (rows.size, N_ACTIONS))
+        actions = choose(ib[rows], ir[rows], target[rows], ok_mask)
+        nb, nr, valid = transition(ib[rows], ir[rows], actions, lattice)
+        if stop_on_invalid:
+            hit[rows[~valid]] = True
+            active[rows[~valid]] = False
+        if stop_when_stuck:
+            stuck = np.asarray(actions) < 0
+            active[rows[stuck]] = False
+            valid = valid & ~stuck
+        ib[rows] = np.where(valid, nb, ib[rows])
+        ir[rows] = np.where(valid, nr, ir[rows])
+        e = np.linalg.norm(tips[ib[rows], ir[rows]] - target[rows], axis=1)
+        better = valid & (e < best_err[rows])
+        best_err[rows[better]] = e[better]
+        best_t[rows[better]] = t
+        active[rows[e <= tol_m]] = False
+        active[rows[t - best_t[rows] >= patience]] = False
+        hist_b.append(ib.copy())
+        hist_r.append(ir.copy())
+    hb, hr = np.stack(hist_b, axis=1), np.stack(hist_r, axis=1)
+    paths = [np.stack([hb[i, :k + 1], hr[i, :k + 1]], axis=1) for i, k in enumerate(best_t)]
+    return Rollouts(paths=paths, steps=best_t, final_error_m=best_err,
+                    reached=best_err <= tol_m, hit_limit=hit)
+
+
+def rollout(policy, workspace: Workspace, sources, targets_m, max_steps: int | None = None, *,
+            tol_m: float = REACH_TOL_M, patience: int = DEFAULT_PATIENCE,
+            allowed_actions: np.ndarray | None = None,
+            mask_invalid: bool | None = None) -> Rollouts:
+    """Batched greedy rollouts of ``policy`` on the (bend, rot1) half of ``workspace``.
+
+    ``sources`` (N, 2) lattice indices (i_bend, i_rot); ``targets_m`` (N, 3) any points in
+    metres (mirror targets with y > 0 first: ``br2lab.env.to_rot1_half``). See the module
+    docstring for the stop rule. ``allowed_actions`` (12,) bool restricts the actions (Fig. 4's
+    fixed smallest steps). ``mask_invalid`` (default: as the policy was trained) masks actions
+    past the pressure limits; without it a policy that picks one stops there (the -100 rule).
+    """
+    if mask_invalid is None:
+        mask_invalid = policy.mask_invalid
+    lattice = workspace.lattice
+
+    def choose(ib, ir, target, allowed):
+        obs = policy.observe(workspace.tips_m[0], ib, ir, target)
+        mask = allowed & valid_actions(ib, ir, lattice) if mask_invalid else allowed
+        if mask_invalid:
+            mask = np.where(mask.any(axis=1, keepdims=True), mask, allowed)
+        return policy.greedy_actions(obs, None if mask.all() else mask)
+
+    return _run(choose, workspace, sources, targets_m,
+                DEFAULT_MAX_STEPS if max_steps is None else max_steps, tol_m, patience,
+                allowed_actions, stop_on_invalid=not mask_invalid)
+
+
+def greedy_lookahead(workspace: Workspace, sources, targets_m, max_steps: int | None = None, *,
+                     tol_m: float = REACH_TOL_M) -> Rollouts:
+    """Baseline: the valid action whose next tip (on this load's model) is nearest the target;
+    stops at a local minimum (no action improves) or within ``tol_m``."""
+    tips = workspace.tips_m[0]
+    lattice = workspace.lattice
+
+    def choose(ib, ir, target, allowed):
+        nb = ib[:, None] + ACTION_STEPS[:, 0]
+        nr = ir[:, None] + ACTION_STEPS[:, 1]
+        valid = valid_actions(ib, ir, lattice) & allowed
+        nb, nr = np.clip(nb, 0, lattice.bend_count - 1), np.clip(nr, 0, lattice.rot_count - 1)
+        e = np.linalg.norm(tips[nb, nr] - target[:, None, :], axis=2)
+        e = np.where(valid, e, np.inf)
+        now = np.linalg.norm(tips[ib, ir] - target, axis=1)
+        best = e.argmin(axis=1)
+        return np.where(e[np.arange(len(ib)), best] < now, best, -1)
+
+    return _run(choose, workspace, sources, targets_m,
+                DEFAULT_MAX_STEPS if max_steps is None else max_steps, tol_m, 1, None,
+                stop_on_invalid=False, stop_when_stuck=True)
+
+
+def exact_rollouts(workspace: Workspace, sources, targets_m, *,
+                   tol_m: float = REACH_TOL_M) -> Rollouts:
+    """The exact planner (``br2lab.oracle.exact_plan``) for many pairs: a shortest action path
+    to the lattice point nearest each target."""
+    src = _check_sources(workspace, sources)
+    goal, distance = nearest_reachable(workspace, np.asarray(targets_m).reshape(-1, 3))
+    paths = []
+    for s, g in zip(src, goal):
+        actions = shortest_path(s, g)
+        moves = ACTION_STEPS[np.array(actions, dtype=np.int64)] if actions else np.zeros((0, 2),
+                                                                                        np.int64)
+        paths.append(np.concatenate([s[None], s + np.cumsum(moves, axis=0)]).astype(np.int64))
+    steps = min_actions(src, goal)
+    return Rollouts(paths=paths, steps=np.asarray(steps), final_error_m=np.asarray(distance),
+                    reached=np.asarray(distance) <= tol_m, hit_limit=np.zeros(len(src), bool))
+
+
+# -- Table I ------------------------------------------------------------------------------------
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def draw_pairs(workspace: Workspace, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed, seeded test set of one load: n (source, target) index pairs of its lattice."""
+    rng = np.random.default_rng([int(seed), int(round(workspace.load_g * 1000))])
+    return sample_pairs(rng, n, workspace.tips_m[0], REACH_TOL_M)
+
+
+def summarise(r: Rollouts, optimal_steps: np.ndarray) -> dict:
+    """Table I's figures for one method on one load."""
+    e_cm = r.final_error_m * 100.0
+    n = len(e_cm)
+    le = int(np.sum(e_cm <= 1.5))
+    ge = int(np.sum(e_cm >= 3.0))
+    lo, hi = wilson_interval(le, n)
+    mean_steps = float(np.mean(r.steps)) if n else 0.0
+    mean_opt = float(np.mean(optimal_steps)) if n else 0.0
+    return {"n": n, "le_1_5cm": le, "between_1_5_and_3cm": n - le - ge, "ge_3cm": ge,
+            "success_rate": le / n if n else 0.0, "success_ci95": [lo, hi],
+            "reached_1cm_rate": float(np.mean(r.reached)) if n else 0.0,
+            "mean_error_cm": float(np.mean(e_cm)) if n else 0.0,
+            "max_error_cm": float(np.max(e_cm)) if n else 0.0,
+            "mean_steps": mean_steps, "mean_optimal_steps": mean_opt,
+            "steps_ratio": mean_steps / mean_opt if mean_opt else float("nan"),
+            "hit_limit": int(np.sum(r.hit_limit))}
+
+
+def paper_row(load_g: float) -> dict | None:
+    """The paper's Table I row for a load (``shared/paper/tables.json``), or None."""
+    rows = {0: (9730, 249, 21), 6: (9719, 260, 21), 9: (9588, 367, 45), 12: (9592, 343, 65),
+            18: (9460, 376, 164)}
+    row = rows.get(int(load_g)) if float(load_g).is_integer() else None
+    if row is None:
+        return None
+    n = sum(row)
+    return {"n": n, "le_1_5cm": row[0], "between_1_5_and_3cm": row[1], "ge_3cm": row[2],
+            "success_rate": row[0] / n}
+
+
+def table_one(policy, workspace: Workspace, n: int = 10_000, seed: int = 0,
+              baselines: bool = True) -> dict:
+    """Table I for one load: the policy, and beside it the exact planner, the greedy
+    one-step-lookahead baseline and the paper's row, on one shared seeded set of pairs."""
+    start = time.perf_counter()
+    sources, target_idx = draw_pairs(workspace, n, seed)
+    targets = workspace.tips_m[0][target_idx[:, 0], target_idx[:, 1]]
+    optimal = min_actions_within(workspace, sources, targets, REACH_TOL_M)
+    row = summarise(rollout(policy, workspace, sources, targets), optimal)
+    row["load_g"] = workspace.load_g
+    row["seed"] = seed
+    row["policy"] = policy.name
+    if baselines:
+        row["exact"] = summarise(exact_rollouts(workspace, sources, targets), optimal)
+        row["greedy"] = summarise(greedy_lookahead(workspace, sources, targets), optimal)
+    row["paper"] = paper_row(workspace.load_g)
+    row["seconds"] = round(time.perf_counter() - start, 3)
+    return row
+
+
+def load_key(load_g: float) -> str:
+    return f"{float(load_g):g}"
+
+
+def evaluate(policy, workspaces: dict[float, Workspace], n: int = 10_000, seed: int = 0,
+             baselines: bool = True, progress: Callable[[float, dict], None] | None = None
+             ) -> dict[str, dict]:
+    """Table I at every load: ``{"0": row, "6": row, ...}`` (``table_one`` rows)."""
+    result = {}
+    for load in sorted(workspaces):
+        result[load_key(load)] = table_one(policy, workspaces[load], n, seed, baselines)
+        if progress is not None:
+            progress(load, result[load_key(load)])
+    return result
+
+
+# -- Tables II and III ------------------------------------------------------------------------
+
+
+def paper_waypoints_m(workspace_0g: Workspace) -> np.ndarray:
+    """(4, 3) the tips at the paper's 0 g pressures of Table II."""
+    bend, rot = np.array(PAPER_WAYPOINTS_KPA).T
+    ib, ir, half = workspace_0g.lattice.indices(bend, rot)
+    return workspace_0g.tips_m[0][ib, ir]
+
+
+def waypoint_tables(policy, workspaces: dict[float, Workspace], waypoints_m: np.ndarray,
+                    start: tuple[int, int] = (0, 0)) -> dict[str, dict]:
+    """Tables II and III in simulation: one trajectory through the waypoints planned per load.
+
+    Per load: the pressures (bend, rot1 kPa) each leg ends at, its error (cm), whether the
+    waypoint is reachable on that load's lattice (a tip within 1 cm), the distance to the
+    nearest reachable point (cm, Table III) and the exact planner's error for comparison.
+    """
+    waypoints = check_target_m(waypoints_m, "waypoints_m").reshape(-1, 3)
+    out = {}
+    for load in sorted(workspaces):
+        ws = workspaces[load]
+        current = np.array([start], dtype=np.int64)
+        legs = []
+        for wp in waypoints:
+            r = rollout(policy, ws, current, wp[None])
+            end = r.paths[0][-1]
+            _, nearest_d = nearest_reachable(ws, wp[None])
+            bend, rot1, _ = ws.lattice.pressures(end[0], end[1], 0)
+            legs.append({"pressures_kpa": [round(float(bend), 2), round(float(rot1), 2)],
+                         "index": [int(end[0]), int(end[1])],
+                         "error_cm": round(float(r.final_error_m[0]) * 100, 3),
+                         "steps": int(r.steps[0]),
+                         "reachable": bool(nearest_d[0] <= REACH_TOL_M),
+                         "closest_reachable_cm": round(float(nearest_d[0]) * 100, 3)})
+            current = end[None].astype(np.int64)
+        out[load_key(load)] = {"waypoints": legs}
+    return out
+
+
+# -- Figs. 3 and 4 ------------------------------------------------------------------------------
+
+FIG3_TRAJECTORIES = (
+    ((50, 0), (50, 28), (0, 0), (26, 28), (50, 14)),
+    ((30, 0), (30, 7), (30, 14), (30, 21), (30, 28)),
+)
+"""Two five-waypoint trajectories (lattice indices at 0 g): extremal points, a lateral sweep."""
+
+
+def trajectory_legs(policy, workspace: Workspace, waypoints: Sequence[tuple[int, int]],
+                    start: tuple[int, int] = (0, 0)) -> list[dict]:
+    """Legs from ``start`` through each waypoint (lattice indices of ``workspace``): the
+    policy's path, the same policy restricted to single steps, and the exact optimum."""
+    tips = workspace.tips_m[0]
+    legs = []
+    current = np.array([start], dtype=np.int64)
+    for wp in waypoints:
+        target = tips[wp[0], wp[1]][None]
+        adaptive = rollout(policy, workspace, current, target)
+        fixed = rollout(policy, workspace, current, target, allowed_actions=SMALLEST_STEP_ACTIONS,
+                        max_steps=200, patience=12)
+        optimal = int(min_actions_within(workspace, current, target, REACH_TOL_M)[0])
+        unit_optimal = int(np.min(np.where(
+            np.linalg.norm(tips - target[0], axis=-1) <= REACH_TOL_M,
+            np.abs(np.arange(tips.shape[0])[:, None] - current[0, 0])
+            + np.abs(np.arange(tips.shape[1])[None, :] - current[0, 1]), 10**6)))
+        legs.append({"waypoint": list(wp), "path": adaptive.paths[0].tolist(),
+                     "steps": int(adaptive.steps[0]),
+                     "error_cm": float(adaptive.final_error_m[0] * 100),
+                     "fixed_steps": int(fixed.steps[0]),
+                     "fixed_error_cm": float(fixed.final_error_m[0] * 100),
+                     "optimal_steps": optimal, "optimal_unit_steps": unit_optimal})
+        current = adaptive.paths[0][-1][None].astype(np.int64)
+    return legs

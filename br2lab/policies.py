@@ -1,0 +1,226 @@
+"""Frozen policies: a Q-network's weights plus ``card.json``, shipped in ``policies/<name>/``.
+
+The card records what the weights mean and where they came from: the preset and every
+hyperparameter, the seed, the MDP (observation kind, limit rule), the hash of the rod parameters
+and of the lattice the policy was trained on, its evaluation figures, and library versions.
+A policy trained on another model (hash mismatch) is refused unless forced: its actions were
+learnt on a different workspace.
+
+``load_policy()`` without a name loads ``DEFAULT_POLICY``. ``BR2LAB_POLICY_DIR`` (read when
+called) replaces the shipped directory.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import platform
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from br2lab.dqn import DQNConfig, QNetwork, TrainResult, build_network, greedy
+from br2lab.env import MDPSpec, observe
+from br2lab.model import BR2Model
+from br2lab.workspace import Lattice, Workspace
+
+DEFAULT_POLICY = "improved"
+"""The best improved policy; what the planner uses when no policy is named."""
+
+WEIGHTS_FILE = "weights.pt"
+CARD_FILE = "card.json"
+CARD_VERSION = 1
+
+
+class UnknownPolicyError(ValueError):
+    """No policy of that name; the message lists the known ones."""
+
+
+class PolicyMismatchError(ValueError):
+    """The policy was trained on another model or lattice (hash differs)."""
+
+
+def policy_dir() -> Path:
+    """``$BR2LAB_POLICY_DIR``, else the repository's ``policies/``."""
+    env = os.environ.get("BR2LAB_POLICY_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "policies"
+
+
+@dataclass
+class Policy:
+    """A frozen Q-network with its card: greedy actions from observations."""
+
+    name: str
+    card: dict
+    network: QNetwork
+    spec: MDPSpec
+    lattice: Lattice
+
+    @property
+    def obs_dim(self) -> int:
+        return 5
+
+    @property
+    def mask_invalid(self) -> bool:
+        """Whether the policy was trained with invalid actions masked (else the -100 rule)."""
+        return bool(self.card["config"].get("mask_invalid", False))
+
+    def observe(self, tips_m: np.ndarray, i_bend, i_rot, target_m) -> np.ndarray:
+        """Observations (N, 5) as the policy saw them in training (``br2lab.env.observe``).
+
+        ``tips_m`` is a (bend_count, rot_count, 3) tip table, e.g. ``workspace.tips_m[0]``.
+        """
+        return observe(tips_m, np.asarray(i_bend), np.asarray(i_rot), target_m, self.lattice,
+                       self.spec)
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
+        with torch.no_grad():
+            return self.network(torch.from_numpy(obs)).numpy()
+
+    def greedy_actions(self, obs: np.ndarray, valid_mask: np.ndarray | None = None) -> np.ndarray:
+        """(N,) int: the argmax action per observation, over ``valid_mask`` (N, 12) when given."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"obs must be (N, {self.obs_dim}), got shape {obs.shape}")
+        mask = None
+        if valid_mask is not None:
+            mask = np.asarray(valid_mask, dtype=bool)
+            if mask.shape != (obs.shape[0], 12):
+                raise ValueError(f"valid_mask must be ({obs.shape[0]}, 12), got {mask.shape}")
+            if not mask.any(axis=1).all():
+                raise ValueError("valid_mask: every row needs at least one valid action")
+        with torch.no_grad():
+            q = self.network(torch.from_numpy(obs))
+            return greedy(q, None if mask is None else torch.from_numpy(mask)).numpy()
+
+
+def _versions() -> dict:
+    import gymnasium
+
+    import br2lab
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "numpy": np.__version__, "gymnasium": gymnasium.__version__,
+            "br2lab": br2lab.__version__}
+
+
+def _git_sha() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace,
+                model: BR2Model, name: str | None = None) -> Path:
+    """Write ``weights.pt`` and ``card.json`` for a trained network; returns the directory."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    weights = directory / WEIGHTS_FILE
+    torch.save(result.q_network.state_dict(), weights)
+    digest = hashlib.sha256(weights.read_bytes()).hexdigest()
+    if workspace.model_hash != model.hash():
+        raise ValueError("workspace: was computed with another model than the one given")
+    card = {
+        "card_version": CARD_VERSION, "name": name or directory.name,
+        "preset": result.config.preset, "seed": result.config.seed,
+        "config": result.config.to_dict(), "mdp": result.config.mdp_spec().to_dict(),
+        "model_hash": model.hash(), "model_params": model.params.to_dict(),
+        "lattice": dict(workspace.lattice.__dict__), "lattice_hash": workspace.lattice.hash(),
+        "trained_load_g": workspace.load_g,
+        "training": {"episodes": result.episodes, "env_steps": result.env_steps,
+                     "updates": result.updates, "seconds": round(result.seconds, 1),
+                     "last_log": result.history[-1] if result.history else None},
+        "weights_sha256": digest, "versions": _versions(), "git_sha": _git_sha(),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "evaluation": None,
+    }
+    write_card(directory, card)
+    return directory
+
+
+def write_card(directory: str | Path, card: dict) -> None:
+    path = Path(directory) / CARD_FILE
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(card, indent=2, sort_keys=False) + "\n")
+    tmp.replace(path)
+
+
+def _resolve(name: str | None, directory: Path | None) -> Path:
+    name = DEFAULT_POLICY if name is None else name
+    candidate = Path(name)
+    if (candidate / CARD_FILE).is_file() and (os.sep in name or name.startswith(".")):
+        return candidate
+    root = directory or policy_dir()
+    path = root / name
+    if not (path / CARD_FILE).is_file():
+        known = [card["name"] for card in list_policies(root)]
+        raise UnknownPolicyError(f"policy {name!r} not found in {root}; known policies: "
+                                 f"{', '.join(known) or '(none)'}")
+    return path
+
+
+def list_policies(directory: str | Path | None = None) -> list[dict]:
+    """The card of every policy in ``directory`` (default ``policy_dir()``), sorted by name.
+
+    Each card's ``name`` is its directory name (what ``load_policy`` takes).
+    """
+    root = Path(directory) if directory is not None else policy_dir()
+    cards = []
+    for card_path in sorted(root.glob(f"*/{CARD_FILE}")):
+        try:
+            card = json.loads(card_path.read_text())
+        except (OSError, ValueError):
+            continue
+        card["name"] = card_path.parent.name
+        card["default"] = card["name"] == DEFAULT_POLICY
+        cards.append(card)
+    return cards
+
+
+def read_card(name: str | None = None, directory: str | Path | None = None) -> tuple[Path, dict]:
+    path = _resolve(name, Path(directory) if directory is not None else None)
+    card = json.loads((path / CARD_FILE).read_text())
+    card["name"] = path.name
+    return path, card
+
+
+def load_policy(name: str | None = None, model: BR2Model | None = None, force: bool = False,
+                directory: str | Path | None = None) -> Policy:
+    """Load a frozen policy by name (or directory path); default ``DEFAULT_POLICY``.
+
+    Raises ``UnknownPolicyError`` for an unknown name and ``PolicyMismatchError`` when the
+    policy was trained on another model (``model``, default ``BR2Model()``) unless ``force``.
+    """
+    path, card = read_card(name, directory)
+    model = model if model is not None else BR2Model()
+    if card.get("model_hash") != model.hash() and not force:
+        raise PolicyMismatchError(
+            f"policy {card['name']!r} was trained on model {card.get('model_hash')}, but the "
+            f"model in use is {model.hash()}: its actions were learnt on another workspace. "
+            "Retrain it (br2lab train) or force the load (force=True / --force).")
+    config = DQNConfig.from_dict(card["config"])
+    network = build_network(config)
+    state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+    network.load_state_dict(state)
+    network.eval()
+    lattice = Lattice(**card["lattice"])
+    return Policy(name=card["name"], card=card, network=network, spec=MDPSpec(**card["mdp"]),
+                  lattice=lattice)
+
+
+def policy_from_result(result: TrainResult, lattice: Lattice, name: str = "unsaved") -> Policy:
+    """A ``Policy`` straight from a training result (no files), e.g. for tests."""
+    card = {"name": name, "preset": result.config.preset, "config": result.config.to_dict(),
+            "mdp": result.config.mdp_spec().to_dict()}
+    result.q_network.eval()
+    return Policy(name=name, card=card, network=result.q_network,
+                  spec=result.config.mdp_spec(), lattice=lattice)
