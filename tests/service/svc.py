@@ -1,0 +1,53 @@
+"""Helpers of the service tests: an app on the simulated rig with its own run store."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from fastapi.testclient import TestClient
+
+from br2lab.service.app import create_app
+from br2lab.service.settings import Settings
+
+TOKEN = "test-token-br2lab"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+FAST = 0.02
+"""settle_s of test runs: long enough to sample, short enough for a quick suite."""
+
+
+def make_client(tmp_path: Path, **settings) -> TestClient:
+    return TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN, **settings)))
+
+
+def wait_state(client: TestClient, run_id: int, states, timeout_s: float = 60.0) -> dict:
+    """Poll a run until its state is one of ``states`` (generous timeout, not a speed check)."""
+    states = (states,) if isinstance(states, str) else tuple(states)
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        run = client.get(f"/runs/{run_id}").json()
+        if run["state"] in states:
+            return run
+        time.sleep(0.02)
+    raise AssertionError(f"run {run_id} still {run['state']!r}, wanted {states}")
+
+
+def read_events(client: TestClient, run_id: int, **params) -> list[tuple[int | None, str, dict]]:
+    """Every (id, kind, data) of a run's SSE stream until it ends."""
+    out, event_id, kind, data = [], None, None, ""
+    with client.stream("GET", f"/runs/{run_id}/events", params=params) as reply:
+        assert reply.status_code == 200
+        assert reply.headers["content-type"].startswith("text/event-stream")
+        for line in reply.iter_lines():
+            if not line:
+                if kind:
+                    out.append((event_id, kind, json.loads(data or "{}")))
+                event_id, kind, data = None, None, ""
+            elif line.startswith("id: "):
+                event_id = int(line[4:])
+            elif line.startswith("event: "):
+                kind = line[7:]
+            elif line.startswith("data: "):
+                data += line[6:]
+    return out

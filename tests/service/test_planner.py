@@ -1,0 +1,151 @@
+"""The planner: limits on every step, halves and mirroring, venting before a switch, reachability."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from br2lab.oracle import min_actions
+from br2lab.planner import PlanError, Planner, PressurePlan
+from br2lab.units import MAX_KPA
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return Planner()
+
+
+def lattice_tips(planner, load_g, picks, half=0):
+    ws = planner.workspace(load_g)
+    return [ws.tips_m[half][b, r] for b, r in picks]
+
+
+PICKS = [(14, 8), (44, 0), (46, 15), (36, 18), (5, 27), (50, 28)]
+
+
+@pytest.mark.parametrize("method", ["exact", "policy"])
+@pytest.mark.parametrize("load_g", [0.0, 12.0])
+def test_lattice_waypoints_are_reached_within_limits(planner, method, load_g):
+    targets = lattice_tips(planner, load_g, PICKS)
+    plan = planner.plan(targets, load_g, method=method)
+    for s in plan.steps:
+        assert 0.0 <= s.bend_kpa <= MAX_KPA["bend"] + 1e-9
+        assert 0.0 <= s.rot1_kpa <= MAX_KPA["rot1"] + 1e-9
+        assert 0.0 <= s.rot2_kpa <= MAX_KPA["rot2"] + 1e-9
+        assert s.rot1_kpa == 0.0 or s.rot2_kpa == 0.0
+    for w in plan.waypoints:
+        assert w.reachable and w.nearest_distance_m < 1e-9
+        assert w.predicted_error_m <= 0.01 + 1e-9
+        assert w.n_steps >= 1
+    assert [w.first_step for w in plan.waypoints] == sorted(w.first_step for w in plan.waypoints)
+    assert sum(w.n_steps for w in plan.waypoints) == len(plan.steps)
+
+
+def test_exact_plan_is_shortest_and_lands_on_the_waypoint(planner):
+    targets = lattice_tips(planner, 0.0, PICKS)
+    plan = planner.plan(targets, 0.0, method="exact")
+    previous = (0, 0)
+    for w, pick in zip(plan.waypoints, PICKS):
+        assert w.predicted_error_m < 1e-9
+        assert w.n_steps == max(1, int(min_actions(previous, pick)))
+        previous = pick
+
+
+def test_steps_move_by_the_papers_actions(planner):
+    plan = planner.plan(lattice_tips(planner, 0.0, PICKS), 0.0, method="exact")
+    lat = planner.lattice
+    prev = np.zeros(3)
+    for s in plan.steps:
+        now = np.array([s.bend_kpa, s.rot1_kpa, s.rot2_kpa])
+        delta = now - prev
+        moved = np.flatnonzero(np.abs(delta) > 1e-9)
+        if s.kind == "hold":
+            assert moved.size == 0
+        else:
+            assert moved.size == 1
+            unit = lat.bend_step_kpa if moved[0] == 0 else lat.rot_step_kpa
+            assert round(abs(delta[moved[0]]) / unit, 6) in (1.0, 2.0, 4.0)
+        prev = now
+
+
+def test_other_half_is_planned_mirrored_on_rot2(planner):
+    ws = planner.workspace(0.0)
+    left = ws.tips_m[0][30, 20]
+    right = ws.tips_m[1][30, 20]
+    assert left[1] < 0 < right[1]
+    a = planner.plan([left], 0.0, method="exact")
+    b = planner.plan([right], 0.0, method="exact")
+    assert a.waypoints[0].half == "rot1" and b.waypoints[0].half == "rot2"
+    for sa, sb in zip(a.steps, b.steps, strict=True):
+        assert (sa.bend_kpa, sa.rot1_kpa, sa.rot2_kpa) == (sb.bend_kpa, sb.rot2_kpa, sb.rot1_kpa)
+        assert np.allclose(sa.predicted_tip_m, np.array(sb.predicted_tip_m) * [1, -1, 1])
+    assert b.waypoints[0].predicted_error_m < 1e-9
+
+
+def test_switching_halves_vents_the_old_rot_first(planner):
+    ws = planner.workspace(0.0)
+    plan = planner.plan([ws.tips_m[0][30, 20], ws.tips_m[1][10, 12]], 0.0, method="exact")
+    second = [s for s in plan.steps if s.waypoint == 1]
+    vents = [s for s in second if s.kind == "vent"]
+    assert vents and vents[-1].rot1_kpa == 0.0
+    assert all(s.rot2_kpa == 0.0 for s in vents)
+    first_rot2 = next(i for i, s in enumerate(second) if s.rot2_kpa > 0)
+    assert all(s.rot1_kpa == 0.0 for s in second[first_rot2:])
+    assert plan.waypoints[1].predicted_error_m < 1e-9
+
+
+def test_unreachable_waypoint_reports_its_nearest_point(planner):
+    far = [0.25, 0.0, -0.05]      # beside the arm, beyond its 137 degree bend
+    plan = planner.plan([far], 0.0, method="exact")
+    w = plan.waypoints[0]
+    assert not w.reachable
+    ws = planner.workspace(0.0)
+    distance = np.min(np.linalg.norm(ws.points - np.array(far), axis=1))
+    assert w.nearest_distance_m == pytest.approx(distance, abs=1e-9)
+    assert np.linalg.norm(np.array(w.nearest_reachable_m) - far) == pytest.approx(distance)
+    assert w.predicted_error_m == pytest.approx(distance, abs=1e-9)
+
+
+def test_load_shrinks_what_is_reachable(planner):
+    top = planner.workspace(0.0).tips_m[0][50, 28]   # the extreme corner at 0 g
+    assert planner.plan([top], 0.0, method="exact").waypoints[0].reachable
+    assert not planner.plan([top], 18.0, method="exact").waypoints[0].reachable
+
+
+def test_plan_round_trips_and_rechecks_limits(planner):
+    plan = planner.plan(lattice_tips(planner, 0.0, PICKS[:2]), 0.0, method="exact")
+    again = PressurePlan.from_dict(plan.to_dict())
+    assert again == plan
+    data = plan.to_dict()
+    data["steps"][0]["bend_kpa"] = MAX_KPA["bend"] + 0.01
+    with pytest.raises(ValueError, match="bend"):
+        PressurePlan.from_dict(data).check_limits()
+    data = plan.to_dict()
+    data["steps"][0]["rot1_kpa"], data["steps"][0]["rot2_kpa"] = 10.0, 10.0
+    with pytest.raises(ValueError):
+        PressurePlan.from_dict(data).check_limits()
+
+
+@pytest.mark.parametrize("waypoints, load_g, method, field", [
+    ([], 0.0, "exact", "waypoints"),
+    ([[0.0, 0.0]], 0.0, "exact", "waypoints"),
+    ([[0.0, 0.0, float("nan")]], 0.0, "exact", "waypoints[0]"),
+    ([[0.1, 0.0, -0.2], [3.0, 0.0, 0.0]], 0.0, "exact", "waypoints[1]"),
+    ([[0.1, 0.0, -0.2]] * 1001, 0.0, "exact", "waypoints"),
+    ([[0.1, 0.0, -0.2]], -1.0, "exact", "load_g"),
+    ([[0.1, 0.0, -0.2]], 51.0, "exact", "load_g"),
+    ([[0.1, 0.0, -0.2]], 0.0, "magic", "method"),
+])
+def test_bad_input_names_the_field(planner, waypoints, load_g, method, field):
+    with pytest.raises(PlanError) as info:
+        planner.plan(waypoints, load_g, method=method)
+    assert info.value.field == field
+
+
+def test_unknown_policy_is_refused_with_the_known_names(planner):
+    from br2lab.policies import list_policies
+
+    with pytest.raises(PlanError) as info:
+        planner.plan([[0.1, 0.0, -0.2]], 0.0, policy="no-such-policy")
+    assert info.value.field == "policy"
+    assert list_policies()[0]["name"] in info.value.message

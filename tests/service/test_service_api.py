@@ -1,0 +1,233 @@
+"""The REST API in-process (FastAPI's test client) on the simulated rig."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from br2lab.service.schemas import PAPER_WAYPOINTS
+from br2lab.units import MAX_KPA
+from tests.service.svc import AUTH, FAST, TOKEN, make_client, read_events, wait_state
+
+
+def start_run(client, waypoints=PAPER_WAYPOINTS, **body):
+    body = {"waypoints": waypoints, "method": "exact", "settle_s": FAST} | body
+    reply = client.post("/runs", json=body, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    return reply.json()["id"]
+
+
+def test_health_and_openapi_examples(client):
+    health = client.get("/health").json()
+    assert health["status"] == "ok" and health["rig_connected"]
+    schema = client.get("/openapi.json").json()
+    plan_body = schema["components"]["schemas"]["PlanRequest"]
+    assert plan_body["examples"][0]["waypoints"] == PAPER_WAYPOINTS
+
+
+def test_plan_is_a_dry_run_with_predictions(client):
+    reply = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"})
+    assert reply.status_code == 200, reply.text
+    plan = reply.json()
+    assert len(plan["waypoints"]) == 4 and plan["method"] == "exact"
+    for w in plan["waypoints"]:
+        assert w["reachable"] and w["predicted_error_m"] < 0.01
+    assert client.get("/runs").json() == []          # nothing ran
+    assert client.get("/rig").json()["armed"] is False
+
+
+@pytest.mark.parametrize("body, loc", [
+    ({"waypoints": []}, ["body", "waypoints"]),
+    ({"waypoints": [[0.1, 0.0]]}, ["body", "waypoints", 0]),
+    ({"waypoints": [[0.1, 0.0, -0.2], [0.1, 0.0, 1e300]]}, ["body", "waypoints", 1]),
+    ({"waypoints": [[0.1, 0.0, -0.2]] * 1001}, ["body", "waypoints"]),
+    ({"waypoints": [[0.1, 0.0, -0.2]], "load_g": 60}, ["body", "load_g"]),
+    ({"waypoints": [[0.1, 0.0, -0.2]], "load_g": -1}, ["body", "load_g"]),
+    ({"waypoints": [[0.1, 0.0, -0.2]], "method": "magic"}, ["body", "method"]),
+    ({"waypoints": [[0.1, 0.0, -0.2]], "policy": "no-such-policy"}, ["body", "policy"]),
+    ({"waypoints": "here"}, ["body", "waypoints"]),
+    ({"waypoints": [[0.1, 0.0, -0.2]], "colour": "red"}, ["body", "colour"]),
+])
+def test_bad_plans_get_422_naming_the_field(client, body, loc):
+    reply = client.post("/plan", json=body)
+    assert reply.status_code == 422, reply.text
+    detail = reply.json()["detail"]
+    assert any(d["loc"][:len(loc)] == loc for d in detail), detail
+    assert all(d["msg"] for d in detail)
+
+
+@pytest.mark.parametrize("text", ['{"waypoints": [[0, 0, NaN]]}', '{"waypoints": [[0, 0, Infinity]]}',
+                                  '{"waypoints": [[0,', "", "null", '[1, 2]'])
+def test_malformed_json_is_a_4xx_not_a_500(client, text):
+    reply = client.post("/plan", content=text, headers={"content-type": "application/json"})
+    assert 400 <= reply.status_code < 500, reply.text
+
+
+def test_routes_that_move_the_arm_need_the_token(client):
+    run_id = start_run(client)
+    wait_state(client, run_id, ("done",))
+    bad = {"Authorization": "Bearer wrong"}
+    calls = [("/runs", {"waypoints": PAPER_WAYPOINTS}), ("/estop", {}), ("/rig/clear", None),
+             (f"/runs/{run_id}/abort", None), (f"/runs/{run_id}/pause", None),
+             (f"/runs/{run_id}/resume", None),
+             (f"/runs/{run_id}/samples", {"tip": [0.1, 0.0, -0.2]})]
+    for path, body in calls:
+        for headers in ({}, bad):
+            reply = client.post(path, json=body, headers=headers)
+            assert reply.status_code == 401, (path, reply.text)
+    assert client.get("/rig").json()["state"] == "SAFE"      # the refused e-stop did nothing
+    assert len(client.get("/runs").json()) == 1
+    assert client.post("/estop", headers={"X-BR2Lab-Token": TOKEN}).status_code == 200
+
+
+def test_run_to_completion_records_every_step(client):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"}).json()
+    run_id = start_run(client, label="table II")
+    run = wait_state(client, run_id, ("done", "failed"))
+    assert run["state"] == "done", run["reason"]
+    assert run["label"] == "table II" and run["n_setpoints"] == len(plan["steps"])
+    exported = client.get(f"/runs/{run_id}/export").json()
+    sent = [(s["bend_kpa"], s["rot1_kpa"], s["rot2_kpa"]) for s in exported["setpoints"]]
+    assert sent == [(s["bend_kpa"], s["rot1_kpa"], s["rot2_kpa"]) for s in plan["steps"]]
+    assert {s["step"] for s in exported["samples"]} == set(range(len(plan["steps"])))
+    rig = client.get("/rig").json()
+    assert rig["state"] == "SAFE" and rig["vented"] and not rig["armed"]
+    csv_text = client.get(f"/runs/{run_id}/export?format=csv").text
+    assert len(csv_text.strip().splitlines()) == len(plan["steps"]) + 1
+
+
+def test_event_stream_carries_states_setpoints_samples_and_resumes(client):
+    run_id = start_run(client)
+    events = read_events(client, run_id)
+    kinds = [k for _, k, _ in events]
+    states = [d["state"] for _, k, d in events if k == "state"]
+    assert states[0] == "pending" and states[-1] == "done" and "running" in states
+    assert kinds[-1] == "end"
+    n_steps = client.get(f"/runs/{run_id}").json()["n_setpoints"]
+    setpoints = [d for _, k, d in events if k == "setpoint"]
+    assert [d["step"] for d in setpoints] == list(range(n_steps))
+    assert kinds.count("sample") == n_steps
+    ids = [i for i, k, _ in events if i is not None]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    middle = ids[len(ids) // 2]
+    resumed = read_events(client, run_id, after=middle)
+    assert [i for i, _, _ in resumed if i is not None] == [i for i in ids if i > middle]
+    with client.stream("GET", f"/runs/{run_id}/events",
+                       headers={"Last-Event-ID": str(ids[-2])}) as reply:
+        text = "".join(reply.iter_text())
+    assert f"id: {ids[-1]}" in text and f"id: {ids[-2]}\n" not in text
+
+
+def test_second_run_is_refused_while_the_first_holds_the_rig(client):
+    first = start_run(client, settle_s=0.2)
+    reply = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"},
+                        headers=AUTH)
+    assert reply.status_code == 409 and str(first) in reply.json()["detail"]
+    client.post(f"/runs/{first}/abort", headers=AUTH)
+    run = wait_state(client, first, ("failed",))
+    assert run["reason"].startswith("aborted")
+    assert len(client.get("/runs").json()) == 1
+
+
+def test_pause_and_resume(client):
+    run_id = start_run(client, settle_s=0.05)
+    assert client.post(f"/runs/{run_id}/pause", headers=AUTH).status_code == 200
+    wait_state(client, run_id, ("paused",))
+    n = client.get(f"/runs/{run_id}").json()["n_setpoints"]
+    assert client.get(f"/runs/{run_id}").json()["n_setpoints"] == n    # holds while paused
+    assert client.post(f"/runs/{run_id}/resume", headers=AUTH).status_code == 200
+    assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+    assert client.post(f"/runs/{run_id}/pause", headers=AUTH).status_code == 409
+
+
+def test_estop_during_a_run_vents_latches_and_fails_the_run(client):
+    run_id = start_run(client, settle_s=0.1)
+    wait_state(client, run_id, ("running",))
+    reply = client.post("/estop", json={"reason": "tip hit the table"}, headers=AUTH)
+    assert reply.status_code == 200 and reply.json()["vented"]
+    run = wait_state(client, run_id, ("failed",))
+    assert "e-stop" in run["reason"] and "tip hit the table" in run["reason"]
+    rig = client.get("/rig").json()
+    assert rig["state"] == "FAULT" and rig["vented"] and not rig["armed"]
+    assert all(v == 0.0 for v in rig["applied_kpa"].values())
+    blocked = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"},
+                          headers=AUTH)
+    assert blocked.status_code == 409 and "fault" in blocked.json()["detail"]
+    assert client.post("/rig/clear", headers=AUTH).json()["state"] == "SAFE"
+    again = start_run(client)
+    assert wait_state(client, again, ("done", "failed"))["state"] == "done"
+
+
+def test_a_given_plan_runs_as_it_is_and_a_tampered_one_is_refused(client):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2], "method": "exact"}).json()
+    bad = {**plan, "steps": [dict(s) for s in plan["steps"]]}
+    bad["steps"][0]["bend_kpa"] = MAX_KPA["bend"] * 1.5
+    reply = client.post("/runs", json={"plan": bad, "settle_s": FAST}, headers=AUTH)
+    assert reply.status_code == 422 and reply.json()["detail"][0]["loc"] == ["body", "plan"]
+    other = {**plan, "model_hash": "0" * 16}
+    assert client.post("/runs", json={"plan": other}, headers=AUTH).status_code == 422
+    both = client.post("/runs", json={"plan": plan, "waypoints": PAPER_WAYPOINTS},
+                       headers=AUTH)
+    assert both.status_code == 422
+    assert client.get("/runs").json() == []
+    run_id = start_run(client, waypoints=None, plan=plan)
+    assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+
+
+def test_report_numbers_recomputed_from_the_stored_samples(client):
+    run_id = start_run(client, settle_s=0.3)
+    wait_state(client, run_id, ("done",))
+    report = client.get(f"/runs/{run_id}/report").json()
+    exported = client.get(f"/runs/{run_id}/export").json()
+    plan = exported["run"]["plan"]
+    errors = []
+    for row, w in zip(report["waypoints"], plan["waypoints"], strict=True):
+        last = w["first_step"] + w["n_steps"] - 1
+        tips = np.array([[s["x_m"], s["y_m"], s["z_m"]] for s in exported["samples"]
+                         if s["step"] == last])
+        error_cm = 100 * np.linalg.norm(tips.mean(axis=0) - np.array(w["target_m"]))
+        assert row["measured_error_cm"] == pytest.approx(error_cm, abs=1e-3)
+        errors.append(error_cm)
+    summary = report["summary"]
+    assert summary["measured_error_mean_cm"] == pytest.approx(np.mean(errors), abs=1e-3)
+    assert summary["measured_error_std_cm"] == pytest.approx(np.std(errors, ddof=1), abs=1e-3)
+    # the sim arm settles to within a few mm of the model's prediction
+    assert summary["measured_error_mean_cm"] < 1.5
+    md = client.get(f"/runs/{run_id}/report?format=md").text
+    assert "| 3 |" in md and f"{summary['measured_error_mean_cm']:.2f}" in md
+    rows = client.get(f"/runs/{run_id}/report?format=csv").text.strip().splitlines()
+    assert len(rows) == 5 and rows[0].startswith("waypoint,")
+
+
+def test_unknown_run_is_404(client):
+    assert client.get("/runs/999").status_code == 404
+    assert client.get("/runs/999/report").status_code == 404
+    assert client.get("/runs/999/events").status_code == 404
+    assert client.post("/runs/999/abort", headers=AUTH).status_code == 404
+
+
+def test_manual_digitizer_waits_for_typed_readings(tmp_path):
+    rig = tmp_path / "manual.toml"
+    rig.write_text('name = "manual-sim"\n[digitizer]\nkind = "manual"\n[run]\nsettle_s = 0.0\n')
+    with make_client(tmp_path, rig_path=str(rig)) as client:
+        run_id = start_run(client, waypoints=PAPER_WAYPOINTS[:2], settle_s=0.0)
+        typed = []
+        for waypoint in range(2):
+            end = __import__("time").monotonic() + 30
+            while (awaiting := client.get("/rig").json()["executor"]["awaiting_sample"]) is None:
+                assert __import__("time").monotonic() < end, "the run never asked for a reading"
+            assert awaiting["waypoint"] == waypoint
+            tip_cm = [100 * v + 0.5 for v in PAPER_WAYPOINTS[waypoint]]
+            bad = client.post(f"/runs/{run_id}/samples", json={"tip": [1e4, 0, 0], "unit": "m"},
+                              headers=AUTH)
+            assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "tip"]
+            ok = client.post(f"/runs/{run_id}/samples", json={"tip": tip_cm, "unit": "cm"},
+                             headers=AUTH)
+            assert ok.status_code == 201, ok.text
+            assert ok.json()["step"] == awaiting["step"]
+            typed.append(tip_cm)
+        assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+        report = client.get(f"/runs/{run_id}/report").json()
+        for row, tip_cm in zip(report["waypoints"], typed):
+            assert row["measured_tip_cm"] == pytest.approx(tip_cm, abs=1e-6)
+            assert row["measured_error_cm"] == pytest.approx(np.sqrt(3) * 0.5, abs=1e-3)

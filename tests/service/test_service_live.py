@@ -1,0 +1,150 @@
+"""The service as it is deployed: ``br2lab serve`` on a loopback port, the bridge as a separate
+process over ZeroMQ, driven with the Python client. Includes the crash-durability test."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from br2lab.client import ApiError, Client
+from br2lab.rig.harness import BridgeProcess
+from br2lab.service.schemas import PAPER_WAYPOINTS
+from tests.service.svc import TOKEN
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``br2lab serve`` in a child process; ``kill()`` is SIGKILL (a crash)."""
+
+    def __init__(self, rig: Path, data_dir: Path):
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(data_dir))
+        self.log = open(data_dir / f"serve-{self.port}.log", "wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "br2lab.cli", "serve", "--rig", str(rig), "--port",
+             str(self.port), "--log-level", "warning"], env=env, stdout=self.log,
+            stderr=subprocess.STDOUT)
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            assert self.proc.poll() is None, Path(self.log.name).read_text()
+            try:
+                if httpx.get(self.url + "/health", timeout=1).status_code == 200:
+                    return
+            except httpx.TransportError:
+                time.sleep(0.1)
+        raise AssertionError(f"server did not start: {Path(self.log.name).read_text()}")
+
+    def kill(self) -> None:
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        self.log.close()
+
+
+@pytest.fixture
+def bridge():
+    with BridgeProcess(zmq="tcp://127.0.0.1:*", heartbeat_timeout_s=1.0) as b:
+        yield b
+
+
+@pytest.fixture
+def rig_file(tmp_path, bridge):
+    path = tmp_path / "zmq-sim.toml"
+    path.write_text(f'name = "zmq-sim"\n[transport]\nkind = "zmq"\nendpoint = "{bridge.endpoint}"\n'
+                    '[digitizer]\nkind = "sim"\n[run]\nsettle_s = 0.02\n')
+    return path
+
+
+def test_run_over_zeromq_to_a_bridge_process(tmp_path, rig_file, bridge):
+    server = Server(rig_file, tmp_path)
+    try:
+        with Client(server.url, token=TOKEN) as lab:
+            rig = lab.rig()
+            assert rig["connected"] and rig["bridge"]["boot_id"] == bridge.boot_id
+            plan = lab.plan(PAPER_WAYPOINTS, method="exact")
+            seen: list[str] = []
+            run_id = lab.run(plan=plan, settle_s=0.02)
+            with pytest.raises(ApiError) as busy:
+                lab.run(PAPER_WAYPOINTS, method="exact")
+            assert busy.value.status == 409
+            run = lab.wait(run_id, progress=lambda kind, data: seen.append(kind))
+            assert run["state"] == "done", run["reason"]
+            assert seen.count("setpoint") == len(plan["steps"]) == run["n_setpoints"]
+            assert seen.count("sample") == len(plan["steps"])
+            report = lab.report(run_id)
+            assert report["summary"]["n_measured"] == 4
+            with pytest.raises(ApiError) as unauth:
+                Client(server.url, token="wrong").estop()
+            assert unauth.value.status == 401
+    finally:
+        server.stop()
+
+
+def test_crash_mid_run_loses_no_acknowledged_setpoint(tmp_path, rig_file, bridge):
+    server = Server(rig_file, tmp_path)
+    acknowledged: list[dict] = []
+    try:
+        lab = Client(server.url, token=TOKEN)
+        run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.15)
+
+        def follow():
+            try:
+                for _, kind, data in lab.events(run_id):
+                    if kind == "setpoint":
+                        acknowledged.append(data)
+            except httpx.HTTPError:
+                pass                           # the server died under us: expected
+
+        follower = threading.Thread(target=follow, daemon=True)
+        follower.start()
+        end = time.monotonic() + 60
+        while len(acknowledged) < 5:
+            assert time.monotonic() < end, "the run never got going"
+            time.sleep(0.01)
+        server.kill()
+        follower.join(10)
+        lab.close()
+    finally:
+        server.stop()
+    assert len(acknowledged) >= 5
+
+    restarted = Server(rig_file, tmp_path)
+    try:
+        with Client(restarted.url, token=TOKEN) as lab:
+            run = lab.get_run(run_id)
+            assert run["state"] == "interrupted" and "not resumed" in run["reason"]
+            stored = httpx.get(f"{restarted.url}/runs/{run_id}/export").json()["setpoints"]
+            assert [s["step"] for s in stored][:len(acknowledged)] == \
+                [a["step"] for a in acknowledged]
+            assert len(stored) < len(lab.plan(PAPER_WAYPOINTS, method="exact")["steps"])
+            # the bridge vented by itself once the dead host fell silent, and nothing resumed
+            end = time.monotonic() + 10
+            while not (rig := lab.rig())["vented"]:
+                assert time.monotonic() < end, rig
+                time.sleep(0.1)
+            assert not rig["armed"]
+            assert lab.get_run(run_id)["state"] == "interrupted"
+    finally:
+        restarted.stop()
