@@ -6,7 +6,11 @@ Bad input exits with status 2 and a message naming the field (argparse's own con
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+
+COMMAND_MODULES = ("br2lab.rig.cli", "br2lab.service.cli")
+"""Modules whose ``add_commands(subparsers)`` add their subcommands (rig check, serve, ...)."""
 
 
 def _loads(text: str) -> list[float]:
@@ -58,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--plot", metavar="FILE", help="draw Fig. 2 and Fig. 5 into FILE (png/pdf/svg)")
     ws.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")
     ws.set_defaults(func=cmd_workspace)
+    __import__("br2lab.policy_cli").policy_cli.add_commands(sub)  # train, evaluate
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_commands(sub)
     return parser
 
 

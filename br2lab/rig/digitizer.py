@@ -201,7 +201,8 @@ class MicroScribeDigitizer:
     def _io(self, fn, *args):
         import serial
         if self.ser is None:
-            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected "
+                                        "(call connect())")
         try:
             return fn(*args)
         except (serial.SerialException, OSError) as exc:
@@ -209,12 +210,14 @@ class MicroScribeDigitizer:
             raise DigitizerDisconnected(f"MicroScribe on {self.port} disconnected: {exc}") from exc
 
     def _drop(self) -> None:
+        """Forget the port (and the session on it): the next read needs connect() again."""
         try:
             if self.ser is not None:
                 self.ser.close()
         except Exception:
             pass
         self.ser = None
+        self.dh = None
 
     def _read_exact(self, n: int, what: str) -> bytes:
         data = bytearray()
@@ -362,7 +365,8 @@ class MicroScribeDigitizer:
     def read(self) -> TipSample:
         """One foreground query (time-stamped angles 0-4) and its tip."""
         if self.dh is None:
-            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected "
+                                        "(call connect())")
         self._io(self.ser.write, bytes((hci.CMD_TS_ANGLES_0_4,)))
         return self._sample(self._read_packet(hci.CMD_TS_ANGLES_0_4))
 
@@ -371,7 +375,8 @@ class MicroScribeDigitizer:
         """Fixed-rate packets from the device's respond-to-motion mode."""
         _check_stream_args(rate_hz, count, duration_s)
         if self.dh is None:
-            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected")
+            raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected "
+                                        "(call connect())")
         delay_ticks = max(1, int(round(1000.0 / rate_hz)))
         self._config(hci.RESPOND_TO_MOTION, hci.motion_args(delay_ticks, hci.CMD_TS_ANGLES_0_4))
         start = time.monotonic()

@@ -61,6 +61,7 @@ class MicroScribeEmulator:
         self._next_motion = 0.0
         self.commands: list[int] = []
         self.sessions = 0
+        self.muted = False   # True: the device hears nothing and says nothing (a hung unit)
         self._thread = threading.Thread(target=self._run, daemon=True, name="msemulator")
         self._thread.start()
 
@@ -99,6 +100,8 @@ class MicroScribeEmulator:
         return TERMIOS_BAUD.get(speed) == self.baud
 
     def _write(self, data: bytes) -> None:
+        if self.muted:
+            return
         try:
             os.write(self.master, data)
         except OSError:
@@ -133,6 +136,8 @@ class MicroScribeEmulator:
                 data = os.read(self.master, 256)
             except OSError:
                 return  # no host on the other end any more (or unplugged)
+            if self.muted:
+                continue
             for byte in data:
                 if mode in ("autobaud", "sync"):
                     text = (text + bytes((byte,)))[-8:]

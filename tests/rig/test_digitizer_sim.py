@@ -1,0 +1,97 @@
+"""``SimDigitizer`` (the rod model at the pressures the twin reached) and ``ManualDigitizer``."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from br2lab.model import BR2Model
+from br2lab.rig import Digitizer, ManualDigitizer, SimDigitizer, SimRegulator, fit_rigid
+
+
+@pytest.fixture(scope="module")
+def model():
+    return BR2Model()
+
+
+@pytest.fixture
+def sim():
+    reg = SimRegulator(noise_kpa=0.0, hysteresis_kpa=0.0, accuracy_fs=0.0)
+    reg.connect()
+    reg.arm()
+    yield reg
+    reg.shutdown()
+
+
+def test_tip_follows_the_reached_pressure(sim, model):
+    dig = SimDigitizer(sim, model, noise_m=0.0)
+    assert isinstance(dig, Digitizer) and dig.connect().kind == "sim"
+    rest = np.array(dig.read().tip_m)
+    sim.set({"bend": 120.0, "rot1": 60.0})
+    early = dig.read()  # the twin lags: not there yet
+    time.sleep(1.0)
+    late = dig.read()
+    assert late.pressures_kpa["bend"] == pytest.approx(120.0, abs=0.5)
+    expected = model.tip_positions(120.0, 60.0, 0.0, 0.0)[0]
+    assert np.allclose(late.tip_m, expected, atol=1e-3)
+    assert np.linalg.norm(np.subtract(early.tip_m, expected)) > \
+        np.linalg.norm(np.subtract(late.tip_m, expected))
+    assert np.linalg.norm(rest - expected) > 0.02
+    assert late.seq == early.seq + 1 and late.frame == "base"
+
+
+def test_true_load_offset_and_noise_open_a_sim_to_real_gap(sim, model):
+    sim.set({"bend": 100.0})
+    time.sleep(1.0)
+    clean = np.array(SimDigitizer(sim, model, noise_m=0.0).read().tip_m)
+    loaded = np.array(SimDigitizer(sim, model, noise_m=0.0, true_load_g=18.0).read().tip_m)
+    assert np.linalg.norm(loaded - clean) > 0.005  # a heavier tip sags
+    shifted = np.array(SimDigitizer(sim, model, noise_m=0.0, offset_m=(0.01, 0, 0)).read().tip_m)
+    assert shifted - clean == pytest.approx([0.01, 0, 0], abs=1e-9)
+    noisy = SimDigitizer(sim, model, noise_m=0.001, seed=3)
+    spread = np.std([noisy.read().tip_m for _ in range(200)], axis=0)
+    assert np.all((spread > 0.0007) & (spread < 0.0013))
+
+
+def test_stream_is_paced_and_bounded(sim, model):
+    dig = SimDigitizer(sim, model)
+    t0 = time.monotonic()
+    samples = list(dig.stream(50.0, count=5))
+    assert len(samples) == 5
+    assert samples[-1].t_host_s - t0 >= 4 / 50.0  # the fifth is due 4 periods after the start
+    with pytest.raises(ValueError, match="count or duration_s"):
+        dig.stream(10.0)
+    with pytest.raises(ValueError, match="rate_hz"):
+        dig.stream(0.0, count=1)
+
+
+def test_bad_sim_parameters_are_named(sim):
+    with pytest.raises(ValueError, match="true_load_g"):
+        SimDigitizer(sim, true_load_g=-1.0)
+    with pytest.raises(ValueError, match="offset_m"):
+        SimDigitizer(sim, offset_m=(0.0, 0.0))
+
+
+def test_manual_digitizer_parses_units_and_retries():
+    answers = iter(["12 x 3", "100, 20, -300"])
+    dig = ManualDigitizer(input_fn=lambda prompt: next(answers))
+    assert dig.connect().kind == "manual"
+    sample = dig.read()
+    assert sample.tip_m == pytest.approx((0.1, 0.02, -0.3)) and sample.frame == "digitizer"
+    assert ManualDigitizer.parse("1 2 3", "cm") == pytest.approx((0.01, 0.02, 0.03))
+    with pytest.raises(ValueError, match="3 numbers"):
+        ManualDigitizer.parse("1 2", "mm")
+    with pytest.raises(ValueError, match="finite"):
+        ManualDigitizer.parse("1 nan 2", "mm")
+    stubborn = ManualDigitizer(input_fn=lambda prompt: "?", max_attempts=2)
+    with pytest.raises(ValueError, match="no valid reading after 2 attempts"):
+        stubborn.read()
+
+
+def test_manual_digitizer_applies_the_registration():
+    fit = fit_rigid([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[1, 1, 1], [2, 1, 1], [1, 2, 1]])
+    dig = ManualDigitizer(registration=fit, unit="m", input_fn=lambda prompt: "0.5 0.5 0")
+    sample = dig.read()
+    assert sample.frame == "base" and sample.tip_m == pytest.approx((1.5, 1.5, 1.0))

@@ -1,0 +1,152 @@
+"""The rig file: the shipped ones load, sim.toml is the default, errors name the field;
+``br2lab rig check`` against the sim rig and against a bridge process."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from br2lab.cli import main
+from br2lab.rig import (ManualDigitizer, MicroScribeDigitizer, RigFileError, SerialRegulator,
+                        SimDigitizer, SimRegulator, ZmqRegulator, default_rig, load_rig)
+from br2lab.rig.harness import BridgeProcess
+from br2lab.units import MAX_KPA
+
+RIGS = Path(__file__).resolve().parents[2] / "rigs"
+
+
+def test_sim_toml_is_the_default_rig():
+    rig = load_rig(RIGS / "sim.toml")
+    assert dataclasses.replace(rig, source=default_rig().source) == default_rig()
+    assert rig.limits().limits_kpa == MAX_KPA
+    assert (rig.run.settle_s, rig.run.samples_per_step, rig.run.sample_rate_hz) == (0.3, 5, 50.0)
+
+
+def test_shipped_rig_files_load_and_build_their_drivers():
+    zmq_rig = load_rig(RIGS / "myrio-zmq.toml")
+    assert zmq_rig.transport.endpoint == "tcp://172.22.11.2:5555"
+    assert isinstance(zmq_rig.make_regulator(), ZmqRegulator)
+    assert isinstance(zmq_rig.make_digitizer(), MicroScribeDigitizer)
+    serial_rig = load_rig(RIGS / "myrio-serial.toml")
+    assert isinstance(serial_rig.make_regulator(), SerialRegulator)
+    assert isinstance(serial_rig.make_digitizer(), ManualDigitizer)
+    assert serial_rig.run.samples_per_step == 1
+
+
+def test_default_rig_builds_sim_drivers():
+    rig = load_rig(None)
+    reg = rig.make_regulator()
+    try:
+        assert isinstance(reg, SimRegulator)
+        assert isinstance(rig.make_digitizer(reg), SimDigitizer)
+        with pytest.raises(ValueError, match="needs the regulator"):
+            rig.make_digitizer()
+    finally:
+        reg.shutdown()
+
+
+def write(tmp_path, text: str) -> Path:
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[channels.bend]\nlimit_kpa = 200\n",
+     "channels.bend.limit_kpa = 200 exceeds the arm's limit 172.36 kPa"),
+    ("[channels.bend]\nlimit_kpa = -5\n", "channels.bend.limit_kpa = -5 must be >= 0"),
+    ("[channels.bend]\nlimit_kpa = \"high\"\n", "channels.bend.limit_kpa = 'high' must be a"),
+    ("[channels.elbow]\nlimit_kpa = 10\n", "channels.elbow is not an actuator"),
+    ("[channels.bend]\nlimt_kpa = 10\n", "channels.bend.limt_kpa is not a known field"),
+    ("[channels.bend]\ncalibration = \"nope.csv\"\n", "channels.bend.calibration = 'nope.csv'"),
+    ("[transport]\nkind = \"zmq\"\n", "transport.endpoint is required"),
+    ("[transport]\nkind = \"usb\"\n", "transport.kind = 'usb' must be one of sim, zmq, serial"),
+    ("[transport]\nkind = \"serial\"\n", "transport.port is required"),
+    ("[transport]\nheartbeat_interval_s = 0.5\n", "transport.heartbeat_interval_s = 0.5 must be"
+                                                   " <= 0.25"),
+    ("[digitizer]\nkind = \"microscribe\"\n", "digitizer.port is required"),
+    ("[digitizer]\noffset_m = [0, 0]\n", "digitizer.offset_m = [0, 0] must be a list of 3"),
+    ("[run]\nsettle_s = -0.1\n", "run.settle_s = -0.1 must be >= 0"),
+    ("[run]\nsamples_per_step = 0\n", "run.samples_per_step = 0 must be >= 1"),
+    ("[run]\nsamples_per_step = 2.5\n", "run.samples_per_step = 2.5 must be an integer"),
+    ("[run]\nsample_rate_hz = 0\n", "run.sample_rate_hz = 0 must be >= 0.1"),
+    ("[run]\nsettle = 1\n", "run.settle is not a known field"),
+    ("nmae = \"x\"\n", "nmae is not a known field"),
+    ("[calibration.registration]\nrotation = [[1, 0, 0]]\ntranslation_m = [0, 0, 0]\n",
+     "calibration.registration"),
+    ("name = \n", "not valid TOML"),
+])
+def test_errors_name_the_file_and_the_field(tmp_path, text, message):
+    path = write(tmp_path, text)
+    with pytest.raises(RigFileError) as err:
+        load_rig(path)
+    assert str(err.value).startswith(str(path)) and message in str(err.value), str(err.value)
+
+
+def test_calibration_csv_is_relative_to_the_rig_file(tmp_path):
+    (tmp_path / "bend.csv").write_text("volts,kpa\n0.5,90\n1.1,200\n")
+    rig = load_rig(write(tmp_path, "[channels.bend]\ncalibration = \"bend.csv\"\n"))
+    assert rig.channels[0].calibration == str(tmp_path / "bend.csv")
+    reg = rig.make_regulator()
+    try:
+        info = reg.connect()
+        assert info.cal_id.startswith("bend=bend-")
+        assert info.volts_max["bend"] == pytest.approx(0.5 + (172.36 - 90) / 110 * 0.6, abs=1e-6)
+    finally:
+        reg.shutdown()
+
+
+def test_rig_check_on_the_sim_rig(capsys):
+    assert main(["rig", "check", str(RIGS / "sim.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "bridge   br2bridge/" in out and "status   SAFE" in out and "vent     SAFE" in out
+    assert "digitizer sim" in out and out.rstrip().endswith("ok")
+
+
+def test_rig_check_json_against_a_bridge_process(tmp_path, capsys, raw_client):
+    with BridgeProcess(zmq="tcp://127.0.0.1:*", heartbeat_timeout_s=10.0) as bridge:
+        raw = raw_client(bridge.endpoint)
+        raw.request("arm")
+        raw.request("set", seq=1, kpa={"bend": 50.0})
+        path = write(tmp_path, f'[transport]\nkind = "zmq"\nendpoint = "{bridge.endpoint}"\n'
+                               '[digitizer]\nkind = "none"\n')
+        assert main(["rig", "check", str(path), "--json"]) == 0
+        report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert report["ok"] and report["bridge"]["boot"] == bridge.boot_id
+        assert report["status"]["state"] == "ARMED" and report["vented"] is True
+        after = raw.request("status")  # rig check left the arm vented
+        assert after["state"] == "SAFE" and after["applied_kpa"]["bend"] == 0.0
+
+
+def test_rig_check_reports_an_unreachable_bridge(tmp_path, capsys):
+    path = write(tmp_path, '[transport]\nkind = "zmq"\nendpoint = "tcp://127.0.0.1:9"\n'
+                           'request_timeout_s = 0.1\nretries = 1\n')
+    assert main(["rig", "check", str(path)]) == 1
+    assert "did not answer within 0.20 s" in capsys.readouterr().err
+
+
+def test_rig_check_bad_file_exits_2(tmp_path, capsys):
+    path = write(tmp_path, "[channels.bend]\nlimit_kpa = 999\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["rig", "check", str(path)])
+    assert exc.value.code == 2
+    assert "channels.bend.limit_kpa = 999" in capsys.readouterr().err
+
+
+def test_rig_register_prints_the_table(tmp_path, capsys):
+    points = tmp_path / "points.csv"
+    points.write_text("dx,dy,dz,bx,by,bz\n0,0,0,1,0,0\n0.1,0,0,1.1,0,0\n0,0.1,0,1,0.1,0\n"
+                      "0,0,0.1,1,0,0.1\n")
+    assert main(["rig", "register", str(points)]) == 0
+    captured = capsys.readouterr()
+    table = tomllib.loads(captured.out)["calibration"]["registration"]
+    assert table["translation_m"] == pytest.approx([1, 0, 0]) and table["n_points"] == 4
+    assert "rms residual" in captured.err
+    points.write_text("0,0,0,0,0,0\n1,0,0,1,0,0\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["rig", "register", str(points)])
+    assert exc.value.code == 2
