@@ -200,13 +200,14 @@ class Planner:
                 steps += self._steps(ws, path[1:], half, w, len(steps), "vent")
                 current = path[-1]
             half = h
+            exact = exact_plan(ws, current, mirror)
             if pol is not None:
                 from br2lab.evaluation import rollout
                 path = [tuple(int(v) for v in p)
                         for p in rollout(pol, ws, np.array([current]), mirror[None]).paths[0]]
             else:
-                path = [tuple(int(v) for v in p) for p in exact_plan(ws, current, mirror).indices]
-            optimal = len(exact_plan(ws, current, mirror).actions)
+                path = [tuple(int(v) for v in p) for p in exact.indices]
+            optimal = len(exact.actions)
             moves = path[1:]
             steps += (self._steps(ws, moves, half, w, len(steps), "move") if moves
                       else self._steps(ws, [current], half, w, len(steps), "hold"))
