@@ -176,9 +176,9 @@ class DQNConfig:
 
 
 PRESETS: dict[str, DQNConfig] = {
-    "paper": DQNConfig(preset="paper"),
+    "paper": DQNConfig(preset="paper", max_episode_steps=50, batch_size=32, train_every=4),
     "improved": DQNConfig(
-        preset="improved", episodes=30_000, num_envs=32, observation="continuous",
+        preset="improved", episodes=20_000, num_envs=16, observation="continuous",
         limit_rule="mask", mask_invalid=True, shaping_gamma=None, hidden=(256, 256, 256),
         normalise_inputs=True, learning_rate=5e-4, loss="huber", max_grad_norm=10.0,
         gamma=0.97, reward_scale=0.01, batch_size=256, buffer_size=200_000,

@@ -57,3 +57,59 @@ def plot_workspace_figures(workspaces: Mapping[float, Workspace], path: str | Pa
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_trajectories(workspace: Workspace, trajectories, path: str | Path) -> Path:
+    """Fig. 3: the policy's path (red) through each five-waypoint trajectory on the workspace.
+
+    ``trajectories``: per trajectory, the legs of ``br2lab.evaluation.trajectory_legs``.
+    """
+    fig = plt.figure(figsize=(6.5 * len(trajectories), 6))
+    tips = workspace.tips_m[0] * CM
+    for k, legs in enumerate(trajectories):
+        ax = fig.add_subplot(1, len(trajectories), k + 1, projection="3d")
+        _manifold(ax, workspace, color="tab:blue", alpha=0.18)
+        for n, leg in enumerate(legs, start=1):
+            path_idx = np.asarray(leg["path"])
+            pts = tips[path_idx[:, 0], path_idx[:, 1]]
+            ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="red", lw=1.6, marker=".", ms=4)
+            wp = tips[leg["waypoint"][0], leg["waypoint"][1]]
+            ax.scatter(*wp, color="black", s=25, depthshade=False)
+            ax.text(*wp, f" {n}", fontsize=10)
+        steps = sum(leg["steps"] for leg in legs)
+        _label(ax, f"Fig. 3 ({'ab'[k]}): trajectory {k + 1}, {steps} transitions")
+        ax.view_init(elev=18, azim=-60)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
+    """Fig. 4: transitions per leg with fixed smallest steps (blue) against the 12 adaptive
+    actions (red), with the exact optima of both action sets as markers."""
+    fig, axes = plt.subplots(1, len(trajectories), figsize=(6 * len(trajectories), 4),
+                             squeeze=False)
+    for k, (ax, legs) in enumerate(zip(axes[0], trajectories)):
+        x = np.arange(1, len(legs) + 1)
+        fixed = [leg["fixed_steps"] for leg in legs]
+        adaptive = [leg["steps"] for leg in legs]
+        ax.bar(x - 0.2, fixed, width=0.4, color="tab:blue", label="fixed smallest steps")
+        ax.bar(x + 0.2, adaptive, width=0.4, color="tab:red", label="adaptive steps (12 actions)")
+        ax.plot(x - 0.2, [leg["optimal_unit_steps"] for leg in legs], "k_", ms=14,
+                label="exact optimum")
+        ax.plot(x + 0.2, [leg["optimal_steps"] for leg in legs], "k_", ms=14)
+        ax.set_xticks(x, [f"{i}" for i in x])
+        ax.set_xlabel("leg (to waypoint)")
+        ax.set_ylabel("transitions")
+        ax.set_title(f"Fig. 4 ({'ab'[k]}): trajectory {k + 1}: {sum(fixed)} fixed vs "
+                     f"{sum(adaptive)} adaptive")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

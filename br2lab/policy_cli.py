@@ -1,0 +1,221 @@
+"""The ``train`` and ``evaluate`` subcommands (``br2lab.cli`` calls ``add_commands``).
+
+    br2lab train --preset paper|improved [--seed S] [--out policies/NAME]
+    br2lab evaluate [--policy P] [--loads 0,6,9,12,18] [--trajectories 10000] [--seed S]
+                    [--json FILE] [--plots DIR] [--update-card]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+LOADS_G = [0.0, 6.0, 9.0, 12.0, 18.0]
+TABLE_II_LOADS_G = [0.0, 6.0, 9.0, 12.0]
+PRESET_NAMES = ("improved", "paper")
+"""``br2lab.dqn.PRESETS``' names, repeated here so building the parser does not import torch."""
+
+
+def _loads(text: str) -> list[float]:
+    try:
+        loads = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0,6,9,12,18, got {text!r}")
+    if not loads:
+        raise argparse.ArgumentTypeError("give at least one load in grams")
+    return loads
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def add_commands(subparsers) -> None:
+    """Register ``train`` and ``evaluate`` on the ``br2lab`` parser's subparsers."""
+    tr = subparsers.add_parser("train", help="train a Q-network (paper or improved preset)")
+    tr.add_argument("--preset", choices=PRESET_NAMES, default="improved")
+    tr.add_argument("--seed", type=_seed, default=0)
+    tr.add_argument("--out", metavar="DIR", help="policy directory (default policies/<preset>)")
+    tr.add_argument("--episodes", type=_positive, help="override the preset's episode count")
+    tr.add_argument("--checkpoint", metavar="FILE",
+                    help="checkpoint file (default <cache>/checkpoints/<name>-s<seed>.pt)")
+    tr.add_argument("--checkpoint-every", type=_positive, metavar="EPISODES",
+                    help="episodes between checkpoints (default: a tenth of the run)")
+    tr.add_argument("--resume", metavar="FILE", help="continue from this checkpoint")
+    tr.add_argument("--trajectories", type=_positive, default=10_000,
+                    help="trajectories per load of the evaluation written into the card")
+    tr.add_argument("--no-evaluate", action="store_true", help="skip the evaluation")
+    tr.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+
+    ev = subparsers.add_parser("evaluate", help="Tables I-III of a policy against the exact optimum")
+    ev.add_argument("--policy", metavar="NAME", help="policy name or directory (default: the "
+                    "default policy)")
+    ev.add_argument("--loads", type=_loads, default=LOADS_G,
+                    help="tip loads in grams, comma separated (default 0,6,9,12,18)")
+    ev.add_argument("--trajectories", type=_positive, default=10_000)
+    ev.add_argument("--seed", type=_seed, default=0)
+    ev.add_argument("--json", metavar="FILE", help="write Table I as JSON, one object per load")
+    ev.add_argument("--plots", metavar="DIR", help="write Fig. 3 and Fig. 4 into DIR")
+    ev.add_argument("--update-card", action="store_true",
+                    help="store the figures in the policy's card.json")
+    ev.add_argument("--force", action="store_true", help="load a policy trained on another model")
+    ev.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")
+    ev.set_defaults(func=cmd_evaluate)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from br2lab.dqn import PRESETS, train
+    from br2lab.model import BR2Model
+    from br2lab.policies import policy_dir, save_policy
+    from br2lab.workspace import default_cache_dir, load_workspace
+
+    config = PRESETS[args.preset].replace(seed=args.seed)
+    if args.episodes:
+        config = config.replace(episodes=args.episodes)
+    config = config.replace(checkpoint_every=args.checkpoint_every
+                            or max(1, config.episodes // 10))
+    out = Path(args.out) if args.out else policy_dir() / args.preset
+    cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
+    checkpoint = (Path(args.checkpoint) if args.checkpoint
+                  else cache / "checkpoints" / f"{out.name}-s{config.seed}.pt")
+    model = BR2Model()
+    workspace = load_workspace(model, 0.0, cache_dir=args.cache_dir)
+    print(f"train {config.preset}: seed {config.seed}, {config.episodes} episodes, "
+          f"model {model.hash()}, checkpoint {checkpoint}")
+    result = train(config, workspace, checkpoint=checkpoint, resume=args.resume,
+                   progress=not args.quiet)
+    save_policy(out, result, workspace, model)
+    print(f"trained in {result.seconds:.1f} s: {result.episodes} episodes, {result.env_steps} "
+          f"env steps, {result.updates} updates; wrote {out}")
+    if not args.no_evaluate:
+        return _evaluate_and_report(str(out), LOADS_G, args.trajectories, 0, None, None, True,
+                                    False, args.cache_dir)
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    return _evaluate_and_report(args.policy, args.loads, args.trajectories, args.seed, args.json,
+                                args.plots, args.update_card, args.force, args.cache_dir)
+
+
+def run_evaluation(policy, workspaces: dict, n: int, seed: int) -> dict:
+    """Table I at every load and Tables II/III: the dict stored in a card's ``evaluation``."""
+    from br2lab.evaluation import evaluate, paper_waypoints_m, waypoint_tables
+
+    start = time.perf_counter()
+    table_one = evaluate(policy, workspaces, n=n, seed=seed)
+    seconds_one = time.perf_counter() - start
+    tables = None
+    if 0.0 in workspaces:
+        try:
+            waypoints = paper_waypoints_m(workspaces[0.0])
+        except ValueError:  # a lattice without the paper's pressures (small test lattices)
+            waypoints = None
+        if waypoints is not None:
+            wl = {load: workspaces[load] for load in TABLE_II_LOADS_G if load in workspaces}
+            tables = waypoint_tables(policy, wl, waypoints)
+    return {"trajectories": n, "seed": seed, "seconds_table_I": round(seconds_one, 2),
+            "table_I": table_one, "tables_II_III": tables}
+
+
+def _evaluate_and_report(name, loads, n, seed, json_path, plots, update_card, force,
+                         cache_dir) -> int:
+    from br2lab.model import BR2Model
+    from br2lab.policies import load_policy, read_card, write_card
+    from br2lab.workspace import load_workspaces
+
+    model = BR2Model()
+    policy = load_policy(name, model=model, force=force)
+    workspaces = load_workspaces(model, sorted(set(loads) | {0.0}), policy.lattice,
+                                 cache_dir=cache_dir)
+    evaluation = run_evaluation(policy, {k: workspaces[k] for k in sorted(set(loads))}, n, seed)
+    print(format_table_one(policy.name, evaluation))
+    if evaluation["tables_II_III"]:
+        print(format_tables_two_three(evaluation["tables_II_III"]))
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(evaluation["table_I"], indent=2) + "\n")
+        print(f"wrote {json_path}")
+    if plots:
+        from br2lab.evaluation import FIG3_TRAJECTORIES, trajectory_legs
+        from br2lab.plots import plot_adaptive_steps, plot_trajectories
+
+        legs = [trajectory_legs(policy, workspaces[0.0], wps) for wps in FIG3_TRAJECTORIES]
+        directory = Path(plots)
+        print(f"wrote {plot_trajectories(workspaces[0.0], legs, directory / 'fig3.png')}")
+        print(f"wrote {plot_adaptive_steps(legs, directory / 'fig4.png')}")
+    if update_card:
+        path, card = read_card(name)
+        card["evaluation"] = evaluation
+        write_card(path, card)
+        print(f"updated {path / 'card.json'}")
+    return 0
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:6.2f} %"
+
+
+def format_table_one(policy_name: str, evaluation: dict) -> str:
+    rows = [f"Table I: {policy_name}, {evaluation['trajectories']} trajectories per load, seed "
+            f"{evaluation['seed']} ({evaluation['seconds_table_I']:.1f} s); greedy rollouts; "
+            "success = final error <= 1.5 cm",
+            f"{'load':>4}  {'method':<8} {'<=1.5cm':>7} {'1.5-3cm':>7} {'>=3cm':>6} "
+            f"{'success':>8}  {'95 % CI':>17}  {'steps':>5} {'optimum':>7} {'ratio':>5}"]
+    for key, row in evaluation["table_I"].items():
+        for label, r in (("policy", row), ("exact", row.get("exact")),
+                         ("greedy", row.get("greedy")), ("paper", row.get("paper"))):
+            if not r:
+                continue
+            ci = (f"[{100 * r['success_ci95'][0]:.2f}, {100 * r['success_ci95'][1]:.2f}] %"
+                  if "success_ci95" in r else "")
+            steps = (f"{r['mean_steps']:5.2f} {r['mean_optimal_steps']:7.2f} "
+                     f"{r['steps_ratio']:5.2f}" if "mean_steps" in r else "")
+            rows.append(f"{key if label == 'policy' else '':>4}  {label:<8} {r['le_1_5cm']:7d} "
+                        f"{r['between_1_5_and_3cm']:7d} {r['ge_3cm']:6d} "
+                        f"{_pct(r['success_rate']):>8}  {ci:>17}  {steps}")
+    return "\n".join(rows)
+
+
+def format_tables_two_three(tables: dict) -> str:
+    rows = ["Tables II/III (simulation): pressures (bend, rot1) kPa and error cm per waypoint; "
+            "* = unreachable (nearest reachable point in cm)"]
+    for key, entry in tables.items():
+        cells = []
+        for leg in entry["waypoints"]:
+            mark = "" if leg["reachable"] else f" *({leg['closest_reachable_cm']:.2f})"
+            cells.append(f"({leg['pressures_kpa'][0]:6.2f}, {leg['pressures_kpa'][1]:6.2f}) "
+                         f"{leg['error_cm']:4.2f}{mark}")
+        rows.append(f"{key:>3} g  " + "  |  ".join(cells))
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - use br2lab.cli
+    from br2lab.cli import main as cli_main
+
+    return cli_main(argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,116 @@
+"""Training: a short seeded run on a small lattice beats a random policy by a wide margin and
+reaches targets; runs are deterministic; a checkpoint resumes bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from br2lab.dqn import PRESETS, DQNConfig, epsilon_at, train
+from br2lab.evaluation import draw_pairs, rollout
+from br2lab.model import BR2Model
+from br2lab.oracle import min_actions_within
+from br2lab.policies import policy_from_result
+from br2lab.workspace import Lattice, compute_workspace
+
+SMALL = Lattice(bend_count=11, rot_count=9, bend_max_kpa=70.0, rot_max_kpa=120.0)
+
+
+@pytest.fixture(scope="module")
+def ws():
+    return compute_workspace(BR2Model(), 0.0, SMALL)
+
+
+def small_config(**changes) -> DQNConfig:
+    base = PRESETS["improved"].replace(
+        episodes=1000, num_envs=8, hidden=(64, 64), learning_starts=256, buffer_size=20_000,
+        batch_size=64, target_update_every=100, max_episode_steps=40, learning_rate=1e-3,
+        gradient_steps=2)
+    return base.replace(**changes)
+
+
+class RandomPolicy:
+    name = "random"
+    mask_invalid = True
+
+    def __init__(self, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self, tips_m, i_bend, i_rot, target_m):
+        return np.zeros((len(i_bend), 5), dtype=np.float32)
+
+    def greedy_actions(self, obs, valid_mask=None):
+        u = self.rng.random((len(obs), 12))
+        return np.where(valid_mask, u, -1.0).argmax(axis=1) if valid_mask is not None else \
+            u.argmax(axis=1)
+
+
+def _states_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_short_training_beats_random_and_reaches_targets(ws):
+    result = train(small_config(seed=3), ws)
+    assert result.episodes >= 1000 and result.updates > 1000
+    policy = policy_from_result(result, ws.lattice)
+    sources, target_idx = draw_pairs(ws, 400, seed=11)
+    targets = ws.tips_m[0][target_idx[:, 0], target_idx[:, 1]]
+    trained = rollout(policy, ws, sources, targets, max_steps=40)
+    random = rollout(RandomPolicy(), ws, sources, targets, max_steps=40)
+    optimum = min_actions_within(ws, sources, targets).mean()
+    assert trained.reached.mean() >= 0.75
+    assert trained.reached.mean() >= random.reached.mean() + 0.25
+    assert trained.steps[trained.reached].mean() <= 2.0 * optimum
+    assert result.history[-1]["success_rate"] > result.history[0]["success_rate"]
+
+
+def test_same_seed_same_network_other_seed_differs(ws):
+    config = small_config(episodes=150, hidden=(32,), learning_starts=64, batch_size=32)
+    a, b = train(config, ws), train(config, ws)
+    c = train(config.replace(seed=1), ws)
+    assert _states_equal(a.q_network.state_dict(), b.q_network.state_dict())
+    assert (a.env_steps, a.updates) == (b.env_steps, b.updates)
+    assert not _states_equal(a.q_network.state_dict(), c.q_network.state_dict())
+
+
+@pytest.mark.parametrize("preset", ["improved", "paper"])
+def test_checkpoint_resume_is_exact(ws, tmp_path, preset):
+    config = PRESETS[preset].replace(episodes=160, num_envs=min(4, PRESETS[preset].num_envs),
+                                     hidden=(32,), learning_starts=64, batch_size=32,
+                                     buffer_size=500, max_episode_steps=30, checkpoint_every=50)
+    if config.target_update_every:
+        config = config.replace(target_update_every=20)
+    straight = train(config, ws)
+    ckpt = tmp_path / "run.pt"
+    first = train(config, ws, checkpoint=ckpt, stop_after_episodes=80)
+    assert first.stopped_early and ckpt.is_file()
+    resumed = train(config, ws, checkpoint=ckpt, resume=ckpt)
+    assert _states_equal(straight.q_network.state_dict(), resumed.q_network.state_dict())
+    assert (straight.episodes, straight.env_steps, straight.updates) == (
+        resumed.episodes, resumed.env_steps, resumed.updates)
+    with pytest.raises(ValueError, match="differs"):
+        train(config.replace(learning_rate=1e-2), ws, resume=ckpt)
+
+
+def test_config_is_validated_and_round_trips():
+    with pytest.raises(ValueError, match="gamma"):
+        DQNConfig(gamma=1.5)
+    with pytest.raises(ValueError, match="double"):
+        DQNConfig(double=True, target_update_every=0)
+    with pytest.raises(ValueError, match="mask_invalid"):
+        DQNConfig(mask_invalid=True, limit_rule="terminate")
+    for config in PRESETS.values():
+        assert DQNConfig.from_dict(config.to_dict()) == config
+    improved = PRESETS["improved"]
+    assert epsilon_at(improved, 0) == improved.epsilon_start
+    assert epsilon_at(improved, improved.episodes) == pytest.approx(improved.epsilon_end)
+
+
+def test_paper_preset_is_the_paper():
+    paper = PRESETS["paper"]
+    assert paper.hidden == (512, 512, 512) and paper.activation == "tanh"
+    assert (paper.learning_rate, paper.loss, paper.episodes) == (0.002, "mse", 5000)
+    assert paper.epsilon_start == paper.epsilon_end == 0.1
+    assert paper.target_update_every == 0 and not paper.double and paper.n_step == 1
+    assert paper.limit_rule == "terminate" and paper.observation == "quantised"
