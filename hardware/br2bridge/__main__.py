@@ -34,7 +34,7 @@ DEFAULT_CHANNELS = [
 ]
 
 CONFIG_KEYS = {"channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq", "pub",
-               "serial", "baud", "log", "tick_ms", "telemetry_hz"}
+               "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority"}
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
 SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
 NIFPGA_KEYS = {"bitfile", "resource"}
@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="PATH", help="append every applied setpoint (JSON lines)")
     p.add_argument("--tick-ms", type=float, help="loop period, ms (default 5)")
     p.add_argument("--telemetry-hz", type=float, help="PUB status rate (default 20)")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="run under SCHED_FIFO priority N (1-99; NI Linux RT), so the watchdog "
+                   "keeps time under load; needs root or CAP_SYS_NICE")
     sim = p.add_argument_group("sim backend (the ITV0050 twin)")
     sim.add_argument("--tau", type=float, help="regulator time constant, s (default 0.12)")
     sim.add_argument("--hysteresis", type=float, help="hysteresis band, kPa (default 4.5)")
@@ -130,7 +133,7 @@ def load_config(args) -> dict:
     for key, flag in (("backend", "backend"), ("zmq", "zmq"), ("pub", "pub"),
                       ("serial", "serial"), ("baud", "baud"), ("log", "log"),
                       ("heartbeat_timeout_s", "heartbeat_timeout"), ("tick_ms", "tick_ms"),
-                      ("telemetry_hz", "telemetry_hz")):
+                      ("telemetry_hz", "telemetry_hz"), ("rt_priority", "rt_priority")):
         if getattr(args, flag) is not None:
             cfg[key] = getattr(args, flag)
     sim = dict(cfg.get("sim", {}))
@@ -202,6 +205,13 @@ def main(argv=None) -> int:
         if sig is not None:
             signal.signal(sig, on_signal)
     tick_s = float(cfg.get("tick_ms", 5.0)) / 1000.0
+    if cfg.get("rt_priority"):
+        # before any thread exists: ZeroMQ's I/O thread inherits the policy
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(cfg["rt_priority"])))
+        except (AttributeError, OSError, ValueError) as exc:
+            print("br2bridge: rt_priority %s not applied: %s" % (cfg["rt_priority"], exc),
+                  file=sys.stderr, flush=True)
     server = None
     try:
         core.start()  # vented before anything listens
