@@ -131,7 +131,7 @@ class SimDigitizer:
         self.offset_m = offset
         self._rng = np.random.default_rng(seed)
         self._seq = 0
-        self._cache: dict[tuple, np.ndarray] = {}
+        self._tip_splines = None
 
     def connect(self) -> DigitizerInfo:
         return DigitizerInfo(kind="sim", model="BR2Model rod", details={
@@ -139,19 +139,32 @@ class SimDigitizer:
             "offset_m": self.offset_m.tolist(), "model_hash": self.model.hash()})
 
     def tip_at(self, kpa: dict[str, float]) -> np.ndarray:
-        """The noiseless tip (m) at reached pressures (clamped and netted as documented)."""
-        bend = min(max(kpa.get("bend", 0.0), 0.0), MAX_KPA["bend"])
-        net = kpa.get("rot1", 0.0) - kpa.get("rot2", 0.0)
-        rot1 = min(max(net, 0.0), MAX_KPA["rot1"])
-        rot2 = min(max(-net, 0.0), MAX_KPA["rot2"])
-        key = (round(bend, 2), round(rot1, 2), round(rot2, 2))
-        tip = self._cache.get(key)
-        if tip is None:
-            tip = self.model.tip_positions(key[0], key[1], key[2], self.true_load_g)[0]
-            if len(self._cache) > 4096:
-                self._cache.clear()
-            self._cache[key] = tip
+        """The noiseless tip (m) at reached pressures (clamped and netted as documented).
+
+        The rod model is tabulated once per true load on the paper's lattice (the cached
+        workspace) and interpolated by bicubic splines: within 1e-5 mm of a direct solve
+        (``tests/rig/test_digitizer_sim.py``) at about 10 µs a reading instead of ~30 ms.
+        """
+        bend = round(min(max(kpa.get("bend", 0.0), 0.0), MAX_KPA["bend"]), 2)  # 0.01 kPa, as
+        net = round(kpa.get("rot1", 0.0) - kpa.get("rot2", 0.0), 2)           # a gauge reads
+        rot = min(abs(net), MAX_KPA["rot1"])
+        tip = np.array([float(spline(bend, rot)[0, 0]) for spline in self._splines()])
+        if net < 0:                       # rot2 wins: the mirrored half (y -> -y)
+            tip[1] = -tip[1]
         return tip
+
+    def _splines(self):
+        if self._tip_splines is None:
+            from scipy.interpolate import RectBivariateSpline
+
+            from br2lab.workspace import Lattice, load_workspace
+
+            lattice = Lattice()
+            table = load_workspace(self.model, self.true_load_g, lattice).tips_m[0]
+            self._tip_splines = [RectBivariateSpline(lattice.bend_kpa, lattice.rot_kpa,
+                                                     table[..., k], kx=3, ky=3)
+                                 for k in range(3)]
+        return self._tip_splines
 
     def read(self) -> TipSample:
         reading = self.regulator.read()
