@@ -27,7 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from br2lab.env import ACTION_STEPS, N_ACTIONS, check_target_m, sample_pairs, transition, valid_actions
-from br2lab.oracle import min_actions, min_actions_within, nearest_reachable, shortest_path
+from br2lab.oracle import (min_actions, min_actions_within, nearest_reachable,
+                           nearest_reachable_from, shortest_path)
 from br2lab.workspace import Workspace
 
 DEFAULT_MAX_STEPS = 100
@@ -187,7 +188,7 @@ def exact_rollouts(workspace: Workspace, sources, targets_m, *,
     """The exact planner (``br2lab.oracle.exact_plan``) for many pairs: a shortest action path
     to the lattice point nearest each target."""
     src = _check_sources(workspace, sources)
-    goal, distance = nearest_reachable(workspace, np.asarray(targets_m).reshape(-1, 3))
+    goal, distance = nearest_reachable_from(workspace, src, np.asarray(targets_m).reshape(-1, 3))
     paths = []
     for s, g in zip(src, goal):
         actions = shortest_path(s, g)

@@ -14,7 +14,8 @@ On top of it:
   floor of every open-loop controller on this lattice;
 - ``min_actions_within``: the fewest actions from a source to any lattice point within a
   tolerance of the target (the optimum a policy that stops at 1 cm is compared with);
-- ``exact_plan``: the exact planner, a shortest action path to the nearest reachable point.
+- ``exact_plan``: the exact planner, a shortest action path to the nearest reachable point
+  (among equally near points, the one fewest actions away).
 
 Everything works on the policy's (bend, rot1) half (``Workspace.tips_m[0]``); mirror targets
 with ``br2lab.env.to_rot1_half`` first.
@@ -99,6 +100,33 @@ def nearest_reachable(workspace: Workspace, target_m) -> tuple[np.ndarray, np.nd
     return index, np.asarray(distance)
 
 
+def nearest_reachable_from(workspace: Workspace, source, target_m,
+                           tie_m: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Like ``nearest_reachable``, but among lattice points whose tips are equally near (within
+    ``tie_m``; e.g. every point at zero bending has the same tip) the one fewest actions from
+    each source. ``source`` (n, 2), ``target_m`` (n, 3); returns ((n, 2), (n,))."""
+    source = np.asarray(source, dtype=np.int64).reshape(-1, 2)
+    target = check_target_m(target_m).reshape(-1, 3)
+    tips = workspace.tips_m[0]
+    lattice = workspace.lattice
+    fb = axis_min_actions(np.arange(lattice.bend_count))
+    fr = axis_min_actions(np.arange(lattice.rot_count))
+    ib, ir = np.arange(lattice.bend_count), np.arange(lattice.rot_count)
+    index = np.empty((source.shape[0], 2), dtype=np.int64)
+    distance = np.empty(source.shape[0])
+    for start in range(0, source.shape[0], 2048):
+        s, t = source[start:start + 2048], target[start:start + 2048]
+        d = np.sqrt(np.sum((tips[None] - t[:, None, None]) ** 2, axis=-1))
+        dmin = d.min(axis=(1, 2))
+        cost = (fb[np.abs(ib[None, :] - s[:, :1])][:, :, None]
+                + fr[np.abs(ir[None, :] - s[:, 1:])][:, None, :])
+        cost = np.where(d <= dmin[:, None, None] + tie_m, cost, np.iinfo(np.int64).max)
+        flat = cost.reshape(len(s), -1).argmin(axis=1)
+        index[start:start + 2048] = np.stack(np.divmod(flat, lattice.rot_count), axis=1)
+        distance[start:start + 2048] = dmin
+    return index, distance
+
+
 def within_mask(workspace: Workspace, target_m, tol_m: float) -> np.ndarray:
     """(n, bend_count, rot_count) bool: lattice tips within ``tol_m`` of each of n targets."""
     target = check_target_m(target_m).reshape(-1, 3)
@@ -153,13 +181,15 @@ class Plan:
 
 
 def exact_plan(workspace: Workspace, source, target_m, tol_m: float = 0.01) -> Plan:
-    """The exact planner: a shortest action path to the lattice point nearest the target."""
+    """The exact planner: a shortest action path to the lattice point nearest the target (the
+    fewest actions away among equally near points, e.g. all points of zero bending)."""
     lattice = workspace.lattice
     source = tuple(int(v) for v in source)
     if not (0 <= source[0] < lattice.bend_count and 0 <= source[1] < lattice.rot_count):
         raise ValueError(f"source = {source} is outside the lattice "
                          f"[0, {lattice.bend_count - 1}] x [0, {lattice.rot_count - 1}]")
-    goal, distance = nearest_reachable(workspace, target_m)
+    goal, distance = nearest_reachable_from(workspace, [source], np.reshape(target_m, (1, 3)))
+    goal, distance = goal[0], distance[0]
     actions = np.array(shortest_path(source, goal), dtype=np.int64)
     indices = np.concatenate([[source], source + np.cumsum(ACTION_STEPS[actions], axis=0)]
                              ) if actions.size else np.array([source])

@@ -83,3 +83,14 @@ def test_exact_plan_reaches_the_nearest_point(ws):
     assert not far.reachable and far.error_m > 0.1
     with pytest.raises(ValueError, match="source"):
         exact_plan(ws, (12, 0), target)
+
+
+def test_nearest_from_breaks_ties_by_fewest_actions(ws):
+    from br2lab.oracle import nearest_reachable_from
+
+    home = ws.tips_m[0][0, 0]  # every point at zero bending has this tip
+    index, distance = nearest_reachable_from(ws, [(0, 5), (3, 6)], np.stack([home, home]))
+    np.testing.assert_array_equal(index, [(0, 5), (0, 6)])
+    np.testing.assert_allclose(distance, 0.0, atol=1e-12)
+    plan = exact_plan(ws, (0, 5), home)
+    assert len(plan.actions) == 0 and plan.reachable

@@ -1,0 +1,85 @@
+"""Frozen policies: save -> load round trip, the card's contents, refusal of a mismatched
+model hash unless forced, unknown names, and the shipped policies."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from br2lab.dqn import PRESETS, train
+from br2lab.model import BR2Model, RodParams
+from br2lab.policies import (DEFAULT_POLICY, PolicyMismatchError, UnknownPolicyError,
+                             list_policies, load_policy, policy_dir, save_policy)
+from br2lab.workspace import Lattice, compute_workspace
+
+SMALL = Lattice(bend_count=9, rot_count=7, bend_max_kpa=70.0, rot_max_kpa=120.0)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    model = BR2Model()
+    ws = compute_workspace(model, 0.0, SMALL)
+    config = PRESETS["improved"].replace(episodes=60, num_envs=4, hidden=(16,),
+                                         learning_starts=32, batch_size=32, buffer_size=1000,
+                                         max_episode_steps=20)
+    return model, ws, train(config, ws)
+
+
+def test_save_load_round_trip(trained, tmp_path):
+    model, ws, result = trained
+    save_policy(tmp_path / "tiny", result, ws, model)
+    card = json.loads((tmp_path / "tiny" / "card.json").read_text())
+    for key in ("preset", "config", "seed", "model_hash", "lattice_hash", "lattice", "mdp",
+                "training", "versions", "weights_sha256"):
+        assert key in card
+    assert card["model_hash"] == model.hash() and card["lattice_hash"] == SMALL.hash()
+    assert card["versions"]["torch"] and card["training"]["episodes"] >= 60
+    policy = load_policy("tiny", directory=tmp_path)
+    assert policy.name == "tiny" and policy.card["preset"] == "improved"
+    rng = np.random.default_rng(0)
+    ib, ir = rng.integers(0, 9, 50), rng.integers(0, 7, 50)
+    obs = policy.observe(ws.tips_m[0], ib, ir, ws.tips_m[0][3, 3])
+    expected = result.q_network(__import__("torch").from_numpy(obs)).argmax(1).numpy()
+    np.testing.assert_array_equal(policy.greedy_actions(obs), expected)
+    mask = np.zeros((50, 12), dtype=bool)
+    mask[:, 7] = True
+    assert (policy.greedy_actions(obs, mask) == 7).all()
+    with pytest.raises(ValueError, match="valid_mask"):
+        policy.greedy_actions(obs, mask[:3])
+
+
+def test_mismatched_model_is_refused_unless_forced(trained, tmp_path):
+    model, ws, result = trained
+    save_policy(tmp_path / "tiny", result, ws, model)
+    other = BR2Model(RodParams(bend_stiffness_nm2=0.02))
+    with pytest.raises(PolicyMismatchError, match="trained on model") as info:
+        load_policy("tiny", model=other, directory=tmp_path)
+    assert isinstance(info.value, ValueError)
+    assert load_policy("tiny", model=other, force=True, directory=tmp_path).name == "tiny"
+
+
+def test_unknown_policy_lists_the_known_ones(trained, tmp_path):
+    model, ws, result = trained
+    save_policy(tmp_path / "alpha", result, ws, model)
+    save_policy(tmp_path / "beta", result, ws, model)
+    assert [c["name"] for c in list_policies(tmp_path)] == ["alpha", "beta"]
+    with pytest.raises(UnknownPolicyError, match="alpha, beta") as info:
+        load_policy("gamma", directory=tmp_path)
+    assert isinstance(info.value, ValueError)
+
+
+def test_shipped_policies_load_and_carry_their_figures():
+    cards = {card["name"]: card for card in list_policies()}
+    assert {"paper", DEFAULT_POLICY} <= set(cards), f"policies in {policy_dir()}: {sorted(cards)}"
+    assert DEFAULT_POLICY == "improved" and cards[DEFAULT_POLICY]["default"]
+    model = BR2Model()
+    for name in ("paper", DEFAULT_POLICY):
+        card = cards[name]
+        assert card["preset"] == name and card["model_hash"] == model.hash()
+        table = card["evaluation"]["table_I"]
+        assert set(table) == {"0", "6", "9", "12", "18"}
+        for row in table.values():
+            assert row["n"] == row["le_1_5cm"] + row["between_1_5_and_3cm"] + row["ge_3cm"]
+    assert load_policy().name == DEFAULT_POLICY

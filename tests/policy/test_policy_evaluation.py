@@ -1,0 +1,117 @@
+"""Evaluation: the rollout's contract (paths, steps, errors, stop rule for unreachable targets),
+the baselines against the oracle, Table I's bins, and the `evaluate` command's JSON schema."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from br2lab.cli import main
+from br2lab.dqn import PRESETS, train
+from br2lab.env import ACTION_STEPS, valid_actions
+from br2lab.evaluation import (draw_pairs, exact_rollouts, greedy_lookahead, rollout, summarise,
+                               wilson_interval)
+from br2lab.model import BR2Model
+from br2lab.oracle import min_actions, nearest_reachable
+from br2lab.policies import policy_from_result, save_policy
+from br2lab.workspace import Lattice, compute_workspace
+
+SMALL = Lattice(bend_count=11, rot_count=9, bend_max_kpa=70.0, rot_max_kpa=120.0)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    model = BR2Model()
+    ws = compute_workspace(model, 0.0, SMALL)
+    config = PRESETS["improved"].replace(episodes=300, num_envs=8, hidden=(32, 32),
+                                         learning_starts=128, batch_size=64, buffer_size=5000,
+                                         max_episode_steps=30, target_update_every=50)
+    result = train(config, ws)
+    return model, ws, result, policy_from_result(result, SMALL, "small")
+
+
+def _check_paths(ws, r, sources, targets):
+    for path, steps, err, src, tgt in zip(r.paths, r.steps, r.final_error_m, sources, targets):
+        assert path.shape == (steps + 1, 2)
+        np.testing.assert_array_equal(path[0], src)
+        moves = np.diff(path, axis=0)
+        for (b, rr), move in zip(path[:-1], moves):
+            ok = np.flatnonzero((ACTION_STEPS == move).all(axis=1))
+            assert ok.size == 1 and valid_actions(b, rr, ws.lattice)[ok[0]]
+        tip = ws.tips_m[0][path[-1][0], path[-1][1]]
+        assert err == pytest.approx(np.linalg.norm(tip - tgt))
+    np.testing.assert_array_equal(r.reached, r.final_error_m <= 0.01)
+
+
+def test_rollout_contract_on_lattice_and_unreachable_targets(setup):
+    _, ws, _, policy = setup
+    sources, target_idx = draw_pairs(ws, 200, seed=5)
+    targets = ws.tips_m[0][target_idx[:, 0], target_idx[:, 1]]
+    r = rollout(policy, ws, sources, targets, max_steps=30)
+    _check_paths(ws, r, sources, targets)
+    far = np.tile([0.0, 0.05, -0.1], (20, 1))  # nowhere near the arm
+    u = rollout(policy, ws, sources[:20], far, max_steps=60)
+    _check_paths(ws, u, sources[:20], far)
+    _, floor = nearest_reachable(ws, far)
+    assert not u.reached.any() and (u.final_error_m >= floor - 1e-12).all()
+    assert (u.steps < 60).all()  # stops when the error stops improving, not at the limit
+    with pytest.raises(ValueError, match="sources"):
+        rollout(policy, ws, np.array([[11, 0]]), targets[:1])
+    with pytest.raises(ValueError, match="targets_m"):
+        rollout(policy, ws, sources[:2], targets[:1])
+
+
+def test_baselines_against_the_oracle(setup):
+    _, ws, _, _ = setup
+    sources, target_idx = draw_pairs(ws, 300, seed=6)
+    targets = ws.tips_m[0][target_idx[:, 0], target_idx[:, 1]]
+    exact = exact_rollouts(ws, sources, targets)
+    _check_paths(ws, exact, sources, targets)
+    assert exact.reached.all()
+    assert (exact.steps <= min_actions(sources, target_idx)).all()
+    np.testing.assert_array_equal(exact.steps, [len(p) - 1 for p in exact.paths])
+    greedy = greedy_lookahead(ws, sources, targets)
+    _check_paths(ws, greedy, sources, targets)
+    errors = np.diff([[np.linalg.norm(ws.tips_m[0][b, r] - t) for b, r in p]
+                      for p, t in zip(greedy.paths[:50], targets[:50])][0])
+    assert (errors < 0).all()  # every greedy step improves
+
+
+def test_summary_bins_and_interval():
+    from br2lab.evaluation import Rollouts
+
+    err = np.array([0.0, 0.014, 0.015, 0.02, 0.029, 0.03, 0.2])
+    r = Rollouts(paths=[np.zeros((1, 2))] * 7, steps=np.arange(7), final_error_m=err,
+                 reached=err <= 0.01, hit_limit=np.zeros(7, bool))
+    s = summarise(r, np.full(7, 2))
+    assert (s["le_1_5cm"], s["between_1_5_and_3cm"], s["ge_3cm"]) == (3, 2, 2)
+    assert s["mean_steps"] == 3.0 and s["steps_ratio"] == 1.5
+    lo, hi = wilson_interval(9730, 10000)
+    assert lo < 0.973 < hi and hi - lo == pytest.approx(0.0064, abs=0.0005)
+
+
+def test_evaluate_command_writes_the_json_schema(setup, tmp_path, monkeypatch, capsys):
+    model, ws, result, _ = setup
+    save_policy(tmp_path / "pol" / "small", result, ws, model)
+    monkeypatch.setenv("BR2LAB_POLICY_DIR", str(tmp_path / "pol"))
+    out = tmp_path / "t1.json"
+    assert main(["evaluate", "--policy", "small", "--loads", "0,18", "--trajectories", "300",
+                 "--seed", "2", "--json", str(out), "--update-card"]) == 0
+    data = json.loads(out.read_text())
+    assert set(data) == {"0", "18"}
+    for key, row in data.items():
+        for field in ("n", "le_1_5cm", "between_1_5_and_3cm", "ge_3cm", "success_rate",
+                      "mean_steps", "mean_optimal_steps"):
+            assert field in row
+        assert row["n"] == 300 == row["le_1_5cm"] + row["between_1_5_and_3cm"] + row["ge_3cm"]
+        assert row["exact"]["success_rate"] == 1.0 and row["paper"]["n"] == 10000
+        assert row["mean_optimal_steps"] <= row["exact"]["mean_steps"]
+    card = json.loads((tmp_path / "pol" / "small" / "card.json").read_text())
+    assert card["evaluation"]["table_I"]["18"] == data["18"]
+    assert "Table I" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        main(["evaluate", "--policy", "nope"])
+    assert exit_info.value.code == 2
+    assert "small" in capsys.readouterr().err
