@@ -83,7 +83,7 @@ class Lab:
         self.regulator = self.digitizer = self.executor = None
 
     def require_rig(self) -> Executor:
-        if self.executor is None and not self.try_connect():
+        if not self.try_connect():          # reconnects a lost bridge; cheap when connected
             raise RigUnavailable(f"the rig '{self.rig.name}' is not connected: "
                                  f"{self.connect_error}")
         return self.executor
@@ -92,7 +92,7 @@ class Lab:
         out: dict[str, Any] = {"rig": self.rig.name, "transport": self.rig.transport.kind,
                                "connected": False, "error": self.connect_error,
                                "executor": None, "settle_s": self.settle_s}
-        if self.executor is None and not self.try_connect():
+        if not self.try_connect():
             out["error"] = self.connect_error
             return out
         out["executor"] = self.executor.snapshot()

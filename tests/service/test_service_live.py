@@ -148,3 +148,57 @@ def test_crash_mid_run_loses_no_acknowledged_setpoint(tmp_path, rig_file, bridge
             assert lab.get_run(run_id)["state"] == "interrupted"
     finally:
         restarted.stop()
+
+
+def test_bridge_killed_mid_run_fails_the_run_with_the_reason(tmp_path, rig_file, bridge):
+    server = Server(rig_file, tmp_path)
+    try:
+        with Client(server.url, token=TOKEN) as lab:
+            run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.1)
+            end = time.monotonic() + 60
+            while lab.get_run(run_id)["n_setpoints"] < 3:
+                assert time.monotonic() < end
+                time.sleep(0.02)
+            bridge.kill()
+            run = lab.wait(run_id)
+            assert run["state"] == "failed"
+            assert "lost" in run["reason"].lower() or "bridge" in run["reason"].lower(), run
+            rig = lab.rig()
+            assert not rig["connected"] and rig["error"]
+            with pytest.raises(ApiError) as gone:
+                lab.run(PAPER_WAYPOINTS, method="exact")
+            assert gone.value.status == 503 and "not connected" in str(gone.value)
+    finally:
+        server.stop()
+
+
+def test_serve_without_a_token_generates_and_prints_one(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "BR2LAB_TOKEN"}
+    env["BR2LAB_DATA_DIR"] = str(tmp_path)
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "br2lab.cli", "serve", "--port", str(port)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        printed = ""
+        end = time.monotonic() + 60
+        while "token=" not in printed:
+            assert time.monotonic() < end and proc.poll() is None, printed
+            printed += proc.stderr.readline()
+        assert f"http://127.0.0.1:{port}/?token=" in printed
+        token = printed.split("token=", 1)[1].split()[0]
+        assert len(token) >= 20
+        url = f"http://127.0.0.1:{port}"
+        while True:
+            try:
+                httpx.get(url + "/health", timeout=1)
+                break
+            except httpx.TransportError:
+                assert time.monotonic() < end
+                time.sleep(0.1)
+        assert httpx.post(url + "/estop", headers={"Authorization": "Bearer nope"}).status_code \
+            == 401
+        assert httpx.post(url + "/estop", headers={"Authorization": f"Bearer {token}"}) \
+            .status_code == 200
+    finally:
+        proc.terminate()
+        proc.wait(15)
