@@ -247,6 +247,9 @@ class Executor:
         end = time.monotonic() + self.settle_s
         while True:
             sample = self.digitizer.read()
+            if sample.frame != "base":
+                raise RuntimeError("the digitizer reports tips in its own frame: register it to "
+                                   "the arm's base first (br2lab rig register)")
             window.append(sample.tip_m)
             now = time.monotonic()
             if now >= end:
