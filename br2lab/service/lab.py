@@ -16,6 +16,7 @@ from br2lab.planner import PlanError, Planner, PressurePlan
 from br2lab.report import build_report
 from br2lab.rig.executor import Executor, RigBusy
 from br2lab.rig.rigfile import load_rig
+from br2lab.rig.safety import LimitError
 from br2lab.runlog import END_STATES, RunStore
 from br2lab.service.settings import Settings
 
@@ -154,6 +155,13 @@ class Lab:
 
     def start_run(self, plan: PressurePlan, *, settle_s: float | None, label: str) -> int:
         """Create the run and start it; RigBusy (409) when the rig is held or faulted."""
+        limits = self.rig.limits()
+        for step in plan.steps:           # a rig file may set limits below the arm's
+            try:
+                limits.check(step.kpa)
+            except LimitError as exc:
+                raise PlanError("plan", f"step {step.step}: {exc} on rig '{self.rig.name}'") \
+                    from None
         executor = self.require_rig()
         with self._start_lock:
             if executor.busy:

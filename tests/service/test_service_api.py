@@ -231,3 +231,37 @@ def test_manual_digitizer_waits_for_typed_readings(tmp_path):
         for row, tip_cm in zip(report["waypoints"], typed):
             assert row["measured_tip_cm"] == pytest.approx(tip_cm, abs=1e-6)
             assert row["measured_error_cm"] == pytest.approx(np.sqrt(3) * 0.5, abs=1e-3)
+
+
+def test_a_rig_with_lower_limits_refuses_plans_past_them(tmp_path):
+    rig = tmp_path / "low.toml"
+    rig.write_text('name = "low"\n[channels.bend]\nlimit_kpa = 100.0\n[channels.rot1]\n'
+                   'limit_kpa = 193.05\n[channels.rot2]\nlimit_kpa = 193.05\n')
+    with make_client(tmp_path, rig_path=str(rig)) as client:
+        reply = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"},
+                            headers=AUTH)
+        assert reply.status_code == 422
+        detail = reply.json()["detail"][0]
+        assert detail["loc"] == ["body", "plan"] and "bend" in detail["msg"] and "100" in \
+            detail["msg"]
+        assert client.get("/runs").json() == []
+        low = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "method": "exact"})
+        run_id = start_run(client, waypoints=None, plan=low.json())
+        assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+
+
+def test_unregistered_digitizer_samples_fail_the_run_vented(tmp_path):
+    from br2lab.rig.digitizer import SimDigitizer, TipSample
+
+    class Unregistered(SimDigitizer):
+        def read(self) -> TipSample:
+            sample = super().read()
+            return TipSample(**{**sample.__dict__, "frame": "digitizer"})
+
+    with make_client(tmp_path) as client:
+        lab = client.app.state.lab
+        lab.executor.digitizer = Unregistered(lab.regulator)
+        run_id = start_run(client)
+        run = wait_state(client, run_id, ("failed", "done"))
+        assert run["state"] == "failed" and "register" in run["reason"]
+        assert client.get("/rig").json()["vented"]
