@@ -1,0 +1,138 @@
+"""The day in the lab, in a real browser: enter waypoints, plan, see the path on the workspace and
+the pressures, run to completion with live progress, read the Table II report, download CSV."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from playwright.sync_api import expect
+
+from tests.web.webui import TOKEN, cm_rows, number_in
+
+pytestmark = pytest.mark.browser
+
+# Table II's first two waypoints (reachable) and one far outside the workspace (unreachable).
+WAYPOINTS_CM = [("6.94", "-1.16", "-29.83"), ("18.84", "0", "-19.9")]
+UNREACHABLE_CM = "25, 0, -10"
+
+
+def test_plan_run_report(ui):
+    page = ui.open("/#plan")
+    # the token is taken from the address, kept for the session, and stripped from the URL
+    expect(page.locator("#token-button")).to_have_text("token ✓")
+    assert "token=" not in page.url
+    assert page.evaluate("sessionStorage.getItem('br2lab.token')") == TOKEN
+    expect(page.locator("#view-plan")).to_have_attribute("data-workspace-load", "0")
+
+    # two waypoints typed in, a third pasted as CSV (appended)
+    for i, point in enumerate(WAYPOINTS_CM):
+        page.click("#wp-add")
+        for k, value in enumerate(point):
+            page.fill(f'#wp-body tr[data-row="{i}"] input[data-k="{k}"]', value)
+    page.click("#wp-paste")
+    page.fill("#paste-text", f"x, y, z\n{UNREACHABLE_CM}\n")
+    page.click("#paste-append")
+    assert cm_rows(page) == [list(p) for p in WAYPOINTS_CM] + [["25", "0", "-10"]]
+
+    # both methods are offered; plan with the exact one (no shipped policy is needed)
+    expect(page.locator("#method-policy")).to_be_visible()
+    page.check("#method-exact")
+    page.click("#plan-button")
+    status = page.locator("#plan-status")
+    expect(status).to_contain_text("steps for 3 waypoints")
+    expect(status).to_contain_text("1 unreachable")
+    n_steps = int(number_in(status.inner_text()))
+    assert n_steps > 10
+
+    # the path is drawn on the workspace: every step, both targets, the unreachable marked
+    canvas = page.locator("#plan-canvas")
+    expect(canvas).to_have_attribute("data-path-steps", str(n_steps))
+    expect(canvas).to_have_attribute("data-waypoints", "3")
+    expect(canvas).to_have_attribute("data-unreachable", "1")
+    expect(canvas).to_have_attribute("data-pending", "0")
+    # the chart holds one held value per step for each actuator
+    for channel in ("bend", "rot1", "rot2"):
+        expect(page.locator(f"#plan-chart polyline.{channel}")).to_have_attribute(
+            "data-steps", str(n_steps))
+    # the unreachable waypoint is flagged in the table, with its nearest reachable point
+    expect(page.locator('[data-plan-cell="2"]')).to_contain_text("✗")
+    expect(page.locator('[data-plan-cell="0"]')).to_contain_text("✓")
+    rows = page.locator("#plan-waypoints tbody tr")
+    expect(rows).to_have_count(3)
+    expect(rows.nth(2)).to_contain_text("nearest")
+    expect(page.locator("#plan-waypoints tbody tr.unreachable")).to_have_count(1)
+    # rotate the view (drag) and it still draws
+    box = canvas.bounding_box()
+    drawn = int(canvas.get_attribute("data-drawn"))
+    page.mouse.move(box["x"] + 200, box["y"] + 200)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 320, box["y"] + 240, steps=4)
+    page.mouse.up()
+    expect(canvas).not_to_have_attribute("data-drawn", str(drawn))
+    page.click("#view-plan [data-preset=iso]")
+    ui.screenshot("plan")
+
+    # editing after planning makes the plan stale, planning again makes it fresh
+    page.fill('#wp-body tr[data-row="0"] input[data-k="0"]', "6.9")
+    expect(page.locator("#view-plan")).to_have_class(re.compile(r"\bstale\b"))
+    expect(canvas).to_have_attribute("data-path-steps", "0")
+    page.click("#plan-button")
+    expect(page.locator("#view-plan")).not_to_have_class(re.compile(r"\bstale\b"))
+
+    # run it, fast, with a label
+    page.fill("#settle", "0.05")
+    page.fill("#label", "web run")
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"), timeout=20_000)
+    run_id = int(page.url.rsplit("/", 1)[1])
+    expect(page.locator("#run-title")).to_have_text(f"Run {run_id} — web run")
+    expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
+    progress = page.locator("#run-progress")
+    expect(progress).to_have_attribute("data-total", str(n_steps))
+    expect(progress).to_have_attribute("data-applied", str(n_steps))
+    expect(progress).to_contain_text(f"step {n_steps} of {n_steps}")
+    # one sample a step from the simulated digitizer, shown against the prediction
+    expect(page.locator("#samples-table tbody tr")).to_have_count(n_steps)
+    expect(page.locator("#run-canvas")).to_have_attribute("data-samples", str(n_steps))
+    expect(page.locator("#run-chart circle.applied.bend")).to_have_count(n_steps)
+    expect(page.locator("#run-events")).to_contain_text("state done")
+    expect(page.locator("#run-abort")).to_be_disabled()
+    expect(page.locator("#rig-vented")).to_have_text("vented")
+    ui.screenshot("run")
+
+    # the report: Table II per waypoint, measured errors for the reachable ones
+    page.click("#run-report-link")
+    expect(page).to_have_url(re.compile(rf"#history/{run_id}$"))
+    expect(page.locator("#report-title")).to_have_text(f"Run {run_id} — web run")
+    report = page.locator("#report-table tbody tr")
+    expect(report).to_have_count(3)
+    for i in (0, 1):
+        measured = report.nth(i).locator("td").nth(7).inner_text()
+        assert 0 <= number_in(measured) < 10, measured
+    expect(report.nth(2)).to_contain_text("no (")
+    expect(page.locator("#report-summary")).to_contain_text("Reachable waypoints: 2 of 3 (2 measured)")
+    expect(page.locator(f'#runs-table tr[data-run="{run_id}"]')).to_contain_text("web run")
+    ui.screenshot("history")
+
+    # the CSV download is the service's report
+    with page.expect_download() as download:
+        page.click("#dl-report-csv")
+    csv_text = open(download.value.path()).read()
+    assert csv_text.splitlines()[0].startswith("waypoint,target_x_cm")
+    assert len(csv_text.strip().splitlines()) == 4
+
+
+def test_history_lists_runs_and_reuses_waypoints(ui):
+    """Run from the API, then open History fresh: the run is listed, its waypoints go to Plan."""
+    plan = ui.server.api("POST", "/plan", {"waypoints": [[0.0694, -0.0116, -0.2983]],
+                                           "method": "exact"})
+    created = ui.server.api("POST", "/runs", {"plan": plan, "settle_s": 0.0, "label": "api run"},
+                            auth=True)
+    page = ui.open(f"/#history/{created['id']}")
+    expect(page.locator("#report-title")).to_contain_text(f"Run {created['id']}")
+    expect(page.locator(f'#runs-table tr[data-run="{created["id"]}"]')).to_contain_text("api run")
+    page.click("#report-reuse")
+    expect(page).to_have_url(re.compile(r"#plan$"))
+    expect(page.locator("#wp-body tr[data-row]")).to_have_count(1)
+    assert cm_rows(page) == [["6.94", "-1.16", "-29.83"]]

@@ -1,0 +1,147 @@
+"""Helpers of the browser tests (the fixtures are in tests/web/conftest.py): ``br2lab serve`` in
+a child process on a free loopback port, a page wrapper that saves screenshots, small parsers."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run"]
+TOKEN = "web-test-token-0123456789"
+VIEWPORT = {"width": 1400, "height": 1000}
+
+
+def unavailable(reason: str):
+    if os.environ.get("BR2LAB_REQUIRE_BROWSER") == "1":
+        pytest.fail(f"browser tests required (BR2LAB_REQUIRE_BROWSER=1) but {reason}")
+    pytest.skip(reason)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``br2lab serve`` in a child process, waited for on /health."""
+
+    def __init__(self, workdir: Path, rig: Path | None = None):
+        workdir.mkdir(parents=True, exist_ok=True)
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.token = TOKEN
+        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"))
+        env.pop("BR2LAB_RIG", None)
+        cmd = [sys.executable, "-m", "br2lab.cli", "serve", "--port", str(self.port),
+               "--log-level", "warning"]
+        if rig is not None:
+            cmd += ["--rig", str(rig)]
+        self.log_path = workdir / f"serve-{self.port}.log"
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"br2lab serve exited: {self.log()}")
+            try:
+                with urllib.request.urlopen(self.url + "/health", timeout=1) as r:
+                    if r.status == 200:
+                        return
+            except (urllib.error.URLError, OSError):
+                time.sleep(0.1)
+        self.stop()
+        raise RuntimeError(f"br2lab serve did not answer /health within 60 s: {self.log()}")
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")[-4000:]
+
+    def api(self, method: str, path: str, body=None, auth: bool = False):
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.url + path, data=data, method=method)
+        req.add_header("Content-Type", "application/json")
+        if auth:
+            req.add_header("Authorization", f"Bearer {self.token}")
+        with urllib.request.urlopen(req, timeout=10) as r:
+            return json.loads(r.read() or b"null")
+
+    def make_idle(self) -> None:
+        """Leave the rig as a fresh test wants it: no live run, no latched fault."""
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            rig = self.api("GET", "/rig")
+            ex = rig.get("executor") or {}
+            if ex.get("state") in ("running", "paused"):
+                try:
+                    self.api("POST", f"/runs/{ex['run_id']}/abort", auth=True)
+                except urllib.error.HTTPError:
+                    pass
+            elif ex.get("state") == "aborting":
+                pass
+            elif rig.get("state") == "FAULT" or ex.get("state") == "faulted":
+                self.api("POST", "/rig/clear", auth=True)
+            else:
+                return
+            time.sleep(0.1)
+        raise RuntimeError(f"the rig did not become idle: {self.api('GET', '/rig')}")
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+
+
+class Browser:
+    """A page on the server, with what the tests keep asking for."""
+
+    def __init__(self, page, server: Server, artifacts: Path):
+        self.page = page
+        self.server = server
+        self.artifacts = artifacts
+        self.errors: list[str] = []
+        page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
+
+    def open(self, path: str = "/", token: bool = True):
+        sep = "&" if "?" in path else "?"
+        url = self.server.url + path
+        if token:
+            url = self.server.url + (path.split("#")[0] + f"{sep}token={TOKEN}"
+                                     + ("#" + path.split("#")[1] if "#" in path else ""))
+        self.page.goto(url)
+        return self.page
+
+    def screenshot(self, name: str) -> Path:
+        path = self.artifacts / f"{name}.png"
+        self.page.screenshot(path=str(path), full_page=True)
+        return path
+
+
+def cm_rows(page) -> list[list[str]]:
+    """The waypoint table's values, as typed."""
+    return page.eval_on_selector_all(
+        "#wp-body tr[data-row]",
+        "rows => rows.map(r => [...r.querySelectorAll('input')].map(i => i.value))")
+
+
+def number_in(text: str) -> float:
+    m = re.search(r"-?\d+(\.\d+)?", text)
+    assert m, f"no number in {text!r}"
+    return float(m.group())

@@ -1,0 +1,483 @@
+// A small, dependency-free 3D view on a 2D canvas: the workspace lattice of both halves, the
+// waypoints, the planned path, predicted and measured tips. No WebGL (a lab PC or a headless
+// browser may have none); a few thousand segments a frame is cheap for a canvas.
+//
+// Camera: orbit about the centre of the workspace (azimuth, elevation), a mild perspective,
+// z up. Drag rotates, shift- or right-drag pans, the wheel zooms, double-click resets; arrow
+// keys rotate and +/- zoom when the canvas has focus. Everything is given in metres and shown
+// in centimetres.
+
+const HALF_COLOUR = { rot1: "37, 99, 235", rot2: "234, 130, 12" };
+const DEG = Math.PI / 180;
+export const PRESETS = {
+  iso: { az: -55 * DEG, el: 22 * DEG },
+  top: { az: -90 * DEG, el: 90 * DEG },
+  front: { az: -90 * DEG, el: 0 },
+  side: { az: 0, el: 0 },
+};
+
+const cm = (v) => (100 * v).toFixed(1);
+const fmtCm = (p) => `(${cm(p[0])}, ${cm(p[1])}, ${cm(p[2])}) cm`;
+
+export class View3D {
+  /**
+   * @param {HTMLCanvasElement} canvas
+   * @param {HTMLElement} tooltip  an absolutely positioned element over the canvas
+   * @param {{onPick?: (p: number[], info: object) => void, canPick?: () => boolean}} opts
+   */
+  constructor(canvas, tooltip, opts = {}) {
+    this.canvas = canvas;
+    this.ctx = canvas.getContext("2d");
+    this.tooltip = tooltip;
+    this.onPick = opts.onPick || null;
+    this.canPick = opts.canPick || (() => false);
+    this.ws = null;
+    this.show = { rot1: true, rot2: true };
+    this.layers = { pending: [], waypoints: [], path: [], samples: [], current: null };
+    this.cam = { ...PRESETS.iso, zoom: 1, panX: 0, panY: 0 };
+    this.nodes = null;        // projected lattice nodes: Float32Array [x, y, ...] per half
+    this.hits = [];           // other hoverable things: {x, y, r, text}
+    this.size = { w: 0, h: 0, dpr: 1 };
+    this.fit = { scale: 1000, dx: 0, dy: 0 };
+    this._pending = false;
+    this._bindEvents();
+    new ResizeObserver(() => this._resize()).observe(canvas.parentElement);
+  }
+
+  // -- data --------------------------------------------------------------------------------
+
+  setWorkspace(ws) {
+    this.ws = ws;
+    this._fitFrame();
+    this._fit();
+    this.redraw();
+  }
+
+  /** layers: {pending: [[x,y,z]], waypoints: [{index, target, reachable, nearest, predicted,
+   *  distance, half}], path: [{tip, kind, step, waypoint}], samples: [{tip, predicted, step}],
+   *  current: [x,y,z] | null} (any subset; the rest is kept). */
+  setLayers(layers) {
+    Object.assign(this.layers, layers);
+    const l = this.layers;
+    this.canvas.dataset.waypoints = String(l.waypoints.length);
+    this.canvas.dataset.pending = String(l.pending.length);
+    this.canvas.dataset.pathSteps = String(l.path.length);
+    this.canvas.dataset.unreachable = String(l.waypoints.filter((w) => !w.reachable).length);
+    this.canvas.dataset.samples = String(l.samples.length);
+    this.redraw();
+  }
+
+  setHalfVisible(half, visible) {
+    this.show[half] = visible;
+    this.redraw();
+  }
+
+  preset(name) {
+    Object.assign(this.cam, PRESETS[name] || PRESETS.iso, { zoom: 1, panX: 0, panY: 0 });
+    this._fit();
+    this.redraw();
+  }
+
+  // -- projection --------------------------------------------------------------------------
+
+  _fitFrame() {
+    // The frame: the workspace's bounding box and the base (origin) together.
+    let lo = [-0.05, -0.05, -0.32], hi = [0.05, 0.05, 0.0];
+    if (this.ws && this.ws.bounding_box_m) {
+      lo = this.ws.bounding_box_m[0].map((v) => Math.min(v, 0));
+      hi = this.ws.bounding_box_m[1].map((v) => Math.max(v, 0));
+    }
+    this.centre = lo.map((v, i) => (v + hi[i]) / 2);
+    this.extent = Math.max(...hi.map((v, i) => v - lo[i]), 0.05);
+  }
+
+  _basis() {
+    const { az, el } = this.cam;
+    const ca = Math.cos(az), sa = Math.sin(az), ce = Math.cos(el), se = Math.sin(el);
+    return {
+      u: [-sa, ca, 0],                       // screen right
+      v: [-se * ca, -se * sa, ce],           // screen up
+      w: [ce * ca, ce * sa, se],             // towards the viewer
+    };
+  }
+
+  _projector(fit = this.fit) {
+    if (!this.centre) this._fitFrame();
+    const { u, v, w } = this._basis();
+    const c = this.centre;
+    const { w: W, h: H } = this.size;
+    const zoom = this.cam.zoom;
+    const scale = fit.scale * zoom;
+    const D = 3.2 * this.extent;               // eye distance: a mild perspective
+    const cx = W / 2 + this.cam.panX + fit.dx * zoom, cy = H / 2 + this.cam.panY + fit.dy * zoom;
+    return (p) => {
+      const x = p[0] - c[0], y = p[1] - c[1], z = p[2] - c[2];
+      const depth = x * w[0] + y * w[1] + z * w[2];
+      const f = D / (D - depth);
+      return [cx + scale * f * (x * u[0] + y * u[1] + z * u[2]),
+              cy - scale * f * (x * v[0] + y * v[1] + z * v[2]), depth];
+    };
+  }
+
+  /** Scale and centre so that the workspace and the base fill the canvas in this orientation
+   *  (done on a preset, a new workspace or a resize; not while dragging, which would jump). */
+  _fit() {
+    const { w: W, h: H } = this.size;
+    if (!W || !H) return;
+    const P = this._projector({ scale: 1, dx: -W / 2, dy: -H / 2 });
+    const pts = [[0, 0, 0]];
+    if (this.ws) {
+      for (const half of ["rot1", "rot2"]) {
+        const g = this.ws[half];
+        for (let i = 0; i < g.length; i += 5) for (let j = 0; j < g[i].length; j += 4) pts.push(g[i][j]);
+        pts.push(g[g.length - 1][g[0].length - 1]);
+      }
+    }
+    let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
+    for (const p of pts) {
+      const [x, y] = P(p);
+      x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
+    }
+    const scale = 0.84 * Math.min(W / Math.max(x1 - x0, 1e-3), H / Math.max(y1 - y0, 1e-3));
+    this.fit = { scale, dx: -scale * (x0 + x1) / 2, dy: -scale * (y0 + y1) / 2 };
+  }
+
+  /** Screen position (CSS px, relative to the canvas) of a point in metres. */
+  screenOf(p) {
+    const [x, y] = this._projector()(p);
+    return { x, y };
+  }
+
+  /** Screen position of lattice node (bend index i, rot index j) of a half. */
+  screenOfNode(half, i, j) {
+    return this.screenOf(this.ws[half][i][j]);
+  }
+
+  // -- drawing -----------------------------------------------------------------------------
+
+  _resize() {
+    const parent = this.canvas.parentElement;
+    const w = parent.clientWidth, h = parent.clientHeight;
+    if (!w || !h) return;
+    const dpr = window.devicePixelRatio || 1;
+    this.size = { w, h, dpr };
+    this.canvas.width = Math.round(w * dpr);
+    this.canvas.height = Math.round(h * dpr);
+    this.canvas.style.width = `${w}px`;
+    this.canvas.style.height = `${h}px`;
+    this._fit();
+    this.draw();
+  }
+
+  redraw() {
+    if (this._pending) return;
+    this._pending = true;
+    requestAnimationFrame(() => { this._pending = false; this.draw(); });
+  }
+
+  draw() {
+    const { w: W, h: H, dpr } = this.size;
+    if (!W || !H) return;
+    const ctx = this.ctx;
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.clearRect(0, 0, W, H);
+    const P = this._projector();
+    this.hits = [];
+    this._drawAxes(ctx, P);
+    this._drawLattice(ctx, P);
+    this._drawPath(ctx, P);
+    this._drawSamples(ctx, P);
+    this._drawWaypoints(ctx, P);
+    this.canvas.dataset.drawn = String((Number(this.canvas.dataset.drawn) || 0) + 1);
+  }
+
+  _line(ctx, P, a, b) {
+    const pa = P(a), pb = P(b);
+    ctx.moveTo(pa[0], pa[1]);
+    ctx.lineTo(pb[0], pb[1]);
+  }
+
+  _drawAxes(ctx, P) {
+    const L = 0.1;
+    const axes = [["x", [L, 0, 0], "#dc2626"], ["y", [0, L, 0], "#16a34a"], ["z", [0, 0, L], "#2563eb"]];
+    ctx.lineWidth = 1.5;
+    ctx.font = "12px system-ui, sans-serif";
+    for (const [name, end, colour] of axes) {
+      ctx.strokeStyle = colour;
+      ctx.beginPath();
+      this._line(ctx, P, [0, 0, 0], end);
+      ctx.stroke();
+      const e = P(end);
+      ctx.fillStyle = colour;
+      ctx.fillText(name, e[0] + 3, e[1] - 3);
+    }
+    const o = P([0, 0, 0]);
+    ctx.fillStyle = "#111";
+    ctx.fillRect(o[0] - 4, o[1] - 4, 8, 8);
+    ctx.fillText("base", o[0] + 6, o[1] + 14);
+    this.hits.push({ x: o[0], y: o[1], r: 6, text: "the arm's base (0, 0, 0); axes 10 cm" });
+  }
+
+  _drawLattice(ctx, P) {
+    this.nodes = {};
+    if (!this.ws) return;
+    for (const half of ["rot1", "rot2"]) {
+      const grid = this.ws[half];
+      const ni = grid.length, nj = grid[0].length;
+      const xy = new Float32Array(ni * nj * 2);
+      for (let i = 0; i < ni; i++) {
+        for (let j = 0; j < nj; j++) {
+          const q = P(grid[i][j]);
+          xy[2 * (i * nj + j)] = q[0];
+          xy[2 * (i * nj + j) + 1] = q[1];
+        }
+      }
+      this.nodes[half] = { xy, ni, nj };
+      if (!this.show[half]) continue;
+      ctx.strokeStyle = `rgba(${HALF_COLOUR[half]}, ${half === "rot2" ? 0.3 : 0.22})`;
+      ctx.lineWidth = 1;
+      ctx.beginPath();
+      for (let i = 0; i < ni; i++) {           // lines of constant bend pressure
+        for (let j = 0; j < nj; j++) {
+          const k = 2 * (i * nj + j);
+          if (j === 0) ctx.moveTo(xy[k], xy[k + 1]); else ctx.lineTo(xy[k], xy[k + 1]);
+        }
+      }
+      for (let j = 0; j < nj; j += 2) {         // lines of constant rot pressure (every other)
+        for (let i = 0; i < ni; i++) {
+          const k = 2 * (i * nj + j);
+          if (i === 0) ctx.moveTo(xy[k], xy[k + 1]); else ctx.lineTo(xy[k], xy[k + 1]);
+        }
+      }
+      ctx.stroke();
+    }
+  }
+
+  _drawPath(ctx, P) {
+    const path = this.layers.path;
+    if (!path.length) return;
+    const start = this.ws ? this.ws.rot1[0][0] : null;   // the vented arm's tip
+    let prev = start ? P(start) : null;
+    ctx.lineWidth = 2;
+    for (const s of path) {
+      const q = P(s.tip);
+      if (prev) {
+        ctx.strokeStyle = s.kind === "vent" ? "rgba(100, 100, 100, 0.9)" : "rgba(124, 58, 237, 0.95)";
+        ctx.setLineDash(s.kind === "vent" ? [4, 3] : []);
+        ctx.beginPath();
+        ctx.moveTo(prev[0], prev[1]);
+        ctx.lineTo(q[0], q[1]);
+        ctx.stroke();
+      }
+      prev = q;
+    }
+    ctx.setLineDash([]);
+    ctx.fillStyle = "rgba(124, 58, 237, 0.95)";
+    for (const s of path) {
+      const q = P(s.tip);
+      ctx.beginPath();
+      ctx.arc(q[0], q[1], 2.2, 0, 2 * Math.PI);
+      ctx.fill();
+      this.hits.push({ x: q[0], y: q[1], r: 4, text: `step ${s.step} (waypoint ${s.waypoint}, ${s.kind}): `
+        + `predicted tip ${fmtCm(s.tip)}` + (s.kpa ? `; ${s.kpa}` : "") });
+    }
+    if (this.layers.current) {
+      const q = P(this.layers.current);
+      ctx.strokeStyle = "#db2777";
+      ctx.lineWidth = 2.5;
+      ctx.beginPath();
+      ctx.arc(q[0], q[1], 9, 0, 2 * Math.PI);
+      ctx.stroke();
+    }
+  }
+
+  _drawSamples(ctx, P) {
+    for (const s of this.layers.samples) {
+      const q = P(s.tip);
+      if (s.predicted) {
+        const r = P(s.predicted);
+        ctx.strokeStyle = "rgba(5, 150, 105, 0.7)";
+        ctx.lineWidth = 1;
+        ctx.beginPath();
+        ctx.moveTo(q[0], q[1]);
+        ctx.lineTo(r[0], r[1]);
+        ctx.stroke();
+      }
+      ctx.fillStyle = "#059669";
+      ctx.beginPath();
+      ctx.arc(q[0], q[1], s.last ? 5 : 3, 0, 2 * Math.PI);
+      ctx.fill();
+      this.hits.push({ x: q[0], y: q[1], r: 5, text: `sample at step ${s.step}: measured ${fmtCm(s.tip)}`
+        + (s.predicted ? `, ${(100 * dist(s.tip, s.predicted)).toFixed(2)} cm from predicted` : "") });
+    }
+  }
+
+  _drawWaypoints(ctx, P) {
+    ctx.font = "bold 12px system-ui, sans-serif";
+    for (const [k, p] of this.layers.pending.entries()) {
+      const q = P(p);
+      ctx.strokeStyle = "#111";
+      ctx.lineWidth = 1.5;
+      ctx.setLineDash([3, 2]);
+      ctx.beginPath();
+      ctx.arc(q[0], q[1], 6, 0, 2 * Math.PI);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      ctx.fillStyle = "#111";
+      ctx.fillText(String(k), q[0] + 8, q[1] - 6);
+      this.hits.push({ x: q[0], y: q[1], r: 7, text: `waypoint ${k} (not planned yet): ${fmtCm(p)}` });
+    }
+    for (const w of this.layers.waypoints) {
+      const q = P(w.target);
+      if (!w.reachable) {
+        const n = P(w.nearest);
+        ctx.strokeStyle = "#dc2626";
+        ctx.lineWidth = 1.5;
+        ctx.setLineDash([5, 3]);
+        ctx.beginPath();
+        ctx.moveTo(q[0], q[1]);
+        ctx.lineTo(n[0], n[1]);
+        ctx.stroke();
+        ctx.setLineDash([]);
+        ctx.fillStyle = "#dc2626";
+        ctx.beginPath();                          // the nearest reachable point: a diamond
+        ctx.moveTo(n[0], n[1] - 6); ctx.lineTo(n[0] + 6, n[1]); ctx.lineTo(n[0], n[1] + 6);
+        ctx.lineTo(n[0] - 6, n[1]); ctx.closePath();
+        ctx.fill();
+        this.hits.push({ x: n[0], y: n[1], r: 7, text: `nearest reachable point to waypoint ${w.index}: `
+          + `${fmtCm(w.nearest)}, ${(100 * w.distance).toFixed(2)} cm away` });
+        ctx.strokeStyle = "#dc2626";              // the unreachable target: a cross
+        ctx.lineWidth = 2.5;
+        ctx.beginPath();
+        ctx.moveTo(q[0] - 6, q[1] - 6); ctx.lineTo(q[0] + 6, q[1] + 6);
+        ctx.moveTo(q[0] + 6, q[1] - 6); ctx.lineTo(q[0] - 6, q[1] + 6);
+        ctx.stroke();
+      } else {
+        ctx.strokeStyle = "#111";
+        ctx.lineWidth = 2;
+        ctx.beginPath();
+        ctx.arc(q[0], q[1], 7, 0, 2 * Math.PI);
+        ctx.stroke();
+      }
+      if (w.predicted) {
+        const r = P(w.predicted);
+        ctx.fillStyle = "#7c3aed";
+        ctx.beginPath();
+        ctx.arc(r[0], r[1], 3.5, 0, 2 * Math.PI);
+        ctx.fill();
+      }
+      ctx.fillStyle = w.reachable ? "#111" : "#dc2626";
+      ctx.fillText(String(w.index), q[0] + 9, q[1] - 7);
+      this.hits.push({ x: q[0], y: q[1], r: 8, text: `waypoint ${w.index}: target ${fmtCm(w.target)}`
+        + (w.predicted ? `; predicted ${fmtCm(w.predicted)}` : "")
+        + (w.reachable ? "" : `; unreachable, nearest reachable ${(100 * w.distance).toFixed(2)} cm away`) });
+    }
+  }
+
+  // -- picking and hovering ----------------------------------------------------------------
+
+  /** The lattice node nearest to a screen point (CSS px), within `radius`, of a shown half. */
+  nodeAt(x, y, radius = 10) {
+    let best = null, bestD = radius * radius;
+    for (const half of ["rot1", "rot2"]) {
+      const n = this.nodes && this.nodes[half];
+      if (!n || !this.show[half]) continue;
+      for (let k = 0; k < n.ni * n.nj; k++) {
+        const dx = n.xy[2 * k] - x, dy = n.xy[2 * k + 1] - y;
+        const d = dx * dx + dy * dy;
+        if (d < bestD) { bestD = d; best = { half, i: Math.floor(k / n.nj), j: k % n.nj }; }
+      }
+    }
+    if (!best) return null;
+    const tip = this.ws[best.half][best.i][best.j];
+    return { ...best, tip, bend_kpa: this.ws.bend_kpa[best.i], rot_kpa: this.ws.rot_kpa[best.j] };
+  }
+
+  _hover(x, y) {
+    let text = null;
+    for (let k = this.hits.length - 1; k >= 0; k--) {
+      const h = this.hits[k];
+      if ((h.x - x) ** 2 + (h.y - y) ** 2 <= h.r * h.r) { text = h.text; break; }
+    }
+    if (!text) {
+      const n = this.nodeAt(x, y, 8);
+      if (n) {
+        text = `${n.half} half: ${fmtCm(n.tip)} at bend ${n.bend_kpa.toFixed(1)} kPa, `
+          + `${n.half} ${n.rot_kpa.toFixed(1)} kPa` + (this.canPick() ? " (click to add)" : "");
+      }
+    }
+    this.canvas.style.cursor = this.canPick() && text ? "crosshair" : "grab";
+    if (!this.tooltip) return;
+    if (!text) { this.tooltip.hidden = true; return; }
+    this.tooltip.textContent = text;
+    this.tooltip.hidden = false;
+    const left = Math.min(x + 14, this.size.w - this.tooltip.offsetWidth - 4);
+    this.tooltip.style.left = `${Math.max(0, left)}px`;
+    this.tooltip.style.top = `${Math.max(0, y + 14)}px`;
+  }
+
+  _bindEvents() {
+    const c = this.canvas;
+    let drag = null;
+    const local = (e) => {
+      const r = c.getBoundingClientRect();
+      return [e.clientX - r.left, e.clientY - r.top];
+    };
+    c.addEventListener("contextmenu", (e) => e.preventDefault());
+    c.addEventListener("pointerdown", (e) => {
+      const [x, y] = local(e);
+      drag = { x, y, x0: x, y0: y, pan: e.shiftKey || e.button === 2 || e.ctrlKey, moved: false };
+      c.setPointerCapture(e.pointerId);
+    });
+    c.addEventListener("pointermove", (e) => {
+      const [x, y] = local(e);
+      if (!drag) { this._hover(x, y); return; }
+      const dx = x - drag.x, dy = y - drag.y;
+      drag.x = x; drag.y = y;
+      if (Math.abs(x - drag.x0) + Math.abs(y - drag.y0) > 4) drag.moved = true;
+      if (!drag.moved) return;
+      if (this.tooltip) this.tooltip.hidden = true;
+      if (drag.pan) {
+        this.cam.panX += dx; this.cam.panY += dy;
+      } else {
+        this.cam.az -= dx * 0.01;
+        this.cam.el = Math.max(-Math.PI / 2, Math.min(Math.PI / 2, this.cam.el + dy * 0.01));
+      }
+      this.redraw();
+    });
+    c.addEventListener("pointerup", (e) => {
+      const d = drag;
+      drag = null;
+      if (!d || d.moved) return;
+      const [x, y] = local(e);
+      if (this.canPick() && this.onPick) {
+        const n = this.nodeAt(x, y, 10);
+        if (n) this.onPick(n.tip, n);
+      }
+    });
+    c.addEventListener("pointerleave", () => { if (this.tooltip) this.tooltip.hidden = true; });
+    c.addEventListener("wheel", (e) => {
+      e.preventDefault();
+      this.cam.zoom = Math.max(0.3, Math.min(8, this.cam.zoom * Math.exp(-e.deltaY * 0.0015)));
+      this.redraw();
+    }, { passive: false });
+    c.addEventListener("dblclick", () => this.preset("iso"));
+    c.addEventListener("keydown", (e) => {
+      const step = 5 * DEG;
+      const keys = {
+        ArrowLeft: () => { this.cam.az += step; }, ArrowRight: () => { this.cam.az -= step; },
+        ArrowUp: () => { this.cam.el = Math.min(Math.PI / 2, this.cam.el + step); },
+        ArrowDown: () => { this.cam.el = Math.max(-Math.PI / 2, this.cam.el - step); },
+        "+": () => { this.cam.zoom = Math.min(8, this.cam.zoom * 1.15); },
+        "=": () => { this.cam.zoom = Math.min(8, this.cam.zoom * 1.15); },
+        "-": () => { this.cam.zoom = Math.max(0.3, this.cam.zoom / 1.15); },
+        0: () => { Object.assign(this.cam, PRESETS.iso, { zoom: 1, panX: 0, panY: 0 }); this._fit(); },
+      };
+      if (keys[e.key]) { e.preventDefault(); keys[e.key](); this.redraw(); }
+    });
+  }
+}
+
+export function dist(a, b) {
+  return Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+}
