@@ -175,7 +175,7 @@ def validate_request(obj) -> dict:
         raise ProtocolError(ErrorCode.VERSION, "missing protocol version field v (this bridge "
                             "speaks v=%d)" % PROTOCOL_VERSION)
     v = obj["v"]
-    if isinstance(v, bool) or v != PROTOCOL_VERSION:
+    if isinstance(v, bool) or not isinstance(v, int) or v != PROTOCOL_VERSION:
         raise ProtocolError(ErrorCode.VERSION, "protocol version v=%s not supported (this "
                             "bridge speaks v=%d)" % (_short(v), PROTOCOL_VERSION))
     op = obj.get("op")

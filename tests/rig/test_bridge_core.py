@@ -223,6 +223,7 @@ def test_shutdown_vents():
     (b'{"op": "hello"}', "VERSION"),
     (b'{"v": 2, "op": "hello"}', "VERSION"),
     (b'{"v": true, "op": "hello"}', "VERSION"),
+    (b'{"v": 1.0, "op": "hello"}', "VERSION"),
     (b'{"v": 1, "op": "explode"}', "UNKNOWN_OP"),
     (b'{"v": 1, "op": "set", "kpa": {"bend": 1}}', "BAD_FIELD"),
     (b'{"v": 1, "op": "set", "seq": 1, "kpa": {"bend": NaN}}', "MALFORMED"),
@@ -390,3 +391,13 @@ def test_bridge_config_errors_name_the_field(tmp_path):
     bad.write_text(json.dumps({"channelz": []}))
     with pytest.raises(ConfigError, match="channelz"):
         load_config(build_parser().parse_args(["--config", str(bad), "--zmq", "x"]))
+
+
+def test_example_bridge_config_builds(tmp_path):
+    args = build_parser().parse_args(["--config", "hardware/br2bridge.example.json",
+                                      "--backend", "sim", "--log", str(tmp_path / "log.jsonl")])
+    core = build_core(load_config(args))
+    assert [c.name for c in core.config.channels] == ["bend", "rot1", "rot2"]
+    assert [c.ao for c in core.config.channels] == ["A_0", "A_1", "B_0"]
+    assert core.config.cal_id.startswith("bend=example-bend-")
+    assert core.config.by_name["rot2"].slew_kpa_s == 400

@@ -29,7 +29,7 @@ def test_sim_toml_is_the_default_rig():
 def test_shipped_rig_files_load_and_build_their_drivers():
     zmq_rig = load_rig(RIGS / "myrio-zmq.toml")
     assert zmq_rig.transport.endpoint == "tcp://172.22.11.2:5555"
-    assert isinstance(zmq_rig.make_regulator(), ZmqRegulator)
+    assert isinstance(zmq_rig.make_regulator(), ZmqRegulator)  # not connected: no I/O yet
     assert isinstance(zmq_rig.make_digitizer(), MicroScribeDigitizer)
     serial_rig = load_rig(RIGS / "myrio-serial.toml")
     assert isinstance(serial_rig.make_regulator(), SerialRegulator)
@@ -150,3 +150,13 @@ def test_rig_register_prints_the_table(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["rig", "register", str(points)])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("path", sorted(RIGS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_rig_file_loads(path):
+    rig = load_rig(path)
+    assert rig.limits().limits_kpa.keys() <= MAX_KPA.keys()
+    reg = rig.make_regulator()
+    assert reg.channels == tuple(c.name for c in rig.channels)
+    if isinstance(reg, SimRegulator):
+        reg.shutdown()
