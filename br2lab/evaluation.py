@@ -330,34 +330,42 @@ def waypoint_tables(policy, workspaces: dict[float, Workspace], waypoints_m: np.
 # -- Figs. 3 and 4 ------------------------------------------------------------------------------
 
 FIG3_TRAJECTORIES = (
-    ((50, 0), (50, 28), (0, 0), (26, 28), (50, 14)),
-    ((30, 0), (30, 7), (30, 14), (30, 21), (30, 28)),
+    ((1.0, 0.0), (1.0, 1.0), (0.0, 0.0), (0.52, 1.0), (1.0, 0.5)),
+    ((0.6, 0.0), (0.6, 0.25), (0.6, 0.5), (0.6, 0.75), (0.6, 1.0)),
 )
-"""Two five-waypoint trajectories (lattice indices at 0 g): extremal points, a lateral sweep."""
+"""Two five-waypoint trajectories as fractions of each pressure range: extremal points (as the
+paper's first), and a lateral sweep at constant bending (its second)."""
+
+
+def fig3_waypoints(lattice) -> list[list[tuple[int, int]]]:
+    """``FIG3_TRAJECTORIES`` as lattice indices (on the paper's lattice (50, 0), (50, 28), ...)."""
+    scale = np.array([lattice.bend_count - 1, lattice.rot_count - 1])
+    return [[tuple(int(v) for v in np.rint(np.array(f) * scale)) for f in traj]
+            for traj in FIG3_TRAJECTORIES]
 
 
 def trajectory_legs(policy, workspace: Workspace, waypoints: Sequence[tuple[int, int]],
                     start: tuple[int, int] = (0, 0)) -> list[dict]:
-    """Legs from ``start`` through each waypoint (lattice indices of ``workspace``): the
-    policy's path, the same policy restricted to single steps, and the exact optimum."""
+    """Legs from ``start`` through each waypoint (lattice indices of ``workspace``).
+
+    Per leg: the policy's path and transitions with the 12 adaptive actions, the exact optimum
+    with those actions (to within 1 cm), and the exact optimum with fixed smallest steps only
+    (one lattice step per action: the fewest transitions any fixed-step controller needs).
+    """
     tips = workspace.tips_m[0]
+    ib, ir = np.arange(tips.shape[0])[:, None], np.arange(tips.shape[1])[None, :]
     legs = []
     current = np.array([start], dtype=np.int64)
     for wp in waypoints:
         target = tips[wp[0], wp[1]][None]
         adaptive = rollout(policy, workspace, current, target)
-        fixed = rollout(policy, workspace, current, target, allowed_actions=SMALLEST_STEP_ACTIONS,
-                        max_steps=200, patience=12)
         optimal = int(min_actions_within(workspace, current, target, REACH_TOL_M)[0])
-        unit_optimal = int(np.min(np.where(
-            np.linalg.norm(tips - target[0], axis=-1) <= REACH_TOL_M,
-            np.abs(np.arange(tips.shape[0])[:, None] - current[0, 0])
-            + np.abs(np.arange(tips.shape[1])[None, :] - current[0, 1]), 10**6)))
-        legs.append({"waypoint": list(wp), "path": adaptive.paths[0].tolist(),
+        near = np.linalg.norm(tips - target[0], axis=-1) <= REACH_TOL_M
+        unit = np.abs(ib - current[0, 0]) + np.abs(ir - current[0, 1])
+        legs.append({"waypoint": [int(v) for v in wp], "path": adaptive.paths[0].tolist(),
                      "steps": int(adaptive.steps[0]),
                      "error_cm": float(adaptive.final_error_m[0] * 100),
-                     "fixed_steps": int(fixed.steps[0]),
-                     "fixed_error_cm": float(fixed.final_error_m[0] * 100),
-                     "optimal_steps": optimal, "optimal_unit_steps": unit_optimal})
+                     "optimal_steps": optimal,
+                     "fixed_optimal_steps": int(unit[near].min())})
         current = adaptive.paths[0][-1][None].astype(np.int64)
     return legs

@@ -88,19 +88,19 @@ def plot_trajectories(workspace: Workspace, trajectories, path: str | Path) -> P
 
 
 def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
-    """Fig. 4: transitions per leg with fixed smallest steps (blue) against the 12 adaptive
-    actions (red), with the exact optima of both action sets as markers."""
+    """Fig. 4: transitions per leg with fixed smallest steps (blue: the exact optimum with one
+    lattice step per action) against the policy's 12 adaptive actions (red), with the exact
+    12-action optimum as a black tick."""
     fig, axes = plt.subplots(1, len(trajectories), figsize=(6 * len(trajectories), 4),
                              squeeze=False)
     for k, (ax, legs) in enumerate(zip(axes[0], trajectories)):
         x = np.arange(1, len(legs) + 1)
-        fixed = [leg["fixed_steps"] for leg in legs]
+        fixed = [leg["fixed_optimal_steps"] for leg in legs]
         adaptive = [leg["steps"] for leg in legs]
-        ax.bar(x - 0.2, fixed, width=0.4, color="tab:blue", label="fixed smallest steps")
-        ax.bar(x + 0.2, adaptive, width=0.4, color="tab:red", label="adaptive steps (12 actions)")
-        ax.plot(x - 0.2, [leg["optimal_unit_steps"] for leg in legs], "k_", ms=14,
-                label="exact optimum")
-        ax.plot(x + 0.2, [leg["optimal_steps"] for leg in legs], "k_", ms=14)
+        ax.bar(x - 0.2, fixed, width=0.4, color="tab:blue", label="fixed smallest steps (optimum)")
+        ax.bar(x + 0.2, adaptive, width=0.4, color="tab:red", label="policy, 12 adaptive actions")
+        ax.plot(x + 0.2, [leg["optimal_steps"] for leg in legs], "k_", ms=16,
+                label="exact 12-action optimum")
         ax.set_xticks(x, [f"{i}" for i in x])
         ax.set_xlabel("leg (to waypoint)")
         ax.set_ylabel("transitions")

@@ -158,10 +158,11 @@ def _evaluate_and_report(name, loads, n, seed, json_path, plots, update_card, fo
         Path(json_path).write_text(json.dumps(evaluation["table_I"], indent=2) + "\n")
         print(f"wrote {json_path}")
     if plots:
-        from br2lab.evaluation import FIG3_TRAJECTORIES, trajectory_legs
+        from br2lab.evaluation import fig3_waypoints, trajectory_legs
         from br2lab.plots import plot_adaptive_steps, plot_trajectories
 
-        legs = [trajectory_legs(policy, workspaces[0.0], wps) for wps in FIG3_TRAJECTORIES]
+        legs = [trajectory_legs(policy, workspaces[0.0], wps)
+                for wps in fig3_waypoints(policy.lattice)]
         directory = Path(plots)
         print(f"wrote {plot_trajectories(workspaces[0.0], legs, directory / 'fig3.png')}")
         print(f"wrote {plot_adaptive_steps(legs, directory / 'fig4.png')}")

@@ -98,7 +98,10 @@ def test_evaluate_command_writes_the_json_schema(setup, tmp_path, monkeypatch, c
     monkeypatch.setenv("BR2LAB_POLICY_DIR", str(tmp_path / "pol"))
     out = tmp_path / "t1.json"
     assert main(["evaluate", "--policy", "small", "--loads", "0,18", "--trajectories", "300",
-                 "--seed", "2", "--json", str(out), "--update-card"]) == 0
+                 "--seed", "2", "--json", str(out), "--update-card",
+                 "--plots", str(tmp_path / "figs")]) == 0
+    assert (tmp_path / "figs" / "fig3.png").stat().st_size > 10_000
+    assert (tmp_path / "figs" / "fig4.png").stat().st_size > 10_000
     data = json.loads(out.read_text())
     assert set(data) == {"0", "18"}
     for key, row in data.items():
@@ -115,3 +118,18 @@ def test_evaluate_command_writes_the_json_schema(setup, tmp_path, monkeypatch, c
         main(["evaluate", "--policy", "nope"])
     assert exit_info.value.code == 2
     assert "small" in capsys.readouterr().err
+
+
+def test_trajectory_legs_chain_and_fixed_steps_cost_more(setup):
+    from br2lab.evaluation import fig3_waypoints, trajectory_legs
+
+    _, ws, _, policy = setup
+    for waypoints in fig3_waypoints(ws.lattice):
+        legs = trajectory_legs(policy, ws, waypoints)
+        assert [leg["waypoint"] for leg in legs] == [list(w) for w in waypoints]
+        assert legs[0]["path"][0] == [0, 0]
+        for before, after in zip(legs, legs[1:]):
+            assert after["path"][0] == before["path"][-1]
+        for leg in legs:
+            assert leg["fixed_optimal_steps"] >= leg["optimal_steps"]
+            assert leg["steps"] == len(leg["path"]) - 1
