@@ -1,0 +1,69 @@
+"""E-stop during a run, from the browser: the rig shows the latched fault, the run fails with the
+reason, a new run is refused, and clearing the fault asks for confirmation first."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from playwright.sync_api import expect
+
+pytestmark = pytest.mark.browser
+
+
+def test_estop_during_run_then_clear_with_confirmation(ui):
+    page = ui.open("/#plan")
+    page.click("#wp-example")                     # the paper's four waypoints: ~27 steps
+    page.check("#method-exact")
+    page.fill("#settle", "0.5")                   # slow enough to stop it half way
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"))
+    run_id = int(page.url.rsplit("/", 1)[1])
+    expect(page.locator("#run-state")).to_have_text("running")
+    expect(page.locator("#run-progress")).not_to_have_attribute("data-applied", "0")
+
+    estop = page.locator("#estop")
+    expect(estop).to_be_visible()
+    estop.click()
+    rig_state = page.locator("#rig-state")
+    expect(rig_state).to_have_text("FAULT")
+    expect(page.locator("#run-state")).to_have_text("failed")
+    expect(page.locator("#run-reason")).to_contain_text("e-stop")
+    expect(page.locator("#banner")).to_contain_text("E-STOP")
+    expect(page.locator("#rig-vented")).to_have_text("vented")
+    applied = int(page.locator("#run-progress").get_attribute("data-applied"))
+    assert 0 < applied < int(page.locator("#run-progress").get_attribute("data-total"))
+    ui.screenshot("estop")
+
+    # the e-stop button and the rig's state are on every view
+    for view in ("plan", "history"):
+        page.click(f"#tabs a[data-view={view}]")
+        expect(page.locator(f"#view-{view}")).to_be_visible()
+        expect(estop).to_be_visible()
+        expect(rig_state).to_have_text("FAULT")
+
+    # a new run is refused while the fault is latched: the service's reason by the button
+    page.click("#tabs a[data-view=plan]")
+    page.click("#run-button")
+    expect(page.locator("#err-run")).to_contain_text("faulted")
+
+    # the report of the stopped run keeps the reason
+    page.goto(ui.server.url + f"/#history/{run_id}")
+    expect(page.locator("#report-panel .reason")).to_contain_text("e-stop")
+
+    # clearing asks first; cancelling sends nothing
+    clears = []
+    page.on("request", lambda r: clears.append(r.url) if r.url.endswith("/rig/clear") else None)
+    page.click("#clear-fault")
+    dialog = page.locator("#confirm-dialog")
+    expect(dialog).to_be_visible()
+    expect(dialog).to_contain_text("Clear the fault?")
+    dialog.get_by_role("button", name="Cancel").click()
+    expect(dialog).to_be_hidden()
+    expect(rig_state).to_have_text("FAULT")
+    assert clears == []
+    page.click("#clear-fault")
+    dialog.get_by_role("button", name="Clear fault").click()
+    expect(rig_state).to_have_text("SAFE")
+    expect(page.locator("#clear-fault")).to_be_hidden()
+    assert len(clears) == 1
