@@ -120,3 +120,25 @@ def test_token_asked_once_and_kept_for_the_session(ui):
     page.fill("#token-input", TOKEN)
     page.click("#token-save")
     expect(page.locator("#run-status")).to_contain_text("started")
+
+
+def test_policies_from_the_service_and_both_methods(ui):
+    cards = ui.server.api("GET", "/policies")
+    page = ui.open("/#plan")
+    expect(page.locator("#policy-note")).not_to_have_text("")
+    page.click("#wp-example")
+    if not cards:       # nothing shipped: the policy method is offered, exact is the default
+        expect(page.locator("#method-exact")).to_be_checked()
+        expect(page.locator("#policy-note")).to_contain_text("No policies")
+        return
+    names = [c["name"] for c in cards]
+    assert page.eval_on_selector_all("#policy option", "os => os.map(o => o.value)") == names
+    default = next((c["name"] for c in cards if c.get("default")), names[0])
+    expect(page.locator("#policy")).to_have_value(default)
+    expect(page.locator("#method-policy")).to_be_checked()
+    page.click("#plan-button")
+    expect(page.locator("#plan-status")).to_contain_text(f"policy ({default})")
+    page.check("#method-exact")
+    expect(page.locator("#policy")).to_be_disabled()
+    page.click("#plan-button")
+    expect(page.locator("#plan-status")).to_contain_text("· exact")

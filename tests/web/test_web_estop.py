@@ -58,6 +58,7 @@ def test_estop_during_run_then_clear_with_confirmation(ui):
     dialog = page.locator("#confirm-dialog")
     expect(dialog).to_be_visible()
     expect(dialog).to_contain_text("Clear the fault?")
+    estop.click(trial=True, timeout=5_000)        # the e-stop still takes clicks under a dialog
     dialog.get_by_role("button", name="Cancel").click()
     expect(dialog).to_be_hidden()
     expect(rig_state).to_have_text("FAULT")

@@ -91,7 +91,8 @@ def test_plan_run_report(ui):
     progress = page.locator("#run-progress")
     expect(progress).to_have_attribute("data-total", str(n_steps))
     expect(progress).to_have_attribute("data-applied", str(n_steps))
-    expect(progress).to_contain_text(f"step {n_steps} of {n_steps}")
+    expect(progress).to_contain_text(f"at step {n_steps - 1} (of 0–{n_steps - 1})")
+    expect(progress).to_contain_text(f"{n_steps} of {n_steps} setpoints applied")
     # one sample a step from the simulated digitizer, shown against the prediction
     expect(page.locator("#samples-table tbody tr")).to_have_count(n_steps)
     expect(page.locator("#run-canvas")).to_have_attribute("data-samples", str(n_steps))

@@ -109,14 +109,26 @@ function showApiError(err, fallback) {
 }
 
 // -- dialogs ----------------------------------------------------------------------------------
+// Opened with show(), not showModal(): a modal dialog makes the rest of the page inert, and the
+// e-stop in the top bar must work whatever is open. Our own backdrop sits below the top bar.
+
+function openDialog(d, focus) {
+  d.returnValue = "";
+  d.show();
+  $("#backdrop").hidden = false;
+  d.addEventListener("close", () => {
+    if (!$$("dialog[open]").length) $("#backdrop").hidden = true;
+  }, { once: true });
+  const target = focus ? $(focus) : d.querySelector("input, textarea, button");
+  if (target) target.focus();
+}
 
 function confirmDialog(title, text, okLabel = "OK") {
   const d = $("#confirm-dialog");
   $("#confirm-title").textContent = title;
   $("#confirm-text").textContent = text;
   $("#confirm-ok").textContent = okLabel;
-  d.returnValue = "";
-  d.showModal();
+  openDialog(d, "#confirm-dialog button[value=cancel]");
   return new Promise((resolve) => d.addEventListener("close", () => resolve(d.returnValue === "ok"), { once: true }));
 }
 
@@ -127,8 +139,7 @@ function askToken(message = "") {
   const d = $("#token-dialog");
   $("#token-error").textContent = message;
   $("#token-input").value = "";
-  d.returnValue = "";
-  d.showModal();
+  openDialog(d, "#token-input");
   tokenAsk = new Promise((resolve) => {
     d.addEventListener("close", () => {
       tokenAsk = null;
@@ -470,6 +481,9 @@ async function loadPolicies() {
     const o = document.createElement("option");
     o.value = card.name;
     o.textContent = card.name + (card.default ? " (default)" : "");
+    o.title = [["preset", card.preset], ["seed", card.seed], ["trained at", card.trained_load_g !== undefined ? `${card.trained_load_g} g` : undefined],
+      ["model", card.model_hash], ["lattice", card.lattice_hash]].filter(([, v]) => v !== undefined && v !== null)
+      .map(([k, v]) => `${k}: ${v}`).join(" · ");
     o.selected = Boolean(card.default);
     select.appendChild(o);
   }
@@ -669,9 +683,11 @@ function renderRun() {
   const applied = run.applied.size;
   $("#run-progress-bar").style.width = `${n ? (100 * applied) / n : 0}%`;
   const wpCount = plan.waypoints.length;
+  const plural = (k, word) => `${k} ${word}${k === 1 ? "" : "s"}`;
   $("#run-progress").textContent = run.step === null
-    ? `${n} steps planned for ${wpCount} waypoints; nothing applied yet`
-    : `step ${run.step + 1} of ${n} · waypoint ${run.waypoint + 1} of ${wpCount} · ${applied} setpoints applied · ${run.samples.length} samples`;
+    ? `${plural(n, "step")} planned for ${plural(wpCount, "waypoint")}; nothing applied yet`
+    : `at step ${run.step} (of 0–${n - 1}), waypoint ${run.waypoint} (of 0–${wpCount - 1}) · `
+      + `${applied} of ${n} setpoints applied · ${plural(run.samples.length, "sample")}`;
   $("#run-progress").dataset.applied = String(applied);
   $("#run-progress").dataset.total = String(n);
 
@@ -942,8 +958,7 @@ function wire() {
   $("#wp-clear").addEventListener("click", () => setWaypoints([]));
   $("#wp-paste").addEventListener("click", () => {
     $("#paste-error").textContent = "";
-    $("#paste-dialog").showModal();
-    $("#paste-text").focus();
+    openDialog($("#paste-dialog"), "#paste-text");
   });
   $("#paste-dialog form").addEventListener("submit", (e) => {
     const how = e.submitter ? e.submitter.value : "cancel";
@@ -1000,6 +1015,11 @@ function wire() {
   $("#clear-fault").addEventListener("click", clearFault);
   $("#token-button").addEventListener("click", () => askToken());
   window.addEventListener("hashchange", route);
+  document.addEventListener("keydown", (e) => {
+    if (e.key !== "Escape") return;
+    const open = $$("dialog[open]");
+    if (open.length) { e.preventDefault(); open[open.length - 1].close("cancel"); }
+  });
 }
 
 async function main() {
