@@ -46,6 +46,15 @@ class Lab:
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
         self.try_connect()
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Load the 0 g workspace and the default policy now, so the first plan is fast."""
+        self.planner.workspace(0.0)
+        try:
+            self.planner.policy()
+        except Exception as exc:  # noqa: BLE001 - plans with method "exact" still work
+            log.warning("default policy not loaded: %s", exc)
 
     # -- the rig -----------------------------------------------------------------------------
 
