@@ -137,3 +137,31 @@ def test_history_lists_runs_and_reuses_waypoints(ui):
     expect(page).to_have_url(re.compile(r"#plan$"))
     expect(page.locator("#wp-body tr[data-row]")).to_have_count(1)
     assert cm_rows(page) == [["6.94", "-1.16", "-29.83"]]
+
+
+def test_pause_resume_abort(ui):
+    page = ui.open("/#plan")
+    page.click("#wp-example")
+    page.check("#method-exact")
+    page.fill("#settle", "0.3")
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"))
+    state = page.locator("#run-state")
+    expect(state).to_have_text("running")
+    expect(page.locator("#run-resume")).to_be_disabled()
+
+    page.click("#run-pause")
+    expect(state).to_have_text("paused")
+    expect(page.locator("#rig-exec")).to_contain_text("paused")
+    expect(page.locator("#run-pause")).to_be_disabled()
+    held = page.locator("#run-progress").get_attribute("data-applied")
+    page.click("#run-resume")
+    expect(state).to_have_text("running")
+    expect(page.locator("#run-progress")).not_to_have_attribute("data-applied", held)
+
+    page.click("#run-abort")
+    expect(state).to_have_text("failed")
+    expect(page.locator("#run-reason")).to_contain_text("aborted")
+    for button in ("#run-pause", "#run-resume", "#run-abort"):
+        expect(page.locator(button)).to_be_disabled()
+    expect(page.locator("#rig-vented")).to_have_text("vented")

@@ -16,6 +16,8 @@ const PAPER_CM = [[6.94, -1.16, -29.83], [18.84, 0, -19.9], [17.73, -6.6, -19.45
 const AXES = ["x", "y", "z"];
 const LOAD_MAX_G = 50;
 const RIG_POLL_MS = 1000;
+const HISTORY_POLL_MS = 3000;
+const SAMPLE_ROWS = 300;
 const LIVE = new Set(["pending", "running", "paused", "aborting"]);
 
 const state = {
@@ -712,7 +714,8 @@ function renderRun() {
 
   // samples
   const last = lastSteps(plan);
-  const rows = run.samples.map((s) => {
+  const shown = run.samples.slice(-SAMPLE_ROWS);
+  const rows = shown.map((s) => {
     const pred = plan.steps[s.step] ? plan.steps[s.step].predicted_tip_m : null;
     return `<tr class="${last.has(s.step) ? "at-waypoint" : ""}"><td>${s.step}</td><td>${s.waypoint}</td>`
       + `<td class="mono">${cmOf(s.tip)}</td><td class="mono">${pred ? cmOf(pred) : "–"}</td>`
@@ -720,7 +723,8 @@ function renderRun() {
   }).reverse().join("");
   $("#run-samples").innerHTML = run.samples.length
     ? `<div class="scroll"><table class="data" id="samples-table"><thead><tr><th>step</th><th>wp</th><th>measured (cm)</th><th>predicted (cm)</th><th>|Δ| (cm)</th><th>source</th></tr></thead><tbody>${rows}</tbody></table></div>`
-      + '<p class="muted small">Bold rows are the waypoints\' last steps: those the report uses.</p>'
+      + `<p class="muted small">${run.samples.length > SAMPLE_ROWS ? `The last ${SAMPLE_ROWS} of ${run.samples.length} samples. ` : ""}`
+      + "Bold rows are the waypoints' last steps: those the report uses.</p>"
     : '<p class="muted">No samples yet.</p>';
 
   runView.setLayers({
@@ -790,6 +794,7 @@ async function loadRuns() {
   const host = $("#runs-list");
   try {
     const runs = await get("/runs?limit=200");
+    state.historyLive = runs.some((r) => LIVE.has(r.state));
     if (!runs.length) { host.innerHTML = '<p class="muted">No runs yet.</p>'; return; }
     host.innerHTML = `<div class="scroll tall"><table class="data clickable" id="runs-table"><thead><tr><th>run</th><th>started</th><th>label</th><th>state</th>
       <th>load (g)</th><th>method</th></tr></thead><tbody>${runs.map((r) => `<tr data-run="${r.id}" tabindex="0"
@@ -801,11 +806,11 @@ async function loadRuns() {
   }
 }
 
-async function showReport(id) {
+async function showReport(id, quiet = false) {
   state.reportId = id;
   for (const tr of $$("#runs-table tr[data-run]")) tr.classList.toggle("selected", Number(tr.dataset.run) === id);
   const host = $("#report-panel");
-  host.innerHTML = '<p class="muted">Loading the report…</p>';
+  if (!quiet) host.innerHTML = '<p class="muted">Loading the report…</p>';
   let rep;
   try {
     rep = await get(`/runs/${id}/report`);
@@ -1030,6 +1035,11 @@ async function main() {
   route();
   pollRig();
   setInterval(pollRig, RIG_POLL_MS);
+  setInterval(() => {   // a live run in History: keep its row and report current
+    if (document.body.dataset.view !== "history" || !state.historyLive || document.hidden) return;
+    loadRuns();
+    if (state.reportId) showReport(state.reportId, true);
+  }, HISTORY_POLL_MS);
   get("/health").then((h) => { $("#svc-version").textContent = `${h.version} · model ${h.model_hash}`; }).catch(() => {});
   loadPolicies();
   loadWorkspace();
