@@ -14,43 +14,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
-from pathlib import Path
 
 import httpx
 import numpy as np
 
+from br2lab.service.process import ServiceProcess
+
 TOKEN = "bench-token"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server(data_dir: Path) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(data_dir))
-    proc = subprocess.Popen([sys.executable, "-m", "br2lab.cli", "serve", "--port", str(port),
-                             "--log-level", "warning"], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    end = time.monotonic() + 120
-    while time.monotonic() < end:
-        try:
-            if httpx.get(url + "/health", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("the server did not start")
 
 
 def waypoint_sets(url: str, n: int, rng: np.random.Generator) -> list[list[list[float]]]:
@@ -113,19 +86,16 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    with tempfile.TemporaryDirectory() as data_dir:
-        proc, url = start_server(Path(data_dir))
-        try:
-            rng = np.random.default_rng(args.seed)
-            bodies = [{"waypoints": w, "load_g": 0, "method": args.method}
-                      for w in waypoint_sets(url, args.plans + 20, rng)]
-            time_plans(url, bodies[:20], 1)                          # warm up
-            sequential, _ = time_plans(url, bodies[20:], 1)
-            _, wall = time_plans(url, bodies[20:], args.clients)
-            overhead, n_setpoints = run_overhead(url, args.method)
-        finally:
-            proc.terminate()
-            proc.wait(15)
+    with tempfile.TemporaryDirectory() as data_dir, \
+            ServiceProcess(data_dir, token=TOKEN) as server:
+        url = server.url
+        rng = np.random.default_rng(args.seed)
+        bodies = [{"waypoints": w, "load_g": 0, "method": args.method}
+                  for w in waypoint_sets(url, args.plans + 20, rng)]
+        time_plans(url, bodies[:20], 1)                          # warm up
+        sequential, _ = time_plans(url, bodies[20:], 1)
+        _, wall = time_plans(url, bodies[20:], args.clients)
+        overhead, n_setpoints = run_overhead(url, args.method)
     ms = np.asarray(sequential) * 1000.0
     result = {
         "method": args.method, "plans": args.plans, "waypoints_per_plan": 5,

@@ -13,17 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import socket
-import subprocess
-import sys
 import tempfile
-import time
 from pathlib import Path
 
-import httpx
-
 from br2lab.client import Client
+from br2lab.service.process import ServiceProcess
 from br2lab.service.schemas import PAPER_WAYPOINTS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,27 +26,12 @@ PAPER = json.loads((ROOT.parent / "shared" / "paper" / "tables.json").read_text(
 LOADS_G = (0, 6, 9, 12)
 
 
-def sim_server(load_g: float, workdir: Path, token: str) -> tuple[subprocess.Popen, str]:
+def sim_server(load_g: float, workdir: Path, token: str) -> ServiceProcess:
     """``br2lab serve`` on a sim rig whose arm carries ``load_g``."""
     rig = workdir / f"sim-{load_g:g}g.toml"
     rig.write_text(f'name = "sim-{load_g:g}g"\n[digitizer]\nkind = "sim"\n'
                    f"true_load_g = {float(load_g)}\n[run]\nsettle_s = 0.5\n")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, BR2LAB_TOKEN=token, BR2LAB_DATA_DIR=str(workdir / "data"))
-    proc = subprocess.Popen([sys.executable, "-m", "br2lab.cli", "serve", "--rig", str(rig),
-                             "--port", str(port), "--log-level", "warning"], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(600):
-        try:
-            if httpx.get(url + "/health", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise SystemExit("the simulated service did not start")
+    return ServiceProcess(workdir / "data", rig=rig, token=token)
 
 
 def run_load(lab: Client, load_g: float, method: str, policy: str | None) -> dict:
@@ -124,13 +103,9 @@ def main() -> None:
     else:
         with tempfile.TemporaryDirectory() as tmp:
             for load in LOADS_G:
-                proc, url = sim_server(load, Path(tmp), "table2")
-                try:
-                    with Client(url, token="table2") as lab:
-                        reports[load] = run_load(lab, load, args.method, args.policy)
-                finally:
-                    proc.terminate()
-                    proc.wait(15)
+                with sim_server(load, Path(tmp), "table2") as server, \
+                        Client(server.url, token="table2") as lab:
+                    reports[load] = run_load(lab, load, args.method, args.policy)
     print_table(reports)
     if args.json:
         Path(args.json).write_text(json.dumps({str(k): v for k, v in reports.items()}, indent=1))

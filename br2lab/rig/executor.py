@@ -21,6 +21,7 @@ the caller has already vented the regulator (the service does it without taking 
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -29,6 +30,8 @@ import numpy as np
 
 from br2lab.planner import PressurePlan
 from br2lab.runlog import RunStore
+
+log = logging.getLogger("br2lab.rig.executor")
 
 EXECUTOR_STATES = ("idle", "running", "paused", "aborting", "done", "failed", "faulted")
 
@@ -281,8 +284,8 @@ class Executor:
     def _vent_quietly(self) -> None:
         try:
             self.regulator.vent()
-        except Exception:  # noqa: BLE001 - the bridge vents by itself when the host goes quiet
-            pass
+        except Exception as exc:  # noqa: BLE001 - the bridge vents by itself when the host
+            log.warning("could not vent after a failed run: %s", exc)  # goes quiet
 
     def _finish(self, run_id: int, state: str, reason: str) -> None:
         stored = "done" if state == "done" else "failed"

@@ -26,8 +26,14 @@ from br2lab.report import render_csv, render_markdown
 from br2lab.rig.executor import RigBusy
 from br2lab.runlog import RunNotFound
 from br2lab.service.lab import Lab, RigUnavailable
-from br2lab.service.schemas import (EStopRequest, PlanRequest, PressurePlanOut, RunCreated,
-                                    RunRequest, SampleRequest)
+from br2lab.service.schemas import (
+    EStopRequest,
+    PlanRequest,
+    PressurePlanOut,
+    RunCreated,
+    RunRequest,
+    SampleRequest,
+)
 from br2lab.service.settings import Settings
 
 SSE_POLL_S = 0.05

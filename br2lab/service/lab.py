@@ -88,8 +88,8 @@ class Lab:
             if device is not None:
                 try:
                     device.close()
-                except Exception:  # noqa: BLE001 - closing a lost device
-                    pass
+                except Exception as exc:  # noqa: BLE001 - closing a lost device
+                    log.debug("closing %s: %s", type(device).__name__, exc)
         self.regulator = self.digitizer = self.executor = None
 
     def require_rig(self) -> Executor:
@@ -224,7 +224,7 @@ class Lab:
         if self.regulator is not None:
             try:
                 self.regulator.vent()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as exc:  # noqa: BLE001 - the bridge vents itself when silent
+                log.warning("could not vent at shutdown: %s", exc)
         self._close_drivers()
         self.store.close()

@@ -63,7 +63,7 @@ def test_bridge_command_is_the_bridge_program_with_valid_arguments():
     assert command[:3] == ["python", "-m", "br2bridge"]
     assert in_repo(bridge["working_dir"]) == ROOT / "hardware"
     assert in_repo(bridge["environment"]["PYTHONPATH"]) == ROOT / "hardware"
-    from br2bridge.__main__ import build_parser   # installed from hardware/br2bridge
+    from br2bridge.__main__ import build_parser  # installed from hardware/br2bridge
 
     args = build_parser().parse_args(command[3:])
     assert args.backend == "sim"
@@ -73,8 +73,8 @@ def test_bridge_command_is_the_bridge_program_with_valid_arguments():
 
 def test_dockerfile_copies_what_exists_and_pins_cpu_torch():
     text = (ROOT / "Dockerfile").read_text()
-    for source in re.findall(r"^COPY (.+) \S+$", text, flags=re.M):
+    for source in re.findall(r"^COPY (.+) \S+$", text, flags=re.MULTILINE):
         for path in source.split():
             assert (ROOT / path).exists(), f"Dockerfile copies {path}, which is missing"
     assert re.search(r"pip install torch==[\d.]+ --index-url \S+/cpu", text)
-    assert re.search(r'^CMD \["br2lab", "serve"', text, flags=re.M)
+    assert re.search(r'^CMD \["br2lab", "serve"', text, flags=re.MULTILINE)

@@ -4,8 +4,6 @@ process over ZeroMQ, driven with the Python client. Includes the crash-durabilit
 from __future__ import annotations
 
 import os
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,50 +15,13 @@ import pytest
 
 from br2lab.client import ApiError, Client
 from br2lab.rig.harness import BridgeProcess
+from br2lab.service.process import ServiceProcess, free_port
 from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import TOKEN
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``br2lab serve`` in a child process; ``kill()`` is SIGKILL (a crash)."""
-
-    def __init__(self, rig: Path, data_dir: Path):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(data_dir))
-        self.log = open(data_dir / f"serve-{self.port}.log", "wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "br2lab.cli", "serve", "--rig", str(rig), "--port",
-             str(self.port), "--log-level", "warning"], env=env, stdout=self.log,
-            stderr=subprocess.STDOUT)
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            assert self.proc.poll() is None, Path(self.log.name).read_text()
-            try:
-                if httpx.get(self.url + "/health", timeout=1).status_code == 200:
-                    return
-            except httpx.TransportError:
-                time.sleep(0.1)
-        raise AssertionError(f"server did not start: {Path(self.log.name).read_text()}")
-
-    def kill(self) -> None:
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(10)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        self.log.close()
+def Server(rig: Path, data_dir: Path) -> ServiceProcess:
+    return ServiceProcess(data_dir, rig=rig, token=TOKEN)
 
 
 @pytest.fixture
