@@ -199,11 +199,17 @@ function renderRig(rig, error) {
   }
   const ex = rig.executor || {};
   const faulted = rig.state === "FAULT" || ex.state === "faulted";
-  chip($("#rig-state"), faulted ? "FAULT" : (rig.state || "—"), faulted ? "bad blink" : rig.state === "ARMED" ? "warn" : "ok",
+  chip($("#rig-state"), faulted ? "FAULT" : (rig.state || "?"),
+    faulted ? "bad blink" : { ARMED: "warn", SAFE: "ok" }[rig.state] || "",
     (rig.faults || []).map((f) => `${f.code}: ${f.message}`).join("\n"));
   $("#rig-state").dataset.state = faulted ? "FAULT" : (rig.state || "");
-  chip($("#rig-armed"), rig.armed ? "armed" : "disarmed", rig.armed ? "warn" : "");
-  chip($("#rig-vented"), rig.vented ? "vented" : "pressurised", rig.vented ? "ok" : "warn");
+  if (rig.connected) {
+    chip($("#rig-armed"), rig.armed ? "armed" : "disarmed", rig.armed ? "warn" : "");
+    chip($("#rig-vented"), rig.vented ? "vented" : "pressurised", rig.vented ? "ok" : "warn");
+  } else {
+    chip($("#rig-armed"), "armed?", "");
+    chip($("#rig-vented"), "vented?", "");
+  }
   const exText = ex.state ? (ex.run_id && ex.state !== "idle" ? `${ex.state} · run ${ex.run_id}` + (ex.step !== null && ex.step !== undefined ? ` · step ${ex.step}` : "") : ex.state) : "no executor";
   chip($("#rig-exec"), exText, ex.state === "faulted" ? "bad" : LIVE.has(ex.state) ? "warn" : "");
   const a = rig.applied_kpa;
@@ -236,12 +242,14 @@ async function pollRig() {
 async function estop() {
   const button = $("#estop");
   button.classList.add("pressed");
+  if (!token.get()) showBanner("E-STOP NOT SENT YET: the service needs the API token. Enter it now.", "bad");
   try {
     const out = await authed("POST", "/estop", { reason: "e-stop from the web UI" });
     showBanner(out.vented ? "E-STOP: every channel vented, fault latched. Clear the fault (top bar) once the arm is safe."
       : `E-STOP latched, but venting reported: ${out.error}. The bridge vents by itself when it hears nothing.`, "bad");
   } catch (err) {
-    showBanner(`E-STOP FAILED: ${err.message}. Cut the regulators' supply by hand.`, "bad");
+    showBanner(`E-STOP FAILED: ${err.message}. Stop the arm at the rig itself; the bridge vents on its own `
+      + "about 1 s after it stops hearing from the host.", "bad");
   } finally {
     button.classList.remove("pressed");
     pollRig();
@@ -589,6 +597,7 @@ async function openRun(id) {
   }
   if (state.run !== run) return;
   run.plan = run.info.plan;
+  run.wasLive = LIVE.has(run.info.state);
   run.state = run.info.state;
   run.reason = run.info.reason || "";
   if (state.ws && state.ws.load_g === run.plan.load_g) runView.setWorkspace(state.ws);
@@ -631,7 +640,7 @@ function subscribe(run) {
     if (run.awaiting && run.awaiting.step === d.step) run.awaiting = null;
   });
   on("awaiting_sample", (d) => { run.awaiting = { step: d.step, waypoint: d.waypoint }; });
-  on("fault", (d) => { if (d.fault === "estop") showBanner(`E-STOP: ${d.reason || ""} (vented: ${d.vented ? "yes" : "no"})`, "bad"); });
+  on("fault", (d) => { if (d.fault === "estop" && run.wasLive) showBanner(`E-STOP: ${d.reason || ""} (vented: ${d.vented ? "yes" : "no"})`, "bad"); });
   on("info", () => {});
   on("end", async () => {
     es.close();
@@ -653,11 +662,19 @@ function subscribe(run) {
   };
 }
 
+// Events can come fast (a replay, a short settle time): render at most every RUN_RENDER_MS.
+const RUN_RENDER_MS = 120;
 let runRenderQueued = false;
+let runRenderedAt = 0;
 function scheduleRunRender() {
   if (runRenderQueued) return;
   runRenderQueued = true;
-  requestAnimationFrame(() => { runRenderQueued = false; renderRun(); });
+  const wait = Math.max(0, RUN_RENDER_MS - (performance.now() - runRenderedAt));
+  setTimeout(() => requestAnimationFrame(() => {
+    runRenderQueued = false;
+    runRenderedAt = performance.now();
+    renderRun();
+  }), wait);
 }
 
 function lastSteps(plan) {
