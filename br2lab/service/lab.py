@@ -29,6 +29,12 @@ class RigUnavailable(RuntimeError):
 
 class Lab:
     def __init__(self, settings: Settings):
+        import torch
+
+        # A plan runs the Q-network on one state at a time: one thread per request is an order
+        # of magnitude faster than torch's intra-op threads fighting over the cores (and the
+        # server's concurrency comes from its request threads).
+        torch.set_num_threads(1)
         self.settings = settings
         self.rig = load_rig(settings.rig_path)
         self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
