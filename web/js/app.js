@@ -188,6 +188,7 @@ function renderRig(rig, error) {
   const conn = $("#rig-conn");
   if (error) {
     chip(conn, "service unreachable", "bad", error.message);
+    document.title = "unreachable · br2lab";
     for (const id of ["#rig-state", "#rig-armed", "#rig-vented", "#rig-exec"]) chip($(id), "?", "");
     $("#rig-kpa").textContent = "";
     return;
@@ -215,6 +216,7 @@ function renderRig(rig, error) {
   const a = rig.applied_kpa;
   $("#rig-kpa").textContent = a ? `${f1(a.bend)} · ${f1(a.rot1)} · ${f1(a.rot2)} kPa` : "";
   $("#clear-fault").hidden = !faulted;
+  document.title = `${faulted ? "FAULT · " : LIVE.has(ex.state) ? `${ex.state} · ` : ""}br2lab`;
   if (rig.bridge && rig.bridge.limits_kpa) state.limits = rig.bridge.limits_kpa;
   if (rig.settle_s !== undefined) $("#settle").placeholder = `rig default ${rig.settle_s} s`;
   // a run that waits for a typed reading (also after a reload)
