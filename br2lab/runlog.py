@@ -6,8 +6,8 @@ of the service loses nothing that was acknowledged: a setpoint is stored before 
 reports it applied, a typed-in sample before the HTTP reply. ``synchronous=FULL`` also survives
 an operating-system crash or a power cut, at the price of one fsync per write.
 
-On open, runs that were live (``running``, ``paused``, ``aborting``) when the previous process
-died are marked ``interrupted``: a run never resumes by itself after a restart.
+On open, runs that were live (``running``, ``paused``, ``aborting``) or not yet started
+(``pending``) when the previous process died are marked ``interrupted``: a run never resumes by itself after a restart.
 
 Events carry one global, increasing id: the Server-Sent-Events stream uses it as its event id, so
 a client that reconnects with ``Last-Event-ID`` resumes exactly where it stopped.
@@ -143,9 +143,10 @@ class RunStore:
     def _mark_interrupted(self) -> list[int]:
         now = time.time()
         with self._transaction() as db:
+            unfinished = ("pending",) + LIVE_STATES      # pending: created, never started
             ids = [row["id"] for row in db.execute(
-                f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(LIVE_STATES))})",
-                LIVE_STATES)]
+                f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(unfinished))})",
+                unfinished)]
             for run_id in ids:
                 reason = "the service stopped while the run was live; it is not resumed"
                 db.execute("UPDATE runs SET state='interrupted', reason=?, ended_at=? WHERE id=?",

@@ -57,9 +57,10 @@ def test_live_runs_are_marked_interrupted_on_reopen(tmp_path):
     first.set_state(live, "paused")
     finished = first.create_run(plan={}, load_g=0.0)
     first.set_state(finished, "done")
+    never_started = first.create_run(plan={}, load_g=0.0)
     first.close()
     second = RunStore(path)
-    assert second.interrupted_on_open == [live]
+    assert second.interrupted_on_open == [live, never_started]
     assert second.get_run(live)["state"] == "interrupted"
     assert "not resumed" in second.get_run(live)["reason"]
     assert second.get_run(finished)["state"] == "done"
