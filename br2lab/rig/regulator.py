@@ -481,17 +481,32 @@ class BridgeClient:
 
     def estop(self, reason: str = "") -> RegulatorStatus:
         """Vent every channel and latch ESTOP. On ZeroMQ it uses a socket of its own, so it
-        does not wait behind a request that is timing out."""
+        does not wait behind a request that is timing out; it needs no session (a bridge that
+        restarted or was never connected is e-stopped all the same). Raises BridgeLostError
+        only when the bridge cannot be reached, and BridgeError if it refused."""
         reason = (reason or "emergency stop from host")[: wire.MAX_REASON_CHARS]
+        request = wire.request("estop", id=f"estop-{next(self._ids)}", reason=reason)
         fresh = getattr(self._link, "exchange_fresh", None)
         if fresh is not None:
-            request = wire.request("estop", id=f"estop-{next(self._ids)}", reason=reason)
-            t0 = time.monotonic()
             reply = fresh(request)
-            self._check_reply(reply, t0, time.monotonic())
         else:
-            self._call("estop", reason=reason)
-        return self.status()
+            with self._lock:
+                self._link.open()
+                reply = self._link.exchange(request)
+        t1 = time.monotonic()
+        if not reply.get("ok"):
+            raise BridgeError(str(reply.get("error", "?")), str(reply.get("message", "")), reply)
+        if self.info is not None and self._lost is None:
+            try:
+                return self.status()
+            except RigError:
+                pass
+        return RegulatorStatus(
+            state=str(reply.get("state", "FAULT")), armed=bool(reply.get("armed", False)),
+            applied_kpa={}, target_kpa={}, measured_kpa={}, volts={},
+            faults=(Fault("ESTOP", reason, float(reply.get("t_ms", 0.0)) / 1000.0),),
+            heartbeat_age_s=None, last_seq=0, t_bridge_s=float(reply.get("t_ms", 0.0)) / 1000.0,
+            t_host_s=t1, link_ok=self._lost is None)
 
     def clear_fault(self) -> RegulatorStatus:
         self._call("clear")
@@ -518,7 +533,9 @@ class BridgeClient:
 
     def _require_session(self) -> None:
         if self._lost is not None:
-            raise BridgeLostError(f"{self._lost} (the session is over: call connect() again)")
+            # same type as the loss (a restart stays a BridgeRestartedError), whichever thread
+            # (a heartbeat or a request) noticed it first
+            raise type(self._lost)(f"{self._lost} (the session is over: call connect() again)")
         if self.info is None:
             raise RigError(f"regulator at {self.endpoint} is not connected: call connect()")
 
@@ -646,13 +663,22 @@ class SimRegulator(BridgeClient):
                                   accuracy_fs=accuracy_fs, seed=seed)
         self.core = BridgeCore(config, self.backend, log=SetpointLog(log_path))
         self.server = InProcessServer(self.core)
-        self.server.start()
+        self.server.start()  # boots vented, as the bridge process does before it listens
+        self.server.pause()  # the ticker (watchdog, ramps) runs while a host is connected
         super().__init__(_InProcessLink(self.server), limits=limits,
                          heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
                          expected_cal_id=expected_cal_id)
 
+    def connect(self) -> BridgeInfo:
+        if not self.core.started:
+            raise RigError("this simulated rig was shut down; make a new one")
+        self.server.start()
+        return super().connect()
+
     def close(self, vent: bool = True) -> None:
+        """Close the session (venting unless told not to) and stop the in-process ticker."""
         super().close(vent=vent)
+        self.server.pause()
 
     def shutdown(self) -> None:
         """Close and stop the in-process bridge (it vents, as the process does on exit)."""

@@ -191,12 +191,22 @@ class InProcessServer:
         self._thread = None
 
     def start(self) -> None:
+        """Boot the core (vented) if not yet booted, and run the ticker; idempotent."""
         with self.lock:
             if not self.core.started:
                 self.core.start()
+        if self._thread is not None and self._thread.is_alive():
+            return
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="br2bridge-inproc", daemon=True)
         self._thread.start()
+
+    def pause(self) -> None:
+        """Stop the ticker thread, keeping the core as it is (``start`` resumes it)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        self._thread = None
 
     def _run(self) -> None:
         while not self._stop.wait(self.tick_s):
@@ -211,8 +221,9 @@ class InProcessServer:
             return self.core.handle_json(data)
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        """Stop the ticker and shut the core down (vented), as the bridge process exits."""
+        self.pause()
         with self.lock:
-            self.core.shutdown("exit")
+            if self.core.started:
+                self.core.shutdown("exit")
+                self.core.started = False

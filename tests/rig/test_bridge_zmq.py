@@ -332,3 +332,22 @@ def test_fuzz_over_the_wire(zmq_bridge, raw, payload):
     status = raw.request("status")
     assert all(f["code"] != "INTERNAL" for f in status["faults"])
     assert all(v <= 1.0725 for v in status["volts"].values())
+
+
+def test_estop_reaches_a_bridge_this_host_never_connected_to(zmq_bridge, raw):
+    raw.request("arm")
+    raw.request("set", seq=1, kpa={"bend": 90.0})
+    status = ZmqRegulator(zmq_bridge.endpoint).estop("from a second console")
+    assert status.state == "FAULT"
+    after = raw.request("status")
+    assert after["applied_kpa"]["bend"] == 0.0 and after["faults"][0]["code"] == "ESTOP"
+
+
+def test_estop_on_a_dead_bridge_raises_lost(zmq_bridge):
+    reg = connect(zmq_bridge.endpoint, request_timeout_s=0.1, retries=1)
+    try:
+        zmq_bridge.kill()
+        with pytest.raises(BridgeLostError):
+            reg.estop("too late")
+    finally:
+        reg.close()

@@ -141,3 +141,32 @@ def test_slew_limited_channel_reports_target_and_applied():
         assert reg.status().applied_kpa["bend"] == 100.0
     finally:
         reg.shutdown()
+
+
+def test_close_stops_the_ticker_and_connect_resumes_it():
+    import threading
+    reg = SimRegulator()
+    try:
+        before = {t.name for t in threading.enumerate()}
+        reg.connect()
+        assert "br2bridge-inproc" in {t.name for t in threading.enumerate()}
+        reg.close()
+        assert "br2bridge-inproc" not in {t.name for t in threading.enumerate()} - before
+        info = reg.connect()  # the same simulated bridge, the same boot
+        assert reg.arm().armed and info.boot_id == reg.core.boot_id
+    finally:
+        reg.shutdown()
+    with pytest.raises(RigError, match="shut down"):
+        reg.connect()
+
+
+def test_estop_needs_no_session():
+    reg = SimRegulator()
+    try:
+        status = reg.estop("before connecting")  # never connected: e-stopped all the same
+        assert status.state == "FAULT" and status.faults[0].code == "ESTOP"
+        assert reg.core.state == "FAULT"
+        reg.connect()
+        assert reg.status().faults[0].message == "before connecting"
+    finally:
+        reg.shutdown()
