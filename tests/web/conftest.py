@@ -23,7 +23,7 @@ def playwright_browser():
     try:
         from playwright.sync_api import expect, sync_playwright
     except ImportError:
-        unavailable("playwright for Python is not installed")
+        unavailable("Playwright for Python is not installed (pip install -e '.[test]')")
     expect.set_options(timeout=20_000)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

@@ -4,9 +4,8 @@ picking a point on the workspace, the token asked for once and kept for the sess
 from __future__ import annotations
 
 import pytest
-from playwright.sync_api import expect
 
-from tests.web.webui import TOKEN, cm_rows
+from tests.web.webui import TOKEN, cm_rows, expect
 
 pytestmark = pytest.mark.browser
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import re
 
 import pytest
-from playwright.sync_api import expect
+
+from tests.web.webui import expect
 
 pytestmark = pytest.mark.browser
 

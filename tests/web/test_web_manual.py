@@ -6,9 +6,8 @@ from __future__ import annotations
 import re
 
 import pytest
-from playwright.sync_api import expect
 
-from tests.web.webui import Server
+from tests.web.webui import Server, expect
 
 pytestmark = pytest.mark.browser
 

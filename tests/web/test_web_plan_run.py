@@ -6,9 +6,8 @@ from __future__ import annotations
 import re
 
 import pytest
-from playwright.sync_api import expect
 
-from tests.web.webui import TOKEN, cm_rows, number_in
+from tests.web.webui import TOKEN, cm_rows, expect, number_in
 
 pytestmark = pytest.mark.browser
 

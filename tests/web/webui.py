@@ -16,6 +16,11 @@ from pathlib import Path
 
 import pytest
 
+try:    # a missing Playwright is a skip (or, with BR2LAB_REQUIRE_BROWSER=1, a failure), not an
+    from playwright.sync_api import expect    # import error at collection
+except ImportError:
+    expect = None
+
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
