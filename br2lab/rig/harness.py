@@ -26,7 +26,13 @@ import time
 import tty
 from pathlib import Path
 
-HARDWARE_DIR = Path(__file__).resolve().parents[2] / "hardware"
+def _bridge_root() -> Path:
+    """The directory holding the ``br2bridge`` package: ``hardware/`` in a checkout."""
+    import br2bridge
+    return Path(br2bridge.__file__).resolve().parents[1]
+
+
+HARDWARE_DIR = _bridge_root()
 
 
 class BridgeProcess:

@@ -20,6 +20,8 @@ from br2lab.rig.safety import ChannelLimits
 from br2lab.units import ACTUATORS, MAX_KPA
 
 TRANSPORTS = ("sim", "zmq", "serial")
+_HCI_BAUD_RATES = (9600, 14400, 19200, 28800, 38400, 57600, 115200)
+"""The MicroScribe's rates (``br2lab.rig.hci.BAUD_RATES``; tests/rig checks they agree)."""
 DIGITIZERS = ("sim", "microscribe", "manual", "none")
 
 
@@ -297,6 +299,9 @@ def parse_rig(data: dict, *, source: str = "<rig>", base_dir: Path | None = None
         seed=d.get("seed", "int", 0, low=0),
         unit=d.get("unit", "str", "mm", choices=("m", "cm", "mm")))
     d.finish()
+    if digitizer.baud is not None and digitizer.baud not in _HCI_BAUD_RATES:
+        raise d.error("baud", f"= {digitizer.baud} must be one of "
+                      f"{', '.join(map(str, _HCI_BAUD_RATES))}, or absent to auto-baud")
     if dkind == "microscribe" and not digitizer.port:
         raise d.error("port", "is required when digitizer.kind = \"microscribe\"")
 

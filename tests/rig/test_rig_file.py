@@ -70,6 +70,8 @@ def write(tmp_path, text: str) -> Path:
                                                    " <= 0.25"),
     ("[digitizer]\nkind = \"microscribe\"\n", "digitizer.port is required"),
     ("[digitizer]\noffset_m = [0, 0]\n", "digitizer.offset_m = [0, 0] must be a list of 3"),
+    ("[digitizer]\nkind = \"microscribe\"\nport = \"/dev/ttyUSB0\"\nbaud = 12345\n",
+     "digitizer.baud = 12345 must be one of 9600"),
     ("[run]\nsettle_s = -0.1\n", "run.settle_s = -0.1 must be >= 0"),
     ("[run]\nsamples_per_step = 0\n", "run.samples_per_step = 0 must be >= 1"),
     ("[run]\nsamples_per_step = 2.5\n", "run.samples_per_step = 2.5 must be an integer"),
@@ -160,3 +162,9 @@ def test_every_shipped_rig_file_loads(path):
     assert reg.channels == tuple(c.name for c in rig.channels)
     if isinstance(reg, SimRegulator):
         reg.shutdown()
+
+
+def test_rig_file_knows_the_microscribe_baud_rates():
+    from br2lab.rig import hci
+    from br2lab.rig.rigfile import _HCI_BAUD_RATES
+    assert _HCI_BAUD_RATES == hci.BAUD_RATES
