@@ -23,8 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from br2lab.model import BR2Model  # noqa: E402
 from br2lab.policies import load_policy  # noqa: E402
-from br2lab.policy_cli import (LOADS_G, format_table_one, format_tables_two_three,  # noqa: E402
-                               run_evaluation)
+from br2lab.policy_cli import LOADS_G, format_table_one, format_tables_two_three, run_evaluation  # noqa: E402
 from br2lab.workspace import load_workspaces  # noqa: E402
 
 KEYS = ("n", "le_1_5cm", "between_1_5_and_3cm", "ge_3cm", "success_rate", "success_ci95",

@@ -135,7 +135,8 @@ class DQNConfig:
             "learning_starts": self.learning_starts >= self.batch_size,
             "train_every": self.train_every >= 1, "gradient_steps": self.gradient_steps >= 1,
             "target_update_every": self.target_update_every >= 0, "n_step": self.n_step >= 1,
-            "epsilon_start": 0 <= self.epsilon_start <= 1, "epsilon_end": 0 <= self.epsilon_end <= 1,
+            "epsilon_start": 0 <= self.epsilon_start <= 1,
+            "epsilon_end": 0 <= self.epsilon_end <= 1,
             "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
             "threads": self.threads >= 1, "checkpoint_every": self.checkpoint_every >= 0,
             "seed": int(self.seed) == self.seed and self.seed >= 0,
@@ -176,7 +177,7 @@ class DQNConfig:
 
 
 PRESETS: dict[str, DQNConfig] = {
-    "paper": DQNConfig(preset="paper", max_episode_steps=50, batch_size=32, train_every=4),
+    "paper": DQNConfig(preset="paper", num_envs=4, max_episode_steps=50, batch_size=32),
     "improved": DQNConfig(
         preset="improved", episodes=20_000, num_envs=16, observation="continuous",
         limit_rule="mask", mask_invalid=True, shaping_gamma=None, hidden=(256, 256, 256),
@@ -343,6 +344,9 @@ class TrainResult:
     env_steps: int
     updates: int
     seconds: float
+    """Wall-clock training time (the machine is shared: see ``cpu_seconds`` too)."""
+    cpu_seconds: float = 0.0
+    """CPU time of the training process."""
     history: list[dict] = field(default_factory=list)
     """One row per logging interval: episodes, epsilon, success rate, mean return, loss."""
     stopped_early: bool = False
@@ -381,7 +385,8 @@ def train(config: DQNConfig, workspace: Workspace, *, checkpoint: str | Path | N
     memory = ReplayMemory(config.buffer_size)
     folder = NStepFolder(config.num_envs, config.n_step, config.gamma)
     counters = {"episodes": 0, "env_steps": 0, "vector_steps": 0, "updates": 0,
-                "seconds": 0.0, "successes": 0, "returns": 0.0, "losses": 0.0, "n_loss": 0,
+                "seconds": 0.0, "cpu_seconds": 0.0, "successes": 0, "returns": 0.0,
+                "losses": 0.0, "n_loss": 0,
                 "log_episodes": 0}
     history: list[dict] = []
     episode_return = np.zeros(config.num_envs)
@@ -410,6 +415,7 @@ def train(config: DQNConfig, workspace: Workspace, *, checkpoint: str | Path | N
     next_checkpoint = _next_multiple(counters["episodes"], config.checkpoint_every)
     bar = _progress_bar(progress, config.episodes, counters["episodes"], config.preset)
     start = time.perf_counter() - counters["seconds"]
+    cpu_start = time.process_time() - counters["cpu_seconds"]
     log_every = max(1, config.episodes // 50)
 
     while counters["episodes"] < limit:
@@ -471,6 +477,7 @@ def train(config: DQNConfig, workspace: Workspace, *, checkpoint: str | Path | N
                 bar.set_postfix(eps=f"{eps:.2f}", success=f"{row['success_rate']:.2f}",
                                 loss=f"{row['loss']:.3g}")
         counters["seconds"] = time.perf_counter() - start
+        counters["cpu_seconds"] = time.process_time() - cpu_start
         if checkpoint is not None and next_checkpoint and counters["episodes"] >= next_checkpoint:
             _save_checkpoint(checkpoint, config, q_net, target_net, optimizer, memory, folder,
                              counters, history, episode_return, env, obs, mask, rng_act,
@@ -479,12 +486,14 @@ def train(config: DQNConfig, workspace: Workspace, *, checkpoint: str | Path | N
     if bar is not None:
         bar.close()
     counters["seconds"] = time.perf_counter() - start
+    counters["cpu_seconds"] = time.process_time() - cpu_start
     if checkpoint is not None:
         _save_checkpoint(checkpoint, config, q_net, target_net, optimizer, memory, folder,
                          counters, history, episode_return, env, obs, mask, rng_act, rng_replay)
     return TrainResult(config=config, q_network=q_net, episodes=counters["episodes"],
                        env_steps=counters["env_steps"], updates=counters["updates"],
-                       seconds=counters["seconds"], history=history,
+                       seconds=counters["seconds"], cpu_seconds=counters["cpu_seconds"],
+                       history=history,
                        stopped_early=counters["episodes"] < config.episodes)
 
 

@@ -3,7 +3,8 @@
 ``BR2LatticeEnv`` is the single environment (its docstring is the specification);
 ``BR2LatticeVectorEnv`` is its batched NumPy twin for training and evaluation. Both call the same
 module-level kernels (``observe``, ``transition``, ``step_reward``, ``sample_pairs``), so the
-physics of a step is written once; ``tests/policy/test_env_spec.py`` still checks the two step by step.
+physics of a step is written once; ``tests/policy/test_env_spec.py`` still checks the two step
+by step.
 
 Only the paper's half workspace (bend, rot1), whose tips have y <= 0, is an environment. A target
 with y > 0 belongs to the (bend, rot2) half: ``to_rot1_half`` mirrors it (y -> -y) and the same
@@ -55,7 +56,8 @@ class MDPSpec:
     """
 
     observation: str = "continuous"
-    """'quantised' (the paper: tip-minus-target rounded to a ``state_grid_m`` grid) or 'continuous'."""
+    """'quantised' (the paper: tip-minus-target rounded to a ``state_grid_m`` grid) or
+    'continuous'."""
     state_grid_m: float = 0.01
     limit_rule: str = "terminate"
     """'terminate' (the paper: -100 and the episode ends) or 'mask' (invalid actions are masked
@@ -106,7 +108,7 @@ def valid_actions(i_bend, i_rot, lattice: Lattice) -> np.ndarray:
 
 
 def transition(i_bend, i_rot, actions, lattice: Lattice):
-    """Apply actions: (new i_bend, new i_rot, valid). An invalid action leaves the state as it is."""
+    """Apply actions: (new i_bend, new i_rot, valid). An invalid action leaves the state."""
     i_bend, i_rot, actions = np.asarray(i_bend), np.asarray(i_rot), np.asarray(actions)
     nb = i_bend + ACTION_STEPS[actions, 0]
     nr = i_rot + ACTION_STEPS[actions, 1]
@@ -201,7 +203,8 @@ def _check_index(index, lattice: Lattice, field: str) -> tuple[int, int]:
     try:
         i_bend, i_rot = (int(v) for v in index)
     except (TypeError, ValueError):
-        raise ValueError(f"{field} must be a pair of lattice indices (i_bend, i_rot), got {index!r}")
+        raise ValueError(f"{field} must be a pair of lattice indices (i_bend, i_rot), "
+                         f"got {index!r}") from None
     if not (0 <= i_bend < lattice.bend_count and 0 <= i_rot < lattice.rot_count):
         raise ValueError(f"{field} = ({i_bend}, {i_rot}) is outside the lattice "
                          f"[0, {lattice.bend_count - 1}] x [0, {lattice.rot_count - 1}]")
@@ -308,7 +311,7 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
 
     | Argument      | Default         | Meaning                                                    |
     |---------------|-----------------|------------------------------------------------------------|
-    | ``workspace`` | None            | the tip table; None loads the default model's at ``load_g`` |
+    | ``workspace`` | None            | the tip table; None: the default model's at ``load_g`` |
     | ``load_g``    | 0.0             | tip load when ``workspace`` is None                        |
     | ``lattice``   | None            | the lattice when ``workspace`` is None (paper's 51 × 29)   |
     | ``spec``      | ``MDPSpec()``   | observation, limit rule, reward constants (see above)      |
@@ -422,7 +425,8 @@ class BR2LatticeVectorEnv(VectorEnv):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+            raise ValueError(f"max_episode_steps must be a positive integer, "
+                             f"got {max_episode_steps!r}")
         self.num_envs = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.autoreset = autoreset
@@ -483,7 +487,8 @@ class BR2LatticeVectorEnv(VectorEnv):
                | (index[:, 1] < 0) | (index[:, 1] >= self.lattice.rot_count))
         if bad.any():
             raise ValueError(f"{field} has indices outside the lattice "
-                             f"[0, {self.lattice.bend_count - 1}] x [0, {self.lattice.rot_count - 1}]")
+                             f"[0, {self.lattice.bend_count - 1}] x "
+                             f"[0, {self.lattice.rot_count - 1}]")
         return index
 
     def step(self, actions):

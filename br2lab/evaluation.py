@@ -26,9 +26,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from br2lab.env import ACTION_STEPS, N_ACTIONS, check_target_m, sample_pairs, transition, valid_actions
-from br2lab.oracle import (min_actions, min_actions_within, nearest_reachable,
-                           nearest_reachable_from, shortest_path)
+from br2lab.env import (
+    ACTION_STEPS,
+    N_ACTIONS,
+    check_target_m,
+    sample_pairs,
+    transition,
+    valid_actions,
+)
+from br2lab.oracle import (
+    min_actions,
+    min_actions_within,
+    nearest_reachable,
+    nearest_reachable_from,
+    shortest_path,
+)
 from br2lab.workspace import Workspace
 
 DEFAULT_MAX_STEPS = 100

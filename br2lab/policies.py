@@ -138,6 +138,7 @@ def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace
         "trained_load_g": workspace.load_g,
         "training": {"episodes": result.episodes, "env_steps": result.env_steps,
                      "updates": result.updates, "seconds": round(result.seconds, 1),
+                     "cpu_seconds": round(result.cpu_seconds, 1), "threads": result.config.threads,
                      "last_log": result.history[-1] if result.history else None},
         "weights_sha256": digest, "versions": _versions(), "git_sha": _git_sha(),
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -23,7 +23,8 @@ def _loads(text: str) -> list[float]:
     try:
         loads = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers like 0,6,9,12,18, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected numbers like 0,6,9,12,18, got {text!r}") from None
     if not loads:
         raise argparse.ArgumentTypeError("give at least one load in grams")
     return loads
@@ -33,7 +34,7 @@ def _positive(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
     return value
@@ -43,7 +44,7 @@ def _seed(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
     if value < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
     return value
@@ -68,7 +69,8 @@ def add_commands(subparsers) -> None:
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train)
 
-    ev = subparsers.add_parser("evaluate", help="Tables I-III of a policy against the exact optimum")
+    ev = subparsers.add_parser("evaluate",
+                               help="Tables I-III of a policy against the exact optimum")
     ev.add_argument("--policy", metavar="NAME", help="policy name or directory (default: the "
                     "default policy)")
     ev.add_argument("--loads", type=_loads, default=LOADS_G,

@@ -10,8 +10,14 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from br2lab.env import (ACTION_STEPS, BR2LatticeEnv, BR2LatticeVectorEnv, MDPSpec, observe,
-                        to_rot1_half)
+from br2lab.env import (
+    ACTION_STEPS,
+    BR2LatticeEnv,
+    BR2LatticeVectorEnv,
+    MDPSpec,
+    observe,
+    to_rot1_half,
+)
 from br2lab.model import BR2Model
 from br2lab.workspace import Lattice, compute_workspace
 

@@ -8,8 +8,15 @@ import pytest
 
 from br2lab.env import ACTION_STEPS
 from br2lab.model import BR2Model
-from br2lab.oracle import (axis_min_actions, bfs_min_actions, exact_plan, min_actions,
-                           min_actions_within, nearest_reachable, shortest_path)
+from br2lab.oracle import (
+    axis_min_actions,
+    bfs_min_actions,
+    exact_plan,
+    min_actions,
+    min_actions_within,
+    nearest_reachable,
+    shortest_path,
+)
 from br2lab.workspace import Lattice, compute_workspace
 
 
@@ -23,7 +30,8 @@ def test_closed_form_equals_bfs(shape):
     rng = np.random.default_rng(shape[0])
     ib, ir = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
     grid = np.stack([ib, ir], axis=-1)
-    sources = [(0, 0), (shape[0] - 1, shape[1] - 1)] + [tuple(rng.integers(0, shape)) for _ in range(4)]
+    sources = [(0, 0), (shape[0] - 1, shape[1] - 1)]
+    sources += [tuple(rng.integers(0, shape)) for _ in range(4)]
     for source in sources:
         np.testing.assert_array_equal(min_actions(np.array(source), grid),
                                       bfs_min_actions(shape, source))

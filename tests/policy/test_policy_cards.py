@@ -10,8 +10,15 @@ import pytest
 
 from br2lab.dqn import PRESETS, train
 from br2lab.model import BR2Model, RodParams
-from br2lab.policies import (DEFAULT_POLICY, PolicyMismatchError, UnknownPolicyError,
-                             list_policies, load_policy, policy_dir, save_policy)
+from br2lab.policies import (
+    DEFAULT_POLICY,
+    PolicyMismatchError,
+    UnknownPolicyError,
+    list_policies,
+    load_policy,
+    policy_dir,
+    save_policy,
+)
 from br2lab.workspace import Lattice, compute_workspace
 
 SMALL = Lattice(bend_count=9, rot_count=7, bend_max_kpa=70.0, rot_max_kpa=120.0)

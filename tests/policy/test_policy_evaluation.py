@@ -11,8 +11,14 @@ import pytest
 from br2lab.cli import main
 from br2lab.dqn import PRESETS, train
 from br2lab.env import ACTION_STEPS, valid_actions
-from br2lab.evaluation import (draw_pairs, exact_rollouts, greedy_lookahead, rollout, summarise,
-                               wilson_interval)
+from br2lab.evaluation import (
+    draw_pairs,
+    exact_rollouts,
+    greedy_lookahead,
+    rollout,
+    summarise,
+    wilson_interval,
+)
 from br2lab.model import BR2Model
 from br2lab.oracle import min_actions, nearest_reachable
 from br2lab.policies import policy_from_result, save_policy
