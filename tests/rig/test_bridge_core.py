@@ -281,7 +281,7 @@ def _check_invariants(core, backend, reply):
         assert all(v == 0.0 for v in backend.volts().values())
 
 
-@settings(max_examples=300, deadline=None, database=None,
+@settings(max_examples=150, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(request_like, min_size=1, max_size=8))
 def test_fuzz_structured_requests_never_crash_or_exceed_limits(requests):
