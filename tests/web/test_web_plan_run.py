@@ -4,6 +4,7 @@ the pressures, run to completion with live progress, read the Table II report, d
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
@@ -118,7 +119,7 @@ def test_plan_run_report(ui):
     # the CSV download is the service's report
     with page.expect_download() as download:
         page.click("#dl-report-csv")
-    csv_text = open(download.value.path()).read()
+    csv_text = Path(download.value.path()).read_text()
     assert csv_text.splitlines()[0].startswith("waypoint,target_x_cm")
     assert len(csv_text.strip().splitlines()) == 4
 

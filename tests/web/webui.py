@@ -16,8 +16,10 @@ from pathlib import Path
 
 import pytest
 
-try:    # a missing Playwright is a skip (or, with BR2LAB_REQUIRE_BROWSER=1, a failure), not an
-    from playwright.sync_api import expect    # import error at collection
+# A missing Playwright is a skip (or, with BR2LAB_REQUIRE_BROWSER=1, a failure; see the
+# playwright_browser fixture), not an import error at collection.
+try:
+    from playwright.sync_api import expect
 except ImportError:
     expect = None
 
@@ -55,7 +57,7 @@ class Server:
         if rig is not None:
             cmd += ["--rig", str(rig)]
         self.log_path = workdir / f"serve-{self.port}.log"
-        self._log = open(self.log_path, "wb")
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - open while the server runs
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:

@@ -5,7 +5,7 @@
 // Centimetres in the UI, metres to and from the API, kPa everywhere.
 
 import { ApiError, get, post, request, takeTokenFromAddress, token } from "./api.js";
-import { renderPressureChart } from "./chart.js";
+import { renderErrorChart, renderPressureChart } from "./chart.js";
 import { View3D, dist } from "./view3d.js";
 
 const $ = (sel, root = document) => root.querySelector(sel);
@@ -14,7 +14,7 @@ const $$ = (sel, root = document) => [...root.querySelectorAll(sel)];
 /** The paper's Table II waypoints, cm (the model's tips at its 0 g pressures). */
 const PAPER_CM = [[6.94, -1.16, -29.83], [18.84, 0, -19.9], [17.73, -6.6, -19.45], [14.68, -6.21, -23.85]];
 const AXES = ["x", "y", "z"];
-const LOAD_MAX_G = 50;
+let LOAD_MAX_G = 50;          // replaced by the service's own limit (its OpenAPI schema)
 const RIG_POLL_MS = 1000;
 const HISTORY_POLL_MS = 3000;
 const SAMPLE_ROWS = 300;
@@ -746,9 +746,11 @@ function renderRun() {
       + "Bold rows are the waypoints' last steps: those the report uses.</p>"
     : '<p class="muted">No samples yet.</p>';
 
+  const sampleLayer = run.samples.map((s) => ({ tip: s.tip, step: s.step, last: last.has(s.step),
+    predicted: plan.steps[s.step] ? plan.steps[s.step].predicted_tip_m : null }));
+  renderErrorChart($("#run-error-chart"), plan, sampleLayer);
   runView.setLayers({
-    samples: run.samples.map((s) => ({ tip: s.tip, step: s.step, last: last.has(s.step),
-      predicted: plan.steps[s.step] ? plan.steps[s.step].predicted_tip_m : null })),
+    samples: sampleLayer,
     current: run.step !== null && live && plan.steps[run.step] ? plan.steps[run.step].predicted_tip_m : null,
   });
   renderPressureChart($("#run-chart"), plan, { limits: state.limits, applied: run.applied, current: live ? run.step : null });
@@ -774,8 +776,8 @@ async function runControl(action) {
   if (!run) return;
   $("#err-control").textContent = "";
   try {
-    const out = await authed("POST", `/runs/${run.id}/${action}`);
-    if (out && out.state && !run.ended) { run.state = out.state; run.reason = out.reason || run.reason; }
+    // The state comes from the event stream, in order; the response's may already be older.
+    await authed("POST", `/runs/${run.id}/${action}`);
     renderRun();
   } catch (err) {
     showApiError(err, $("#err-control"));
@@ -905,6 +907,19 @@ async function latestRun() {
 }
 
 let planView, runView;
+
+/** The tip load's range from the service's OpenAPI schema (PlanRequest.load_g), if it says. */
+async function loadLimits() {
+  try {
+    const api = await get("/openapi.json");
+    const load = api.components.schemas.PlanRequest.properties.load_g;
+    const max = [load, ...(load.anyOf || [])].map((s) => s.maximum).find((v) => v !== undefined);
+    if (Number.isFinite(max)) {
+      LOAD_MAX_G = max;
+      $("#load-hint").textContent = `0–${max} g on the tip`;
+    }
+  } catch { /* keep the default */ }
+}
 
 const LEGEND = {
   lattice: '<span><i style="background:rgba(37,99,235,.5)"></i>rot1 half</span>'
@@ -1062,6 +1077,7 @@ async function main() {
   get("/health").then((h) => { $("#svc-version").textContent = `${h.version} · model ${h.model_hash}`; }).catch(() => {});
   loadPolicies();
   loadWorkspace();
+  loadLimits();
   if (!token.get()) askToken("Paste the token that the server printed, to start runs and use the e-stop.");
   window.br2lab = { state, planView: () => planView, runView: () => runView, parseCsv };
 }

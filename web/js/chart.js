@@ -108,3 +108,39 @@ export function renderPressureChart(host, plan, opts = {}) {
     + '<span><i class="vent"></i>vent steps</span><span><i class="dash"></i>limits</span>';
   host.appendChild(legend);
 }
+
+/**
+ * The distance between each measured tip and the tip predicted for its step, in cm, against
+ * step: what the experimenter watches during a run. Samples: [{step, tip, predicted, last}].
+ */
+export function renderErrorChart(host, plan, samples) {
+  host.replaceChildren();
+  const n = (plan.steps || []).length;
+  const points = samples.filter((s) => s.predicted);
+  if (!n || !points.length) {
+    host.innerHTML = '<p class="muted small">No samples yet.</p>';
+    return;
+  }
+  const err = (s) => 100 * Math.hypot(s.tip[0] - s.predicted[0], s.tip[1] - s.predicted[1], s.tip[2] - s.predicted[2]);
+  const W = Math.max(300, host.clientWidth || 500), H = 130;
+  const m = { l: 40, r: 10, t: 8, b: 22 };
+  const top = Math.max(1, Math.ceil(Math.max(...points.map(err))));
+  const X = (s) => m.l + ((s + 0.5) / n) * (W - m.l - m.r);
+  const Y = (v) => H - m.b - (v / top) * (H - m.t - m.b);
+  const svg = el("svg", { viewBox: `0 0 ${W} ${H}`, width: "100%", height: H, role: "img",
+    "aria-label": "measured against predicted tip, cm, per step", class: "error-chart" }, host);
+  for (const v of [0, top / 2, top]) {
+    el("line", { x1: m.l, x2: W - m.r, y1: Y(v), y2: Y(v), stroke: "#e5e7eb" }, svg);
+    el("text", { x: m.l - 6, y: Y(v) + 4, "text-anchor": "end", class: "tick" }, svg).textContent = v.toFixed(v < 10 ? 1 : 0);
+  }
+  el("text", { x: W - m.r, y: H - 6, "text-anchor": "end", class: "tick" }, svg).textContent = "step";
+  el("text", { x: m.l + 4, y: m.t + 10, class: "tick" }, svg).textContent = "|measured − predicted| (cm)";
+  const sorted = [...points].sort((a, b) => a.step - b.step);
+  el("polyline", { points: sorted.map((s) => `${X(s.step)},${Y(err(s))}`).join(" "), fill: "none",
+    stroke: "#059669", "stroke-width": 1.5 }, svg);
+  for (const s of sorted) {
+    const c = el("circle", { cx: X(s.step), cy: Y(err(s)), r: s.last ? 4 : 2.2, fill: "#059669",
+      class: s.last ? "sample at-waypoint" : "sample" }, svg);
+    el("title", {}, c).textContent = `step ${s.step}: ${err(s).toFixed(2)} cm from the predicted tip`;
+  }
+}
