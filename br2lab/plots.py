@@ -101,8 +101,11 @@ def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
         ax.bar(x + 0.2, adaptive, width=0.4, color="tab:red", label="policy, 12 adaptive actions")
         ax.plot(x + 0.2, [leg["optimal_steps"] for leg in legs], "k_", ms=16,
                 label="exact 12-action optimum")
+        for xi, leg in zip(x, legs):  # final error of the leg, red where it missed 1 cm
+            ax.text(xi + 0.2, leg["steps"], f"{leg['error_cm']:.1f}", ha="center", va="bottom",
+                    fontsize=7, color="black" if leg["error_cm"] <= 1.0 else "red")
         ax.set_xticks(x, [f"{i}" for i in x])
-        ax.set_xlabel("leg (to waypoint)")
+        ax.set_xlabel("leg (to waypoint); numbers: final error (cm)")
         ax.set_ylabel("transitions")
         ax.set_title(f"Fig. 4 ({'ab'[k]}): trajectory {k + 1}: {sum(fixed)} fixed vs "
                      f"{sum(adaptive)} adaptive")
