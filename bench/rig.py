@@ -20,6 +20,11 @@ transports, side by side:
 
 Targets (issue 4): ZeroMQ p99 <= 5 ms; >= 200 setpoints/s, none lost; vent within
 timeout + 100 ms every time. With ``--json`` the last line is one JSON object of the figures.
+
+On a machine busy with other work the tails are the scheduler's, not the protocol's: run with
+``--rt-priority N`` (the bridges under SCHED_FIFO, as ``br2bridge --rt-priority`` on the
+myRIO) and ``--host-rt-priority N`` (this process too) to see what the code itself costs. The
+1-minute load average is in the figures.
 """
 
 from __future__ import annotations
@@ -187,9 +192,13 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="1 s measurements, 3 vent trials")
     parser.add_argument("--rt-priority", type=int, metavar="N",
                         help="run the bridges under SCHED_FIFO N, as on the myRIO (needs root)")
+    parser.add_argument("--host-rt-priority", type=int, metavar="N",
+                        help="run this process (the host side) under SCHED_FIFO N too")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
     extra = ["--rt-priority", str(args.rt_priority)] if args.rt_priority else []
+    if args.host_rt_priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.host_rt_priority))
     seconds = 1.0 if args.quick else args.seconds
     trials = 3 if args.quick else args.vent_trials
     figures: dict = {}
@@ -255,6 +264,7 @@ def main() -> int:
         "vent_trials": len(every),
         "heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S,
         "bridge_rt_priority": args.rt_priority or 0,
+        "host_rt_priority": args.host_rt_priority or 0,
         "load_average_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "serial_roundtrip_p99_ms": round(serial_rt["p99_ms"], 3),

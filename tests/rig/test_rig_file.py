@@ -168,3 +168,11 @@ def test_rig_file_knows_the_microscribe_baud_rates():
     from br2lab.rig import hci
     from br2lab.rig.rigfile import _HCI_BAUD_RATES
     assert _HCI_BAUD_RATES == hci.BAUD_RATES
+
+
+def test_rig_check_over_a_serial_line(tmp_path, capsys, serial_bridge):
+    path = write(tmp_path, f'[transport]\nkind = "serial"\nport = "{serial_bridge.host_port}"\n'
+                           '[digitizer]\nkind = "none"\n')
+    assert main(["rig", "check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"boot {serial_bridge.boot_id}" in out and "vent     SAFE" in out
