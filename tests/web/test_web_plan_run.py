@@ -62,15 +62,19 @@ def test_plan_run_report(ui):
     expect(rows).to_have_count(3)
     expect(rows.nth(2)).to_contain_text("nearest")
     expect(page.locator("#plan-waypoints tbody tr.unreachable")).to_have_count(1)
-    # rotate the view (drag) and it still draws
+    # a drag rotates the view: a lattice node moves on the screen
+    where = "() => window.br2lab.planView().screenOfNode('rot1', 30, 10)"
+    before = page.evaluate(where)
     box = canvas.bounding_box()
-    drawn = int(canvas.get_attribute("data-drawn"))
     page.mouse.move(box["x"] + 200, box["y"] + 200)
     page.mouse.down()
     page.mouse.move(box["x"] + 320, box["y"] + 240, steps=4)
     page.mouse.up()
-    expect(canvas).not_to_have_attribute("data-drawn", str(drawn))
+    after = page.evaluate(where)
+    assert abs(after["x"] - before["x"]) + abs(after["y"] - before["y"]) > 20, (before, after)
     page.click("#view-plan [data-preset=iso]")
+    reset = page.evaluate(where)                  # the 3D preset puts it back
+    assert abs(reset["x"] - before["x"]) + abs(reset["y"] - before["y"]) < 1, (before, reset)
     ui.screenshot("plan")
 
     # editing after planning makes the plan stale, planning again makes it fresh
