@@ -190,6 +190,7 @@ class NullModem:
 
 def main() -> None:
     endpoint = sys.argv[1] if len(sys.argv) > 1 else "tcp://127.0.0.1:5555"
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))  # stop the child too
     with BridgeProcess(zmq=endpoint) as bridge:
         print(bridge.ready_line, flush=True)
         try:
