@@ -159,6 +159,11 @@ def test_pause_resume_abort(ui):
     expect(page.locator("#rig-exec")).to_contain_text("paused")
     expect(page.locator("#run-pause")).to_be_disabled()
     held = page.locator("#run-progress").get_attribute("data-applied")
+    # a reload replays the run's events: the same step, still paused
+    page.reload()
+    expect(state).to_have_text("paused")
+    expect(page.locator("#run-progress")).to_have_attribute("data-applied", held)
+    expect(page.locator("#run-resume")).to_be_enabled()
     page.click("#run-resume")
     expect(state).to_have_text("running")
     expect(page.locator("#run-progress")).not_to_have_attribute("data-applied", held)
