@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -20,6 +21,8 @@ from br2bridge.calibration import CalibrationError, NominalCalibration, TableCal
     load_calibration
 from br2bridge.core import BridgeConfig, BridgeCore, ChannelConfig
 from br2lab.units import MAX_KPA
+
+HARDWARE = Path(__file__).resolve().parents[2] / "hardware"
 
 
 class Clock:
@@ -372,7 +375,7 @@ def test_table_calibration_interpolates_and_refuses_beyond_its_end(tmp_path):
 
 def test_example_calibration_tables_cover_the_limits():
     for name in MAX_KPA:
-        cal = load_calibration(f"hardware/calibration/example-{name}.csv")
+        cal = load_calibration(str(HARDWARE / "calibration" / f"example-{name}.csv"))
         ch = ChannelConfig(name, MAX_KPA[name], cal)
         assert 0.8 < ch.volts_max < 1.2
 
@@ -394,7 +397,7 @@ def test_bridge_config_errors_name_the_field(tmp_path):
 
 
 def test_example_bridge_config_builds(tmp_path):
-    args = build_parser().parse_args(["--config", "hardware/br2bridge.example.json",
+    args = build_parser().parse_args(["--config", str(HARDWARE / "br2bridge.example.json"),
                                       "--backend", "sim", "--log", str(tmp_path / "log.jsonl")])
     core = build_core(load_config(args))
     assert [c.name for c in core.config.channels] == ["bend", "rot1", "rot2"]
