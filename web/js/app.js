@@ -248,7 +248,8 @@ async function estop() {
   try {
     const out = await authed("POST", "/estop", { reason: "e-stop from the web UI" });
     showBanner(out.vented ? "E-STOP: every channel vented, fault latched. Clear the fault (top bar) once the arm is safe."
-      : `E-STOP latched, but venting reported: ${out.error}. The bridge vents by itself when it hears nothing.`, "bad");
+      : `E-STOP latched, but the rig did not confirm venting (${out.error || "not connected"}). `
+        + "The bridge vents on its own about 1 s after it stops hearing from the host.", "bad");
   } catch (err) {
     showBanner(`E-STOP FAILED: ${err.message}. Stop the arm at the rig itself; the bridge vents on its own `
       + "about 1 s after it stops hearing from the host.", "bad");
