@@ -9,8 +9,9 @@ import argparse
 import importlib
 import sys
 
-COMMAND_MODULES = ("br2lab.rig.cli", "br2lab.service.cli")
-"""Modules whose ``add_commands(subparsers)`` add their subcommands (rig check, serve, ...)."""
+COMMAND_MODULES = ("br2lab.policy_cli", "br2lab.rig.cli", "br2lab.service.cli")
+"""Modules whose ``add_commands(subparsers)`` add their subcommands (train, evaluate, rig,
+serve); each imports its heavy libraries inside the command, not at import."""
 
 
 def _loads(text: str) -> list[float]:
@@ -62,7 +63,6 @@ def build_parser() -> argparse.ArgumentParser:
     ws.add_argument("--plot", metavar="FILE", help="draw Fig. 2 and Fig. 5 into FILE (png/pdf/svg)")
     ws.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")
     ws.set_defaults(func=cmd_workspace)
-    __import__("br2lab.policy_cli").policy_cli.add_commands(sub)  # train, evaluate
     for module in COMMAND_MODULES:
         importlib.import_module(module).add_commands(sub)
     return parser
