@@ -935,7 +935,6 @@ const LEGEND = {
 };
 
 function wire() {
-  $("#tabs a[data-view=run]").id = "tab-run-link";
   planView = new View3D($("#plan-canvas"), $("#plan-tip"), {
     canPick: () => $("#pick-toggle").checked,
     onPick: (tip) => {
