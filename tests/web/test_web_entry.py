@@ -76,6 +76,13 @@ def test_waypoint_table_edit_reorder_delete_paste_pick(ui):
     assert cm_rows(page) == [["6.94", "-1.16", "-29.83"], ["18.84", "0", "-19.9"]]
     expect(page.locator("#plan-canvas")).to_have_attribute("data-pending", "2")
 
+    # another load: the workspace of that load is fetched and drawn
+    page.fill("#load", "20")
+    expect(page.locator("#view-plan")).to_have_attribute("data-workspace-load", "20")
+    expect(page.locator("#ws-caption")).to_contain_text("load 20 g")
+    page.fill("#load", "0")
+    expect(page.locator("#view-plan")).to_have_attribute("data-workspace-load", "0")
+
     # pick a lattice point of the rot2 half on the 3D view (Top view: nothing in front of it)
     expect(page.locator("#view-plan")).to_have_attribute("data-workspace-load", "0")
     page.click("#view-plan [data-preset=top]")

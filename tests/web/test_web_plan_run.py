@@ -88,6 +88,10 @@ def test_plan_run_report(ui):
     page.fill("#settle", "0.05")
     page.fill("#label", "web run")
     page.click("#run-button")
+    # one waypoint is out of reach: the UI asks first
+    dialog = page.locator("#confirm-dialog")
+    expect(dialog).to_contain_text("Waypoint 2 is out of reach")
+    dialog.get_by_role("button", name="Run anyway").click()
     expect(page).to_have_url(re.compile(r"#run/\d+$"), timeout=20_000)
     run_id = int(page.url.rsplit("/", 1)[1])
     expect(page.locator("#run-title")).to_have_text(f"Run {run_id} — web run")

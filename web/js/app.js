@@ -527,6 +527,13 @@ async function startRun() {
   let body;
   if (planIsFresh()) {
     body = { plan: state.plan };          // run exactly the plan that is shown
+    const bad = state.plan.waypoints.filter((w) => !w.reachable);
+    if (bad.length && !(await confirmDialog("Run with unreachable waypoints?",
+      `${bad.length === 1 ? "Waypoint" : "Waypoints"} ${bad.map((w) => w.index).join(", ")} `
+      + `${bad.length === 1 ? "is" : "are"} out of reach: the arm goes to the nearest reachable point instead (`
+      + bad.map((w) => `${f2(100 * w.nearest_distance_m)} cm away`).join(", ") + ").", "Run anyway"))) {
+      return;
+    }
   } else {
     body = planRequest();
     if (!body) { $("#run-status").textContent = "Fix the fields marked in red."; return; }
