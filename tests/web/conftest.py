@@ -55,5 +55,6 @@ def ui(playwright_browser, server, artifacts):
     yield b
     context.close()
     assert not b.errors, b.errors
+    assert b.requests and not b.offsite_requests(), b.offsite_requests()
 
 

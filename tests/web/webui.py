@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -124,7 +125,14 @@ class Browser:
         self.server = server
         self.artifacts = artifacts
         self.errors: list[str] = []
+        self.requests: list[str] = []
         page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
+        page.on("request", lambda r: self.requests.append(r.url))
+
+    def offsite_requests(self) -> list[str]:
+        """Requests to anything but the loopback service (the lab has no internet)."""
+        return [u for u in self.requests if urllib.parse.urlsplit(u).scheme not in ("data", "blob")
+                and urllib.parse.urlsplit(u).hostname != "127.0.0.1"]
 
     def open(self, path: str = "/", token: bool = True):
         sep = "&" if "?" in path else "?"
