@@ -219,6 +219,7 @@ function renderRig(rig, error) {
   document.title = `${faulted ? "FAULT · " : LIVE.has(ex.state) ? `${ex.state} · ` : ""}br2lab`;
   if (rig.bridge && rig.bridge.limits_kpa) state.limits = rig.bridge.limits_kpa;
   if (rig.settle_s !== undefined) $("#settle").placeholder = `rig default ${rig.settle_s} s`;
+  if (state.run && !state.run.ended && ex.run_id === state.run.id && document.body.dataset.view === "run") scheduleRunRender();
   // a run that waits for a typed reading (also after a reload)
   if (state.run && ex.run_id === state.run.id && ex.awaiting_sample && !state.run.ended) {
     if (!state.run.awaiting || state.run.awaiting.step !== ex.awaiting_sample.step) {
@@ -721,12 +722,18 @@ function renderRun() {
   $("#run-progress").dataset.total = String(n);
 
   const lastApplied = run.step !== null ? run.applied.get(run.step) : null;
+  // what the regulators report now (GET /rig), while this run holds the rig
+  const rig = state.rig;
+  const measured = live && rig && rig.executor && rig.executor.run_id === run.id ? rig.measured_kpa : null;
   $("#run-gauges").innerHTML = ["bend", "rot1", "rot2"].map((c) => {
     const v = lastApplied ? lastApplied[c] : 0;
     const lim = state.limits[c] || 200;
-    return `<div class="gauge"><span class="name">${c}</span><span class="bar"><i class="${c}" style="width:${Math.min(100, (100 * v) / lim)}%"></i></span>`
-      + `<span class="mono val">${f1(v)} kPa</span></div>`;
-  }).join("") + `<p class="muted small">last applied setpoint (limits ${f1(state.limits.bend)} / ${f1(state.limits.rot1)} / ${f1(state.limits.rot2)} kPa)</p>`;
+    const m = measured && Number.isFinite(measured[c]) ? measured[c] : null;
+    return `<div class="gauge"><span class="name">${c}</span><span class="bar"><i class="${c}" style="width:${Math.min(100, (100 * v) / lim)}%"></i>`
+      + (m === null ? "" : `<b class="measured" style="left:${Math.min(100, (100 * m) / lim)}%" title="measured ${f1(m)} kPa"></b>`)
+      + `</span><span class="mono val">${f1(v)} kPa${m === null ? "" : ` <span class="muted">(${f1(m)})</span>`}</span></div>`;
+  }).join("") + `<p class="muted small">last applied setpoint${measured ? ", in brackets and as a tick what the regulators measure now" : ""} `
+    + `(limits ${f1(state.limits.bend)} / ${f1(state.limits.rot1)} / ${f1(state.limits.rot2)} kPa)</p>`;
 
   // manual digitizer
   const panel = $("#manual-panel");
@@ -953,7 +960,7 @@ function wire() {
   });
   runView = new View3D($("#run-canvas"), $("#run-tip"));
   $("#plan-legend").innerHTML = LEGEND.lattice + LEGEND.marks
-    + '<span class="muted">drag: rotate · shift-drag: pan · wheel: zoom · double-click: reset</span>';
+    + '<span class="muted">axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom · double-click: reset</span>';
   $("#run-legend").innerHTML = LEGEND.lattice + LEGEND.marks + LEGEND.samples;
   for (const b of $$("#view-plan [data-preset]")) b.addEventListener("click", () => planView.preset(b.dataset.preset));
   for (const b of $$("#view-run [data-preset]")) b.addEventListener("click", () => runView.preset(b.dataset.preset));
