@@ -444,6 +444,10 @@ async function doPlan() {
     const bad = plan.waypoints.filter((w) => !w.reachable).length;
     $("#plan-status").textContent = `${plan.steps.length} steps for ${plan.waypoints.length} waypoints`
       + (bad ? `; ${bad} unreachable (marked ✗)` : "; all reachable") + ` · ${plan.method}${plan.policy ? ` (${plan.policy})` : ""}`;
+    const flat = body.waypoints.flat();
+    if (flat.every((v) => Math.abs(v) < 0.01) && flat.some((v) => v !== 0)) {
+      $("#plan-status").textContent += ". Every coordinate is under 1 cm: were they typed in metres? The table takes cm.";
+    }
     renderPlanOutputs();
     return plan;
   } catch (err) {
