@@ -93,12 +93,12 @@ class Client:
             method: str = "policy", policy: str | None = None, settle_s: float | None = None,
             label: str = "") -> int:
         """Start a run of waypoints (or of a plan from ``plan()``); returns its id."""
-        body: dict[str, Any] = {"load_g": load_g, "method": method, "policy": policy,
-                                "settle_s": settle_s, "label": label}
-        if plan is not None:
+        body: dict[str, Any] = {"settle_s": settle_s, "label": label}
+        if plan is not None:          # a plan carries its own load, method and policy
             body["plan"] = plan
         else:
-            body["waypoints"] = [list(map(float, w)) for w in waypoints_m]
+            body |= {"waypoints": [list(map(float, w)) for w in waypoints_m], "load_g": load_g,
+                     "method": method, "policy": policy}
         return int(self._call("POST", "/runs", json=body)["id"])
 
     def events(self, run_id: int, after: int = 0) -> Iterator[tuple[int | None, str, dict]]:

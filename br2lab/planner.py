@@ -9,8 +9,9 @@ reachable point and its distance, as the paper's Table III).
 Rules the plan follows, and why:
 
 - It starts vented, at (0, 0, 0) kPa: the rig boots vented and every run begins there.
-- The policy is trained on the (bend, rot1) half. A target with y < 0 is mirrored (y -> -y),
-  planned on that half, and its rot pressures go to rot2 (the rod model is mirror symmetric).
+- The policy is trained on the (bend, rot1) half, whose tips have y <= 0. A target with y > 0
+  is mirrored (y -> -y), planned on that half, and its rot pressures go to rot2 (the rod model
+  is mirror symmetric).
 - rot1 and rot2 are never pressurised together. Switching halves first vents the old rotating
   actuator along the shortest action path to 0 (its own steps, with their predicted tips).
 - Every waypoint has at least one step: a waypoint already reached holds the current setpoint, so
@@ -30,13 +31,11 @@ import numpy as np
 from br2lab.env import check_target_m, to_rot1_half
 from br2lab.model import LOAD_MAX_G, BR2Model, validate_pressures
 from br2lab.oracle import axis_path, exact_plan, nearest_reachable
-from br2lab.workspace import Lattice, Workspace, load_workspace
+from br2lab.workspace import HALVES, REACH_TOL_M, Lattice, Workspace, load_workspace
 
 METHODS = ("policy", "exact")
-REACH_TOL_M = 0.01
-"""A waypoint is reachable when a lattice tip lies within 1 cm of it (the paper's success)."""
 MAX_WAYPOINTS = 1000
-HALVES = ("rot1", "rot2")
+LOAD_STEP_G = 0.1
 
 
 class PlanError(ValueError):
@@ -150,14 +149,20 @@ class Planner:
     # -- loaded artefacts --------------------------------------------------------------------
 
     def workspace(self, load_g: float) -> Workspace:
+        """The tip table at ``load_g`` (rounded to ``LOAD_STEP_G``), kept for the 32 loads used
+        last; a new load is solved (about 0.1 s) outside the lock, so other plans go on."""
         load_g = check_load_g(load_g)
         with self._lock:
-            ws = self._workspaces.get(load_g)
-            if ws is None:
-                if len(self._workspaces) >= 32:
-                    self._workspaces.pop(next(iter(self._workspaces)))
-                ws = self._workspaces[load_g] = load_workspace(self.model, load_g, self.lattice)
-            return ws
+            ws = self._workspaces.pop(load_g, None)
+            if ws is not None:
+                self._workspaces[load_g] = ws          # most recently used last
+                return ws
+        ws = load_workspace(self.model, load_g, self.lattice)
+        with self._lock:
+            self._workspaces[load_g] = ws
+            while len(self._workspaces) > 32:
+                self._workspaces.pop(next(iter(self._workspaces)))
+        return ws
 
     def policy(self, name: str | None = None):
         """The loaded policy ``name`` (default policy when None); PlanError when unknown."""
@@ -224,12 +229,96 @@ class Planner:
                 nearest_reachable_m=_tuple3(near), nearest_distance_m=float(nearest_dist[w]),
                 optimal_steps=optimal))
         plan = PressurePlan(
-            load_g=float(load_g), method=method, policy=pol.name if pol is not None else "",
-            policy_hash=str(pol.card.get("hash", "")) if pol is not None else "",
+            load_g=ws.load_g, method=method, policy=pol.name if pol is not None else "",
+            policy_hash=str(pol.card.get("weights_sha256", "")) if pol is not None else "",
             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
             waypoints=tuple(summaries), steps=tuple(steps))
         plan.check_limits()
         return plan
+
+    def adopt(self, data: dict[str, Any]) -> PressurePlan:
+        """A plan handed in by a client (``POST /runs {plan}``), rebuilt on this model.
+
+        Its load, targets and setpoints are kept once validated (any pressures within the
+        limits, not only lattice points; steps numbered in order, every waypoint with at least
+        one); every prediction (tips, errors, reachability) is recomputed here, so a report
+        never scores a run against numbers the client made up. PlanError names what is wrong.
+        """
+        def bad(message: str) -> PlanError:
+            return PlanError("plan", message)
+
+        try:
+            load_g = check_load_g(data["load_g"])
+            method, policy = str(data["method"]), str(data.get("policy") or "")
+            model_hash = data["model_hash"]
+            targets = check_waypoints([w["target_m"] for w in data["waypoints"]])
+            steps = data["steps"]
+            waypoint_of = np.array([int(s["waypoint"]) for s in steps], dtype=np.int64)
+            numbers = [int(s["step"]) for s in steps]
+            pressures = np.array([[float(s[k]) for k in ("bend_kpa", "rot1_kpa", "rot2_kpa")]
+                                  for s in steps], dtype=float).reshape(-1, 3)
+            kinds = [str(s.get("kind", "move")) for s in steps]
+        except PlanError as exc:
+            raise bad(f"{exc.field.replace('waypoints', 'waypoints target_m')}: "
+                      f"{exc.message}") from None
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise bad(f"not a PressurePlan from POST /plan ({type(exc).__name__}: {exc})") \
+                from None
+        if model_hash != self.model.hash():
+            raise bad(f"was made on rod model {model_hash}, this service's is "
+                      f"{self.model.hash()}: plan it again")
+        if method not in METHODS:
+            raise bad(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        if not steps or numbers != list(range(len(steps))):
+            raise bad("steps must be numbered 0, 1, 2, ... in order")
+        if np.any(np.diff(waypoint_of) < 0) or set(waypoint_of.tolist()) != set(
+                range(len(targets))):
+            raise bad("steps must go through the waypoints in order, at least one step each")
+        if any(k not in ("move", "vent", "hold") for k in kinds):
+            raise bad("a step's kind must be move, vent or hold")
+        try:
+            validate_pressures(pressures[:, 0], pressures[:, 1], pressures[:, 2])
+        except ValueError as exc:
+            raise bad(str(exc)) from None
+        tips = self.model.tip_positions(pressures[:, 0], pressures[:, 1], pressures[:, 2],
+                                        load_g)
+        ws = self.workspace(load_g)
+        mirrored, halves = to_rot1_half(targets)
+        nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
+        plan_steps = tuple(
+            PlanStep(step=i, waypoint=int(waypoint_of[i]), bend_kpa=float(p[0]),
+                     rot1_kpa=float(p[1]), rot2_kpa=float(p[2]), predicted_tip_m=_tuple3(tips[i]),
+                     kind=kinds[i]) for i, p in enumerate(pressures))
+        summaries = []
+        previous = (0, 0)
+        for w, target in enumerate(targets):
+            idx = np.flatnonzero(waypoint_of == w)
+            last = idx[-1]
+            half = int(halves[w])
+            near = ws.tips_m[half][tuple(np.atleast_2d(nearest_idx)[w])]
+            summaries.append(WaypointPlan(
+                index=w, target_m=_tuple3(target), half=HALVES[half], first_step=int(idx[0]),
+                n_steps=int(idx.size), bend_kpa=float(pressures[last, 0]),
+                rot1_kpa=float(pressures[last, 1]), rot2_kpa=float(pressures[last, 2]),
+                predicted_tip_m=_tuple3(tips[last]),
+                predicted_error_m=float(np.linalg.norm(tips[last] - target)),
+                reachable=bool(np.atleast_1d(nearest_dist)[w] <= REACH_TOL_M),
+                nearest_reachable_m=_tuple3(near),
+                nearest_distance_m=float(np.atleast_1d(nearest_dist)[w]),
+                optimal_steps=len(exact_plan(ws, previous, mirrored[w]).actions)))
+            previous = self._nearest_index(pressures[last])
+        return PressurePlan(load_g=load_g, method=method, policy=policy,
+                            policy_hash=str(data.get("policy_hash", "")),
+                            model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
+                            waypoints=tuple(summaries), steps=plan_steps,
+                            meta={"adopted": True})
+
+    def _nearest_index(self, kpa) -> tuple[int, int]:
+        """The lattice point nearest a setpoint (bend, rot1, rot2) on its half."""
+        lat = self.lattice
+        rot = kpa[1] if kpa[1] > 0 else kpa[2]
+        return (int(np.clip(np.rint(kpa[0] / lat.bend_step_kpa), 0, lat.bend_count - 1)),
+                int(np.clip(np.rint(rot / lat.rot_step_kpa), 0, lat.rot_count - 1)))
 
     def _steps(self, ws: Workspace, path, half: int, waypoint: int, start: int, kind: str):
         idx = np.asarray(path, dtype=np.int64).reshape(-1, 2)
@@ -241,13 +330,15 @@ class Planner:
 
 
 def check_load_g(load_g) -> float:
+    """A valid tip load, rounded to ``LOAD_STEP_G`` (a lab weighs its loads to 0.1 g; it also
+    bounds how many tip tables the service ever solves and caches)."""
     try:
         load = float(load_g)
     except (TypeError, ValueError):
         raise PlanError("load_g", f"must be a number of grams, got {load_g!r}") from None
     if not (np.isfinite(load) and 0.0 <= load <= LOAD_MAX_G):
         raise PlanError("load_g", f"must be between 0 and {LOAD_MAX_G} g, got {load_g!r}")
-    return load
+    return round(round(load / LOAD_STEP_G) * LOAD_STEP_G, 6)
 
 
 def check_waypoints(waypoints_m) -> np.ndarray:

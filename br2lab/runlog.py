@@ -184,19 +184,30 @@ class RunStore:
             return self._insert_event(db, run_id, "state", data)
 
     def record_setpoint(self, run_id: int, *, step: int, waypoint: int, bend_kpa: float,
-                        rot1_kpa: float, rot2_kpa: float, applied: dict | None = None,
-                        t_mono: float | None = None) -> Event:
+                        rot1_kpa: float, rot2_kpa: float, t_mono: float | None = None) -> int:
+        """Store a setpoint *before* it is sent, so a crash can never hide a pressure that may
+        have reached the arm; ``confirm_setpoint`` adds what the bridge applied. Returns the
+        row id. A row whose ``applied`` is empty was sent but never confirmed."""
         t_mono = time.monotonic() if t_mono is None else t_mono
-        now = time.time()
-        data = {"step": step, "waypoint": waypoint, "bend_kpa": bend_kpa, "rot1_kpa": rot1_kpa,
-                "rot2_kpa": rot2_kpa, "applied": applied or {}, "t_mono": t_mono}
         with self._transaction() as db:
-            db.execute(
+            cursor = db.execute(
                 "INSERT INTO setpoints (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, "
-                "applied, t_mono, t_wall) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, json.dumps(applied or {}),
-                 t_mono, now))
-            return self._insert_event(db, run_id, "setpoint", data)
+                "applied, t_mono, t_wall) VALUES (?, ?, ?, ?, ?, ?, '{}', ?, ?)",
+                (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, t_mono, time.time()))
+            return int(cursor.lastrowid)
+
+    def confirm_setpoint(self, setpoint_id: int, applied: dict) -> Event:
+        """Record what the bridge applied for a stored setpoint; emits the ``setpoint`` event."""
+        with self._transaction() as db:
+            row = db.execute("SELECT * FROM setpoints WHERE id=?", (setpoint_id,)).fetchone()
+            if row is None:
+                raise KeyError(f"no setpoint with id {setpoint_id}")
+            db.execute("UPDATE setpoints SET applied=? WHERE id=?",
+                       (json.dumps(applied), setpoint_id))
+            data = {"step": row["step"], "waypoint": row["waypoint"], "bend_kpa": row["bend_kpa"],
+                    "rot1_kpa": row["rot1_kpa"], "rot2_kpa": row["rot2_kpa"],
+                    "applied": applied, "t_mono": row["t_mono"]}
+            return self._insert_event(db, row["run_id"], "setpoint", data)
 
     def record_sample(self, run_id: int, *, step: int, waypoint: int, tip_m, source: str,
                       n_averaged: int = 1, t_mono: float | None = None) -> Event:
@@ -267,15 +278,18 @@ class RunStore:
 
     def events(self, run_id: int | None = None, after_id: int = 0,
                limit: int = 1000) -> list[Event]:
-        """Events with id > ``after_id``, of one run (and the rig-wide ones) or of all runs."""
+        """Events with id > ``after_id``: of all runs, or of one run with the rig-wide events
+        (e-stop, clear) that happened during it, i.e. between its first and its latest event."""
         with self._lock:
             if run_id is None:
                 rows = self._db.execute("SELECT * FROM events WHERE id>? ORDER BY id LIMIT ?",
                                         (after_id, limit)).fetchall()
             else:
                 rows = self._db.execute(
-                    "SELECT * FROM events WHERE id>? AND (run_id=? OR run_id IS NULL) "
-                    "ORDER BY id LIMIT ?", (after_id, run_id, limit)).fetchall()
+                    "SELECT * FROM events WHERE id>? AND (run_id=? OR (run_id IS NULL AND id "
+                    "BETWEEN (SELECT MIN(id) FROM events WHERE run_id=?) AND (SELECT MAX(id) "
+                    "FROM events WHERE run_id=?))) ORDER BY id LIMIT ?",
+                    (after_id, run_id, run_id, run_id, limit)).fetchall()
         return [Event(row["id"], row["run_id"], row["kind"], json.loads(row["data"]),
                       row["t_wall"]) for row in rows]
 
@@ -300,9 +314,9 @@ class RunStore:
         for sp in self.setpoints(run_id):
             step_samples = samples.get(sp["step"], [])
             if step_samples:
-                last = step_samples[-1]
-                measured = [last["x_m"], last["y_m"], last["z_m"]]
-                source = last["source"]
+                measured = [sum(s[k] for s in step_samples) / len(step_samples)
+                            for k in ("x_m", "y_m", "z_m")]
+                source = step_samples[-1]["source"]
             else:
                 measured, source = ["", "", ""], ""
             writer.writerow([run_id, sp["step"], sp["waypoint"], sp["bend_kpa"], sp["rot1_kpa"],

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -30,6 +31,9 @@ DEFAULT_LOADS_G = (0.0, 6.0, 9.0, 12.0, 18.0)
 
 HALVES = ("rot1", "rot2")
 """Half 0 is the paper's half workspace (bend, rot1); half 1 is its mirror (bend, rot2)."""
+
+REACH_TOL_M = 0.01
+"""A target is reachable when a lattice tip lies within 1 cm of it (the paper's success)."""
 
 
 @dataclass(frozen=True)
@@ -164,7 +168,7 @@ class Workspace:
         distance, flat = self.tree.query(target)
         return np.asarray(flat), np.asarray(distance)
 
-    def reachable(self, target_m, tol_m: float = 0.01) -> np.ndarray:
+    def reachable(self, target_m, tol_m: float = REACH_TOL_M) -> np.ndarray:
         """Whether a lattice tip lies within ``tol_m`` of each target."""
         return self.nearest(target_m)[1] <= tol_m
 
@@ -233,8 +237,8 @@ def _read_cache(path: Path, key: str, model: BR2Model, load: float,
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             tips = data["tips_m"]
-    except (OSError, KeyError, ValueError):
-        return None
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+        return None              # missing, empty, truncated or foreign: solve it again
     if meta.get("key") != key or tips.shape != (2, *lattice.shape, 3):
         return None
     return Workspace(lattice=lattice, load_g=load, model_hash=model.hash(), tips_m=tips,

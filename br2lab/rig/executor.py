@@ -10,8 +10,8 @@ States (``Executor.state``)::
     idle -> running <-> paused
                |-> aborting -> failed (reason "aborted: ...")
                |-> done      (every step applied; regulators vented)
-               |-> failed    (any error: regulators vented, reason stored)
-               '-> faulted   (e-stop or a bridge fault: vented and latched until cleared)
+               |-> failed    (any error, a lost bridge included: vented, reason stored)
+               '-> faulted   (e-stop: vented and latched until cleared)
 
 The store's run states mirror these (a faulted run is stored as failed with its reason). The
 regulators are vented at the end of every run, whatever the outcome: open loop means no one
@@ -108,6 +108,7 @@ class Executor:
             self._state, self._run_id, self._step = "running", run_id, None
             self._paused, self._stop_reason, self._awaiting = False, None, None
             self._waypoint_of = {}
+            self.store.set_state(run_id, "running")   # before the thread: an abort comes after
             self._thread = threading.Thread(target=self._run, args=(run_id, plan),
                                             name=f"run-{run_id}", daemon=True)
             self._thread.start()
@@ -208,20 +209,19 @@ class Executor:
     def _run(self, run_id: int, plan: PressurePlan) -> None:
         last_step = {w.last_step for w in plan.waypoints}
         try:
-            self.store.set_state(run_id, "running")
             self.regulator.arm()
             for step in plan.steps:
                 self._check(run_id)
-                applied = self.regulator.set(step.kpa)
                 with self._cond:
                     self._waypoint_of[step.step] = step.waypoint
                     self._step = step.step
-                self.store.record_setpoint(
+                sent = self.store.record_setpoint(
                     run_id, step=step.step, waypoint=step.waypoint, bend_kpa=step.bend_kpa,
-                    rot1_kpa=step.rot1_kpa, rot2_kpa=step.rot2_kpa,
-                    applied={"seq": applied.seq, "applied_kpa": applied.applied_kpa,
-                             "rtt_ms": round(applied.rtt_s * 1000.0, 3)},
-                    t_mono=applied.t_host_s)
+                    rot1_kpa=step.rot1_kpa, rot2_kpa=step.rot2_kpa)
+                applied = self.regulator.set(step.kpa)
+                self.store.confirm_setpoint(sent, {
+                    "seq": applied.seq, "applied_kpa": applied.applied_kpa,
+                    "rtt_ms": round(applied.rtt_s * 1000.0, 3), "t_host_s": applied.t_host_s})
                 if self.manual:
                     self._sleep(self.settle_s)
                     if step.step in last_step:
@@ -259,6 +259,7 @@ class Executor:
                 break
             self._sleep(min(period, end - now))
             self._check(run_id)
+        self._check(run_id)         # a reading taken after an e-stop is not this step's tip
         tip = np.mean(np.asarray(window), axis=0)
         self.store.record_sample(run_id, step=step, waypoint=waypoint, tip_m=tip,
                                  source=sample.source, n_averaged=len(window))

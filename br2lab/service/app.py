@@ -14,13 +14,14 @@ from contextlib import asynccontextmanager
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request
+from fastapi import Depends, FastAPI, Header, HTTPException, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 
 from br2lab import __version__
+from br2lab.model import LOAD_MAX_G
 from br2lab.planner import PlanError
 from br2lab.report import render_csv, render_markdown
 from br2lab.rig.executor import RigBusy
@@ -36,15 +37,23 @@ from br2lab.service.schemas import (
 )
 from br2lab.service.settings import Settings
 
+RunId = Annotated[int, Path(ge=1, le=2**63 - 1, description="a run's id")]
 SSE_POLL_S = 0.05
 SSE_KEEPALIVE_S = 15.0
 UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
-def _detail(field: str, message: str, kind: str = "value_error") -> list[dict]:
-    loc = ["body"] + [p for p in field.replace("[", ".").replace("]", "").split(".") if p]
+def _detail(field: str, message: str, kind: str = "value_error", where: str = "body"
+            ) -> list[dict]:
+    """FastAPI's validation shape for our own checks: ``waypoints[2]`` -> loc body.waypoints.2"""
+    loc = [where] + [p for p in field.replace("[", ".").replace("]", "").split(".") if p]
     loc = [int(p) if p.isdigit() else p for p in loc]
     return [{"loc": loc, "msg": message, "type": kind}]
+
+
+def _sse(e) -> str:
+    data = json.dumps(e.data | {"run_id": e.run_id, "t_wall": e.t_wall})
+    return f"id: {e.id}\nevent: {e.kind}\ndata: {data}\n\n"
 
 
 def get_lab(request: Request) -> Lab:
@@ -121,7 +130,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return [card | {"default": card.get("name") == default} for card in list_policies()]
 
     @app.get("/workspace")
-    def workspace(lab: LabDep, load_g: Annotated[float, Query(ge=0.0, le=50.0)] = 0.0):
+    def workspace(lab: LabDep, load_g: Annotated[float, Query(ge=0.0, le=LOAD_MAX_G)] = 0.0):
         """The lattice tips of both halves at a load (for plotting), in metres."""
         ws = lab.planner.workspace(load_g)
         low, high = ws.bounding_box()
@@ -143,6 +152,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if (body.plan is None) == (body.waypoints is None):
             raise PlanError("waypoints", "give either waypoints or a plan, not both or neither")
         if body.plan is not None:
+            given = body.model_fields_set & {"load_g", "method", "policy"}
+            if given:
+                raise PlanError(sorted(given)[0], "a plan carries its own load, method and "
+                                "policy: give these with waypoints only")
             the_plan = lab.plan_from_dict(body.plan)
         else:
             the_plan = lab.plan(body.waypoints, body.load_g, body.method, body.policy)
@@ -152,25 +165,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.get("/runs")
     def list_runs(lab: LabDep, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                  offset: Annotated[int, Query(ge=0)] = 0):
+                  offset: Annotated[int, Query(ge=0, le=2**62)] = 0):
         return lab.store.list_runs(limit, offset)
 
     @app.get("/runs/{run_id}")
-    def get_run(run_id: int, lab: LabDep):
+    def get_run(run_id: RunId, lab: LabDep):
         return lab.store.get_run(run_id)
 
     @app.get("/runs/{run_id}/events")
-    async def run_events(run_id: int, request: Request, lab: LabDep,
+    async def run_events(run_id: RunId, request: Request, lab: LabDep,
                          last_event_id: Annotated[str | None, Header()] = None,
-                         after: Annotated[int | None, Query(ge=0)] = None):
+                         after: Annotated[int | None, Query(ge=0, le=2**62)] = None):
         """Server-Sent Events: every state change, setpoint and sample of the run, resumable
         with ``Last-Event-ID`` (or ``?after=``). The stream ends after the run has ended."""
         await run_in_threadpool(lab.store.get_run, run_id)
         try:
             cursor = int(last_event_id) if last_event_id else (after or 0)
+            if not 0 <= cursor <= 2**62:
+                raise ValueError
         except ValueError:
-            raise HTTPException(422, detail=_detail("Last-Event-ID", "must be an integer event "
-                                                    "id", "int_parsing")) from None
+            raise HTTPException(422, detail=_detail("last-event-id", "must be an integer event "
+                                                    "id", "int_parsing", where="header")) from None
 
         async def stream():
             nonlocal cursor
@@ -180,12 +195,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 events = await run_in_threadpool(lab.store.events, run_id, cursor)
                 for e in events:
                     cursor = e.id
-                    yield (f"id: {e.id}\nevent: {e.kind}\ndata: "
-                           f"{json.dumps(e.data | {'run_id': e.run_id, 't_wall': e.t_wall})}\n\n")
+                    yield _sse(e)
                 if events:
                     quiet = 0.0
                     continue
                 if await run_in_threadpool(lab.run_ended, run_id):
+                    # the final state event may have been written since the read above
+                    for e in await run_in_threadpool(lab.store.events, run_id, cursor):
+                        cursor = e.id
+                        yield _sse(e)
                     yield "event: end\ndata: {}\n\n"
                     return
                 if await request.is_disconnected():
@@ -200,13 +218,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                  headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
 
     for action in ("abort", "pause", "resume"):
-        def control(run_id: int, lab: LabDep, _action: str = action):
+        def control(run_id: RunId, lab: LabDep, _action: str = action):
             return lab.control(run_id, _action)
         app.post(f"/runs/{{run_id}}/{action}", dependencies=AUTH, name=f"{action}_run",
-                 summary=f"{action.capitalize()} a live run")(control)
+                 summary=f"{action.capitalize()} a live run",
+                 description="Takes effect at the run's next check (within a settle period): "
+                             "the reply's state may still be the old one; the event stream "
+                             "says when it changed.")(control)
 
     @app.post("/runs/{run_id}/samples", status_code=201, dependencies=AUTH)
-    def add_sample(run_id: int, body: SampleRequest, lab: LabDep):
+    def add_sample(run_id: RunId, body: SampleRequest, lab: LabDep):
         """A digitizer reading typed in by the operator, stored against a step of the run."""
         tip = np.asarray(body.tip) * UNITS_M[body.unit]
         if body.frame == "digitizer":
@@ -224,7 +245,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return {"event_id": event.id, **event.data}
 
     @app.get("/runs/{run_id}/report")
-    def report(run_id: int, lab: LabDep, format: Literal["json", "csv", "md"] = "json"):
+    def report(run_id: RunId, lab: LabDep, format: Literal["json", "csv", "md"] = "json"):
         """Table II style: per waypoint planned pressures, predicted and measured errors."""
         rep = lab.report(run_id)
         if format == "csv":
@@ -235,7 +256,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return rep
 
     @app.get("/runs/{run_id}/export")
-    def export(run_id: int, lab: LabDep, format: Literal["json", "csv"] = "json"):
+    def export(run_id: RunId, lab: LabDep, format: Literal["json", "csv"] = "json"):
         """Everything stored for the run: setpoints, samples, events (JSON) or steps (CSV)."""
         if format == "csv":
             return PlainTextResponse(lab.store.export_csv(run_id), media_type="text/csv",

@@ -49,6 +49,9 @@ class Lab:
         self.digitizer_info = None
         self.executor: Executor | None = None
         self.connect_error: str | None = None
+        self.estop_reason: str | None = None
+        """The service's own e-stop latch: set by ``estop``, released only by ``clear_fault``,
+        whatever happens to the bridge link in between."""
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
         self.try_connect()
@@ -87,6 +90,12 @@ class Lab:
                                      self.store, settle_s=self.settle_s,
                                      samples_per_step=self.samples_per_step,
                                      sample_rate_hz=self.sample_rate_hz, manual=manual)
+            if self.estop_reason is not None:   # the latch outlives a lost or restarted bridge
+                self.executor.estop(self.estop_reason)
+                try:
+                    self.regulator.estop(self.estop_reason)
+                except Exception as exc:  # noqa: BLE001 - reported by the next status
+                    log.warning("could not re-latch the e-stop on the bridge: %s", exc)
             return True
 
     def _close_drivers(self) -> None:
@@ -107,7 +116,8 @@ class Lab:
     def rig_status(self) -> dict[str, Any]:
         out: dict[str, Any] = {"rig": self.rig.name, "transport": self.rig.transport.kind,
                                "connected": False, "error": self.connect_error,
-                               "executor": None, "settle_s": self.settle_s}
+                               "executor": None, "settle_s": self.settle_s,
+                               "estop": self.estop_reason}
         if not self.try_connect():
             out["error"] = self.connect_error
             return out
@@ -128,24 +138,38 @@ class Lab:
         return out
 
     def estop(self, reason: str) -> dict[str, Any]:
-        """Vent and latch, bypassing the run lock: the executor is told after the bridge."""
+        """Latch, vent and stop the run, bypassing the run lock and any queue.
+
+        The latch is the service's own and holds even when the bridge cannot be reached (then
+        the bridge vents by itself once the host falls silent, and is latched again on
+        reconnect). ``vented`` says whether the bridge confirmed venting.
+        """
+        self.estop_reason = reason
+        regulator, executor = self.regulator, self.executor      # another thread may drop them
         vented, error = False, None
-        if self.regulator is not None:
-            try:
-                self.regulator.estop(reason)
-                vented = True
-            except Exception as exc:  # noqa: BLE001 - the bridge vents itself when silent
-                error = f"{type(exc).__name__}: {exc}"
-        if self.executor is not None:
-            self.executor.estop(reason)
+        try:
+            if regulator is None:          # not connected: a fresh driver needs no session
+                regulator = self.rig.make_regulator()
+                try:
+                    regulator.estop(reason)
+                finally:
+                    regulator.close()
+            else:
+                regulator.estop(reason)
+            vented = True
+        except Exception as exc:  # noqa: BLE001 - the bridge vents itself when the host is silent
+            error = f"{type(exc).__name__}: {exc}"
+        if executor is not None:
+            executor.estop(reason)
         self.store.record_event(None, "fault", {"fault": "estop", "reason": reason,
                                                 "vented": vented, "error": error})
-        return {"vented": vented, "latched": True, "error": error}
+        return {"latched": True, "vented": vented, "error": error}
 
     def clear_fault(self) -> dict[str, Any]:
         executor = self.require_rig()
         executor.clear_fault()
         self.regulator.clear_fault()
+        self.estop_reason = None
         self.store.record_event(None, "info", {"cleared": True})
         return self.rig_status()
 
@@ -155,18 +179,7 @@ class Lab:
         return self.planner.plan(waypoints, load_g, method=method, policy=policy)
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
-        try:
-            plan = PressurePlan.from_dict(data)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise PlanError("plan", f"not a PressurePlan from POST /plan ({exc})") from None
-        if plan.model_hash != self.planner.model.hash():
-            raise PlanError("plan", f"was made on rod model {plan.model_hash}, the service's "
-                                    f"is {self.planner.model.hash()}: plan it again")
-        try:
-            plan.check_limits()
-        except ValueError as exc:
-            raise PlanError("plan", str(exc)) from None
-        return plan
+        return self.planner.adopt(data)
 
     def start_run(self, plan: PressurePlan, *, settle_s: float | None, label: str) -> int:
         """Create the run and start it; RigBusy (409) when the rig is held or faulted."""
@@ -177,6 +190,9 @@ class Lab:
             except LimitError as exc:
                 raise PlanError("plan", f"step {step.step}: {exc} on rig '{self.rig.name}'") \
                     from None
+        if self.estop_reason is not None:
+            raise RigBusy(f"the rig is faulted (e-stop: {self.estop_reason}): clear the fault "
+                          "first")
         executor = self.require_rig()
         with self._start_lock:
             if executor.busy:

@@ -95,15 +95,19 @@ def test_cache_hit_miss_and_invalidation(tmp_path):
                 cache_key(model, 9.0, lattice)}) == 3
 
 
-def test_corrupt_cache_file_is_recomputed(tmp_path):
+@pytest.mark.parametrize("damage", ["text", "empty", "truncated"])
+def test_corrupt_cache_file_is_recomputed(tmp_path, damage):
     lattice = Lattice(bend_count=6, rot_count=5)
     model = BR2Model()
     good = load_workspace(model, 0.0, lattice, cache_dir=tmp_path)
     (path,) = tmp_path.glob("workspace-*.npz")
-    path.write_bytes(b"not an npz file")
+    data = path.read_bytes()
+    path.write_bytes({"text": b"not an npz file", "empty": b"",
+                      "truncated": data[: len(data) // 2]}[damage])
     again = load_workspace(model, 0.0, lattice, cache_dir=tmp_path)
     assert not again.cached
     np.testing.assert_allclose(again.tips_m, good.tips_m)
+    assert load_workspace(model, 0.0, lattice, cache_dir=tmp_path).cached   # rewritten whole
 
 
 def test_progress_is_reported_per_load(tmp_path):

@@ -11,7 +11,10 @@ from tests.service.svc import AUTH, FAST, TOKEN, make_client, read_events, wait_
 
 
 def start_run(client, waypoints=PAPER_WAYPOINTS, **body):
-    body = {"waypoints": waypoints, "method": "exact", "settle_s": FAST} | body
+    if "plan" in body:               # a plan carries its own load, method and policy
+        body = {"settle_s": FAST} | body
+    else:
+        body = {"waypoints": waypoints, "method": "exact", "settle_s": FAST} | body
     reply = client.post("/runs", json=body, headers=AUTH)
     assert reply.status_code == 202, reply.text
     return reply.json()["id"]
@@ -134,6 +137,7 @@ def test_pause_and_resume(client):
     assert client.post(f"/runs/{run_id}/pause", headers=AUTH).status_code == 200
     wait_state(client, run_id, ("paused",))
     n = client.get(f"/runs/{run_id}").json()["n_setpoints"]
+    __import__("time").sleep(0.3)                                      # six settle periods
     assert client.get(f"/runs/{run_id}").json()["n_setpoints"] == n    # holds while paused
     assert client.post(f"/runs/{run_id}/resume", headers=AUTH).status_code == 200
     assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
@@ -147,6 +151,10 @@ def test_estop_during_a_run_vents_latches_and_fails_the_run(client):
     assert reply.status_code == 200 and reply.json()["vented"]
     run = wait_state(client, run_id, ("failed",))
     assert "e-stop" in run["reason"] and "tip hit the table" in run["reason"]
+    events = read_events(client, run_id)
+    stop = next(i for i, (_, kind, _) in enumerate(events) if kind == "fault")
+    assert not [k for _, k, _ in events[stop:] if k in ("setpoint", "sample")]
+    assert [d["state"] for _, k, d in events[stop:] if k == "state"] == ["failed"]
     rig = client.get("/rig").json()
     assert rig["state"] == "FAULT" and rig["vented"] and not rig["armed"]
     assert all(v == 0.0 for v in rig["applied_kpa"].values())
@@ -170,7 +178,7 @@ def test_a_given_plan_runs_as_it_is_and_a_tampered_one_is_refused(client):
                        headers=AUTH)
     assert both.status_code == 422
     assert client.get("/runs").json() == []
-    run_id = start_run(client, waypoints=None, plan=plan)
+    run_id = start_run(client, plan=plan)
     assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
 
 
@@ -246,7 +254,7 @@ def test_a_rig_with_lower_limits_refuses_plans_past_them(tmp_path):
             detail["msg"]
         assert client.get("/runs").json() == []
         low = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "method": "exact"})
-        run_id = start_run(client, waypoints=None, plan=low.json())
+        run_id = start_run(client, plan=low.json())
         assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
 
 
@@ -265,3 +273,116 @@ def test_unregistered_digitizer_samples_fail_the_run_vented(tmp_path):
         run = wait_state(client, run_id, ("failed", "done"))
         assert run["state"] == "failed" and "register" in run["reason"]
         assert client.get("/rig").json()["vented"]
+
+
+def test_a_runs_stream_carries_only_the_rig_events_of_its_own_time(client):
+    client.post("/estop", json={"reason": "before any run"}, headers=AUTH)
+    client.post("/rig/clear", headers=AUTH)
+    run_id = start_run(client)
+    wait_state(client, run_id, ("done",))
+    client.post("/estop", json={"reason": "after the run"}, headers=AUTH)
+    kinds = [k for _, k, _ in read_events(client, run_id)]
+    assert "fault" not in kinds and "info" not in kinds
+
+
+@pytest.mark.parametrize("path", ["/runs/99999999999999999999999", "/runs/0",
+                                  "/runs/99999999999999999999999/report",
+                                  "/runs/99999999999999999999999/events",
+                                  "/runs?offset=99999999999999999999999", "/runs?limit=0",
+                                  "/workspace?load_g=1e9"])
+def test_absurd_ids_and_queries_are_4xx(client, path):
+    reply = client.get(path)
+    assert 400 <= reply.status_code < 500, reply.text
+
+
+def test_absurd_last_event_id_is_422(client):
+    run_id = start_run(client)
+    for value in ("abc", "99999999999999999999999", "-5"):
+        reply = client.get(f"/runs/{run_id}/events", headers={"Last-Event-ID": value})
+        assert reply.status_code == 422 and reply.json()["detail"][0]["loc"][0] == "header"
+
+
+def test_report_summary_counts_only_reachable_waypoints(client):
+    far = [0.25, 0.0, -0.05]                     # beside the arm, out of reach
+    run_id = start_run(client, waypoints=PAPER_WAYPOINTS[:2] + [far], settle_s=0.05)
+    wait_state(client, run_id, ("done",))
+    report = client.get(f"/runs/{run_id}/report").json()
+    rows = report["waypoints"]
+    assert [r["reachable"] for r in rows] == [True, True, False]
+    assert rows[2]["nearest_distance_cm"] > 1.0 and rows[2]["measured_error_cm"] > 1.0
+    reachable = [r["measured_error_cm"] for r in rows[:2]]
+    summary = report["summary"]
+    assert summary["n_reachable"] == 2 and summary["n_measured"] == 2
+    assert summary["measured_error_mean_cm"] == pytest.approx(np.mean(reachable), abs=1e-3)
+    assert "no (" in client.get(f"/runs/{run_id}/report?format=md").text
+
+
+def _tamper(plan, **changes):
+    bad = {**plan, "steps": [dict(s) for s in plan["steps"]],
+           "waypoints": [dict(w) for w in plan["waypoints"]]}
+    for path, value in changes.items():
+        *where, key = path.split(".")
+        target = bad
+        for part in where:
+            target = target[int(part)] if part.isdigit() else target[part]
+        target[key] = value
+    return bad
+
+
+@pytest.mark.parametrize("changes", [
+    {"steps.0.step": "zz"}, {"steps.0.waypoint": 7}, {"load_g": 1e9}, {"load_g": -5},
+    {"waypoints": []}, {"method": "magic"}, {"steps.0.kind": "teleport"},
+    {"waypoints.0.target_m": "abc"}, {"waypoints.0.target_m": [0.1, 0.2]},
+    {"steps.1.step": 0}, {"steps.0.rot1_kpa": 150.0, "steps.0.rot2_kpa": 150.0},
+    {"steps.0.bend_kpa": float("1e300")}, {"steps": []},
+])
+def test_a_malformed_given_plan_is_refused_before_anything_moves(client, changes):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2], "method": "exact"}).json()
+    reply = client.post("/runs", json={"plan": _tamper(plan, **changes)}, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["detail"][0]["loc"][:2] == ["body", "plan"]
+    assert client.get("/runs").json() == []
+
+
+def test_a_given_plans_predictions_are_recomputed_not_trusted(client):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2], "method": "exact"}).json()
+    forged = _tamper(plan, **{"waypoints.1.predicted_error_m": 0.0,
+                              "waypoints.1.target_m": [0.1, -0.05, -0.25],
+                              "waypoints.1.reachable": True,
+                              "steps.0.predicted_tip_m": [9.0, 9.0, 9.0]})
+    run_id = start_run(client, plan=forged)
+    wait_state(client, run_id, ("done",))
+    stored = client.get(f"/runs/{run_id}").json()["plan"]
+    honest = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "method": "exact"}
+                         ).json()
+    assert stored["steps"][0]["predicted_tip_m"] == pytest.approx(
+        honest["steps"][0]["predicted_tip_m"], abs=1e-6)
+    tip = np.array(stored["waypoints"][1]["predicted_tip_m"])
+    assert stored["waypoints"][1]["predicted_error_m"] == pytest.approx(
+        np.linalg.norm(tip - [0.1, -0.05, -0.25]), abs=1e-9)
+    assert stored["waypoints"][1]["predicted_error_m"] > 0.01
+    assert stored["meta"]["adopted"] is True
+
+
+def test_estop_on_an_unreachable_bridge_latches_and_survives_the_reconnect(tmp_path):
+    from br2lab.rig.harness import BridgeProcess
+    from br2lab.service.process import free_port
+
+    port = free_port()
+    rig = tmp_path / "zmq.toml"
+    rig.write_text(f'name = "zmq"\n[transport]\nkind = "zmq"\nendpoint = "tcp://127.0.0.1:{port}"'
+                   '\nrequest_timeout_s = 0.1\nretries = 1\n[digitizer]\nkind = "none"\n')
+    with make_client(tmp_path, rig_path=str(rig)) as client:
+        assert not client.get("/rig").json()["connected"]
+        reply = client.post("/estop", json={"reason": "nobody home"}, headers=AUTH).json()
+        assert reply["latched"] and not reply["vented"] and reply["error"]
+        with BridgeProcess(zmq=f"tcp://127.0.0.1:{port}") as bridge:
+            rig_state = client.get("/rig").json()
+            assert rig_state["connected"] and rig_state["bridge"]["boot_id"] == bridge.boot_id
+            assert rig_state["state"] == "FAULT" and rig_state["estop"] == "nobody home"
+            refused = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1],
+                                                 "method": "exact"}, headers=AUTH)
+            assert refused.status_code == 409 and "e-stop" in refused.json()["detail"]
+            assert client.post("/rig/clear", headers=AUTH).json()["state"] == "SAFE"
+            run_id = start_run(client, waypoints=PAPER_WAYPOINTS[:1])
+            assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"

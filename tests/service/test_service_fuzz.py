@@ -43,3 +43,68 @@ def test_fuzzed_bodies_never_get_a_500(tmp_path):
                 if run["state"] in ("running", "paused", "pending"):
                     client.post(f"/runs/{run['id']}/abort", headers=AUTH)
         check()
+
+
+huge_ints = st.one_of(st.integers(-10**25, 10**25), st.sampled_from([0, 1, 2**63, -1]))
+get_paths = st.one_of(
+    st.builds(lambda i: f"/runs/{i}", huge_ints),
+    st.builds(lambda i, f: f"/runs/{i}/report?format={f}", huge_ints,
+              st.sampled_from(["json", "csv", "md", "pdf", ""])),
+    st.builds(lambda i, f: f"/runs/{i}/export?format={f}", huge_ints,
+              st.sampled_from(["json", "csv", "xml"])),
+    st.builds(lambda a, b: f"/runs?limit={a}&offset={b}", huge_ints, huge_ints),
+    st.builds(lambda x: f"/workspace?load_g={x}", st.one_of(numbers, st.text(
+        st.characters(min_codepoint=0x21, max_codepoint=0x7e, exclude_characters="#&?%"),
+        max_size=5))),
+)
+
+
+def test_fuzzed_gets_never_get_a_500(tmp_path):
+    with make_client(tmp_path) as client:
+        @settings(max_examples=80, deadline=None, database=None,
+                  suppress_health_check=[HealthCheck.too_slow])
+        @given(path=get_paths)
+        def check(path):
+            reply = client.get(path)
+            assert reply.status_code < 500, (path, reply.text)
+        check()
+
+
+def test_mutated_real_plans_never_get_a_500_and_never_run_past_a_limit(tmp_path):
+    from br2lab.service.schemas import PAPER_WAYPOINTS
+    from br2lab.units import MAX_KPA
+
+    with make_client(tmp_path) as client:
+        plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2],
+                                          "method": "exact"}).json()
+        step_keys = sorted(plan["steps"][0])
+        waypoint_keys = sorted(plan["waypoints"][0])
+
+        @settings(max_examples=60, deadline=None, database=None,
+                  suppress_health_check=[HealthCheck.too_slow])
+        @given(where=st.sampled_from(["step", "waypoint", "top"]),
+               index=st.integers(0, 3), key=st.sampled_from(step_keys + waypoint_keys + [
+                   "load_g", "method", "model_hash", "steps", "waypoints"]), value=values)
+        def check(where, index, key, value):
+            import copy
+
+            bad = copy.deepcopy(plan)
+            if where == "top":
+                bad[key] = value
+            else:
+                rows = bad["steps" if where == "step" else "waypoints"]
+                rows[index % len(rows)][key] = value
+            import json
+
+            reply = client.post("/runs", content=json.dumps({"plan": bad, "settle_s": 0.0}),
+                                headers=AUTH | {"content-type": "application/json"})
+            assert reply.status_code < 500, reply.text
+            if reply.status_code == 202:
+                run_id = reply.json()["id"]
+                client.post(f"/runs/{run_id}/abort", headers=AUTH)
+                for sp in client.get(f"/runs/{run_id}/export").json()["setpoints"]:
+                    for channel in ("bend", "rot1", "rot2"):
+                        assert 0.0 <= sp[f"{channel}_kpa"] <= MAX_KPA[channel]
+                for fmt in ("json", "csv", "md"):
+                    assert client.get(f"/runs/{run_id}/report?format={fmt}").status_code == 200
+        check()

@@ -163,3 +163,31 @@ def test_serve_without_a_token_generates_and_prints_one(tmp_path):
     finally:
         proc.terminate()
         proc.wait(15)
+
+
+def test_estop_mid_run_over_zeromq_vents_the_bridge_process(tmp_path, rig_file, bridge):
+    from br2lab.rig.regulator import ZmqRegulator
+
+    server = Server(rig_file, tmp_path)
+    try:
+        with Client(server.url, token=TOKEN) as lab:
+            run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.1)
+            end = time.monotonic() + 60
+            while lab.get_run(run_id)["n_setpoints"] < 3:
+                assert time.monotonic() < end
+                time.sleep(0.02)
+            assert lab.estop("over ZeroMQ")["vented"]
+            run = lab.wait(run_id)
+            assert run["state"] == "failed" and "over ZeroMQ" in run["reason"]
+        # ask the bridge itself, on a connection of our own
+        observer = ZmqRegulator(bridge.endpoint)
+        try:
+            observer.connect()                   # hello only: it moves nothing
+            status = observer.status()
+            assert status.state == "FAULT" and not status.armed
+            assert all(v == 0.0 for v in status.applied_kpa.values())
+            assert any(f.code == "ESTOP" for f in status.faults)
+        finally:
+            observer.close(vent=False)
+    finally:
+        server.stop()

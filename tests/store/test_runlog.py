@@ -26,8 +26,11 @@ def store(tmp_path):
 def test_run_lifecycle_is_recorded_with_events_in_order(store):
     run = store.create_run(plan={"steps": []}, load_g=6.0, policy="improved", label="a")
     store.set_state(run, "running")
-    store.record_setpoint(run, step=0, waypoint=0, bend_kpa=10.0, rot1_kpa=6.9, rot2_kpa=0.0,
-                          applied={"bend": 10.0})
+    sent = store.record_setpoint(run, step=0, waypoint=0, bend_kpa=10.0, rot1_kpa=6.9,
+                                 rot2_kpa=0.0)
+    assert store.setpoints(run)[0]["applied"] == {}            # sent, not yet confirmed
+    store.confirm_setpoint(sent, {"bend": 10.0})
+    assert store.setpoints(run)[0]["applied"] == {"bend": 10.0}
     store.record_sample(run, step=0, waypoint=0, tip_m=(0.01, -0.02, -0.3), source="sim")
     store.set_state(run, "done")
     info = store.get_run(run)
