@@ -94,7 +94,7 @@ def main() -> int:
                           for b, r1, r2, ld in zip(bend, rot1, rot2, loads)])
     reference_s = (time.perf_counter() - start) / args.sample
     ours = np.array([workspaces[ld].points[f] for f, ld in zip(flat, loads)])
-    max_diff_mm = float(np.abs(ours - reference).max() * 1e3)
+    max_diff_mm = float(np.linalg.norm(ours - reference, axis=-1).max() * 1e3)  # tip to tip
     batched_s = lattice_s / n_points
     print(f"scipy reference (solve_ivp DOP853 + root): {args.sample} points, "
           f"{reference_s * 1e3:.1f} ms/point")

@@ -28,16 +28,17 @@ def cmd_workspace(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from br2lab.model import BR2Model
-    from br2lab.workspace import load_workspaces
+    from br2lab.workspace import DEFAULT_LOADS_G, load_workspaces
 
     model = BR2Model()
     print(f"model {model.hash()}  cache {args.cache_dir or '(default)'}")
     rows = []
-    with tqdm(total=len(args.loads), desc="workspace", unit="load", file=sys.stderr) as bar:
+    loads = args.loads or list(DEFAULT_LOADS_G)
+    with tqdm(total=len(loads), desc="workspace", unit="load", file=sys.stderr) as bar:
         def progress(load, workspace):
             rows.append(workspace)
             bar.update(1)
-        workspaces = load_workspaces(model, args.loads, cache_dir=args.cache_dir,
+        workspaces = load_workspaces(model, loads, cache_dir=args.cache_dir,
                                      progress=progress)
     print(f"{'load (g)':>8}  {'points':>6}  {'x (cm)':>15}  {'y (cm)':>15}  {'z (cm)':>15}  "
           f"{'seconds':>8}")
@@ -58,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     ws = sub.add_parser("workspace", help="compute (or load from cache) the tip tables per load")
-    ws.add_argument("--loads", type=_loads, default=[0.0, 6.0, 9.0, 12.0, 18.0],
+    ws.add_argument("--loads", type=_loads, default=None,
                     help="tip loads in grams, comma separated (default 0,6,9,12,18)")
     ws.add_argument("--plot", metavar="FILE", help="draw Fig. 2 and Fig. 5 into FILE (png/pdf/svg)")
     ws.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")

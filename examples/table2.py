@@ -74,7 +74,7 @@ def print_table(reports: dict[float, dict]) -> None:
     print(f"reachable waypoints: predicted {np.mean(predicted):.2f} ± "
           f"{np.std(predicted, ddof=1):.2f} cm, measured {np.mean(measured):.2f} ± "
           f"{np.std(measured, ddof=1):.2f} cm", end="")
-    if PAPER:
+    if PAPER:   # (the paper's simulation ± looks like ddof 0, its prototype ± like ddof 1)
         s = PAPER["table_II"]["summary"]
         print(f"; paper: simulation {s['simulation_reachable_mean_cm']} ± "
               f"{s['simulation_reachable_std_cm']} cm, prototype "

@@ -22,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 
 from br2lab import __version__
 from br2lab.model import LOAD_MAX_G
-from br2lab.planner import PlanError
+from br2lab.planner import MAX_WAYPOINTS, PlanError
 from br2lab.report import render_csv, render_markdown
 from br2lab.rig.executor import RigBusy
 from br2lab.runlog import RunNotFound
@@ -120,7 +120,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/health")
     def health(lab: LabDep):
         return {"status": "ok", "version": __version__, "rig": lab.rig.name,
-                "rig_connected": lab.executor is not None, "model_hash": lab.planner.model.hash()}
+                "rig_connected": lab.executor is not None, "model_hash": lab.planner.model.hash(),
+                "limits_kpa": lab.rig.limits().limits_kpa, "load_max_g": LOAD_MAX_G,
+                "max_waypoints": MAX_WAYPOINTS}
 
     @app.get("/policies")
     def policies(lab: LabDep):
