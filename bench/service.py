@@ -95,6 +95,7 @@ def main() -> None:
         time_plans(url, bodies[:20], 1)                          # warm up
         sequential, _ = time_plans(url, bodies[20:], 1)
         _, wall = time_plans(url, bodies[20:], args.clients)
+        run_overhead(url, args.method)                           # warm up
         overhead, n_setpoints = run_overhead(url, args.method)
     ms = np.asarray(sequential) * 1000.0
     result = {

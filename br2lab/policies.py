@@ -18,7 +18,7 @@ import json
 import os
 import platform
 import subprocess
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,10 @@ def policy_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[1] / "policies"
 
 
+SMALL_BATCH = 32
+"""Batches up to this size are evaluated in NumPy (``Policy._numpy_q``), larger ones in torch."""
+
+
 @dataclass
 class Policy:
     """A frozen Q-network with its card: greedy actions from observations."""
@@ -60,6 +64,8 @@ class Policy:
     network: QNetwork
     spec: MDPSpec
     lattice: Lattice
+    _numpy_layers: tuple | None = field(default=None, repr=False, compare=False)
+    """The network's weights as arrays, copied at first use (the policy is frozen)."""
 
     @property
     def obs_dim(self) -> int:
@@ -95,9 +101,36 @@ class Policy:
                 raise ValueError(f"valid_mask must be ({obs.shape[0]}, 12), got {mask.shape}")
             if not mask.any(axis=1).all():
                 raise ValueError("valid_mask: every row needs at least one valid action")
+        if obs.shape[0] <= SMALL_BATCH:
+            q = self._numpy_q(obs)
+            if mask is not None:
+                q = np.where(mask, q, -np.inf)
+            return q.argmax(axis=1)
         with torch.no_grad():
             q = self.network(torch.from_numpy(obs))
             return greedy(q, None if mask is None else torch.from_numpy(mask)).numpy()
+
+    def _numpy_q(self, obs: np.ndarray) -> np.ndarray:
+        """The same forward pass in NumPy: for the planner's one-state-at-a-time rollouts,
+        where torch's per-call overhead is most of the cost (a plan is ~2x faster).
+        ``tests/policy`` checks it picks the same actions as the network."""
+        if self._numpy_layers is None:
+            net = self.network
+            linear = [m for m in net.body if isinstance(m, torch.nn.Linear)]
+            activations = [type(m) for m in net.body if not isinstance(m, torch.nn.Linear)]
+            if any(a is not torch.nn.Tanh for a in activations):
+                return self.network(torch.from_numpy(obs)).detach().numpy()
+            self._numpy_layers = (
+                net.input_shift.numpy().copy(), net.input_scale.numpy().copy(),
+                [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy())
+                 for m in linear])
+        shift, scale, layers = self._numpy_layers
+        x = (obs - shift) * scale
+        for i, (w, b) in enumerate(layers):
+            x = x @ w + b
+            if i < len(layers) - 1:
+                np.tanh(x, out=x)
+        return x
 
 
 def _versions() -> dict:

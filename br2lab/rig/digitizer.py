@@ -134,6 +134,7 @@ class SimDigitizer:
         self._tip_splines = None
 
     def connect(self) -> DigitizerInfo:
+        self._splines()                   # tabulate now, not during the first run's first step
         return DigitizerInfo(kind="sim", model="BR2Model rod", details={
             "true_load_g": self.true_load_g, "noise_m": self.noise_m,
             "offset_m": self.offset_m.tolist(), "model_hash": self.model.hash()})

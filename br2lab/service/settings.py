@@ -38,8 +38,8 @@ class Settings:
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None, **overrides) -> Settings:
-        """Settings from ``BR2LAB_RIG``, ``BR2LAB_DATA_DIR``, ``BR2LAB_TOKEN``, ``BR2LAB_POLICY``;
-        keyword overrides (from the command line) win."""
+        """Settings from ``BR2LAB_RIG``, ``BR2LAB_DATA_DIR``, ``BR2LAB_TOKEN``, ``BR2LAB_POLICY``,
+        ``BR2LAB_SYNCHRONOUS``; keyword overrides (from the command line) win."""
         env = os.environ if environ is None else environ
         values: dict = {}
         if env.get("BR2LAB_RIG"):
@@ -50,8 +50,14 @@ class Settings:
             values["token"] = env["BR2LAB_TOKEN"]
         if env.get("BR2LAB_POLICY"):
             values["policy"] = env["BR2LAB_POLICY"]
+        if env.get("BR2LAB_SYNCHRONOUS"):
+            values["synchronous"] = env["BR2LAB_SYNCHRONOUS"].upper()
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
+
+    def __post_init__(self) -> None:
+        if self.synchronous not in ("FULL", "NORMAL"):
+            raise ValueError(f"synchronous must be FULL or NORMAL, got {self.synchronous!r}")
 
     def db_path(self) -> Path:
         from br2lab.runlog import default_data_dir

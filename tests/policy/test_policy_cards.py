@@ -90,3 +90,23 @@ def test_shipped_policies_load_and_carry_their_figures():
         for row in table.values():
             assert row["n"] == row["le_1_5cm"] + row["between_1_5_and_3cm"] + row["ge_3cm"]
     assert load_policy().name == DEFAULT_POLICY
+
+
+@pytest.mark.parametrize("name", ["improved", "paper"])
+def test_small_batch_numpy_forward_picks_the_networks_actions(name):
+    import torch
+
+    from br2lab.policies import SMALL_BATCH, load_policy
+
+    policy = load_policy(name)
+    rng = np.random.default_rng(1)
+    obs = np.concatenate([rng.normal(0, 0.08, (SMALL_BATCH, 3)),
+                          rng.uniform(0, 1, (SMALL_BATCH, 2))], axis=1).astype(np.float32)
+    mask = rng.uniform(size=(SMALL_BATCH, 12)) < 0.7
+    mask[:, 0] = True
+    with torch.no_grad():
+        q = policy.network(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(policy._numpy_q(obs), q, rtol=1e-4, atol=1e-4)
+    assert np.array_equal(policy.greedy_actions(obs), q.argmax(axis=1))
+    assert np.array_equal(policy.greedy_actions(obs, mask),
+                          np.where(mask, q, -np.inf).argmax(axis=1))
