@@ -24,6 +24,16 @@ def Server(rig: Path, data_dir: Path) -> ServiceProcess:
     return ServiceProcess(data_dir, rig=rig, token=TOKEN)
 
 
+def start_and_wait_for_setpoints(lab: Client, n: int) -> int:
+    """Start the paper's waypoints (settle 0.1 s) and return once n setpoints are stored."""
+    run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.1)
+    end = time.monotonic() + 60
+    while lab.get_run(run_id)["n_setpoints"] < n:
+        assert time.monotonic() < end, "the run never got going"
+        time.sleep(0.02)
+    return run_id
+
+
 @pytest.fixture
 def bridge():
     with BridgeProcess(zmq="tcp://127.0.0.1:*", heartbeat_timeout_s=1.0) as b:
@@ -115,11 +125,7 @@ def test_bridge_killed_mid_run_fails_the_run_with_the_reason(tmp_path, rig_file,
     server = Server(rig_file, tmp_path)
     try:
         with Client(server.url, token=TOKEN) as lab:
-            run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.1)
-            end = time.monotonic() + 60
-            while lab.get_run(run_id)["n_setpoints"] < 3:
-                assert time.monotonic() < end
-                time.sleep(0.02)
+            run_id = start_and_wait_for_setpoints(lab, 3)
             bridge.kill()
             run = lab.wait(run_id)
             assert run["state"] == "failed"
@@ -171,11 +177,7 @@ def test_estop_mid_run_over_zeromq_vents_the_bridge_process(tmp_path, rig_file, 
     server = Server(rig_file, tmp_path)
     try:
         with Client(server.url, token=TOKEN) as lab:
-            run_id = lab.run(PAPER_WAYPOINTS, method="exact", settle_s=0.1)
-            end = time.monotonic() + 60
-            while lab.get_run(run_id)["n_setpoints"] < 3:
-                assert time.monotonic() < end
-                time.sleep(0.02)
+            run_id = start_and_wait_for_setpoints(lab, 3)
             assert lab.estop("over ZeroMQ")["vented"]
             run = lab.wait(run_id)
             assert run["state"] == "failed" and "over ZeroMQ" in run["reason"]
