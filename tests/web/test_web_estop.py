@@ -69,3 +69,18 @@ def test_estop_during_run_then_clear_with_confirmation(ui):
     expect(rig_state).to_have_text("SAFE")
     expect(page.locator("#clear-fault")).to_be_hidden()
     assert len(clears) == 1
+
+
+def test_estop_with_a_refused_token_says_it_was_not_sent_then_sends_it(ui):
+    page = ui.open("/#plan")
+    expect(page.locator("#rig-state")).to_have_text("SAFE")
+    page.evaluate("sessionStorage.setItem('br2lab.token', 'stale-token')")
+    page.click("#estop")
+    expect(page.locator("#banner")).to_contain_text("E-STOP NOT SENT YET")
+    expect(page.locator("#banner")).to_contain_text("refused the token")
+    expect(page.locator("#token-dialog")).to_be_visible()
+    expect(page.locator("#rig-state")).to_have_text("SAFE")        # nothing was latched yet
+    page.fill("#token-input", ui.server.token)
+    page.click("#token-save")
+    expect(page.locator("#rig-state")).to_have_text("FAULT")
+    expect(page.locator("#banner")).to_contain_text("every channel vented")

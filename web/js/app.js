@@ -245,9 +245,22 @@ async function pollRig() {
 async function estop() {
   const button = $("#estop");
   button.classList.add("pressed");
-  if (!token.get()) showBanner("E-STOP NOT SENT YET: the service needs the API token. Enter it now.", "bad");
+  const body = { reason: "e-stop from the web UI" };
+  const notSent = (why) => showBanner(`E-STOP NOT SENT YET: ${why}. Enter the token now.`, "bad");
   try {
-    const out = await authed("POST", "/estop", { reason: "e-stop from the web UI" });
+    let out = null;
+    if (!token.get()) {
+      notSent("the service needs the API token");
+    } else {
+      try {
+        out = await request("POST", "/estop", { body, auth: true });
+      } catch (err) {
+        if (err.status !== 401) throw err;
+        token.clear();                       // say so before asking, not after
+        notSent("the service refused the token");
+      }
+    }
+    if (!out) out = await authed("POST", "/estop", body);
     showBanner(out.vented ? "E-STOP: every channel vented, fault latched. Clear the fault (top bar) once the arm is safe."
       : `E-STOP latched, but the rig did not confirm venting (${out.error || "not connected"}). `
         + "The bridge vents on its own about 1 s after it stops hearing from the host.", "bad");
