@@ -20,7 +20,7 @@ _EXPORTS = {
     "br2lab.rig.regulator": ("Applied", "BridgeError", "BridgeInfo", "BridgeLostError",
                              "BridgeRestartedError", "Fault", "PressureReading", "Regulator",
                              "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator",
-                             "ZmqRegulator"),
+                             "VentFailedError", "ZmqRegulator"),
     "br2lab.rig.rigfile": ("RigConfig", "RigFileError", "RunSpec", "default_rig", "load_rig"),
     "br2lab.rig.safety": ("ChannelLimits", "LimitError"),
 }
@@ -32,7 +32,7 @@ __all__ = [
     "Fault", "LimitError", "ManualDigitizer", "MicroScribeDigitizer", "PressureReading",
     "RegistrationError", "Regulator", "RegulatorStatus", "RigConfig", "RigError",
     "RigFileError", "RigidTransform", "RunSpec", "SerialRegulator", "SimDigitizer",
-    "SimRegulator", "TipSample", "ZmqRegulator", "default_rig", "fit_rigid", "load_rig",
+    "SimRegulator", "TipSample", "VentFailedError", "ZmqRegulator", "default_rig", "fit_rigid", "load_rig",
 ]
 
 

@@ -37,7 +37,8 @@ from br2lab.rig.safety import ChannelLimits, LimitError
 
 __all__ = ["Applied", "BridgeClient", "BridgeError", "BridgeInfo", "BridgeLostError",
            "BridgeRestartedError", "Fault", "LimitError", "PressureReading", "Regulator",
-           "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator", "ZmqRegulator"]
+           "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator", "VentFailedError",
+           "ZmqRegulator"]
 
 
 # -- errors -----------------------------------------------------------------------------------
@@ -65,6 +66,17 @@ class BridgeError(RigError):
         self.code = code
         self.bridge_message = message
         self.reply = reply or {}
+
+
+class VentFailedError(BridgeError):
+    """The bridge could not write 0 V (``vent``, ``estop`` or ``clear`` answered ``BACKEND``).
+
+    Pressure may still be on the regulators: never report the rig as vented after this. The
+    bridge has latched BACKEND and retries the vent on every tick; ``status().vent_pending``
+    says when it got through."""
+
+
+VENT_OPS = ("vent", "estop", "clear")
 
 
 # -- what the drivers return --------------------------------------------------------------------
@@ -141,6 +153,7 @@ class RegulatorStatus:
     t_bridge_s: float
     t_host_s: float
     link_ok: bool = True
+    vent_pending: bool = False       # a vent the DAC refused, being retried by the bridge
 
 
 @runtime_checkable
@@ -495,7 +508,7 @@ class BridgeClient:
                 reply = self._link.exchange(request)
         t1 = time.monotonic()
         if not reply.get("ok"):
-            raise BridgeError(str(reply.get("error", "?")), str(reply.get("message", "")), reply)
+            raise _refusal("estop", reply)
         if self.info is not None and self._lost is None:
             try:
                 return self.status()
@@ -523,7 +536,8 @@ class BridgeClient:
             measured_kpa=dict(reply.get("measured_kpa") or {}), volts=dict(reply.get("volts", {})),
             faults=faults, heartbeat_age_s=reply.get("heartbeat_age_s"),
             last_seq=int(reply.get("last_seq", 0)), t_bridge_s=reply["t_ms"] / 1000.0,
-            t_host_s=t1, link_ok=self._lost is None)
+            t_host_s=t1, link_ok=self._lost is None,
+            vent_pending=bool(reply.get("vent_pending", False)))
 
     def bridge_time_s(self) -> float:
         """The host's estimate of the bridge's monotonic clock now."""
@@ -570,7 +584,7 @@ class BridgeClient:
             self._lost = err
             raise err
         if not reply.get("ok"):
-            raise BridgeError(str(reply.get("error", "?")), str(reply.get("message", "")), reply)
+            raise _refusal(reply.get("op"), reply)
 
     def _offset_s(self) -> float:
         if not self._offsets:
@@ -593,6 +607,12 @@ class BridgeClient:
         thread, self._hb_thread = self._hb_thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=5.0)
+
+
+def _refusal(op, reply: dict) -> BridgeError:
+    code = str(reply.get("error", "?"))
+    cls = VentFailedError if code == wire.ErrorCode.BACKEND and op in VENT_OPS else BridgeError
+    return cls(code, str(reply.get("message", "")), reply)
 
 
 # -- the three regulators ---------------------------------------------------------------------

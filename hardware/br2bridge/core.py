@@ -17,6 +17,13 @@ alone decides what reaches the DAC. Its rules, in the order a ``set`` meets them
 The watchdog vents every channel and latches LINK_LOST when ARMED and no ``arm``, ``set`` or
 ``heartbeat`` has arrived for ``heartbeat_timeout_s``. Every value written to the DAC is logged
 with its monotonic timestamp.
+
+A vent is a DAC write like any other and can fail (a transient FPGA error). A failed vent is not
+reported as a vent: ``_applied`` and ``_volts`` always hold what was last *actually* written,
+the bridge latches BACKEND, sets ``vent_pending`` (reported by ``status``) and retries the vent on
+every tick and every request until a write succeeds; ``vent``, ``estop`` and ``clear`` whose
+vent failed reply ``BACKEND``. A failure to write the setpoint log (a full disk) is not a failed
+vent: it is counted (``log_errors`` in ``status``) and the vent stands.
 """
 
 from __future__ import annotations
@@ -133,6 +140,8 @@ class BridgeCore:
         self._applied = {n: 0.0 for n in self.names}
         self._volts = {n: 0.0 for n in self.names}
         self._last_ramp = None
+        self.vent_pending = False    # a vent was asked for and the DAC write failed: retry
+        self.log_errors = 0          # setpoint-log writes that failed (the DAC write stood)
         self.started = False
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -144,10 +153,16 @@ class BridgeCore:
         self._write({n: 0.0 for n in self.names}, now, "boot", None)
         self.started = True
 
-    def shutdown(self, cause: str = "exit") -> None:
-        """Vent and close the backend (on exit, signal, or exception)."""
+    def shutdown(self, cause: str = "exit", attempts: int = 20) -> None:
+        """Vent and close the backend (on exit, signal, or exception).
+
+        A failed vent is retried up to ``attempts`` times, 10 ms apart, before the backend is
+        closed (whose own close writes 0 V once more)."""
         try:
-            self._vent(self.clock(), cause)
+            for attempt in range(attempts):
+                if self._vent(self.clock(), cause):
+                    break
+                time.sleep(0.01)
         finally:
             try:
                 self.backend.close()
@@ -205,6 +220,9 @@ class BridgeCore:
         """Run the watchdog and any slew ramps; True when the state changed (publish it)."""
         now = self.clock() if now is None else now
         changed = False
+        if self.vent_pending:
+            if self._vent(now, "vent-retry"):
+                changed = True
         if self.state == "ARMED" and self.last_hb is not None:
             silence = now - self.last_hb
             if silence > self.config.heartbeat_timeout_s:
@@ -240,7 +258,8 @@ class BridgeCore:
         return self._ok(req, now, last_seq=self.last_seq, target_kpa=dict(self._target),
                         applied_kpa=dict(self._applied), volts=dict(self._volts),
                         measured_kpa=measured if measured is not None else {},
-                        heartbeat_age_s=age, faults=list(self.faults))
+                        heartbeat_age_s=age, faults=list(self.faults),
+                        vent_pending=self.vent_pending, log_errors=self.log_errors)
 
     def _op_arm(self, req, now):
         if self.state == "FAULT":
@@ -256,7 +275,8 @@ class BridgeCore:
         return self._ok(req, now)
 
     def _op_vent(self, req, now):
-        self._vent(now, "vent")
+        if not self._vent(now, "vent"):
+            return self._vent_failed(req, now)
         if self.state == "ARMED":
             self.state = "SAFE"
         return self._ok(req, now)
@@ -264,11 +284,14 @@ class BridgeCore:
     def _op_estop(self, req, now):
         reason = req.get("reason") or "emergency stop from host"
         self._fault(FaultCode.ESTOP, reason, now)
+        if self.vent_pending:
+            return self._vent_failed(req, now)
         return self._ok(req, now)
 
     def _op_clear(self, req, now):
         if self.state == "FAULT":
-            self._vent(now, "clear")  # already vented; make sure
+            if not self._vent(now, "clear"):  # already vented; make sure
+                return self._vent_failed(req, now)
             self.faults = []
             self.state = "SAFE"
             self.last_hb = None
@@ -366,29 +389,54 @@ class BridgeCore:
             volts[ch.name] = v
         self._write(volts, now, "ramp" if seq is None else "set", seq, applied)
 
-    def _write(self, volts: dict, now: float, cause: str, seq, kpa: dict = None) -> None:
+    def _write(self, volts: dict, now: float, cause: str, seq, kpa: dict = None,
+               log_failure_ok: bool = False) -> None:
+        """Write the DAC, then (only once it took the values) record them and log them.
+
+        A log failure raises (a set that cannot be logged is an INTERNAL fault, which vents),
+        except with ``log_failure_ok`` (a vent: the DAC write stands; the failure is counted)."""
         self.backend.write_volts(volts, now)
         self._volts = dict(volts)
         if kpa is not None:
             self._applied = dict(kpa)
-        self.log.record(now, cause, seq, self._applied, self._volts)
-
-    def _vent(self, now: float, cause: str) -> None:
-        self._target = {n: 0.0 for n in self.names}
         try:
-            self._write({n: 0.0 for n in self.names}, now, cause, None,
-                        {n: 0.0 for n in self.names})
-        except Exception as exc:
-            self._applied = {n: 0.0 for n in self.names}
-            self.faults.append({"code": FaultCode.BACKEND, "message": "vent failed: %s" % exc,
-                                "t_ms": round(now * 1000.0, 3)})
-            self.state = "FAULT"
+            self.log.record(now, cause, seq, self._applied, self._volts)
+        except Exception:
+            self.log_errors += 1
+            if not log_failure_ok:
+                raise
 
-    def _fault(self, code: str, message: str, now: float) -> None:
-        self._vent(now, "fault:" + code)
+    def _vent(self, now: float, cause: str) -> bool:
+        """0 V on every channel; True when the DAC took it. On failure: BACKEND latched (once
+        per episode), ``vent_pending`` set (``tick`` retries), state FAULT, and ``_applied`` /
+        ``_volts`` left at what the DAC still holds."""
+        self._target = {n: 0.0 for n in self.names}
+        zeros = {n: 0.0 for n in self.names}
+        try:
+            self._write(zeros, now, cause, None, dict(zeros), log_failure_ok=True)
+        except Exception as exc:
+            if not self.vent_pending:
+                self._add_fault(FaultCode.BACKEND, "vent failed (retried every tick): %s"
+                                % exc, now)
+            self.vent_pending = True
+            self.state = "FAULT"
+            return False
+        self.vent_pending = False
+        return True
+
+    def _vent_failed(self, req, now) -> dict:
+        return self._error(req["id"], req["op"], ErrorCode.BACKEND, "the DAC refused the vent "
+                           "write: volts may still be on the regulators (status shows them); "
+                           "BACKEND latched, the bridge retries the vent every tick", now)
+
+    def _add_fault(self, code: str, message: str, now: float) -> None:
         self.faults.append({"code": code, "message": message[:200],
                             "t_ms": round(now * 1000.0, 3)})
         del self.faults[:-MAX_FAULTS]
+
+    def _fault(self, code: str, message: str, now: float) -> None:
+        self._vent(now, "fault:" + code)
+        self._add_fault(code, message, now)
         self.state = "FAULT"
 
     def _common(self, now: float) -> dict:

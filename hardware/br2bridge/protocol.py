@@ -117,6 +117,7 @@ REPLY_FIELDS = {
     # set / status
     "seq": INT, "duplicate": BOOL, "target_kpa": MAP, "applied_kpa": MAP, "volts": MAP,
     "measured_kpa": MAP, "heartbeat_age_s": OPT_FLOAT, "faults": FAULTS,
+    "vent_pending": BOOL, "log_errors": INT,
 }
 
 COMMON_REPLY_FIELDS = ("state", "armed", "t_ms", "boot")
