@@ -7,8 +7,11 @@ Examples::
     python -m br2bridge --config /home/admin/br2bridge.json          # on the myRIO
 
 Configuration is a JSON file (``--config``) and/or flags; flags win. The bridge prints one line
-``br2bridge ready ...`` on stdout when it listens, vents on SIGTERM/SIGINT/SIGHUP and on exit,
-and exits 2 on a bad configuration (the message names the field).
+``br2bridge ready ...`` on stdout when it listens, vents on exit and on every catchable signal
+whose default action would end the process (``terminating_signals()``: TERM, INT, HUP, QUIT,
+USR1, USR2, ALRM, VTALRM, PROF, XCPU, XFSZ, PWR, ABRT, TRAP, SYS, IO, STKFLT and the real-time
+signals, where the platform has them), and exits 2 on a bad configuration (the message names the
+field). SIGKILL and a power cut cannot be caught: see PROTOCOL.md section 6.
 """
 
 from __future__ import annotations
@@ -38,6 +41,38 @@ CONFIG_KEYS = {"channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "z
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
 SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
 NIFPGA_KEYS = {"bitfile", "resource"}
+
+
+_TERMINATING_SIGNAL_NAMES = (
+    # POSIX default action "terminate" or "core", sent from outside the process
+    "SIGTERM", "SIGINT", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGVTALRM",
+    "SIGPROF", "SIGXCPU", "SIGXFSZ", "SIGPWR", "SIGABRT", "SIGTRAP", "SIGSYS", "SIGIO",
+    "SIGPOLL", "SIGSTKFLT", "SIGLOST", "SIGEMT", "SIGINFO",
+)
+# Not handled: SIGKILL and SIGSTOP (cannot be caught); SIGSEGV, SIGBUS, SIGFPE, SIGILL (raised
+# by a faulting instruction: a Python-level handler cannot run before the process dies or
+# loops); SIGPIPE (Python ignores it; a broken pipe is an exception).
+
+
+def terminating_signals() -> list:
+    """Every catchable signal of this platform whose default action ends the process."""
+    out = []
+    for name in _TERMINATING_SIGNAL_NAMES:
+        sig = getattr(signal, name, None)
+        if sig is not None and sig not in out:
+            out.append(sig)
+    lo, hi = getattr(signal, "SIGRTMIN", None), getattr(signal, "SIGRTMAX", None)
+    if lo is not None and hi is not None:
+        out.extend(n for n in range(int(lo), int(hi) + 1) if n not in out)
+    return out
+
+
+def signal_name(signum) -> str:
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        lo = getattr(signal, "SIGRTMIN", None)
+        return "SIGRTMIN+%d" % (signum - lo) if lo is not None else "SIG%d" % signum
 
 
 class ConfigError(ValueError):
@@ -197,13 +232,17 @@ def main(argv=None) -> int:
         print("br2bridge: %s" % exc, file=sys.stderr)
         return 2
     stop = threading.Event()
+    caught = []
 
     def on_signal(signum, frame):
+        caught.append(signum)
         stop.set()
 
-    for sig in (signal.SIGTERM, signal.SIGINT, getattr(signal, "SIGHUP", None)):
-        if sig is not None:
+    for sig in terminating_signals():
+        try:
             signal.signal(sig, on_signal)
+        except (OSError, RuntimeError, ValueError):
+            pass  # reserved by the C library on this platform
     tick_s = float(cfg.get("tick_ms", 5.0)) / 1000.0
     if cfg.get("rt_priority"):
         # before any thread exists: ZeroMQ's I/O thread inherits the policy
@@ -235,7 +274,8 @@ def main(argv=None) -> int:
         return 1
     finally:
         try:
-            core.shutdown("exit")  # vent, whatever happened
+            # vent, whatever happened
+            core.shutdown("signal:%s" % signal_name(caught[0]) if caught else "exit")
         finally:
             if server is not None:
                 server.close()

@@ -257,7 +257,7 @@ def test_sigterm_vents_before_exit(zmq_bridge, raw, read_log):
     assert zmq_bridge.terminate() == 0
     records = read_log(zmq_bridge.log_path)
     assert records[0]["cause"] == "boot" and records[1]["cause"] == "set"
-    assert records[-1]["cause"] == "exit" and records[-1]["volts"]["bend"] == 0.0
+    assert records[-1]["cause"] == "signal:SIGTERM" and records[-1]["volts"]["bend"] == 0.0
     assert "vented" in zmq_bridge.stderr_text()
 
 
@@ -351,3 +351,34 @@ def test_estop_on_a_dead_bridge_raises_lost(zmq_bridge):
             reg.estop("too late")
     finally:
         reg.close()
+
+
+SIGNALS_THAT_TERMINATE = ["SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGVTALRM", "SIGPROF",
+                          "SIGXCPU", "SIGXFSZ", "SIGPWR"]
+
+
+def test_every_catchable_terminating_signal_is_handled():
+    from br2bridge.__main__ import terminating_signals
+    handled = {s.name if hasattr(s, "name") else s for s in terminating_signals()}
+    for name in ["SIGTERM", "SIGINT", "SIGHUP"] + SIGNALS_THAT_TERMINATE:
+        if hasattr(signal, name):
+            assert getattr(signal, name) in terminating_signals(), name
+    assert signal.SIGKILL not in terminating_signals() and signal.SIGSTOP not in handled
+    assert signal.SIGSEGV not in terminating_signals()  # synchronous: cannot be handled safely
+    if hasattr(signal, "SIGRTMIN"):
+        assert signal.SIGRTMIN in terminating_signals()
+
+
+@pytest.mark.parametrize("name", ["SIGQUIT", "SIGUSR1", "SIGALRM", "SIGXCPU", "SIGPWR"])
+def test_terminating_signals_vent_before_exit(tmp_path, read_log, raw_client, name):
+    sig = getattr(signal, name)
+    log = tmp_path / "setpoints.jsonl"
+    with BridgeProcess(zmq="tcp://127.0.0.1:*", log=log, heartbeat_timeout_s=30.0) as bridge:
+        raw = raw_client(bridge.endpoint)
+        raw.request("arm")
+        assert raw.request("set", seq=1, kpa={"bend": 80.0})["ok"]
+        os.kill(bridge.pid, sig)
+        assert bridge.proc.wait(timeout=10) == 0
+        records = read_log(log)
+        assert records[-1]["cause"] == f"signal:{name}", records[-1]
+        assert records[-1]["volts"] == {"bend": 0.0, "rot1": 0.0, "rot2": 0.0}
