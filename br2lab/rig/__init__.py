@@ -18,7 +18,7 @@ _EXPORTS = {
                              "SimDigitizer", "TipSample"),
     "br2lab.rig.registration": ("RegistrationError", "RigidTransform", "fit_rigid"),
     "br2lab.rig.regulator": ("Applied", "BridgeError", "BridgeInfo", "BridgeLostError",
-                             "BridgeRestartedError", "Fault", "PressureReading", "Regulator",
+                             "BridgeProtocolError", "BridgeRestartedError", "Fault", "PressureReading", "Regulator",
                              "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator",
                              "VentFailedError", "ZmqRegulator"),
     "br2lab.rig.rigfile": ("RigConfig", "RigFileError", "RunSpec", "default_rig", "load_rig"),
@@ -27,7 +27,8 @@ _EXPORTS = {
 _WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 
 __all__ = [
-    "Applied", "BridgeError", "BridgeInfo", "BridgeLostError", "BridgeRestartedError",
+    "Applied", "BridgeError", "BridgeInfo", "BridgeLostError", "BridgeProtocolError",
+    "BridgeRestartedError",
     "ChannelLimits", "Digitizer", "DigitizerDisconnected", "DigitizerError", "DigitizerInfo",
     "Fault", "LimitError", "ManualDigitizer", "MicroScribeDigitizer", "PressureReading",
     "RegistrationError", "Regulator", "RegulatorStatus", "RigConfig", "RigError",

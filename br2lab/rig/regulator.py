@@ -36,9 +36,9 @@ from br2bridge import protocol as wire
 from br2lab.rig.safety import ChannelLimits, LimitError
 
 __all__ = ["Applied", "BridgeClient", "BridgeError", "BridgeInfo", "BridgeLostError",
-           "BridgeRestartedError", "Fault", "LimitError", "PressureReading", "Regulator",
-           "RegulatorStatus", "RigError", "SerialRegulator", "SimRegulator", "VentFailedError",
-           "ZmqRegulator"]
+           "BridgeProtocolError", "BridgeRestartedError", "Fault", "LimitError",
+           "PressureReading", "Regulator", "RegulatorStatus", "RigError", "SerialRegulator",
+           "SimRegulator", "VentFailedError", "ZmqRegulator"]
 
 
 # -- errors -----------------------------------------------------------------------------------
@@ -56,6 +56,11 @@ class BridgeLostError(RigError):
 
 class BridgeRestartedError(BridgeLostError):
     """The bridge answered with a new boot id: it restarted (vented, disarmed) mid-session."""
+
+
+class BridgeProtocolError(RigError):
+    """The bridge's reply could not be read (not JSON, oversize, not a reply line): a bridge of
+    another version or a bug. Not retried: the same request would get the same reply."""
 
 
 class BridgeError(RigError):
@@ -248,11 +253,15 @@ class _ZmqLink:
                                                           zmq.POLLIN):
                     break
                 try:
-                    reply = wire.decode_json(holder.sock.recv(zmq.NOBLOCK))
+                    reply = wire.decode_json(holder.sock.recv(zmq.NOBLOCK),
+                                             max_bytes=wire.MAX_REPLY_BYTES)
                 except zmq.Again:
                     continue
-                except wire.ProtocolError:
-                    continue  # garbage on the wire: keep waiting for our reply
+                except wire.ProtocolError as exc:
+                    # a DEALER's only peer is the bridge: what it sent is unreadable
+                    raise BridgeProtocolError(f"bridge at {self.endpoint} sent an unreadable "
+                                              f"reply to {request.get('op')}: {exc.message}"
+                                              ) from exc
                 if reply.get("id") == request.get("id"):
                     return reply
                 # a late reply to an earlier request: drop it
@@ -328,8 +337,12 @@ class _SerialLink:
                         break  # timed out mid-line
                     try:
                         reply = wire.decode_reply_line(raw)
-                    except wire.ProtocolError:
-                        continue
+                    except wire.ProtocolError as exc:
+                        if raw.startswith((b"OK", b"ERR")):
+                            raise BridgeProtocolError(
+                                f"bridge at {self.endpoint} sent an unreadable reply line to "
+                                f"{request.get('op')}: {exc.message}") from exc
+                        continue  # not a reply line (PROTOCOL.md 4: skip it)
                     if reply.get("id") == request.get("id"):
                         return reply
             except (serial.SerialException, OSError, BridgeLostError):
@@ -352,7 +365,12 @@ class _InProcessLink:
         pass
 
     def exchange(self, request: dict) -> dict:
-        return wire.decode_json(self.server.request_json(wire.encode_json(request)))
+        data = self.server.request_json(wire.encode_json(request))
+        try:
+            return wire.decode_json(data, max_bytes=wire.MAX_REPLY_BYTES)
+        except wire.ProtocolError as exc:
+            raise BridgeProtocolError(f"in-process bridge sent an unreadable reply to "
+                                      f"{request.get('op')}: {exc.message}") from exc
 
     def close(self) -> None:
         pass

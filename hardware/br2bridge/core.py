@@ -37,9 +37,9 @@ import time
 
 from . import __version__
 from .calibration import CalibrationError
-from .protocol import (MAX_MESSAGE_BYTES, PROTOCOL_VERSION, ErrorCode, FaultCode,
-                       ProtocolError, decode_json, decode_request_line, encode_json,
-                       encode_reply_line, validate_request)
+from .protocol import (MAX_MESSAGE_BYTES, MAX_REPLY_BYTES, PROTOCOL_VERSION, ErrorCode,
+                       FaultCode, ProtocolError, decode_json, decode_request_line, encode_json,
+                       encode_reply_line, fit_reply, validate_request)
 
 MAX_FAULTS = 16
 """Latched faults kept (oldest dropped first); the state stays FAULT while any is latched."""
@@ -178,7 +178,7 @@ class BridgeCore:
             obj = decode_json(data)
         except ProtocolError as exc:
             return encode_json(self._error(None, None, exc.code, exc.message, now))
-        return encode_json(self.handle(obj, now))
+        return fit_reply(self.handle(obj, now))
 
     def handle_line(self, line: bytes, now: float = None) -> bytes:
         """One request line (terminator removed) in, one reply line out; never raises."""
@@ -249,7 +249,8 @@ class BridgeCore:
                         volts_max={c.name: round(c.volts_max, 6) for c in cfg.channels},
                         slew_kpa_s={c.name: c.slew_kpa_s or 0.0 for c in cfg.channels},
                         cal_id=cfg.cal_id, heartbeat_timeout_s=cfg.heartbeat_timeout_s,
-                        max_message_bytes=MAX_MESSAGE_BYTES, last_seq=self.last_seq,
+                        max_message_bytes=MAX_MESSAGE_BYTES, max_reply_bytes=MAX_REPLY_BYTES,
+                        last_seq=self.last_seq,
                         faults=list(self.faults))
 
     def _op_status(self, req, now):

@@ -26,6 +26,11 @@ PROTOCOL_VERSION = 1
 MAX_MESSAGE_BYTES = 4096
 """Largest request (JSON message or serial line, terminator excluded) the bridge accepts."""
 
+MAX_REPLY_BYTES = 65536
+"""Largest reply (or telemetry payload) a host must accept; the bridge never sends more. A
+request is small and the bridge protects itself with MAX_MESSAGE_BYTES; a reply can carry 16
+faults of 200 characters each (up to ~15 kB in JSON with escapes), so it has its own limit."""
+
 MAX_ID_CHARS = 64
 """Longest string request id; integer ids must be 0 <= id < 2**53."""
 
@@ -113,11 +118,11 @@ REPLY_FIELDS = {
     # hello
     "protocol": INT, "bridge": STR, "backend": STR, "channels": LIST, "limits_kpa": MAP,
     "volts_max": MAP, "slew_kpa_s": MAP, "cal_id": STR, "heartbeat_timeout_s": FLOAT,
-    "max_message_bytes": INT, "last_seq": INT,
+    "max_message_bytes": INT, "max_reply_bytes": INT, "last_seq": INT,
     # set / status
     "seq": INT, "duplicate": BOOL, "target_kpa": MAP, "applied_kpa": MAP, "volts": MAP,
     "measured_kpa": MAP, "heartbeat_age_s": OPT_FLOAT, "faults": FAULTS,
-    "vent_pending": BOOL, "log_errors": INT,
+    "vent_pending": BOOL, "log_errors": INT, "faults_truncated": BOOL,
 }
 
 COMMON_REPLY_FIELDS = ("state", "armed", "t_ms", "boot")
@@ -232,11 +237,12 @@ def _reject_constant(name):
     raise ValueError("non-JSON constant %s" % name)
 
 
-def decode_json(data: bytes) -> dict:
-    """Parse one JSON message (request or reply); ProtocolError for anything else."""
-    if len(data) > MAX_MESSAGE_BYTES:
+def decode_json(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> dict:
+    """Parse one JSON message; ProtocolError for anything else. ``max_bytes`` is the request
+    limit by default; a host decoding replies passes ``MAX_REPLY_BYTES``."""
+    if len(data) > max_bytes:
         raise ProtocolError(ErrorCode.OVERSIZE, "message of %d bytes exceeds %d bytes"
-                            % (len(data), MAX_MESSAGE_BYTES))
+                            % (len(data), max_bytes))
     try:
         obj = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
@@ -504,4 +510,17 @@ def encode_telemetry(status: dict) -> bytes:
 def decode_telemetry(frame: bytes) -> dict:
     if not frame.startswith(TELEMETRY_TOPIC):
         raise ProtocolError(ErrorCode.MALFORMED, "telemetry frame without the status topic")
-    return decode_json(frame[len(TELEMETRY_TOPIC):])
+    return decode_json(frame[len(TELEMETRY_TOPIC):], max_bytes=MAX_REPLY_BYTES)
+
+
+def fit_reply(reply: dict) -> bytes:
+    """Encode a reply, guaranteed within MAX_REPLY_BYTES: if it is larger, fault messages are
+    dropped (codes and times kept) and ``faults_truncated`` is set."""
+    out = encode_json(reply)
+    if len(out) <= MAX_REPLY_BYTES or not reply.get("faults"):
+        return out
+    slim = dict(reply)
+    slim["faults"] = [{"code": f.get("code"), "message": "", "t_ms": f.get("t_ms")}
+                      for f in reply["faults"]]
+    slim["faults_truncated"] = True
+    return encode_json(slim)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import threading
 import time
 
-from .protocol import MAX_MESSAGE_BYTES, ErrorCode, encode_json, encode_reply_line, \
-    encode_telemetry
+from .protocol import TELEMETRY_TOPIC, MAX_MESSAGE_BYTES, ErrorCode, encode_json, \
+    encode_reply_line, fit_reply
 
 HARD_MAX_MESSAGE_BYTES = 64 * 1024
 """ZMQ_MAXMSGSIZE: a peer sending more than this is disconnected by libzmq (no reply); between
@@ -73,7 +73,7 @@ class ZmqServer:
             return
         status = self.core.handle({"v": 1, "op": "status"})
         try:
-            self.pub.send(encode_telemetry(status), self.zmq.NOBLOCK)
+            self.pub.send(TELEMETRY_TOPIC + fit_reply(status), self.zmq.NOBLOCK)
         except self.zmq.Again:
             pass
 
