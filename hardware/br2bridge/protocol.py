@@ -349,14 +349,19 @@ def decode_request_line(line) -> dict:
         raise ProtocolError(ErrorCode.UNKNOWN_OP, "unknown op %s (known: %s)"
                             % (_short(tokens[0]), ", ".join(OPS)))
     spec = REQUEST_FIELDS[op]
-    obj = {"v": PROTOCOL_VERSION, "op": op}
+    obj = {"v": PROTOCOL_VERSION, "op": op}  # v=1 assumed unless the line gives v=
     kpa = {}
+    given = set()
     for token in tokens[1:]:
         key, sep, value = token.partition("=")
         if not sep or not key:
             raise ProtocolError(ErrorCode.MALFORMED, "expected key=value, got %s" % _short(token))
-        if key in obj or key in kpa:
-            raise ProtocolError(ErrorCode.BAD_FIELD, "field %s given twice" % key)
+        if key in given:
+            raise ProtocolError(ErrorCode.BAD_FIELD, "field %s given twice" % _short(key, 20))
+        given.add(key)
+        if key == "op":
+            raise ProtocolError(ErrorCode.BAD_FIELD, "op is the first word of the line, not "
+                                "a key=value field")
         if key == "v":
             obj["v"] = _parse_int("v", value)
         elif key == "id":

@@ -404,3 +404,16 @@ def test_example_bridge_config_builds(tmp_path):
     assert [c.ao for c in core.config.channels] == ["A_0", "A_1", "B_0"]
     assert core.config.cal_id.startswith("bend=example-bend-")
     assert core.config.by_name["rot2"].slew_kpa_s == 400
+
+
+@pytest.mark.parametrize("line, start", [
+    (b"hello v=1", b"OK hello"),
+    (b"set v=1 seq=1 bend=1", b"ERR NOT_ARMED"),
+    (b"hello v=2", b"ERR VERSION"),
+    (b"hello v=1 v=1", b"ERR BAD_FIELD"),
+    (b"hello id=3 id=4", b"ERR BAD_FIELD"),
+    (b"set seq=1 bend=1 bend=2", b"ERR BAD_FIELD"),
+])
+def test_line_form_v_is_optional_and_keys_are_given_once(line, start):
+    core, _, _ = make_core()
+    assert core.handle_line(line).startswith(start), core.handle_line(line)
