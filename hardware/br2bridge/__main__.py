@@ -191,11 +191,38 @@ def load_config(args) -> dict:
     cfg.setdefault("backend", "sim")
     if cfg["backend"] not in ("sim", "nifpga"):
         raise ConfigError("config: backend must be sim or nifpga, got %r" % cfg["backend"])
+    _check_timing(cfg)
     if not cfg.get("zmq") and not cfg.get("serial"):
         raise ConfigError("give a transport: --zmq ENDPOINT or --serial PORT")
     if cfg.get("zmq") and cfg.get("serial"):
         raise ConfigError("give one transport, --zmq or --serial, not both")
     return cfg
+
+
+MAX_TICK_MS = 20.0
+"""The loop period's upper bound: the watchdog vents at most one tick late."""
+
+
+def _number(cfg: dict, key: str, default: float) -> float:
+    value = cfg.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+        raise ConfigError("config: %s must be a number, got %r" % (key, value))
+    return float(value)
+
+
+def _check_timing(cfg: dict) -> None:
+    """tick_ms in (0, 20] and <= heartbeat_timeout_s / 10; telemetry_hz in [0, 1000]."""
+    timeout_s = _number(cfg, "heartbeat_timeout_s", 1.0)
+    tick_ms = _number(cfg, "tick_ms", 5.0)
+    if not 0.0 < tick_ms <= MAX_TICK_MS:
+        raise ConfigError("config: tick_ms must be in (0, %g] ms, got %r" % (MAX_TICK_MS, tick_ms))
+    if tick_ms > timeout_s * 1000.0 / 10.0:
+        raise ConfigError("config: tick_ms %g ms is above heartbeat_timeout_s / 10 = %g ms: the "
+                          "watchdog could vent a tenth of its timeout late"
+                          % (tick_ms, timeout_s * 100.0))
+    hz = _number(cfg, "telemetry_hz", 20.0)
+    if not 0.0 <= hz <= 1000.0:
+        raise ConfigError("config: telemetry_hz must be in [0, 1000] (0 = off), got %r" % hz)
 
 
 def build_core(cfg: dict, clock=None) -> BridgeCore:

@@ -14,6 +14,11 @@ import time
 from .protocol import TELEMETRY_TOPIC, MAX_MESSAGE_BYTES, ErrorCode, encode_json, \
     encode_reply_line, fit_reply
 
+SERIAL_WRITE_TIMEOUT_S = 0.05
+"""A reply write that cannot complete within this (the peer stopped reading, flow control
+stuck) is abandoned: the port is closed and reopened later, and the watchdog keeps ticking
+meanwhile. So a blocked write delays a vent by at most 50 ms (a 1 s timeout delayed it 1 s)."""
+
 HARD_MAX_MESSAGE_BYTES = 64 * 1024
 """ZMQ_MAXMSGSIZE: a peer sending more than this is disconnected by libzmq (no reply); between
 MAX_MESSAGE_BYTES and this, the bridge replies OVERSIZE."""
@@ -121,7 +126,7 @@ class SerialServer:
 
     def _open(self) -> None:
         self.ser = self.serial.serial_for_url(self.port, baudrate=self.baud, timeout=self.tick_s,
-                                              write_timeout=1.0)
+                                              write_timeout=SERIAL_WRITE_TIMEOUT_S)
         self.ser.reset_input_buffer()
 
     def _reply(self, data: bytes) -> None:

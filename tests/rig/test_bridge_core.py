@@ -417,3 +417,21 @@ def test_example_bridge_config_builds(tmp_path):
 def test_line_form_v_is_optional_and_keys_are_given_once(line, start):
     core, _, _ = make_core()
     assert core.handle_line(line).startswith(start), core.handle_line(line)
+
+
+@pytest.mark.parametrize("flags, match", [
+    (["--tick-ms", "25"], r"tick_ms .*\(0, 20\]"),
+    (["--tick-ms", "0"], r"tick_ms"),
+    (["--tick-ms", "nan"], r"tick_ms"),
+    (["--tick-ms", "10", "--heartbeat-timeout", "0.05"], r"heartbeat_timeout_s / 10"),
+    (["--telemetry-hz", "-1"], r"telemetry_hz"),
+])
+def test_tick_is_bounded_by_20_ms_and_a_tenth_of_the_watchdog(flags, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(build_parser().parse_args(["--zmq", "x"] + flags))
+    assert load_config(build_parser().parse_args(["--zmq", "x", "--tick-ms", "20"]))
+
+
+def test_serial_write_timeout_cannot_stall_the_watchdog():
+    from br2bridge.transports import SERIAL_WRITE_TIMEOUT_S
+    assert SERIAL_WRITE_TIMEOUT_S <= 0.05

@@ -152,3 +152,36 @@ def test_oversize_line_is_refused(serial_bridge, terminal):
     terminal.write(b"set " + b"bend=1 " * 1000 + b"\n")
     assert terminal.read_until(b"\n").startswith(b"ERR OVERSIZE")
     assert type_line(terminal, "hello").startswith("OK hello")
+
+
+def test_a_blocked_serial_write_does_not_stall_the_watchdog(tmp_path, read_log):
+    """The host stops reading (a hung terminal program): the bridge's replies fill the pty and
+    its writes block. The watchdog must still vent on time (it would not with a 1 s write
+    timeout). Delays are measured in the bridge's log, on its own clock."""
+    import os
+    import tty
+
+    from br2lab.rig.harness import BridgeProcess
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    log = tmp_path / "setpoints.jsonl"
+    bridge = BridgeProcess(serial=os.ttyname(slave), heartbeat_timeout_s=0.5, log=log)
+    try:
+        os.write(master, b"arm\nset seq=1 bend=50\n")
+        time.sleep(0.2)
+        os.set_blocking(master, False)
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:  # status lines do not feed the watchdog; never read
+            try:
+                os.write(master, b"status\n" * 64)
+            except BlockingIOError:
+                time.sleep(0.005)
+        vents = [r for r in read_log(log) if r["cause"] == "fault:LINK_LOST"]
+        sets = [r for r in read_log(log) if r["cause"] == "set"]
+        assert vents, "no vent within 1.5 s of silence"
+        delay = vents[0]["t_mono"] - sets[0]["t_mono"]
+        assert 0.5 <= delay <= 0.5 + 0.3, delay  # 1.2 s with the old 1 s write timeout
+    finally:
+        bridge.close()
+        os.close(master)
+        os.close(slave)
