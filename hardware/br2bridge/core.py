@@ -8,7 +8,9 @@ alone decides what reaches the DAC. Its rules, in the order a ``set`` meets them
    until ``clear``);
 2. sequence: ``seq`` must exceed the last applied one (a resend of the last set with the same
    ``seq`` and values is answered from the record, applying nothing twice);
-3. freshness: a ``deadline_ms`` (bridge clock) in the past is STALE;
+   and it may exceed it by at most MAX_SEQ_STEP (BAD_FIELD otherwise);
+3. freshness: a ``deadline_ms`` (bridge clock) in the past is STALE; one more than
+   MAX_DEADLINE_AHEAD_MS (60 s) ahead, or ttl_ms + 1 s when ttl_ms is given, is BAD_FIELD;
 4. every channel named, every value finite and within [0, limit_kpa];
 5. calibration to volts, and the volts again within [0, volts_max] (the limit's voltage);
    a failure here means the calibration is inconsistent: vent and latch VOLTS_LIMIT;
@@ -37,7 +39,8 @@ import time
 
 from . import __version__
 from .calibration import CalibrationError
-from .protocol import (MAX_MESSAGE_BYTES, MAX_REPLY_BYTES, PROTOCOL_VERSION, ErrorCode,
+from .protocol import (MAX_DEADLINE_AHEAD_MS, MAX_MESSAGE_BYTES, MAX_REPLY_BYTES, MAX_SEQ_STEP,
+                       PROTOCOL_VERSION, ErrorCode,
                        FaultCode, ProtocolError, decode_json, decode_request_line, encode_json,
                        encode_reply_line, fit_reply, validate_request)
 
@@ -314,12 +317,18 @@ class BridgeCore:
         if seq <= self.last_seq:
             raise ProtocolError(ErrorCode.OUT_OF_ORDER, "seq %d is not greater than the last "
                                 "applied seq %d" % (seq, self.last_seq))
+        if seq - self.last_seq > MAX_SEQ_STEP:
+            raise ProtocolError(ErrorCode.BAD_FIELD, "seq %d jumps more than %d past the last "
+                                "applied seq %d" % (seq, MAX_SEQ_STEP, self.last_seq))
         now_ms = now * 1000.0
         deadline = req.get("deadline_ms")
         if deadline is not None:
             if now_ms > deadline:
                 raise ProtocolError(ErrorCode.STALE, "set seq %d arrived %.1f ms after its "
                                     "deadline" % (seq, now_ms - deadline))
+            if deadline - now_ms > MAX_DEADLINE_AHEAD_MS:
+                raise ProtocolError(ErrorCode.BAD_FIELD, "deadline_ms is %.6g ms ahead, more "
+                                    "than %.0f ms" % (deadline - now_ms, MAX_DEADLINE_AHEAD_MS))
             ttl = req.get("ttl_ms")
             if ttl is not None and deadline - now_ms > ttl + 1000.0:
                 raise ProtocolError(ErrorCode.BAD_FIELD, "deadline_ms is %.0f ms ahead, more "

@@ -31,6 +31,14 @@ MAX_REPLY_BYTES = 65536
 request is small and the bridge protects itself with MAX_MESSAGE_BYTES; a reply can carry 16
 faults of 200 characters each (up to ~15 kB in JSON with escapes), so it has its own limit."""
 
+MAX_DEADLINE_AHEAD_MS = 60000.0
+"""A set's ``deadline_ms`` may lie at most this far ahead of the bridge's clock (with ``ttl_ms``
+the tighter ttl_ms + 1000 ms applies): a deadline is a freshness bound, not "any time"."""
+
+MAX_SEQ_STEP = 1000000
+"""A set's ``seq`` may exceed the last applied one by at most this: a host cannot jump to the
+end of the 2**53 range and lock every later set out (reaching it now takes 9e9 sets)."""
+
 MAX_ID_CHARS = 64
 """Longest string request id; integer ids must be 0 <= id < 2**53."""
 

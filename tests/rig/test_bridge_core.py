@@ -435,3 +435,25 @@ def test_tick_is_bounded_by_20_ms_and_a_tenth_of_the_watchdog(flags, match):
 def test_serial_write_timeout_cannot_stall_the_watchdog():
     from br2bridge.transports import SERIAL_WRITE_TIMEOUT_S
     assert SERIAL_WRITE_TIMEOUT_S <= 0.05
+
+
+def test_deadline_without_ttl_is_bounded():
+    core, clock, backend = make_core()
+    req(core, "arm")
+    now_ms = clock.t * 1000.0
+    for ahead in (1e308, wire.MAX_DEADLINE_AHEAD_MS + 1.0):
+        reply = req(core, "set", seq=1, kpa={"bend": 20.0}, deadline_ms=now_ms + ahead)
+        assert reply["error"] == "BAD_FIELD" and "deadline_ms" in reply["message"], reply
+    assert backend.volts()["bend"] == 0.0
+    assert req(core, "set", seq=1, kpa={"bend": 20.0}, deadline_ms=now_ms + 59_000)["ok"]
+
+
+def test_seq_cannot_jump_to_the_end_of_its_range():
+    core, clock, backend = make_core()
+    req(core, "arm")
+    reply = req(core, "set", seq=2 ** 53 - 1, kpa={"bend": 20.0})
+    assert reply["error"] == "BAD_FIELD" and "seq" in reply["message"], reply
+    assert core.last_seq == 0 and backend.volts()["bend"] == 0.0
+    assert req(core, "set", seq=wire.MAX_SEQ_STEP, kpa={"bend": 20.0})["ok"]
+    assert req(core, "set", seq=wire.MAX_SEQ_STEP + 1, kpa={"bend": 21.0})["ok"]  # not locked out
+    assert req(core, "set", seq=3 * wire.MAX_SEQ_STEP, kpa={"bend": 22.0})["error"] == "BAD_FIELD"
