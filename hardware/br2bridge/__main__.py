@@ -25,7 +25,7 @@ import threading
 
 from . import __version__
 from .backends import NiFpgaBackend, SimBackend
-from .calibration import CalibrationError, load_calibration
+from .calibration import CalibrationError, NominalCalibration, load_calibration
 from .core import BridgeConfig, BridgeCore, ChannelConfig, SetpointLog
 
 DEFAULT_CHANNELS = [
@@ -37,7 +37,8 @@ DEFAULT_CHANNELS = [
 ]
 
 CONFIG_KEYS = {"channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq", "pub",
-               "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority"}
+               "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority",
+               "allow_nominal_calibration"}
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
 SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
 NIFPGA_KEYS = {"bitfile", "resource"}
@@ -109,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cal", action="append", metavar="CH=SPEC",
                    help="calibration per channel: nominal, nominal:<kPa/V> or a CSV volts,kpa")
     p.add_argument("--slew", action="append", metavar="CH=KPA_S", help="slew limit, kPa/s")
+    p.add_argument("--allow-nominal-calibration", action="store_true", default=None,
+                   help="let the nifpga backend run a channel on the nominal 180 kPa/V map "
+                   "(the MXP AO alone may be +-200 mV = +-36 kPa off): for calibrating only")
     p.add_argument("--log", metavar="PATH", help="append every applied setpoint (JSON lines)")
     p.add_argument("--tick-ms", type=float, help="loop period, ms (default 5)")
     p.add_argument("--telemetry-hz", type=float, help="PUB status rate (default 20)")
@@ -168,7 +172,8 @@ def load_config(args) -> dict:
     for key, flag in (("backend", "backend"), ("zmq", "zmq"), ("pub", "pub"),
                       ("serial", "serial"), ("baud", "baud"), ("log", "log"),
                       ("heartbeat_timeout_s", "heartbeat_timeout"), ("tick_ms", "tick_ms"),
-                      ("telemetry_hz", "telemetry_hz"), ("rt_priority", "rt_priority")):
+                      ("telemetry_hz", "telemetry_hz"), ("rt_priority", "rt_priority"),
+                      ("allow_nominal_calibration", "allow_nominal_calibration")):
         if getattr(args, flag) is not None:
             cfg[key] = getattr(args, flag)
     sim = dict(cfg.get("sim", {}))
@@ -235,6 +240,13 @@ def build_core(cfg: dict, clock=None) -> BridgeCore:
         config = BridgeConfig(channels, cfg.get("heartbeat_timeout_s", 1.0))
     except (CalibrationError, ValueError, TypeError) as exc:
         raise ConfigError("config: %s" % exc)
+    nominal = [c.name for c in channels if isinstance(c.calibration, NominalCalibration)]
+    if cfg["backend"] == "nifpga" and nominal and cfg.get("allow_nominal_calibration") is not True:
+        raise ConfigError("config: channel(s) %s use the nominal calibration on the real DAC; "
+                          "the myRIO's AO alone may be 200 mV (36 kPa) off: give each channel "
+                          "its measured table (hardware/README.md, 'Calibrating a channel'), or "
+                          "pass --allow-nominal-calibration (config allow_nominal_calibration: "
+                          "true) while you measure it" % ", ".join(nominal))
     max_volts = {c.name: c.volts_max for c in channels}
     names = [c.name for c in channels]
     try:

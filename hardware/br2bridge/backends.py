@@ -13,6 +13,13 @@ in the core cannot put more than the limit's voltage on a regulator's input.
 * ``NiFpgaBackend``: the myRIO-1900 default FPGA personality through NI's ``nifpga`` Python
   API (imported only when this backend is chosen): raw 12-bit codes to ``AO.<ch>.VAL``, latched
   with ``AO.SYS.GO``; optional ITV monitor readback on ``AI.<ch>.VAL`` (1-5 V = 0-900 kPa).
+  Volts become codes through the channel's factory calibration (``ao_code``): NI's C support
+  for myRIO names per-channel weight and offset constants, in nV, ``AO<ch>WGHT`` and
+  ``AO<ch>OFST`` (``AOA_0WGHT``, ``AOA_0OFST``, ...; volts = code * weight + offset). When the
+  session exposes registers of exactly those names, the backend reads them at open (and refuses
+  implausible values); when it does not, it falls back to the nominal 5 V / 4095 codes and says
+  so in ``scaling`` (None). Either way the end-to-end kPa table is what makes the output right;
+  the factory correction only makes the table hold across a board swap.
 """
 
 from __future__ import annotations
@@ -37,6 +44,34 @@ MYRIO_AO_FULL_SCALE_V = 5.0
 
 DEFAULT_BITFILE = "/var/local/natinst/bitfiles/NiFpga_MyRio1900Fpga60.lvbitx"
 """Where NI Linux RT keeps the myRIO-1900 default personality (FPGA v6.0)."""
+
+
+NOMINAL_AO_WEIGHT_V = MYRIO_AO_FULL_SCALE_V / MYRIO_AO_CODES
+"""Volts per code without the factory calibration."""
+
+AO_WEIGHT_NV_RANGE = (1_100_000, 1_350_000)
+"""Plausible factory AO weights, nV per code (nominal 5 V / 4096 = 1 220 703 nV; +-10 %)."""
+
+AO_OFFSET_NV_MAX = 250_000_000
+"""Plausible factory AO offsets, |nV| (the MXP AO's absolute accuracy is +-200 mV)."""
+
+
+def ao_code(volts: float, weight_nv: int = None, offset_nv: int = None,
+            floor: bool = False) -> int:
+    """The 12-bit MXP AO code for ``volts``.
+
+    With the channel's factory calibration (``weight_nv`` nV per code, ``offset_nv`` nV):
+    ``code = (volts - offset) / weight``; without it: ``volts / 5 V * 4095``. Rounded to the
+    nearest code (``floor=True``: rounded down, for a cap), clamped to [0, 4095]; 0 V is always
+    code 0 (the vent)."""
+    if volts <= 0.0:
+        return 0
+    if weight_nv is None:
+        exact = volts / NOMINAL_AO_WEIGHT_V
+    else:
+        exact = (volts - (offset_nv or 0) / 1e9) / (weight_nv / 1e9)
+    code = int(math.floor(exact)) if floor else int(round(exact))
+    return min(MYRIO_AO_CODES, max(0, code))
 
 
 class BackendError(RuntimeError):
@@ -158,6 +193,31 @@ class NiFpgaBackend:
         self.ready_timeout_s = ready_timeout_s
         self._session = None
         self._volts = {ch: 0.0 for ch in self.channels}
+        self.scaling = {ch: None for ch in self.channels}  # (weight_nv, offset_nv) or None
+
+    def _read_scaling(self) -> None:
+        """The factory AO weight/offset of each channel, where the session has the registers."""
+        regs = self._session.registers
+        for ch in self.channels:
+            names = ("AO%sWGHT" % self.ao[ch], "AO%sOFST" % self.ao[ch])
+            try:
+                weight, offset = (int(regs[n].read()) for n in names)
+            except KeyError:
+                self.scaling[ch] = None  # not in this personality: nominal codes
+                continue
+            if offset >= 2 ** 31:
+                offset -= 2 ** 32  # a U32 register holding a signed offset
+            lo, hi = AO_WEIGHT_NV_RANGE
+            if not (lo <= weight <= hi and abs(offset) <= AO_OFFSET_NV_MAX):
+                raise BackendError("channel %s: implausible factory calibration %s=%d nV, "
+                                   "%s=%d nV (expected a weight in [%d, %d] and |offset| <= %d)"
+                                   % (ch, names[0], weight, names[1], offset, lo, hi,
+                                      AO_OFFSET_NV_MAX))
+            self.scaling[ch] = (weight, offset)
+
+    def code(self, ch: str, volts: float, floor: bool = False) -> int:
+        weight, offset = self.scaling[ch] or (None, None)
+        return ao_code(volts, weight, offset, floor=floor)
 
     def open(self) -> None:
         try:
@@ -174,17 +234,29 @@ class NiFpgaBackend:
                     raise BackendError("FPGA personality did not report SYS.RDY within %.1f s"
                                        % self.ready_timeout_s)
                 time.sleep(0.01)
+            self._read_scaling()
         except BackendError:
+            self.write_volts_raw_zero()
             raise
         except Exception as exc:
             raise BackendError("could not open the FPGA session %s on %s: %s"
                                % (self.bitfile, self.resource, exc))
         self.write_volts({ch: 0.0 for ch in self.channels})
 
+    def write_volts_raw_zero(self) -> None:
+        """Code 0 on every channel and latch (best effort), before refusing to open."""
+        try:
+            regs = self._session.registers
+            for ch in self.channels:
+                regs["AO.%s.VAL" % self.ao[ch]].write(0)
+            regs["AO.SYS.GO"].write(True)
+        except Exception:
+            pass
+
     @staticmethod
     def volts_to_code(volts: float) -> int:
-        code = int(round(volts / MYRIO_AO_FULL_SCALE_V * MYRIO_AO_CODES))
-        return min(MYRIO_AO_CODES, max(0, code))
+        """Nominal codes (no factory calibration); see ``ao_code``."""
+        return ao_code(volts)
 
     def write_volts(self, volts: dict, now: float = None) -> None:
         if self._session is None:
@@ -194,10 +266,8 @@ class NiFpgaBackend:
         try:
             regs = self._session.registers
             for ch, v in volts.items():
-                code = self.volts_to_code(v)
-                cap = self.volts_to_code(self.max_volts[ch])
-                if code > cap:  # rounding can never lift a value over its cap
-                    raise BackendError("channel %s: code %d above cap %d" % (ch, code, cap))
+                # rounding never lifts a value over its cap: the cap's code is rounded down
+                code = min(self.code(ch, v), self.code(ch, self.max_volts[ch], floor=True))
                 regs["AO.%s.VAL" % self.ao[ch]].write(code)
             regs["AO.SYS.GO"].write(True)
         except BackendError:

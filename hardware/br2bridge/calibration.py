@@ -128,7 +128,9 @@ def load_calibration(spec) -> object:
             raise CalibrationError("calibration %r: expected nominal:<kPa per volt>" % spec)
     if isinstance(spec, str):
         if not os.path.exists(spec):
-            raise CalibrationError("calibration file %s does not exist" % spec)
+            raise CalibrationError("calibration file %s does not exist: measure the channel "
+                                   "against a gauge and write its volts,kpa table there "
+                                   "(hardware/README.md, 'Calibrating a channel')" % spec)
         return TableCalibration.from_csv(spec)
     raise CalibrationError("calibration must be 'nominal', 'nominal:<kPa/V>', a CSV path or a "
                            "list of [volts, kPa] pairs, got %r" % (spec,))

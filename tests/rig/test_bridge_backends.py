@@ -94,7 +94,7 @@ class FakeRegister:
         return self.value
 
 
-def fake_nifpga(monkeypatch):
+def fake_nifpga(monkeypatch, scaling=None):
     log = []
 
     class Session:
@@ -103,6 +103,9 @@ def fake_nifpga(monkeypatch):
             names = ["SYS.RDY", "AO.SYS.GO"] + [f"AO.{c}.VAL" for c in ("A_0", "A_1", "B_0")] \
                 + [f"AI.{c}.VAL" for c in ("A_0", "A_1", "B_0")]
             self.registers = {n: FakeRegister(log, n) for n in names}
+            for ao, (weight, offset) in (scaling or {}).items():
+                self.registers[f"AO{ao}WGHT"] = FakeRegister(log, f"AO{ao}WGHT", weight)
+                self.registers[f"AO{ao}OFST"] = FakeRegister(log, f"AO{ao}OFST", offset)
             self.registers["SYS.RDY"].value = True
             self.registers["AI.A_0.VAL"].value = round(2.0 / 5 * 4095)  # monitor 2 V
 
@@ -171,3 +174,47 @@ def test_bridge_imports_nothing_of_br2lab():
     result = subprocess.run([sys.executable, "-I", "-c", code], cwd=BRIDGE_DIR.parent,
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+# -- myRIO factory calibration (AO weight/offset) and the nominal-calibration guard ---------------
+
+def test_ao_code_uses_weight_and_offset_in_nanovolts():
+    from br2bridge.backends import ao_code
+    # hand-derived: 1 V with 1.221 mV per code and a -5 mV offset: (1 + 0.005) / 0.001221 = 823.1
+    assert ao_code(1.0, weight_nv=1_221_000, offset_nv=-5_000_000) == 823
+    assert ao_code(1.0) == round(1.0 / 5 * 4095) == 819  # nominal, no registers
+    assert ao_code(0.0, weight_nv=1_221_000, offset_nv=-5_000_000) == 0  # vent is code 0
+    # never above the cap's code, whatever the rounding
+    cap = ao_code(0.9576, weight_nv=1_221_000, offset_nv=-5_000_000, floor=True)
+    assert cap * 0.001221 - 0.005 <= 0.9576
+
+
+def test_nifpga_applies_the_factory_calibration_registers_when_present(monkeypatch):
+    log = fake_nifpga(monkeypatch, scaling={"A_0": (1_221_000, 2**32 - 5_000_000)})
+    backend = NiFpgaBackend(["bend", "rot2"], {"bend": 1.0725, "rot2": 1.0725},
+                            {"bend": "A_0", "rot2": "B_0"})
+    backend.open()
+    assert backend.scaling["bend"] == (1_221_000, -5_000_000)  # offset is a signed 32-bit nV
+    assert backend.scaling["rot2"] is None  # no registers for B_0 in this personality
+    del log[:]
+    backend.write_volts({"bend": 1.0, "rot2": 1.0})
+    assert log == [("AO.A_0.VAL", 823), ("AO.B_0.VAL", 819), ("AO.SYS.GO", True)]
+
+
+def test_nifpga_refuses_an_implausible_factory_calibration(monkeypatch):
+    fake_nifpga(monkeypatch, scaling={"A_0": (2_500_000, 0)})
+    backend = NiFpgaBackend(["bend"], {"bend": 1.0}, {"bend": "A_0"})
+    with pytest.raises(BackendError, match="AOA_0WGHT"):
+        backend.open()
+
+
+def test_nominal_calibration_is_refused_on_the_real_dac_without_the_flag():
+    from br2bridge.__main__ import ConfigError, build_core, build_parser, load_config
+    args = ["--zmq", "tcp://127.0.0.1:*", "--backend", "nifpga"]
+    with pytest.raises(ConfigError, match="--allow-nominal-calibration"):
+        build_core(load_config(build_parser().parse_args(args)))
+    core = build_core(load_config(build_parser().parse_args(args + [
+        "--allow-nominal-calibration"])))
+    assert core.backend.name == "nifpga"
+    # the sim backend needs no flag
+    assert build_core(load_config(build_parser().parse_args(["--zmq", "x"])))

@@ -396,14 +396,36 @@ def test_bridge_config_errors_name_the_field(tmp_path):
         load_config(build_parser().parse_args(["--config", str(bad), "--zmq", "x"]))
 
 
-def test_example_bridge_config_builds(tmp_path):
-    args = build_parser().parse_args(["--config", str(HARDWARE / "br2bridge.example.json"),
-                                      "--backend", "sim", "--log", str(tmp_path / "log.jsonl")])
+def test_example_bridge_config_wants_measured_tables(tmp_path, capsys):
+    """The example points at calibration/<channel>.csv, which a lab measures: until they exist
+    the bridge exits 2 naming the file; it never runs on the format examples."""
+    from br2bridge.__main__ import main
+    import shutil
+    example = HARDWARE / "br2bridge.example.json"
+    cfg = json.loads(example.read_text())
+    assert [c["calibration"] for c in cfg["channels"]] == [
+        "calibration/bend.csv", "calibration/rot1.csv", "calibration/rot2.csv"]
+    for name in ("bend", "rot1", "rot2"):
+        assert not (HARDWARE / "calibration" / f"{name}.csv").exists()  # not shipped
+    config = tmp_path / "br2bridge.json"
+    shutil.copy(example, config)
+    assert main(["--config", str(config), "--backend", "sim"]) == 2
+    err = capsys.readouterr().err
+    assert "calibration/bend.csv does not exist" in err and "Calibrating a channel" in err
+    (tmp_path / "calibration").mkdir()
+    for name in ("bend", "rot1", "rot2"):  # stand-ins for the lab's measurements
+        shutil.copy(HARDWARE / "calibration" / f"example-{name}.csv",
+                    tmp_path / "calibration" / f"{name}.csv")
+    args = build_parser().parse_args(["--config", str(config), "--backend", "sim",
+                                      "--log", str(tmp_path / "log.jsonl")])
     core = build_core(load_config(args))
     assert [c.name for c in core.config.channels] == ["bend", "rot1", "rot2"]
     assert [c.ao for c in core.config.channels] == ["A_0", "A_1", "B_0"]
-    assert core.config.cal_id.startswith("bend=example-bend-")
+    assert core.config.cal_id.startswith("bend=bend-")
     assert core.config.by_name["rot2"].slew_kpa_s == 400
+    # on the real DAC too (nothing opened here: building does not touch the FPGA)
+    assert build_core(load_config(build_parser().parse_args(
+        ["--config", str(config), "--log", str(tmp_path / "log2.jsonl")]))).backend.name == "nifpga"
 
 
 @pytest.mark.parametrize("line, start", [
