@@ -16,7 +16,11 @@ from hypothesis import strategies as st
 from br2bridge import protocol as wire
 from br2lab.rig import BridgeError, BridgeLostError, LimitError, SerialRegulator
 
-SLACK_S = 1.0
+SLACK_S = 0.3
+"""Allowance past the 0.5 s heartbeat timeout for a vent, on the bridge's own clock."""
+
+HOST_SLACK_S = 0.5
+"""Allowance past the host's bounded loss time, on the host's clock."""
 
 
 @pytest.fixture
@@ -85,7 +89,7 @@ def test_bridge_killed_is_reported_within_the_timeout(serial_bridge):
         with pytest.raises(BridgeLostError, match="did not answer"):
             for _ in range(1000):
                 reg.set({"bend": 31.0})
-        assert time.monotonic() - t_kill <= 0.2 * 3 + SLACK_S
+        assert time.monotonic() - t_kill <= 0.2 * 3 + HOST_SLACK_S
     finally:
         reg.close()
 
@@ -118,7 +122,7 @@ def test_cable_pulled_host_loses_bridge_and_bridge_vents(serial_bridge, null_mod
         t_cut = time.monotonic()
         with pytest.raises(BridgeLostError):
             reg.set({"rot1": 121.0})
-        assert time.monotonic() - t_cut <= 0.2 * 2 + SLACK_S
+        assert time.monotonic() - t_cut <= 0.2 * 2 + HOST_SLACK_S
         time.sleep(0.5 + 0.3)
         null_modem.splice()
         reg.connect()  # a new session over the same cable
@@ -180,7 +184,7 @@ def test_a_blocked_serial_write_does_not_stall_the_watchdog(tmp_path, read_log):
         sets = [r for r in read_log(log) if r["cause"] == "set"]
         assert vents, "no vent within 1.5 s of silence"
         delay = vents[0]["t_mono"] - sets[0]["t_mono"]
-        assert 0.5 <= delay <= 0.5 + 0.3, delay  # 1.2 s with the old 1 s write timeout
+        assert 0.5 <= delay <= 0.5 + SLACK_S, delay  # 1.2 s with the old 1 s write timeout
     finally:
         bridge.close()
         os.close(master)

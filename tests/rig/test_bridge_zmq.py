@@ -1,9 +1,10 @@
 """The bridge as a separate process on a loopback ZeroMQ port, driven by ``ZmqRegulator``.
 
 Faults on purpose: the bridge killed mid-stream, the host killed or silent, hostile bytes, and
-setpoints over the limit with and without the host's own check. Bounds are generous (a loaded
-two-core machine); timing assertions are about the safety rule (vent within the heartbeat
-timeout), never about speed.
+setpoints over the limit with and without the host's own check. Vent delays are measured on the
+bridge's own clock (its log and fault times) and must fall within the heartbeat timeout plus
+0.3 s (the bench measures the real figure, a few ms); host-side loss times get 0.5 s past their
+bound. Timing assertions are about the safety rules, never about speed.
 """
 
 from __future__ import annotations
@@ -26,8 +27,13 @@ from br2lab.rig import BridgeError, BridgeLostError, ChannelLimits, LimitError, 
 from br2lab.rig.harness import BridgeProcess
 from br2lab.rig.regulator import BridgeRestartedError
 
-SLACK_S = 1.0
-"""Generous allowance for scheduling on a loaded machine (the bench measures the real figure)."""
+SLACK_S = 0.3
+"""Allowance past the 0.5 s heartbeat timeout for a vent, measured on the bridge's own clock
+(its loop ticks every 5 ms; the rest is scheduling on a loaded two-core machine)."""
+
+HOST_SLACK_S = 0.5
+"""Allowance past the host's bounded loss time, measured on the host's clock (thread wake-ups,
+socket reopens)."""
 
 
 def connect(endpoint, **kwargs) -> ZmqRegulator:
@@ -122,7 +128,7 @@ def test_bridge_killed_mid_stream_is_reported_within_the_timeout(zmq_bridge):
                     t_kill = time.monotonic()
         elapsed = time.monotonic() - t_kill
         assert sent == 50
-        assert elapsed <= bound + SLACK_S, elapsed
+        assert elapsed <= bound + HOST_SLACK_S, elapsed
         assert "did not answer within 0.60 s" in str(err.value)
         assert reg.lost is not None
         with pytest.raises(BridgeLostError, match="connect"):  # the session is over
@@ -135,7 +141,7 @@ def test_idle_host_notices_a_dead_bridge_through_its_heartbeats(zmq_bridge):
     reg = connect(zmq_bridge.endpoint, request_timeout_s=0.1, retries=1)
     try:
         zmq_bridge.kill()
-        end = time.monotonic() + 0.2 * 2 + 0.25 + SLACK_S
+        end = time.monotonic() + 0.2 * 2 + 0.25 + HOST_SLACK_S
         while reg.lost is None and time.monotonic() < end:
             time.sleep(0.02)
         assert isinstance(reg.lost, BridgeLostError)

@@ -183,3 +183,27 @@ def test_missing_port_is_reported():
     dig = MicroScribeDigitizer("/dev/does-not-exist", baud=9600)
     with pytest.raises(DigitizerDisconnected, match="cannot open"):
         dig.connect()
+
+
+def test_dh_tip_matches_a_hand_derived_planar_chain():
+    """Golden values worked by hand, not by the code under test.
+
+    Modified DH, each link RotX(alpha_i) TransX(a_i) RotZ(theta_i) TransZ(d_i). With every alpha
+    0 the chain is planar: link i's a_i points along the sum of the joint angles *before* it,
+    theta_0 + ... + theta_{i-1}, and the d_i stack up along z. Here a = (0, 0.1, 0.2, 0.05, 0, 0)
+    m, d = (0.3, 0, 0, 0, 0, 0.01) m, joints (90, -90, 90, 0, 0) deg:
+      a_1 = 0.1 along 90 deg -> (0, 0.1); a_2 = 0.2 along 90 - 90 = 0 deg -> (0.2, 0);
+      a_3 = 0.05 along 0 + 90 = 90 deg -> (0, 0.05); z = 0.3 + 0.01.
+    So the tip is (0.2, 0.15, 0.31).
+    """
+    deg = math.pi / 180
+    a = (0.0, 0.1, 0.2, 0.05, 0.0, 0.0)
+    d = (0.3, 0.0, 0.0, 0.0, 0.0, 0.01)
+    joints = (90 * deg, -90 * deg, 90 * deg, 0.0, 0.0)
+    planar = hci.DHParams((0.0,) * 6, a, d)
+    assert hci.tip_position(planar, joints) == pytest.approx((0.2, 0.15, 0.31), abs=1e-12)
+    # at zero joint angles the links line up along x: (0.35, 0, 0.31)
+    assert hci.tip_position(planar, (0,) * 5) == pytest.approx((0.35, 0.0, 0.31), abs=1e-12)
+    # alpha_0 = 90 deg turns the whole planar chain about x: (x, y, z) -> (x, -z, y)
+    tilted = hci.DHParams((90 * deg,) + (0.0,) * 5, a, d)
+    assert hci.tip_position(tilted, joints) == pytest.approx((0.2, -0.31, 0.15), abs=1e-12)

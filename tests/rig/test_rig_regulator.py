@@ -74,13 +74,19 @@ def test_driver_heartbeats_keep_the_bridge_armed(sim):
 
 def test_without_heartbeats_the_bridge_vents(sim):
     sim.arm()
-    sim.set({"bend": 40.0})
+    applied = sim.set({"bend": 40.0})
     sim._stop_heartbeats()
     end = time.monotonic() + 0.5 + 3.0
     while (status := sim.status()).state != "FAULT" and time.monotonic() < end:
         time.sleep(0.02)
     assert status.state == "FAULT" and status.faults[0].code == "LINK_LOST"
     assert status.applied_kpa["bend"] == 0.0
+    # on time: the 0.5 s timeout after the last set, measured on the bridge's clock (the
+    # in-process ticker runs every 5 ms), with 0.3 s for scheduling on a loaded machine
+    delay = status.faults[0].t_bridge_s - applied.t_bridge_s
+    assert 0.5 <= delay <= 0.5 + 0.3, delay
+    vent = [r for r in sim.core.log.records if r["cause"] == "fault:LINK_LOST"]
+    assert vent and vent[0]["t_mono"] == pytest.approx(status.faults[0].t_bridge_s, abs=0.002)
 
 
 def test_set_returns_what_was_applied_and_the_twin_follows(sim):
