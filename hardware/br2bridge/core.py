@@ -216,8 +216,10 @@ class BridgeCore:
             from .backends import BackendError
             code = FaultCode.BACKEND if isinstance(exc, BackendError) else FaultCode.INTERNAL
             self._fault(code, "%s: %s" % (type(exc).__name__, exc), now)
-            return self._error(req_id, op, code, "%s; the bridge vented and latched a fault"
-                               % exc, now)
+            done = ("the vent failed too and is retried every tick" if self.vent_pending
+                    else "the bridge vented")
+            return self._error(req_id, op, code, "%s; %s and latched a fault" % (exc, done),
+                               now)
 
     def tick(self, now: float = None) -> bool:
         """Run the watchdog and any slew ramps; True when the state changed (publish it)."""

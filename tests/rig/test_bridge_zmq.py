@@ -375,7 +375,7 @@ def test_every_catchable_terminating_signal_is_handled():
         assert signal.SIGRTMIN in terminating_signals()
 
 
-@pytest.mark.parametrize("name", ["SIGQUIT", "SIGUSR1", "SIGALRM", "SIGXCPU", "SIGPWR"])
+@pytest.mark.parametrize("name", ["SIGQUIT", "SIGUSR1", "SIGALRM", "SIGXCPU", "SIGPWR", "SIGRTMIN"])
 def test_terminating_signals_vent_before_exit(tmp_path, read_log, raw_client, name):
     sig = getattr(signal, name)
     log = tmp_path / "setpoints.jsonl"
