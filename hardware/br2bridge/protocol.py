@@ -314,7 +314,13 @@ def _quote(text: str) -> str:
     return '"%s"' % escaped
 
 
+_DECIMAL_CHARS = frozenset("0123456789+-.eE")
+
+
 def _parse_number(field: str, text: str) -> float:
+    if not text or not set(text) <= _DECIMAL_CHARS:  # no "1_0", "inf", "0x1p3"
+        raise ProtocolError(ErrorCode.BAD_FIELD, "%s=%s is not a decimal number"
+                            % (field, _short(text)))
     try:
         value = float(text)
     except ValueError:
@@ -325,6 +331,10 @@ def _parse_number(field: str, text: str) -> float:
 
 
 def _parse_int(field: str, text: str) -> int:
+    digits = text[1:] if text[:1] in "+-" else text
+    if not digits.isdigit() or not digits.isascii():  # no "1_0", no spaces
+        raise ProtocolError(ErrorCode.BAD_FIELD, "%s=%s is not a decimal integer"
+                            % (field, _short(text)))
     try:
         return int(text, 10)
     except ValueError:

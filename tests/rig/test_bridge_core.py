@@ -435,6 +435,9 @@ def test_example_bridge_config_wants_measured_tables(tmp_path, capsys):
     (b"hello v=1 v=1", b"ERR BAD_FIELD"),
     (b"hello id=3 id=4", b"ERR BAD_FIELD"),
     (b"set seq=1 bend=1 bend=2", b"ERR BAD_FIELD"),
+    (b"set seq=1_0 bend=1", b"ERR BAD_FIELD"),    # Python's int() would take it; C would not
+    (b"set seq=1 bend=1_0", b"ERR BAD_FIELD"),
+    (b"set seq=1 bend=infinity", b"ERR BAD_FIELD"),
 ])
 def test_line_form_v_is_optional_and_keys_are_given_once(line, start):
     core, _, _ = make_core()
