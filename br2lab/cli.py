@@ -14,7 +14,8 @@ COMMAND_MODULES = ("br2lab.policy_cli", "br2lab.rig.cli", "br2lab.service.cli")
 serve); each imports its heavy libraries inside the command, not at import."""
 
 
-def _loads(text: str) -> list[float]:
+def parse_loads(text: str) -> list[float]:
+    """``--loads 0,6,9``: tip loads in grams (shared by every subcommand that takes loads)."""
     try:
         loads = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     ws = sub.add_parser("workspace", help="compute (or load from cache) the tip tables per load")
-    ws.add_argument("--loads", type=_loads, default=None,
+    ws.add_argument("--loads", type=parse_loads, default=None,
                     help="tip loads in grams, comma separated (default 0,6,9,12,18)")
     ws.add_argument("--plot", metavar="FILE", help="draw Fig. 2 and Fig. 5 into FILE (png/pdf/svg)")
     ws.add_argument("--cache-dir", metavar="DIR", help="where tip tables are cached")

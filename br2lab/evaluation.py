@@ -41,7 +41,7 @@ from br2lab.oracle import (
     nearest_reachable_from,
     shortest_path,
 )
-from br2lab.workspace import Workspace
+from br2lab.workspace import REACH_TOL_M, Workspace
 
 DEFAULT_MAX_STEPS = 100
 """Five times the longest shortest path of the paper's lattice (20 actions)."""
@@ -49,8 +49,6 @@ DEFAULT_MAX_STEPS = 100
 DEFAULT_PATIENCE = 8
 """Steps without a new best error after which a rollout stops."""
 
-REACH_TOL_M = 0.01
-"""The MDP's success threshold (epsilon of eq. (1))."""
 
 PAPER_WAYPOINTS_KPA = ((48.26, 55.15), (151.68, 0.0), (158.58, 103.42), (124.1, 124.1))
 """Table II: the four waypoints are the tips at these 0 g pressures (bend, rot1) in kPa."""

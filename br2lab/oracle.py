@@ -91,13 +91,7 @@ def nearest_reachable(workspace: Workspace, target_m) -> tuple[np.ndarray, np.nd
 
     Returns ((..., 2) indices (i_bend, i_rot), (...) distances). Half 0 only: mirror first.
     """
-    target = check_target_m(target_m)
-    tips = workspace.tips_m[0].reshape(-1, 3)
-    from scipy.spatial import cKDTree
-
-    distance, flat = cKDTree(tips).query(target)
-    index = np.stack(np.divmod(np.asarray(flat), workspace.lattice.rot_count), axis=-1)
-    return index, np.asarray(distance)
+    return workspace.nearest_on_half(check_target_m(target_m), half=0)
 
 
 def nearest_reachable_from(workspace: Workspace, source, target_m,

@@ -13,21 +13,12 @@ import sys
 import time
 from pathlib import Path
 
+from br2lab.cli import parse_loads
+
 LOADS_G = [0.0, 6.0, 9.0, 12.0, 18.0]
 TABLE_II_LOADS_G = [0.0, 6.0, 9.0, 12.0]
 PRESET_NAMES = ("improved", "paper")
 """``br2lab.dqn.PRESETS``' names, repeated here so building the parser does not import torch."""
-
-
-def _loads(text: str) -> list[float]:
-    try:
-        loads = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected numbers like 0,6,9,12,18, got {text!r}") from None
-    if not loads:
-        raise argparse.ArgumentTypeError("give at least one load in grams")
-    return loads
 
 
 def _positive(text: str) -> int:
@@ -73,7 +64,7 @@ def add_commands(subparsers) -> None:
                                help="Tables I-III of a policy against the exact optimum")
     ev.add_argument("--policy", metavar="NAME", help="policy name or directory (default: the "
                     "default policy)")
-    ev.add_argument("--loads", type=_loads, default=LOADS_G,
+    ev.add_argument("--loads", type=parse_loads, default=LOADS_G,
                     help="tip loads in grams, comma separated (default 0,6,9,12,18)")
     ev.add_argument("--trajectories", type=_positive, default=10_000)
     ev.add_argument("--seed", type=_seed, default=0)

@@ -145,6 +145,7 @@ class Workspace:
     """Time the tip table took to compute (0 when it came from the cache)."""
     cached: bool = False
     _tree: cKDTree | None = field(default=None, repr=False)
+    _half_trees: dict = field(default_factory=dict, repr=False)
 
     @property
     def points(self) -> np.ndarray:
@@ -167,6 +168,16 @@ class Workspace:
             raise ValueError("target_m must be finite (..., 3) positions in metres")
         distance, flat = self.tree.query(target)
         return np.asarray(flat), np.asarray(distance)
+
+    def nearest_on_half(self, target_m, half: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(..., 2) lattice indices (i_bend, i_rot) of the nearest tip on one half, and the
+        distance (m); the planner and the oracle work on half 0 with mirrored targets."""
+        tree = self._half_trees.get(half)
+        if tree is None:
+            tree = self._half_trees[half] = cKDTree(self.tips_m[half].reshape(-1, 3))
+        distance, flat = tree.query(np.asarray(target_m, dtype=float))
+        index = np.stack(np.divmod(np.asarray(flat), self.lattice.rot_count), axis=-1)
+        return index, np.asarray(distance)
 
     def reachable(self, target_m, tol_m: float = REACH_TOL_M) -> np.ndarray:
         """Whether a lattice tip lies within ``tol_m`` of each target."""
