@@ -113,15 +113,16 @@ def test_stream_uses_respond_to_motion(emulator, digitizer):
 
 def test_unplugged_mid_stream_raises_disconnected(emulator, digitizer):
     digitizer.connect()
-    timer = threading.Timer(0.3, emulator.unplug)
-    timer.start()
-    got = 0
-    t0 = time.monotonic()
+    timer = threading.Timer(0.2, emulator.unplug)   # started once samples flow (a loaded
+    got = 0                                          # machine may be slow to the first)
     with pytest.raises(DigitizerDisconnected, match="MicroScribe on"):
         for _ in digitizer.stream(50.0, duration_s=10.0):
             got += 1
+            if got == 1:
+                timer.start()
+                t0 = time.monotonic()
     timer.join()
-    assert got >= 1 and time.monotonic() - t0 < 0.3 + 0.5 + 2.0
+    assert got >= 1 and time.monotonic() - t0 < 0.2 + 0.5 + 2.0
     with pytest.raises(DigitizerDisconnected):
         digitizer.read()
 
