@@ -337,6 +337,13 @@ def _calibration(f: _Fields, cal: Any, base_dir: Path | None) -> Any:
             raise f.error("calibration", f"= {cal!r}: no such file ({path})")
         return str(path)
     if isinstance(cal, list) and all(isinstance(p, list) and len(p) == 2 for p in cal):
-        return [[float(v), float(p)] for v, p in cal]
+        try:
+            pairs = [[float(v), float(p)] for v, p in cal]
+        except (TypeError, ValueError):
+            raise f.error("calibration", f"= {cal!r}: every [volts, kPa] pair must be two "
+                          "numbers") from None
+        if not all(math.isfinite(x) for pair in pairs for x in pair):
+            raise f.error("calibration", f"= {cal!r}: volts and kPa must be finite")
+        return pairs
     raise f.error("calibration", f"= {cal!r} must be \"nominal\", \"nominal:<kPa/V>\", a CSV path "
                   "or a list of [volts, kPa] pairs")

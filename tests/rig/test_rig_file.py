@@ -176,3 +176,11 @@ def test_rig_check_over_a_serial_line(tmp_path, capsys, serial_bridge):
     assert main(["rig", "check", str(path)]) == 0
     out = capsys.readouterr().out
     assert f"boot {serial_bridge.boot_id}" in out and "vent     SAFE" in out
+
+
+@pytest.mark.parametrize("table", ['[[0.0, "a"], [1.0, 180.0]]', "[[0.0, nan], [1.0, 180.0]]"])
+def test_a_calibration_table_of_non_numbers_names_the_field(tmp_path, table):
+    path = tmp_path / "bad.toml"
+    path.write_text(f'name = "bad"\n[channels.bend]\nlimit_kpa = 100.0\ncalibration = {table}\n')
+    with pytest.raises(RigFileError, match=r"channels\.bend\.calibration"):
+        load_rig(path)
