@@ -49,7 +49,8 @@ from br2lab.seeding import rng_state, seed_everything, set_rng_state
 from br2lab.workspace import Workspace
 
 OBS_DIM = 5
-"""tip - target (3, m) and the two normalised pressures (``br2lab.env.observe``)."""
+"""tip - target (3, in ``delta_unit_m``) and the two normalised pressures
+(``br2lab.env.observe``)."""
 
 CHECKPOINT_VERSION = 1
 
@@ -74,6 +75,10 @@ class DQNConfig:
     # -- the MDP (br2lab.env.MDPSpec) --
     observation: str = "quantised"
     """'quantised' (the paper's 1 cm state grid) or 'continuous'."""
+    delta_unit_m: float = 1.0
+    """Unit of the observed tip - target (``MDPSpec.delta_unit_m``): 1.0 metres, 0.01 grid cells
+    (the ``paper`` preset). 1.0 is the default so that cards written before the field existed
+    mean what they meant."""
     limit_rule: str = "terminate"
     """'terminate' (the paper's -100 rule) or 'mask' (invalid actions masked, no -100)."""
     boundary_penalty: float = 1.0
@@ -85,7 +90,8 @@ class DQNConfig:
     hidden: tuple[int, ...] = (512, 512, 512)
     activation: str = "tanh"
     normalise_inputs: bool = False
-    """Scale tip - target by 1/0.1 m and pressures to [-1, 1] inside the network."""
+    """Scale tip - target by 1/0.1 m (whatever ``delta_unit_m``) and pressures to [-1, 1] inside
+    the network."""
 
     # -- learning --
     learning_rate: float = 2e-3
@@ -151,7 +157,8 @@ class DQNConfig:
             raise ValueError("DQNConfig.mask_invalid needs limit_rule='mask'")
 
     def mdp_spec(self) -> MDPSpec:
-        return MDPSpec(observation=self.observation, limit_rule=self.limit_rule,
+        return MDPSpec(observation=self.observation, delta_unit_m=self.delta_unit_m,
+                       limit_rule=self.limit_rule,
                        boundary_penalty=self.boundary_penalty,
                        shaping_gamma=self.gamma if self.shaping_gamma is None
                        else self.shaping_gamma)
@@ -177,7 +184,8 @@ class DQNConfig:
 
 
 PRESETS: dict[str, DQNConfig] = {
-    "paper": DQNConfig(preset="paper", num_envs=4, max_episode_steps=50, batch_size=32),
+    "paper": DQNConfig(preset="paper", num_envs=4, max_episode_steps=50, batch_size=32,
+                       delta_unit_m=0.01),
     "improved": DQNConfig(
         preset="improved", episodes=20_000, num_envs=16, observation="continuous",
         limit_rule="mask", mask_invalid=True, shaping_gamma=None, hidden=(256, 256, 256),
@@ -198,7 +206,7 @@ class QNetwork(nn.Module):
     stored with the weights (buffers), so a frozen policy needs nothing else to run."""
 
     def __init__(self, hidden=(512, 512, 512), activation: str = "tanh",
-                 normalise_inputs: bool = False):
+                 normalise_inputs: bool = False, delta_unit_m: float = 1.0):
         super().__init__()
         layers: list[nn.Module] = []
         width = OBS_DIM
@@ -208,7 +216,8 @@ class QNetwork(nn.Module):
         layers.append(nn.Linear(width, N_ACTIONS))
         self.body = nn.Sequential(*layers)
         shift = torch.tensor([0.0, 0.0, 0.0, 0.5, 0.5]) if normalise_inputs else torch.zeros(5)
-        scale = torch.tensor([10.0, 10.0, 10.0, 2.0, 2.0]) if normalise_inputs else torch.ones(5)
+        d = 10.0 * delta_unit_m  # (tip - target) / 0.1 m, the observation being in delta_unit_m
+        scale = torch.tensor([d, d, d, 2.0, 2.0]) if normalise_inputs else torch.ones(5)
         self.register_buffer("input_shift", shift)
         self.register_buffer("input_scale", scale)
 
@@ -217,7 +226,8 @@ class QNetwork(nn.Module):
 
 
 def build_network(config: DQNConfig) -> QNetwork:
-    return QNetwork(config.hidden, config.activation, config.normalise_inputs)
+    return QNetwork(config.hidden, config.activation, config.normalise_inputs,
+                    config.delta_unit_m)
 
 
 def greedy(q_values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:

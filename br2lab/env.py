@@ -59,6 +59,12 @@ class MDPSpec:
     """'quantised' (the paper: tip-minus-target rounded to a ``state_grid_m`` grid) or
     'continuous'."""
     state_grid_m: float = 0.01
+    delta_unit_m: float = 1.0
+    """Unit of the observed tip-minus-target components: they are divided by it (after any
+    quantisation). 1.0 observes metres (the default, what the shipped ``improved`` policy and
+    the first ``paper`` policy were trained on); 0.01 with the quantised state observes whole
+    grid cells (integers), the ``paper`` preset's reading of "a 3D grid with a resolution of
+    0.01 m"."""
     limit_rule: str = "terminate"
     """'terminate' (the paper: -100 and the episode ends) or 'mask' (invalid actions are masked
     by the agent; if taken anyway they are a no-op that costs a step)."""
@@ -84,7 +90,7 @@ class MDPSpec:
         if self.limit_rule not in ("terminate", "mask"):
             raise ValueError(f"MDPSpec.limit_rule must be 'terminate' or 'mask', "
                              f"got {self.limit_rule!r}")
-        for name in ("state_grid_m", "target_tol_m", "error_unit_m"):
+        for name in ("state_grid_m", "delta_unit_m", "target_tol_m", "error_unit_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"MDPSpec.{name} must be > 0, got {getattr(self, name)}")
         if self.boundary_margin_steps < 0:
@@ -118,10 +124,14 @@ def transition(i_bend, i_rot, actions, lattice: Lattice):
 
 def observe(tips_m: np.ndarray, i_bend, i_rot, target_m, lattice: Lattice,
             spec: MDPSpec) -> np.ndarray:
-    """(..., 5) float32: tip minus target (m, quantised or not), bend and rot pressure / limit."""
+    """(..., 5) float32: tip minus target (quantised or not, in units of ``spec.delta_unit_m``),
+    bend and rot pressure / limit."""
     delta = tips_m[i_bend, i_rot] - np.asarray(target_m, dtype=float)
     if spec.observation == "quantised":
-        delta = np.rint(delta / spec.state_grid_m) * spec.state_grid_m
+        # cells * (grid / unit): exactly the old values for unit 1 m, whole numbers for unit = grid
+        delta = np.rint(delta / spec.state_grid_m) * (spec.state_grid_m / spec.delta_unit_m)
+    elif spec.delta_unit_m != 1.0:
+        delta = delta / spec.delta_unit_m
     pressures = np.stack([np.asarray(i_bend) / (lattice.bend_count - 1),
                           np.asarray(i_rot) / (lattice.rot_count - 1)], axis=-1)
     return np.concatenate([delta, pressures], axis=-1).astype(np.float32)
@@ -223,9 +233,10 @@ def _default_workspace(workspace: Workspace | None, load_g: float,
     return load_workspace(BR2Model(), load_g, lattice or Lattice())
 
 
-def _observation_space() -> spaces.Box:
-    low = np.array([-OBS_DELTA_BOUND_M] * 3 + [0.0, 0.0], dtype=np.float32)
-    high = np.array([OBS_DELTA_BOUND_M] * 3 + [1.0, 1.0], dtype=np.float32)
+def _observation_space(spec: MDPSpec) -> spaces.Box:
+    bound = OBS_DELTA_BOUND_M / spec.delta_unit_m
+    low = np.array([-bound] * 3 + [0.0, 0.0], dtype=np.float32)
+    high = np.array([bound] * 3 + [1.0, 1.0], dtype=np.float32)
     return spaces.Box(low, high, dtype=np.float32)
 
 
@@ -260,17 +271,22 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
 
     ``Box(5,)`` float32:
 
-    | Num | Observation                          | Min  | Max |
-    |-----|--------------------------------------|------|-----|
-    | 0   | tip x − target x (m)                 | −1   | 1   |
-    | 1   | tip y − target y (m)                 | −1   | 1   |
-    | 2   | tip z − target z (m)                 | −1   | 1   |
-    | 3   | bend pressure / bend limit           | 0    | 1   |
-    | 4   | rot1 pressure / rot limit            | 0    | 1   |
+    | Num | Observation                            | Min   | Max  |
+    |-----|----------------------------------------|-------|------|
+    | 0   | (tip x − target x) / ``delta_unit_m``  | −1/u  | 1/u  |
+    | 1   | (tip y − target y) / ``delta_unit_m``  | −1/u  | 1/u  |
+    | 2   | (tip z − target z) / ``delta_unit_m``  | −1/u  | 1/u  |
+    | 3   | bend pressure / bend limit             | 0     | 1    |
+    | 4   | rot1 pressure / rot limit              | 0     | 1    |
 
     With ``observation="quantised"`` (the paper) components 0–2 are rounded to a grid of
-    ``state_grid_m`` (0.01 m) centred on the target; with ``"continuous"`` they are exact. Targets
-    must lie within 0.65 m of the base, so the ±1 m bounds are never reached.
+    ``state_grid_m`` (0.01 m) centred on the target; with ``"continuous"`` they are exact. They
+    are then divided by ``delta_unit_m`` (u, in m): 1.0 (the default) observes metres, 0.01
+    observes centimetres, i.e. whole grid cells of the quantised state (the ``paper`` preset:
+    the paper "discretizes [the workspace] into a 3D grid with a resolution of 0.01 m" and gives
+    no unit for the state, so we feed the grid index, whose steps are of the order of the
+    pressure inputs' range; in metres one cell is an input change of 0.01). Targets must lie
+    within 0.65 m of the base, so the ±1 m (±1/u) bounds are never reached.
 
     ## Rewards
 
@@ -331,7 +347,8 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
 
     ## Version History
 
-    - v0: the paper's MDP with a continuous or quantised state, the −100 rule or action masking.
+    - v0: the paper's MDP with a continuous or quantised state, the −100 rule or action masking;
+      the tip−target unit ``delta_unit_m`` (default metres, unchanged observations).
     """
 
     metadata = {"render_modes": []}
@@ -346,7 +363,7 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
         self.tips_m = self.workspace.tips_m[0]
         self.spec_mdp = spec or MDPSpec()
         self.action_space = spaces.Discrete(N_ACTIONS)
-        self.observation_space = _observation_space()
+        self.observation_space = _observation_space(self.spec_mdp)
         self.render_mode = None
         self._index: tuple[int, int] | None = None
         self._target_m: np.ndarray | None = None
@@ -438,7 +455,7 @@ class BR2LatticeVectorEnv(VectorEnv):
         self.spec_mdp = spec or MDPSpec()
         self.single_action_space = spaces.Discrete(N_ACTIONS)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.single_observation_space = _observation_space()
+        self.single_observation_space = _observation_space(self.spec_mdp)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
         self.i_bend = np.zeros(self.num_envs, dtype=np.int64)

@@ -31,8 +31,13 @@ def _action(db, dr):
     return int(np.flatnonzero((ACTION_STEPS[:, 0] == db) & (ACTION_STEPS[:, 1] == dr))[0])
 
 
+PAPER_SPEC = MDPSpec(observation="quantised", delta_unit_m=0.01)
+"""The paper preset's observation: the quantised tip - target in whole grid cells."""
+
+
 @pytest.mark.parametrize("spec", [MDPSpec(), MDPSpec(observation="quantised"),
-                                  MDPSpec(limit_rule="mask")])
+                                  MDPSpec(limit_rule="mask"), PAPER_SPEC,
+                                  MDPSpec(delta_unit_m=0.01)])
 def test_check_env_passes_with_warnings_as_errors(ws, spec):
     env = gym.make("BR2Lattice-v0", workspace=ws, spec=spec).unwrapped
     with warnings.catch_warnings():
@@ -142,7 +147,39 @@ def test_quantised_observation_is_on_the_1cm_grid(ws):
     np.testing.assert_allclose(obs[:, 3], np.arange(11) / 10)
 
 
-@pytest.mark.parametrize("spec", [MDPSpec(), MDPSpec(limit_rule="mask", observation="quantised")])
+def test_delta_unit_divides_tip_minus_target(ws):
+    target = np.array([0.05, -0.013, -0.2])
+    ib, ir = np.arange(11), np.full(11, 4)
+    delta_m = ws.tips_m[0][ib, ir] - target
+    metres = observe(ws.tips_m[0], ib, ir, target, ws.lattice, MDPSpec(observation="quantised"))
+    cells = observe(ws.tips_m[0], ib, ir, target, ws.lattice, PAPER_SPEC)
+    # the paper preset observes whole grid cells, exactly integers, the old observation x 100
+    np.testing.assert_array_equal(cells[:, :3], np.rint(delta_m / 0.01))
+    np.testing.assert_allclose(cells[:, :3], metres[:, :3] * 100, atol=1e-4)
+    np.testing.assert_array_equal(cells[:, 3:], metres[:, 3:])
+    # the default is metres, unchanged; the continuous state is divided too
+    continuous = observe(ws.tips_m[0], ib, ir, target, ws.lattice, MDPSpec(delta_unit_m=0.01))
+    np.testing.assert_allclose(continuous[:, :3], delta_m / 0.01, rtol=1e-6)
+    assert MDPSpec().delta_unit_m == 1.0
+    with pytest.raises(ValueError, match="delta_unit_m"):
+        MDPSpec(delta_unit_m=0.0)
+
+
+def test_paper_preset_observes_grid_cells(ws):
+    from br2lab.dqn import PRESETS
+
+    spec = PRESETS["paper"].mdp_spec()
+    assert spec.observation == "quantised" and spec.delta_unit_m == 0.01 == spec.state_grid_m
+    assert PRESETS["improved"].mdp_spec().delta_unit_m == 1.0
+    env = BR2LatticeEnv(ws, spec=spec)
+    obs, info = env.reset(seed=3)
+    delta_cells = (ws.tips_m[0][tuple(info["index"])] - info["target_m"]) / 0.01
+    np.testing.assert_array_equal(obs[:3], np.rint(delta_cells).astype(np.float32))
+    assert env.observation_space.contains(obs) and env.observation_space.high[0] == 100.0
+
+
+@pytest.mark.parametrize("spec", [MDPSpec(), MDPSpec(limit_rule="mask", observation="quantised"),
+                                  PAPER_SPEC])
 def test_vector_twin_equals_single_env_step_by_step(ws, spec):
     n = 6
     vec = BR2LatticeVectorEnv(n, ws, spec=spec, max_episode_steps=1000, autoreset=False)

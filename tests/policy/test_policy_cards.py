@@ -90,6 +90,9 @@ def test_shipped_policies_load_and_carry_their_figures():
         for row in table.values():
             assert row["n"] == row["le_1_5cm"] + row["between_1_5_and_3cm"] + row["ge_3cm"]
     assert load_policy().name == DEFAULT_POLICY
+    # cards state their observation unit; a card without one (written before the field) is metres
+    assert load_policy(DEFAULT_POLICY).spec.delta_unit_m == 1.0
+    assert load_policy("paper").spec.delta_unit_m == cards["paper"]["mdp"].get("delta_unit_m", 1.0)
 
 
 @pytest.mark.parametrize("name", ["improved", "paper"])

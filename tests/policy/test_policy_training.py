@@ -114,3 +114,17 @@ def test_paper_preset_is_the_paper():
     assert paper.epsilon_start == paper.epsilon_end == 0.1
     assert paper.target_update_every == 0 and not paper.double and paper.n_step == 1
     assert paper.limit_rule == "terminate" and paper.observation == "quantised"
+    # the state is read in grid cells (docs/policy.md, deviation "State")
+    assert paper.delta_unit_m == paper.mdp_spec().state_grid_m == 0.01
+
+
+def test_input_normalisation_is_the_same_map_in_any_delta_unit():
+    from br2lab.dqn import QNetwork
+
+    metres = QNetwork((8,), normalise_inputs=True)
+    cells = QNetwork((8,), normalise_inputs=True, delta_unit_m=0.01)
+    cells.body.load_state_dict(metres.body.state_dict())
+    obs_m = torch.tensor([[0.03, -0.05, 0.12, 0.2, 0.9]])
+    obs_cells = obs_m * torch.tensor([100.0, 100.0, 100.0, 1.0, 1.0])
+    torch.testing.assert_close(cells(obs_cells), metres(obs_m))
+    torch.testing.assert_close(metres.input_scale, torch.tensor([10.0, 10.0, 10.0, 2.0, 2.0]))
