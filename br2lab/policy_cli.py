@@ -88,7 +88,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         config = config.replace(episodes=args.episodes)
     config = config.replace(checkpoint_every=args.checkpoint_every
                             or max(1, config.episodes // 10))
-    out = Path(args.out) if args.out else policy_dir() / args.preset
+    # resolved once: a bare --out NAME is ./NAME, and the evaluation must read that directory,
+    # not policies/NAME (a bare name given to load_policy is looked up in policy_dir())
+    out = (Path(args.out) if args.out else policy_dir() / args.preset).resolve()
     cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
     checkpoint = (Path(args.checkpoint) if args.checkpoint
                   else cache / "checkpoints" / f"{out.name}-s{config.seed}.pt")

@@ -139,3 +139,28 @@ def test_trajectory_legs_chain_and_fixed_steps_cost_more(setup):
         for leg in legs:
             assert leg["fixed_optimal_steps"] >= leg["optimal_steps"]
             assert leg["steps"] == len(leg["path"]) - 1
+
+
+def test_train_command_evaluates_the_directory_it_wrote(setup, tmp_path, monkeypatch, capsys):
+    """`br2lab train --out NAME` writes ./NAME and must evaluate that policy, not
+    policies/NAME of the same name (a bare name given to load_policy is looked up there)."""
+    import br2lab.workspace
+
+    model, ws, result, _ = setup
+    shipped = tmp_path / "pol"
+    save_policy(shipped / "fresh", result, ws, model)  # a decoy of the same name
+    decoy = (shipped / "fresh" / "card.json").read_text()
+    monkeypatch.setenv("BR2LAB_POLICY_DIR", str(shipped))
+    monkeypatch.setattr(br2lab.workspace, "load_workspace",
+                        lambda model, load_g, lattice=None, cache_dir=None: ws)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert main(["train", "--preset", "improved", "--episodes", "20", "--out", "fresh",
+                 "--trajectories", "20", "--quiet",
+                 "--checkpoint", str(tmp_path / "ck.pt")]) == 0
+    card = json.loads((work / "fresh" / "card.json").read_text())
+    assert card["training"]["episodes"] >= 20
+    assert card["evaluation"]["table_I"]["0"]["n"] == 20
+    assert (shipped / "fresh" / "card.json").read_text() == decoy
+    assert str(work / "fresh") in capsys.readouterr().out
