@@ -5,8 +5,8 @@ baseline and the paper, and Tables II/III, in one run.
 
 Per policy: a fresh batched evaluation at the five loads (timed: the issue's budget is 60 s for
 10 000 trajectories at five loads), the training time from its card, and per load the success
-rate (final error <= 1.5 cm) with its 95 % interval, mean transitions and their ratio to the
-fair optimum (fewest actions to any lattice point within 1 cm of the target). With ``--json``
+rate (the plan's error, its closest point to the target, <= 1.5 cm) with its 95 % interval,
+mean transitions and their ratio to the fair optimum (fewest actions to any lattice point within 1 cm of the target). With ``--json``
 the last line is one JSON object of the figures.
 """
 

@@ -4,8 +4,9 @@
 - ``greedy_lookahead`` and ``exact_rollouts``: the two baselines run on the same pairs.
 - ``table_one``: Table I for one load: N source-target pairs drawn from that load's lattice
   (seeded, shared by every method), the policy (trained without load) rolled out greedily on
-  the loaded lattice; counts by final error, success rate with a Wilson 95 % interval, mean
-  transitions and their ratio to the exact optimum.
+  the loaded lattice; counts by the plan's error (its closest point to the target, the stop
+  rule below), success rate with a Wilson 95 % interval, mean transitions and their ratio to
+  the exact optimum.
 - ``waypoint_tables``: Tables II and III in simulation (the paper's four waypoints).
 - ``trajectory_legs``: the legs behind Figs. 3 and 4.
 

@@ -176,7 +176,7 @@ def _pct(x: float) -> str:
 def format_table_one(policy_name: str, evaluation: dict) -> str:
     rows = [f"Table I: {policy_name}, {evaluation['trajectories']} trajectories per load, seed "
             f"{evaluation['seed']} ({evaluation['seconds_table_I']:.1f} s); greedy rollouts; "
-            "success = final error <= 1.5 cm",
+            "success = plan error <= 1.5 cm (closest point visited)",
             f"{'load':>4}  {'method':<8} {'<=1.5cm':>7} {'1.5-3cm':>7} {'>=3cm':>6} "
             f"{'success':>8}  {'95 % CI':>17}  {'steps':>5} {'optimum':>7} {'ratio':>5}"]
     for key, row in evaluation["table_I"].items():
