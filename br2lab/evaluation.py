@@ -154,10 +154,20 @@ def rollout(policy, workspace: Workspace, sources, targets_m, max_steps: int | N
     docstring for the stop rule. ``allowed_actions`` (12,) bool restricts the actions (Fig. 4's
     fixed smallest steps). ``mask_invalid`` (default: as the policy was trained) masks actions
     past the pressure limits; without it a policy that picks one stops there (the -100 rule).
+    A policy trained on another lattice than ``workspace``'s is refused
+    (``br2lab.policies.PolicyMismatchError``) unless it was loaded with ``force``.
     """
     if mask_invalid is None:
         mask_invalid = policy.mask_invalid
     lattice = workspace.lattice
+    trained = getattr(policy, "lattice", None)
+    if trained is not None and trained != lattice and not getattr(policy, "forced", False):
+        from br2lab.policies import PolicyMismatchError
+
+        raise PolicyMismatchError(
+            f"policy {getattr(policy, 'name', '?')!r} was trained on lattice {trained.hash()}, "
+            f"the workspace is on lattice {lattice.hash()}: its actions are steps of another "
+            "lattice (load it with force=True to run it anyway)")
 
     def choose(ib, ir, target, allowed):
         obs = policy.observe(workspace.tips_m[0], ib, ir, target)

@@ -3,8 +3,9 @@
 The card records what the weights mean and where they came from: the preset and every
 hyperparameter, the seed, the MDP (observation kind, limit rule), the hash of the rod parameters
 and of the lattice the policy was trained on, its evaluation figures, and library versions.
-A policy trained on another model (hash mismatch) is refused unless forced: its actions were
-learnt on a different workspace.
+A policy trained on another model or lattice (hash mismatch) is refused unless forced: its
+actions were learnt on a different workspace. So are weights whose SHA-256 differs from the
+card's ``weights_sha256`` (the card would describe other weights).
 
 ``load_policy()`` without a name loads ``DEFAULT_POLICY``. ``BR2LAB_POLICY_DIR`` (read when
 called) replaces the shipped directory.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
+import io
 import json
 import os
 import platform
@@ -42,7 +44,8 @@ class UnknownPolicyError(ValueError):
 
 
 class PolicyMismatchError(ValueError):
-    """The policy was trained on another model or lattice (hash differs)."""
+    """The policy was trained on another model or lattice (hash differs), or its weights are not
+    the ones its card describes (SHA-256 differs)."""
 
 
 def policy_dir() -> Path:
@@ -64,6 +67,9 @@ class Policy:
     network: QNetwork
     spec: MDPSpec
     lattice: Lattice
+    forced: bool = False
+    """Loaded with ``force=True``: its hash checks were waived, so ``br2lab.evaluation.rollout``
+    does not refuse it on another lattice either."""
     _numpy_layers: tuple | None = field(default=None, repr=False, compare=False)
     """The network's weights as arrays, copied at first use (the policy is frozen)."""
 
@@ -228,27 +234,50 @@ def read_card(name: str | None = None, directory: str | Path | None = None) -> t
 
 
 def load_policy(name: str | None = None, model: BR2Model | None = None, force: bool = False,
-                directory: str | Path | None = None) -> Policy:
+                directory: str | Path | None = None, lattice: Lattice | None = None) -> Policy:
     """Load a frozen policy by name (or directory path); default ``DEFAULT_POLICY``.
 
-    Raises ``UnknownPolicyError`` for an unknown name and ``PolicyMismatchError`` when the
-    policy was trained on another model (``model``, default ``BR2Model()``) unless ``force``.
+    Raises ``UnknownPolicyError`` for an unknown name and, unless ``force``,
+    ``PolicyMismatchError`` when the policy was trained on another model (``model``, default
+    ``BR2Model()``), when its lattice differs from ``lattice`` (the lattice in use; None: the
+    card's own lattice, which must match the card's ``lattice_hash``), or when the weights'
+    SHA-256 differs from the card's ``weights_sha256``. ``rollout`` refuses a policy on a
+    workspace of another lattice as well, unless it was loaded with ``force``.
     """
     path, card = read_card(name, directory)
     model = model if model is not None else BR2Model()
+    retrain = "Retrain it (br2lab train) or force the load (force=True / --force)."
     if card.get("model_hash") != model.hash() and not force:
         raise PolicyMismatchError(
             f"policy {card['name']!r} was trained on model {card.get('model_hash')}, but the "
             f"model in use is {model.hash()}: its actions were learnt on another workspace. "
-            "Retrain it (br2lab train) or force the load (force=True / --force).")
+            + retrain)
+    card_lattice = Lattice(**card["lattice"])
+    trained_on = card.get("lattice_hash", card_lattice.hash())
+    if not force:
+        if card_lattice.hash() != trained_on:
+            raise PolicyMismatchError(
+                f"policy {card['name']!r}: its card's lattice hashes to {card_lattice.hash()}, "
+                f"not to its lattice_hash {trained_on}: the card is inconsistent. " + retrain)
+        if lattice is not None and lattice.hash() != trained_on:
+            raise PolicyMismatchError(
+                f"policy {card['name']!r} was trained on lattice {trained_on}, but the lattice "
+                f"in use is {lattice.hash()}: its actions are steps of another lattice. "
+                + retrain)
+    weights = (path / WEIGHTS_FILE).read_bytes()
+    digest = hashlib.sha256(weights).hexdigest()
+    if card.get("weights_sha256") and digest != card["weights_sha256"] and not force:
+        raise PolicyMismatchError(
+            f"policy {card['name']!r}: {path / WEIGHTS_FILE} has SHA-256 {digest}, its card "
+            f"describes weights {card['weights_sha256']}: the card does not describe these "
+            "weights. Restore the weights or retrain (br2lab train), or force the load.")
     config = DQNConfig.from_dict(card["config"])
     network = build_network(config)
-    state = torch.load(path / WEIGHTS_FILE, map_location="cpu", weights_only=True)
+    state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
     network.load_state_dict(state)
     network.eval()
-    lattice = Lattice(**card["lattice"])
     return Policy(name=card["name"], card=card, network=network, spec=MDPSpec(**card["mdp"]),
-                  lattice=lattice)
+                  lattice=card_lattice, forced=force)
 
 
 def policy_from_result(result: TrainResult, lattice: Lattice, name: str = "unsaved") -> Policy:

@@ -113,3 +113,60 @@ def test_small_batch_numpy_forward_picks_the_networks_actions(name):
     assert np.array_equal(policy.greedy_actions(obs), q.argmax(axis=1))
     assert np.array_equal(policy.greedy_actions(obs, mask),
                           np.where(mask, q, -np.inf).argmax(axis=1))
+
+
+def test_other_lattice_is_refused_unless_forced(trained, tmp_path):
+    from br2lab.evaluation import rollout
+
+    model, ws, result = trained
+    save_policy(tmp_path / "tiny", result, ws, model)
+    assert load_policy("tiny", directory=tmp_path, lattice=SMALL).lattice == SMALL
+    with pytest.raises(PolicyMismatchError, match="trained on lattice"):
+        load_policy("tiny", directory=tmp_path, lattice=Lattice())
+    assert load_policy("tiny", directory=tmp_path, lattice=Lattice(), force=True).forced
+    # the run-time check: a policy of one lattice is not rolled out on another's workspace
+    other = compute_workspace(model, 0.0, Lattice(bend_count=7, rot_count=7, bend_max_kpa=70.0,
+                                                  rot_max_kpa=120.0))
+    policy = load_policy("tiny", directory=tmp_path)
+    source, target = np.array([[0, 0]]), other.tips_m[0][6, 6][None]
+    with pytest.raises(PolicyMismatchError, match="lattice"):
+        rollout(policy, other, source, target)
+    assert rollout(policy, ws, source, ws.tips_m[0][6, 6][None]).steps.shape == (1,)
+    forced = load_policy("tiny", directory=tmp_path, force=True)
+    assert rollout(forced, other, source, target).steps.shape == (1,)
+
+
+def test_inconsistent_card_lattice_is_refused(trained, tmp_path):
+    model, ws, result = trained
+    save_policy(tmp_path / "tiny", result, ws, model)
+    card_path = tmp_path / "tiny" / "card.json"
+    card = json.loads(card_path.read_text())
+    card["lattice"]["bend_count"] = 11                   # edited by hand, hash left as it was
+    card_path.write_text(json.dumps(card))
+    with pytest.raises(PolicyMismatchError, match="inconsistent"):
+        load_policy("tiny", directory=tmp_path)
+
+
+def test_weights_that_are_not_the_cards_are_refused_unless_forced(trained, tmp_path):
+    import torch
+
+    model, ws, result = trained
+    save_policy(tmp_path / "tiny", result, ws, model)
+    weights = tmp_path / "tiny" / "weights.pt"
+    state = torch.load(weights, weights_only=True)
+    state["body.0.bias"] = state["body.0.bias"] + 1.0
+    torch.save(state, weights)
+    with pytest.raises(PolicyMismatchError, match="SHA-256"):
+        load_policy("tiny", directory=tmp_path)
+    policy = load_policy("tiny", directory=tmp_path, force=True)
+    assert torch.equal(policy.network.body[0].bias, state["body.0.bias"])
+
+
+def test_shipped_weights_match_their_cards():
+    import hashlib
+
+    for card in list_policies():
+        digest = hashlib.sha256((policy_dir() / card["name"] / "weights.pt").read_bytes())
+        assert digest.hexdigest() == card["weights_sha256"], card["name"]
+        assert Lattice(**card["lattice"]).hash() == card["lattice_hash"]
+        assert load_policy(card["name"], lattice=Lattice()).name == card["name"]
