@@ -166,15 +166,17 @@ class Planner:
 
     def policy(self, name: str | None = None):
         """The loaded policy ``name`` (default policy when None); PlanError when unknown."""
-        from br2lab.policies import DEFAULT_POLICY, UnknownPolicyError, load_policy
+        from br2lab.policies import (DEFAULT_POLICY, PolicyMismatchError, UnknownPolicyError,
+                                     load_policy)
 
         name = name or self.default_policy or DEFAULT_POLICY
         with self._lock:
             policy = self._policies.get(name)
             if policy is None:
                 try:
-                    policy = load_policy(name, model=self.model, force=self.force_policy)
-                except UnknownPolicyError as exc:
+                    policy = load_policy(name, model=self.model, lattice=self.lattice,
+                                         force=self.force_policy)
+                except (UnknownPolicyError, PolicyMismatchError) as exc:
                     raise PlanError("policy", str(exc)) from exc
                 self._policies[name] = policy
             return policy
