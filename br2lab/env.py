@@ -202,7 +202,8 @@ def check_target_m(target_m, field: str = "target_m") -> np.ndarray:
         raise ValueError(f"{field} must be (x, y, z) positions in metres, got shape {target.shape}")
     if not np.all(np.isfinite(target)):
         raise ValueError(f"{field} must be finite")
-    distance = np.linalg.norm(target, axis=-1)
+    with np.errstate(over="ignore"):              # 1e300 is far, not a numerical warning
+        distance = np.linalg.norm(target, axis=-1)
     if np.any(distance > TARGET_MAX_M):
         raise ValueError(f"{field} is {float(distance.max()):.3f} m from the base; targets must "
                          f"lie within {TARGET_MAX_M} m (the arm is 0.31 m long)")
