@@ -36,6 +36,7 @@ from br2lab.env import (
     valid_actions,
 )
 from br2lab.oracle import (
+    exact_plan,
     min_actions,
     min_actions_within,
     nearest_reachable,
@@ -331,19 +332,24 @@ def waypoint_tables(policy, workspaces: dict[float, Workspace], waypoints_m: np.
     for load in sorted(workspaces):
         ws = workspaces[load]
         current = np.array([start], dtype=np.int64)
+        exact_current = tuple(start)
         legs = []
         for wp in waypoints:
             r = rollout(policy, ws, current, wp[None])
             end = r.paths[0][-1]
             _, nearest_d = nearest_reachable(ws, wp[None])
+            exact = exact_plan(ws, exact_current, wp)   # the exact planner on the same legs
             bend, rot1, _ = ws.lattice.pressures(end[0], end[1], 0)
             legs.append({"pressures_kpa": [round(float(bend), 2), round(float(rot1), 2)],
                          "index": [int(end[0]), int(end[1])],
                          "error_cm": round(float(r.final_error_m[0]) * 100, 3),
                          "steps": int(r.steps[0]),
+                         "exact_error_cm": round(exact.error_m * 100, 3),
+                         "exact_steps": int(len(exact.actions)),
                          "reachable": bool(nearest_d[0] <= REACH_TOL_M),
                          "closest_reachable_cm": round(float(nearest_d[0]) * 100, 3)})
             current = end[None].astype(np.int64)
+            exact_current = tuple(int(v) for v in exact.indices[-1])
         out[load_key(load)] = {"waypoints": legs}
     return out
 

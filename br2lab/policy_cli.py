@@ -195,14 +195,14 @@ def format_table_one(policy_name: str, evaluation: dict) -> str:
 
 
 def format_tables_two_three(tables: dict) -> str:
-    rows = ["Tables II/III (simulation): pressures (bend, rot1) kPa and error cm per waypoint; "
-            "* = unreachable (nearest reachable point in cm)"]
+    rows = ["Tables II/III (simulation): pressures (bend, rot1) kPa and error cm per waypoint "
+            "[the exact planner's error]; * = unreachable (nearest reachable point in cm)"]
     for key, entry in tables.items():
         cells = []
         for leg in entry["waypoints"]:
             mark = "" if leg["reachable"] else f" *({leg['closest_reachable_cm']:.2f})"
             cells.append(f"({leg['pressures_kpa'][0]:6.2f}, {leg['pressures_kpa'][1]:6.2f}) "
-                         f"{leg['error_cm']:4.2f}{mark}")
+                         f"{leg['error_cm']:4.2f} [{leg['exact_error_cm']:4.2f}]{mark}")
         rows.append(f"{key:>3} g  " + "  |  ".join(cells))
     return "\n".join(rows)
 

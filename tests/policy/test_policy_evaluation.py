@@ -164,3 +164,22 @@ def test_train_command_evaluates_the_directory_it_wrote(setup, tmp_path, monkeyp
     assert card["evaluation"]["table_I"]["0"]["n"] == 20
     assert (shipped / "fresh" / "card.json").read_text() == decoy
     assert str(work / "fresh") in capsys.readouterr().out
+
+
+def test_tables_two_three_put_the_exact_planner_beside_the_policy():
+    from br2lab.evaluation import paper_waypoints_m, waypoint_tables
+    from br2lab.model import BR2Model
+    from br2lab.policies import load_policy
+    from br2lab.workspace import load_workspaces
+
+    policy = load_policy("improved")
+    workspaces = load_workspaces(BR2Model(), [0.0, 12.0])
+    tables = waypoint_tables(policy, workspaces, paper_waypoints_m(workspaces[0.0]))
+    for key in ("0", "12"):
+        legs = tables[key]["waypoints"]
+        assert len(legs) == 4
+        for leg in legs:      # the exact planner ends at the nearest reachable point
+            assert leg["exact_error_cm"] == pytest.approx(leg["closest_reachable_cm"], abs=1e-3)
+            assert leg["exact_steps"] >= 0
+    assert all(leg["exact_error_cm"] < 1e-3 for leg in tables["0"]["waypoints"])
+    assert [leg["reachable"] for leg in tables["12"]["waypoints"]].count(False) >= 1
