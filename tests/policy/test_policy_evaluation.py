@@ -80,9 +80,9 @@ def test_baselines_against_the_oracle(setup):
     np.testing.assert_array_equal(exact.steps, [len(p) - 1 for p in exact.paths])
     greedy = greedy_lookahead(ws, sources, targets)
     _check_paths(ws, greedy, sources, targets)
-    errors = np.diff([[np.linalg.norm(ws.tips_m[0][b, r] - t) for b, r in p]
-                      for p, t in zip(greedy.paths[:50], targets[:50])][0])
-    assert (errors < 0).all()  # every greedy step improves
+    for path, target in zip(greedy.paths, targets):      # every greedy step improves
+        errors = [np.linalg.norm(ws.tips_m[0][b, r] - target) for b, r in path]
+        assert (np.diff(errors) < 0).all()
 
 
 def test_summary_bins_and_interval():
