@@ -224,3 +224,41 @@ def test_mirror_to_rot1_half(ws):
     np.testing.assert_allclose(target[:, 1], [-0.05, -0.05])
     assert ws.tips_m[0][..., 1].max() <= 1e-12 and ws.tips_m[1][..., 1].min() >= -1e-12
     np.testing.assert_allclose(ws.tips_m[1][..., 1], -ws.tips_m[0][..., 1], atol=1e-9)
+
+
+@pytest.mark.parametrize("spec", [MDPSpec(), PAPER_SPEC])
+def test_vector_twin_with_autoreset_replays_in_single_envs(ws, spec):
+    """The training path: ended rows are replaced in the same step; each episode, replayed from
+    the pair the vector env drew, gives the same rewards, ends and final observation."""
+    n, limit = 5, 12
+    vec = BR2LatticeVectorEnv(n, ws, spec=spec, max_episode_steps=limit)
+    _, info = vec.reset(seed=4)
+    from gymnasium.wrappers import TimeLimit
+
+    singles = [TimeLimit(BR2LatticeEnv(ws, spec=spec), limit) for _ in range(n)]
+
+    def restart(i, index, target_m):
+        singles[i].reset(options={"source": tuple(int(v) for v in index),
+                                  "target_m": np.asarray(target_m)})
+
+    for i in range(n):
+        restart(i, info["index"][i], info["target_m"][i])
+    rng = np.random.default_rng(5)
+    ended = 0
+    for _ in range(80):
+        actions = rng.integers(0, 12, size=n)
+        vo, vr, vterm, vtrunc, vinfo = vec.step(actions)
+        for i, env in enumerate(singles):
+            so, sr, sterm, strunc, _ = env.step(actions[i])
+            assert vr[i] == pytest.approx(sr, abs=1e-12)
+            # TimeLimit also flags truncation on a terminating last step; the twin keeps them apart
+            assert (bool(vterm[i]), bool(vtrunc[i])) == (sterm, strunc and not sterm)
+            if sterm or strunc:
+                ended += 1
+                assert vinfo["_final_obs"][i]
+                np.testing.assert_array_equal(vinfo["final_obs"][i], so)
+                restart(i, vinfo["index"][i], vinfo["target_m"][i])
+                np.testing.assert_array_equal(env.unwrapped._obs(), vo[i])
+            else:
+                np.testing.assert_array_equal(vo[i], so)
+    assert ended >= n              # every row went through at least one reset
