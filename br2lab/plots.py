@@ -35,6 +35,16 @@ def _label(ax, title: str) -> None:
     ax.set_zlabel("z (cm)")
 
 
+def _save(fig, path: str | Path) -> Path:
+    """Lay out, write (creating the folder) and close a figure; the path written."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def plot_workspace_figures(workspaces: Mapping[float, Workspace], path: str | Path) -> Path:
     """Fig. 2 (the unloaded half workspace) beside Fig. 5 (its attenuation with tip load)."""
     loads = sorted(workspaces)
@@ -51,12 +61,7 @@ def plot_workspace_figures(workspaces: Mapping[float, Workspace], path: str | Pa
     ax5.legend(loc="upper left")
     for ax in (ax2, ax5):
         ax.view_init(elev=18, azim=-60)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_trajectories(workspace: Workspace, trajectories, path: str | Path) -> Path:
@@ -79,12 +84,7 @@ def plot_trajectories(workspace: Workspace, trajectories, path: str | Path) -> P
         steps = sum(leg["steps"] for leg in legs)
         _label(ax, f"Fig. 3 ({'ab'[k]}): trajectory {k + 1}, {steps} transitions")
         ax.view_init(elev=18, azim=-60)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
@@ -110,9 +110,4 @@ def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
         ax.set_title(f"Fig. 4 ({'ab'[k]}): trajectory {k + 1}: {sum(fixed)} fixed vs "
                      f"{sum(adaptive)} adaptive")
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
