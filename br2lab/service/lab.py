@@ -576,6 +576,16 @@ class Lab:
     def workspace(self, load_g: float, model: str | None = None) -> dict:
         return self.planning.workspace(load_g, self._model_name(model))
 
+    def backbone(self, kpa: dict[str, float], load_g: float, model: str | None) -> dict:
+        """The centreline at a setpoint; one point is ~1 ms of solver, done here."""
+        mf = self.model(model)
+        try:
+            path = mf.model.backbone(kpa["bend"], kpa["rot1"], kpa["rot2"], load_g)[0]
+        except ValueError as exc:                 # both rotating FREEs: the model refuses it
+            raise FieldError("rot2_kpa", str(exc)) from None
+        return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
+                "points_m": np.round(path, 5).tolist()}
+
     def model_cards(self) -> list[dict[str, Any]]:
         return [mf.card() | {"in_use": mf.hash == self.model_file.hash} for mf in self.models()]
 

@@ -396,3 +396,22 @@ def test_estop_on_an_unreachable_bridge_latches_and_survives_the_reconnect(tmp_p
             assert clear(client)["state"] == "SAFE"
             run_id = start_run(client, waypoints=PAPER_WAYPOINTS[:1])
             assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+
+
+def test_backbone_ends_at_the_models_tip_and_refuses_what_the_model_refuses(client):
+    reply = client.get("/backbone?bend_kpa=100&rot1_kpa=60&load_g=6")
+    assert reply.status_code == 200, reply.text
+    body = reply.json()
+    points = np.array(body["points_m"])
+    assert points.shape[1] == 3 and len(points) > 10
+    assert np.allclose(points[0], 0.0, atol=1e-6)          # base first
+    plan = client.post("/plan", json={"waypoints": [points[-1].tolist()], "load_g": 6,
+                                      "method": "exact"}).json()
+    assert plan["waypoints"][0]["predicted_error_m"] < 0.01  # the tip is where the model puts it
+    straight = np.array(client.get("/backbone").json()["points_m"])
+    length = np.sum(np.linalg.norm(np.diff(straight, axis=0), axis=1))
+    assert 0.1 < length < 0.5 and np.allclose(straight[:, :2], 0.0, atol=1e-6)
+    both = client.get("/backbone?bend_kpa=50&rot1_kpa=50&rot2_kpa=50")
+    assert both.status_code == 422 and "rot2_kpa" in str(both.json()["detail"])
+    high = client.get(f"/backbone?bend_kpa={MAX_KPA['bend'] + 1}")
+    assert high.status_code == 422 and "bend_kpa" in str(high.json()["detail"])

@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse
 from br2lab.physics.model import LOAD_MAX_G
 from br2lab.service.deps import GET, POST, LabDep
 from br2lab.service.schemas import ModelName, PlanRequest, PressurePlanOut
+from br2lab.units import MAX_KPA
 
 router = APIRouter(tags=["plans"])
 
@@ -25,6 +26,18 @@ def workspace(lab: LabDep, load_g: Annotated[float, Query(ge=0.0, le=LOAD_MAX_G)
               model: Annotated[ModelName | None, Query()] = None):
     """The lattice tips of both halves at a load (for plotting), in metres."""
     return JSONResponse(lab.workspace(load_g, model))   # encoded here, not on the event loop
+
+
+@router.get("/backbone", responses=GET)
+def backbone(lab: LabDep,
+             bend_kpa: Annotated[float, Query(ge=0.0, le=MAX_KPA["bend"])] = 0.0,
+             rot1_kpa: Annotated[float, Query(ge=0.0, le=MAX_KPA["rot1"])] = 0.0,
+             rot2_kpa: Annotated[float, Query(ge=0.0, le=MAX_KPA["rot2"])] = 0.0,
+             load_g: Annotated[float, Query(ge=0.0, le=LOAD_MAX_G)] = 0.0,
+             model: Annotated[ModelName | None, Query()] = None) -> dict:
+    """The arm's centreline at one setpoint (for drawing it): positions along the arm, base
+    first, in metres, on the model in use (or ``model``)."""
+    return lab.backbone({"bend": bend_kpa, "rot1": rot1_kpa, "rot2": rot2_kpa}, load_g, model)
 
 
 @router.post("/plan", response_model=PressurePlanOut, responses=POST)
