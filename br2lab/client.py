@@ -4,8 +4,17 @@
     lab = Client("http://127.0.0.1:8000", token="...")       # the token the server printed
     plan = lab.plan([[0.07, -0.01, -0.30]], load_g=6)          # dry run, no hardware
     run_id = lab.run([[0.07, -0.01, -0.30]], load_g=6, label="pilot")
-    lab.wait(run_id, progress=print)                            # follows the event stream
+    lab.wait(run_id, progress=print_progress)                   # one line per step
     print(lab.report(run_id, format="md"))
+
+The second wave's loop in the same words (``docs/sim-to-real.md``):
+
+    cal = [lab.calibrate(0), lab.calibrate(12)]                 # unloaded, then 12 g hung on
+    for run_id in cal:
+        lab.wait(run_id, progress=print_progress)
+    card = lab.fit_model("my-arm", cal)                         # least squares, k-fold error
+    load = lab.estimate_load(model="my-arm")["load_estimate_g"]  # g (and load_estimate_sd_g)
+    run_id = lab.run(waypoints, load, model="my-arm", feedback={})  # closed on the measured tip
 
 Errors from the service raise ``ApiError`` whose message names the field the service named.
 """
@@ -81,28 +90,96 @@ class Client:
     def report(self, run_id: int, format: str = "json") -> Any:
         return self._call("GET", f"/runs/{run_id}/report", params={"format": format})
 
+    def compare(self, run_ids, format: str = "json") -> Any:
+        """Several runs side by side (one per load, as the paper's Table II)."""
+        return self._call("GET", "/reports", params={
+            "runs": ",".join(str(int(r)) for r in run_ids), "format": format})
+
+    def export(self, run_id: int, format: str = "json") -> Any:
+        """Everything stored for the run; ``format="hdf5"`` gives the file's bytes."""
+        if format == "hdf5":
+            reply = self.http.get(f"/runs/{run_id}/export", params={"format": format})
+            if reply.status_code >= 400:
+                raise ApiError(reply.status_code, reply.json().get("detail", reply.text))
+            return reply.content
+        return self._call("GET", f"/runs/{run_id}/export", params={"format": format})
+
+    def models(self) -> list[dict]:
+        return self._call("GET", "/models")
+
+    def model(self, name: str) -> dict:
+        """A model's card: parameters with units, provenance, a fit's residuals."""
+        return self._call("GET", f"/models/{name}")
+
+    def workspace(self, load_g: float = 0.0, model: str | None = None) -> dict:
+        return self._call("GET", "/workspace", params=_given(load_g=load_g, model=model))
+
+    def backbone(self, bend_kpa: float, rot1_kpa: float = 0.0, rot2_kpa: float = 0.0,
+                 load_g: float = 0.0, model: str | None = None) -> dict:
+        return self._call("GET", "/backbone", params=_given(
+            bend_kpa=bend_kpa, rot1_kpa=rot1_kpa, rot2_kpa=rot2_kpa, load_g=load_g, model=model))
+
     # -- planning and running ----------------------------------------------------------------
 
     def plan(self, waypoints_m, load_g: float = 0.0, *, method: str = "policy",
-             policy: str | None = None) -> dict:
-        body = {"waypoints": [list(map(float, w)) for w in waypoints_m], "load_g": load_g,
-                "method": method, "policy": policy}
+             policy: str | None = None, model: str | None = None, continuous: bool = False,
+             tolerance_m: float | None = None) -> dict:
+        """A dry run; each waypoint says whether it is ``on_target`` within ``tolerance_m``."""
+        body = {"waypoints": _points(waypoints_m), "load_g": load_g, "method": method,
+                "continuous": continuous} | _given(policy=policy, model=model,
+                                                   tolerance_m=tolerance_m)
         return self._call("POST", "/plan", json=body)
 
     def run(self, waypoints_m=None, load_g: float | None = None, *, plan: dict | None = None,
-            method: str = "policy", policy: str | None = None, settle_s: float | None = None,
+            method: str = "policy", policy: str | None = None, model: str | None = None,
+            continuous: bool = False, tolerance_m: float | None = None,
+            feedback: dict | None = None, settle_s: float | None = None,
             label: str = "") -> int:
         """Start a run of waypoints at the load they are planned for (or of a plan from
-        ``plan()``, which carries its own); returns its id."""
+        ``plan()``, which carries its own); returns its id. ``feedback`` (``{}`` for the
+        defaults, or ``tolerance_m``, ``max_corrections``, ``method``) closes the loop on the
+        measured tip."""
         if plan is None and load_g is None:
             raise ValueError("load_g: give the load the waypoints are planned for (0 for none)")
-        body: dict[str, Any] = {"settle_s": settle_s, "label": label}
-        if plan is not None:          # a plan carries its own load, method and policy
+        body: dict[str, Any] = {"label": label} | _given(settle_s=settle_s, feedback=feedback)
+        if plan is not None:          # a plan carries its own load, method, policy and model
             body["plan"] = plan
         else:
-            body |= {"waypoints": [list(map(float, w)) for w in waypoints_m], "load_g": load_g,
-                     "method": method, "policy": policy}
+            body |= {"waypoints": _points(waypoints_m), "load_g": load_g, "method": method,
+                     "continuous": continuous} | _given(policy=policy, model=model,
+                                                        tolerance_m=tolerance_m)
         return int(self._call("POST", "/runs", json=body)["id"])
+
+    def calibrate(self, load_g: float, *, points: int | None = None,
+                  settle_s: float | None = None, label: str = "", seed: int = 0) -> int:
+        """Start a calibration session with ``load_g`` on the tip; returns its run id."""
+        body = {"load_g": load_g, "label": label, "seed": seed} | _given(
+            points=points, settle_s=settle_s)
+        return int(self._call("POST", "/calibrations", json=body)["id"])
+
+    def fit_model(self, name: str, runs, *, fit: list[str] | None = None,
+                  pressures: str = "commanded", folds: int = 5,
+                  base: str | None = None) -> dict:
+        """Fit a new model to the measured tips of ``runs``; its card (blocks for the fit,
+        seconds)."""
+        body = {"name": name, "runs": [int(r) for r in runs], "pressures": pressures,
+                "folds": folds} | _given(fit=fit, base=base)
+        return self._call("POST", "/models", json=body, timeout=httpx.Timeout(600.0))
+
+    def estimate_load(self, *, model: str | None = None, points: int | None = None,
+                      settle_s: float | None = None, label: str = "",
+                      sim_load_g: float | None = None,
+                      progress: Callable[[str, dict], None] | None = None) -> dict:
+        """Run the load-estimate probe poses, wait for them and return the report (its
+        ``load_estimate_g`` and ``load_estimate_sd_g``). ``sim_load_g``: on the simulated rig
+        only, what its arm carries meanwhile."""
+        body = {"label": label} | _given(model=model, points=points, settle_s=settle_s,
+                                         load_g=sim_load_g)
+        run_id = int(self._call("POST", "/load-estimates", json=body)["id"])
+        run = self.wait(run_id, progress=progress)
+        if run["state"] != "done":
+            raise ApiError(409, f"load estimate run {run_id} {run['state']}: {run['reason']}")
+        return self.report(run_id)
 
     def events(self, run_id: int, after: int = 0) -> Iterator[tuple[int | None, str, dict]]:
         """(id, kind, data) of each event of the run, live, until the stream ends."""
@@ -160,3 +237,38 @@ class Client:
         """Release ``latch``: the ``latch`` of ``rig()``, read once the arm is known safe (a
         newer e-stop or fault than that one is not released: ApiError 409)."""
         return self._call("POST", "/rig/clear", json={"latch": latch})
+
+
+def _points(waypoints_m) -> list[list[float]]:
+    return [[float(v) for v in w] for w in waypoints_m]
+
+
+def _given(**fields) -> dict[str, Any]:
+    """The fields that were given: the service's defaults stand for the others."""
+    return {k: v for k, v in fields.items() if v is not None}
+
+
+def describe(kind: str, data: dict) -> str | None:
+    """One line a person reads for an event of a run's stream (None for ones not worth it)."""
+    if kind == "state":
+        return f"state {data['state']}" + (f": {data['reason']}" if data.get("reason") else "")
+    if kind == "setpoint":
+        kpa = " ".join(f"{k} {data[k + '_kpa']:.1f}" for k in ("bend", "rot1", "rot2"))
+        return (f"step {data['step'] + 1} (waypoint {data['waypoint'] + 1}, {data['kind']}): "
+                f"{kpa} kPa")
+    if kind == "sample":
+        x, y, z = (100 * v for v in data["tip_m"])
+        return f"  tip ({x:.2f}, {y:.2f}, {z:.2f}) cm from {data['source']}"
+    if kind == "awaiting_sample":
+        return (f"  waiting for a digitizer reading at step {data['step'] + 1} "
+                f"(POST /runs/<id>/samples)")
+    if kind == "fault":
+        return f"FAULT {data.get('reason') or data}"
+    return None
+
+
+def print_progress(kind: str, data: dict) -> None:
+    """``wait(run_id, progress=print_progress)``: the run's events as readable lines."""
+    line = describe(kind, data)
+    if line is not None:
+        print(line, flush=True)

@@ -291,7 +291,9 @@ def render_comparison(table: dict[str, Any], fmt: str) -> str:
     head = "| waypoint | " + " | ".join(
         f"run {r['run_id']}, {r['load_g']:g} g: kPa (bend, rot) · predicted / measured cm"
         for r in runs) + " |"
-    lines = ["### Table II: " + ", ".join(f"run {r['run_id']}" for r in runs), "", head,
+    lines = ["### Table II: " + ", ".join(
+        f"run {r['run_id']}" + (f" ({r['label']})" if r["label"] else "") for r in runs),
+        "", head,
              "|---:|" + "---|" * len(runs)]
     for row in rows:
         cells = []

@@ -1,0 +1,85 @@
+"""The Python client against ``br2lab serve`` on a loopback port: every call of the second wave
+(calibration, fit, load estimate, plans and feedback runs on the fitted model, side-by-side
+reports, exports) and the progress lines a person reads."""
+
+from __future__ import annotations
+
+import io
+
+import h5py
+import numpy as np
+import pytest
+
+from br2lab.client import ApiError, Client, describe, print_progress
+from br2lab.service.process import ServiceProcess
+from br2lab.service.schemas import PAPER_WAYPOINTS
+from tests.service.svc import TOKEN
+from tests.service.test_service_loop import FIT, rig_file
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("client")
+    server = ServiceProcess(tmp / "data", rig=rig_file(tmp, "sim"), token=TOKEN)
+    try:
+        with Client(server.url, token=TOKEN) as client:
+            yield client
+    finally:
+        server.stop()
+
+
+def test_the_second_wave_through_the_client(lab, capsys):
+    sessions = []
+    for load_g in (0, 12):                        # unloaded, then a known load hung on the tip
+        sessions.append(lab.calibrate(load_g, points=8, label=f"cal {load_g} g"))
+        run = lab.wait(sessions[-1], progress=print_progress)
+        assert run["state"] == "done", run["reason"]
+    cal, loaded = sessions
+    out = capsys.readouterr().out
+    assert "step 1 (waypoint 1, calibration)" in out and "tip (" in out and "state done" in out
+
+    card = lab.fit_model("arm", [cal, loaded], fit=FIT + ["tip_mass_g"], folds=0)
+    assert card["name"] == "arm" and card["provenance"]["runs"] == [cal, loaded]
+    assert lab.model("arm")["hash"] == card["hash"]
+    assert {m["name"] for m in lab.models()} >= {"nominal", "arm"}
+    with pytest.raises(ApiError) as again:
+        lab.fit_model("arm", [cal])
+    assert again.value.status == 409
+
+    estimate = lab.estimate_load(model="arm", sim_load_g=6.0)
+    assert abs(estimate["load_estimate_g"] - 6.0) < 3.0 and estimate["load_estimate_sd_g"] > 0
+
+    plan = lab.plan(PAPER_WAYPOINTS[:2], 6.0, method="exact", model="arm", tolerance_m=0.005)
+    assert plan["model_hash"] == card["hash"] and plan["tolerance_m"] == 0.005
+    run_id = lab.run(PAPER_WAYPOINTS[:1], 6.0, method="exact", model="arm", feedback={},
+                     label="closed")            # (the paper's second is beyond this arm at 6 g)
+    assert lab.wait(run_id)["state"] == "done"
+    report = lab.report(run_id)
+    assert report["waypoints"][0]["measured_error_cm"] < 0.3
+
+    side = lab.compare([cal, run_id])
+    assert [r["run_id"] for r in side["runs"]] == [cal, run_id]
+    assert "closed" in lab.compare([cal, run_id], format="md")
+    with h5py.File(io.BytesIO(lab.export(run_id, format="hdf5"))) as f:
+        assert len(f["samples"]["tip_m"]) >= report["summary"]["n_measured"]
+
+    points = np.array(lab.backbone(100.0, 60.0, load_g=6.0, model="arm")["points_m"])
+    assert points.shape[1] == 3 and np.allclose(points[0], 0.0, atol=1e-6)
+    assert len(lab.workspace(6.0, model="arm")) > 0
+
+
+def test_run_without_a_load_is_refused_before_any_request():
+    with pytest.raises(ValueError, match="load_g"):
+        Client("http://127.0.0.1:9").run(PAPER_WAYPOINTS)
+
+
+@pytest.mark.parametrize("kind, data, expected", [
+    ("setpoint", {"step": 2, "waypoint": 0, "kind": "plan", "bend_kpa": 100.0, "rot1_kpa": 60.0,
+                  "rot2_kpa": 0.0}, "step 3 (waypoint 1, plan): bend 100.0 rot1 60.0 rot2 0.0 kPa"),
+    ("state", {"state": "aborted", "reason": "operator"}, "state aborted: operator"),
+    ("sample", {"tip_m": [0.01, -0.02, -0.3], "source": "sim"},
+     "  tip (1.00, -2.00, -30.00) cm from sim"),
+    ("rig", {"anything": 1}, None),
+])
+def test_progress_lines_number_steps_from_one(kind, data, expected):
+    assert describe(kind, data) == expected
