@@ -62,7 +62,9 @@ def rehearse(config: dict) -> dict:
 
     seed, load = config["arm"], config["load_g"]
     arm = BR2Model(random_arm(seed))
-    regulator = SimRegulator(tau_s=0.02, seed=seed)
+    # The bridge's watchdog at 5 s, not 1: this rehearses the arm, not the link, and Ray's
+    # workers run niced on shared cores (one starved heartbeat latched LINK_LOST in a run).
+    regulator = SimRegulator(tau_s=0.02, seed=seed, heartbeat_timeout_s=5.0)
     regulator.connect()
     store = RunStore(Path(tempfile.mkdtemp()) / "runs.sqlite3", synchronous="OFF")
     digitizer = SimDigitizer(regulator, arm, seed=seed)
