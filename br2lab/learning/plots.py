@@ -117,10 +117,10 @@ def plot_adaptive_steps(trajectories, path: str | Path) -> Path:
         fixed = [leg["fixed_optimal_steps"] for leg in legs]
         adaptive = [leg["steps"] for leg in legs]
         ax.bar(x - 0.27, fixed, width=0.27, color="tab:blue",
-               label="fixed smallest steps (optimum)")
+               label="fixed smallest steps (fewest one-step moves)")
         ax.bar(x, adaptive, width=0.27, color="tab:red", label="policy, 12 adaptive actions")
         ax.bar(x + 0.27, [leg["optimal_steps"] for leg in legs], width=0.27, color="0.6",
-               label="exact 12-action optimum")
+               label="optimum, 12 adaptive actions")
         for xi, leg in zip(x, legs):  # final error of the leg, red where it missed 1 cm
             ax.text(xi, leg["steps"], f"{leg['error_cm']:.1f}", ha="center", va="bottom",
                     fontsize=7, color="black" if leg["error_cm"] <= 1.0 else "red")
