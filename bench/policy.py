@@ -75,7 +75,7 @@ def main() -> int:
                   f"{train_figures['same_weights']}", flush=True)
         torch.set_num_threads(2)
         start = time.perf_counter()
-        evaluation = run_evaluation(policy, workspaces, args.trajectories, args.seed)
+        evaluation = run_evaluation(policy, model, workspaces, args.trajectories, args.seed)
         seconds = time.perf_counter() - start
         print(format_table_one(policy.name, evaluation))
         print(format_tables_two_three(evaluation["tables_II_III"]))

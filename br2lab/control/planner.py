@@ -169,13 +169,16 @@ class Planner:
     """Plans waypoints on the model. Keeps workspaces and policies loaded (thread safe)."""
 
     def __init__(self, model: BR2Model, lattice: Lattice | None = None,
-                 default_policy: str | None = None, force_policy: bool = False):
+                 default_policy: str | None = None, force_policy: bool = False,
+                 policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = ()):
+        """``policies`` and ``workspaces`` already loaded (evaluation plans with the policy it
+        evaluates, on the workspaces it holds) are used as they are."""
         self.model = model
         self.lattice = lattice or Lattice()
         self.default_policy = default_policy
         self.force_policy = force_policy
-        self._workspaces: dict[float, Workspace] = {}
-        self._policies: dict[str, QPolicy] = {}
+        self._workspaces: dict[float, Workspace] = {ws.load_g: ws for ws in workspaces}
+        self._policies: dict[str, QPolicy] = {p.name: p for p in policies}
         self._splines: dict[float, TipSplines] = {}
         self._lock = threading.Lock()
 

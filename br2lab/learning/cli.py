@@ -192,7 +192,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_evaluation(policy, workspaces: dict, n: int, seed: int) -> dict:
+def run_evaluation(policy, model, workspaces: dict, n: int, seed: int) -> dict:
     """Table I at every load and Tables II/III: the dict stored in a card's ``evaluation``."""
     from br2lab.learning.evaluation import evaluate, paper_waypoints_m, waypoint_tables
 
@@ -207,7 +207,7 @@ def run_evaluation(policy, workspaces: dict, n: int, seed: int) -> dict:
             waypoints = None
         if waypoints is not None:
             wl = {load: workspaces[load] for load in TABLE_II_LOADS_G if load in workspaces}
-            tables = waypoint_tables(policy, wl, waypoints)
+            tables = waypoint_tables(policy, model, wl, waypoints)
     return {"trajectories": n, "seed": seed, "seconds_table_I": round(seconds_one, 2),
             "table_I": table_one, "tables_II_III": tables}
 
@@ -221,7 +221,8 @@ def _evaluate_and_report(name, model, loads, n, seed, json_path, plots, update_c
     policy = load_policy(name, model=model, force=force)
     workspaces = load_workspaces(model, sorted(set(loads) | {0.0}), policy.lattice,
                                  cache_dir=cache_dir)
-    evaluation = run_evaluation(policy, {k: workspaces[k] for k in sorted(set(loads))}, n, seed)
+    evaluation = run_evaluation(policy, model, {k: workspaces[k] for k in sorted(set(loads))},
+                                n, seed)
     print(format_table_one(policy.name, evaluation))
     if evaluation["tables_II_III"]:
         print(format_tables_two_three(evaluation["tables_II_III"]))

@@ -29,10 +29,8 @@ import numpy as np
 from br2lab import paper
 from br2lab.control.mdp import ACTION_STEPS, check_target_m, valid_actions
 from br2lab.control.oracle import (
-    exact_plan,
     min_actions,
     min_actions_within,
-    nearest_reachable,
     nearest_reachable_from,
     shortest_path,
 )
@@ -178,37 +176,38 @@ def paper_waypoints_m(workspace_0g: Workspace) -> np.ndarray:
     return workspace_0g.tips_m[0][ib, ir]
 
 
-def waypoint_tables(policy, workspaces: dict[float, Workspace], waypoints_m: np.ndarray,
-                    start: tuple[int, int] = (0, 0)) -> dict[str, dict]:
-    """Tables II and III in simulation: one trajectory through the waypoints planned per load.
+def waypoint_tables(policy, model, workspaces: dict[float, Workspace],
+                    waypoints_m: np.ndarray) -> dict[str, dict]:
+    """Tables II and III in simulation: the waypoints planned per load by the service's own
+    planner (``Planner.plan``, with this policy and with the exact planner), so ``evaluate``
+    and a run's report are one computation.
 
-    Per load: the pressures (bend, rot1 kPa) each leg ends at, its error (cm), whether the
-    waypoint is reachable on that load's lattice (a tip within 1 cm), the distance to the
-    nearest reachable point (cm, Table III) and the exact planner's error for comparison.
+    Per load and waypoint: the pressures (bend, rot1 kPa) its leg ends at, its error (cm), the
+    moves taken, whether the waypoint is reachable on that load's lattice (a tip within 1 cm),
+    the distance to the nearest reachable point (cm, Table III) and the exact planner's error
+    and moves for comparison.
     """
+    from br2lab.control.planner import Planner
+
     waypoints = check_target_m(waypoints_m, "waypoints_m").reshape(-1, 3)
+    planner = Planner(model, policy.lattice, policies=(policy,),
+                      workspaces=tuple(workspaces.values()))
     out = {}
     for load in sorted(workspaces):
-        ws = workspaces[load]
-        current = np.array([start], dtype=np.int64)
-        exact_current = tuple(start)
+        plans = [planner.plan(waypoints, load, method=method, policy=policy.name)
+                 for method in ("policy", "exact")]
         legs = []
-        for wp in waypoints:
-            r = rollout(policy, ws, current, wp[None])
-            end = r.paths[0][-1]
-            _, nearest_d = nearest_reachable(ws, wp[None])
-            exact = exact_plan(ws, exact_current, wp)   # the exact planner on the same legs
-            bend, rot1, _ = ws.lattice.pressures(end[0], end[1], 0)
-            legs.append({"pressures_kpa": [round(float(bend), 2), round(float(rot1), 2)],
-                         "index": [int(end[0]), int(end[1])],
-                         "error_cm": round(float(r.final_error_m[0]) * 100, 3),
-                         "steps": int(r.steps[0]),
-                         "exact_error_cm": round(exact.error_m * 100, 3),
-                         "exact_steps": int(len(exact.actions)),
-                         "reachable": bool(nearest_d[0] <= REACH_TOL_M),
-                         "closest_reachable_cm": round(float(nearest_d[0]) * 100, 3)})
-            current = end[None].astype(np.int64)
-            exact_current = tuple(int(v) for v in exact.indices[-1])
+        for w, exact in zip(*(p.waypoints for p in plans)):
+            moves = [s for p, wp in ((plans[0], w), (plans[1], exact))
+                     for s in [sum(st.kind == "move" for st in
+                                   p.steps[wp.first_step:wp.first_step + wp.n_steps])]]
+            legs.append({"pressures_kpa": [round(w.bend_kpa, 2), round(w.rot1_kpa, 2)],
+                         "error_cm": round(w.predicted_error_m * 100, 3),
+                         "steps": moves[0],
+                         "exact_error_cm": round(exact.predicted_error_m * 100, 3),
+                         "exact_steps": moves[1],
+                         "reachable": w.reachable,
+                         "closest_reachable_cm": round(w.nearest_distance_m * 100, 3)})
         out[load_key(load)] = {"waypoints": legs}
     return out
 

@@ -294,7 +294,7 @@ def train_trial(trial: dict) -> dict:
         directory = Path(tmp) / trial["trial"]
         save_policy(directory, result, workspaces[0.0], model)
         policy = load_policy(str(directory), model=model)
-        evaluation = run_evaluation(policy, {load: workspaces[load] for load in loads},
+        evaluation = run_evaluation(policy, model, {load: workspaces[load] for load in loads},
                                     trial["trajectories"], 0)
         _, card = read_card(str(directory))
         card["evaluation"] = evaluation

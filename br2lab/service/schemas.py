@@ -20,10 +20,11 @@ Load = Annotated[float, Field(ge=0.0, le=LOAD_MAX_G, allow_inf_nan=False,
                               description=f"tip load in grams, 0 to {LOAD_MAX_G:g}")]
 Method = Literal["policy", "exact"]
 
-PAPER_WAYPOINTS = [[0.0694, -0.0116, -0.2983], [0.1884, 0.0, -0.199],
-                   [0.1773, -0.066, -0.1945], [0.1468, -0.0621, -0.2385]]
-"""The paper's Table II waypoints: the model's tips at its 0 g pressures (48.26, 55.15),
-(151.68, 0), (158.58, 103.42), (124.1, 124.1) kPa (bend, rot1)."""
+PAPER_WAYPOINTS = [[0.069418, -0.011553, -0.298296], [0.188424, 0.0, -0.198997],
+                   [0.177314, -0.066003, -0.194549], [0.146754, -0.062068, -0.238483]]
+"""The paper's Table II waypoints: the nominal model's tips at its 0 g pressures (48.26, 55.15),
+(151.68, 0), (158.58, 103.42), (124.1, 124.1) kPa (bend, rot1), to the micrometre (so a run's
+report and ``evaluate``'s Table II agree to the digit)."""
 
 
 class _Strict(BaseModel):

@@ -178,7 +178,7 @@ def test_tables_two_three_put_the_exact_planner_beside_the_policy():
 
     policy = load_policy("improved", model=NOMINAL)
     workspaces = load_workspaces(BR2Model(), [0.0, 12.0])
-    tables = waypoint_tables(policy, workspaces, paper_waypoints_m(workspaces[0.0]))
+    tables = waypoint_tables(policy, BR2Model(), workspaces, paper_waypoints_m(workspaces[0.0]))
     for key in ("0", "12"):
         legs = tables[key]["waypoints"]
         assert len(legs) == 4
@@ -187,3 +187,30 @@ def test_tables_two_three_put_the_exact_planner_beside_the_policy():
             assert leg["exact_steps"] >= 0
     assert all(leg["exact_error_cm"] < 1e-3 for leg in tables["0"]["waypoints"])
     assert [leg["reachable"] for leg in tables["12"]["waypoints"]].count(False) >= 1
+
+
+def test_evaluates_table_two_is_the_services_plan():
+    """One Table II computation: ``evaluate``'s and a plan of the service's published waypoints
+    (what a run's report shows as predicted) agree at every load, for both methods."""
+    from br2lab.control.planner import Planner
+    from br2lab.control.policy import load_policy
+    from br2lab.learning.evaluation import paper_waypoints_m, waypoint_tables
+    from br2lab.physics.workspace import load_workspaces
+    from br2lab.service.schemas import PAPER_WAYPOINTS
+
+    model = BR2Model()
+    policy = load_policy("paper", model=NOMINAL)
+    workspaces = load_workspaces(model, [0.0, 6.0, 12.0])
+    assert np.allclose(paper_waypoints_m(workspaces[0.0]), PAPER_WAYPOINTS, atol=1e-6)
+    tables = waypoint_tables(policy, model, workspaces, paper_waypoints_m(workspaces[0.0]))
+    planner = Planner(model)
+    for load, entry in tables.items():
+        plans = {m: planner.plan(PAPER_WAYPOINTS, float(load), method=m, policy="paper")
+                 for m in ("policy", "exact")}
+        for leg, w, x in zip(entry["waypoints"], plans["policy"].waypoints,
+                             plans["exact"].waypoints):
+            # (legs rounded to 0.001 cm; the published waypoints are the tips to 1 um)
+            assert leg["error_cm"] == pytest.approx(100 * w.predicted_error_m, abs=6e-4)
+            assert leg["exact_error_cm"] == pytest.approx(100 * x.predicted_error_m, abs=6e-4)
+            assert leg["pressures_kpa"] == [round(w.bend_kpa, 2), round(w.rot1_kpa, 2)]
+            assert leg["reachable"] == w.reachable
