@@ -76,3 +76,23 @@ def test_every_room_says_what_it_holds_and_may_import():
     for room in ("physics", "learning", "control", "rig", "runs", "service"):
         doc = ast.get_docstring(ast.parse((PACKAGE / room / "__init__.py").read_text()))
         assert doc and "May import" in doc, room
+
+
+def test_nothing_in_the_repository_points_outside_it():
+    """A fresh clone is the whole project: no file names a folder beside the repository."""
+    import subprocess
+
+    root = PACKAGE.parent
+    files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                           check=True).stdout.split()
+    outside = []
+    for name in files:
+        path = root / name
+        if path.suffix in {".png", ".pt", ".sqlite3", ".npz", ".lvbitx"} or not path.is_file() \
+                or path == Path(__file__):
+            continue
+        text = path.read_text(errors="ignore")
+        for needle in ("../shared", "shared/reference", "shared/paper", "shared/MODEL"):
+            if needle in text:
+                outside.append(f"{name}: {needle}")
+    assert not outside, outside
