@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import qmc
 
-from br2lab.control.controllers import Measurement, Setpoint
+from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
 from br2lab.physics.model import EXTENSION_RANGES, RodParams
 from br2lab.physics.modelfile import ModelFile, check_name
@@ -120,7 +120,7 @@ def _length_for(points: int, setpoints: list[Setpoint]) -> int:
     return len(setpoints)
 
 
-class Calibration:
+class Calibration(Designed):
     """A calibration session: the designed setpoints in order, each measured one measured."""
 
     kind = "calibration"
@@ -133,15 +133,6 @@ class Calibration:
     def settings(self) -> dict[str, Any]:
         return {"points": self.points, "seed": self.seed, "approach_kpa": APPROACH_KPA,
                 "setpoints": len(self.setpoints)}
-
-    def first(self) -> Setpoint | None:
-        self._next = 1
-        return self.setpoints[0]
-
-    def next(self, done: Setpoint, measurement: Measurement | None) -> Setpoint | None:
-        """The designed setpoints in order (a pose appears twice: counted, not looked up)."""
-        i, self._next = self._next, self._next + 1
-        return self.setpoints[i] if i < len(self.setpoints) else None
 
     def plan_dict(self, load_g: float, model_hash: str) -> dict[str, Any]:
         """What the run store keeps as the run's plan: the designed setpoints."""

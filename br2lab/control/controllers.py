@@ -108,3 +108,20 @@ class OpenLoop:
         step = self.plan.steps[i]
         return Setpoint(kpa=step.kpa, waypoint=step.waypoint, kind=step.kind, plan_step=i,
                         measure=i in self._ends, predicted_tip_m=step.predicted_tip_m)
+
+
+class Designed:
+    """A run over a fixed list of designed setpoints, in order, whatever is measured: the base
+    of calibration sessions and load-estimate probes (which fit from the stored run after)."""
+
+    kind = "designed"
+    setpoints: list[Setpoint]
+
+    def first(self) -> Setpoint | None:
+        self._next = 1
+        return self.setpoints[0] if self.setpoints else None
+
+    def next(self, done: Setpoint, measurement: Measurement | None) -> Setpoint | None:
+        """The next in the list (a pose may appear twice: counted, not looked up)."""
+        i, self._next = self._next, self._next + 1
+        return self.setpoints[i] if i < len(self.setpoints) else None

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from br2lab.control.calibration import FitRun, play_many
-from br2lab.control.controllers import Measurement, Setpoint
+from br2lab.control.controllers import Designed, Setpoint
 from br2lab.physics.model import LOAD_MAX_G, BR2Model
 from br2lab.units import ACTUATORS, MAX_KPA
 
@@ -47,7 +47,7 @@ def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None 
     return out
 
 
-class LoadEstimate:
+class LoadEstimate(Designed):
     """The designed probe setpoints in order; the estimate is made from the stored run."""
 
     kind = "load_estimate"
@@ -59,14 +59,6 @@ class LoadEstimate:
 
     def settings(self) -> dict[str, Any]:
         return {"points": self.points, "model": self.model_name, "model_hash": self.model_hash}
-
-    def first(self) -> Setpoint | None:
-        self._next = 1
-        return self.setpoints[0]
-
-    def next(self, done: Setpoint, measurement: Measurement | None) -> Setpoint | None:
-        i, self._next = self._next, self._next + 1
-        return self.setpoints[i] if i < len(self.setpoints) else None
 
     def plan_dict(self) -> dict[str, Any]:
         return {"kind": "load_estimate", "model_hash": self.model_hash, "waypoints": [],
