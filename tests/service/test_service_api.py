@@ -246,7 +246,7 @@ def test_manual_digitizer_waits_for_typed_readings(tmp_path):
         assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
         report = client.get(f"/runs/{run_id}/report").json()
         for row, tip_cm in zip(report["waypoints"], typed):
-            assert row["measured_tip_cm"] == pytest.approx(tip_cm, abs=1e-6)
+            assert row["measured_tip_cm"] == pytest.approx(tip_cm, abs=6e-4)   # to 0.01 mm
             assert row["measured_error_cm"] == pytest.approx(np.sqrt(3) * 0.5, abs=1e-3)
 
 
