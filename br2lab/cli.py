@@ -11,9 +11,10 @@ import sys
 
 from br2lab.cliargs import add_cache_option, add_model_option, load_model_arg, parse_loads
 
-COMMAND_MODULES = ("br2lab.learning.cli", "br2lab.rig.cli", "br2lab.runs.cli", "br2lab.service.cli")
-"""Modules whose ``add_commands(subparsers)`` add their subcommands (train, evaluate, rig,
-calibrate, serve); each imports its heavy libraries inside the command, not at import."""
+COMMAND_MODULES = ("br2lab.learning.cli", "br2lab.rig.cli", "br2lab.runs.cli", "br2lab.client",
+                   "br2lab.service.cli")
+"""Modules whose ``add_commands(subparsers)`` add their subcommands (train, evaluate, sweep,
+rig, calibrate, session, serve); each imports its heavy libraries inside the command."""
 
 
 def cmd_workspace(args: argparse.Namespace) -> int:

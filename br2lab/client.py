@@ -166,6 +166,14 @@ class Client:
                 "folds": folds} | _given(fit=fit, base=base)
         return self._call("POST", "/models", json=body, timeout=httpx.Timeout(600.0))
 
+    def start_load_estimate(self, *, model: str | None = None, points: int | None = None,
+                            settle_s: float | None = None, label: str = "",
+                            sim_load_g: float | None = None) -> int:
+        """Start the load-estimate probe poses; returns the run id (``estimate_load`` waits)."""
+        body = {"label": label} | _given(model=model, points=points, settle_s=settle_s,
+                                         load_g=sim_load_g)
+        return int(self._call("POST", "/load-estimates", json=body)["id"])
+
     def estimate_load(self, *, model: str | None = None, points: int | None = None,
                       settle_s: float | None = None, label: str = "",
                       sim_load_g: float | None = None,
@@ -173,9 +181,8 @@ class Client:
         """Run the load-estimate probe poses, wait for them and return the report (its
         ``load_estimate_g`` and ``load_estimate_sd_g``). ``sim_load_g``: on the simulated rig
         only, what its arm carries meanwhile."""
-        body = {"label": label} | _given(model=model, points=points, settle_s=settle_s,
-                                         load_g=sim_load_g)
-        run_id = int(self._call("POST", "/load-estimates", json=body)["id"])
+        run_id = self.start_load_estimate(model=model, points=points, settle_s=settle_s,
+                                          label=label, sim_load_g=sim_load_g)
         run = self.wait(run_id, progress=progress)
         if run["state"] != "done":
             raise ApiError(409, f"load estimate run {run_id} {run['state']}: {run['reason']}")
@@ -272,3 +279,77 @@ def print_progress(kind: str, data: dict) -> None:
     line = describe(kind, data)
     if line is not None:
         print(line, flush=True)
+
+
+# -- ``br2lab session``: the service's sessions from the shell -----------------------------------
+
+def _token(args) -> str:
+    if args.token:
+        return args.token
+    import os
+    from pathlib import Path
+
+    from br2lab.runs.store import TOKEN_FILE, default_data_dir
+
+    if os.environ.get("BR2LAB_TOKEN"):
+        return os.environ["BR2LAB_TOKEN"]
+    path = Path(args.data_dir) if args.data_dir else default_data_dir()
+    try:
+        return (path / TOKEN_FILE).read_text().strip()
+    except OSError:
+        raise ValueError(f"--token: give the service's token (or BR2LAB_TOKEN); there is none in "
+                         f"the data folder {path}") from None
+
+
+def cmd_session(args) -> int:
+    """Start a calibration session or a load estimate on a running service and follow it."""
+    with Client(args.url, token=_token(args)) as lab:
+        try:
+            if args.session == "calibration":
+                run_id = lab.calibrate(args.load_g, points=args.points, settle_s=args.settle,
+                                       label=args.label)
+            else:
+                run_id = lab.start_load_estimate(model=args.model, points=args.points,
+                                                 settle_s=args.settle, label=args.label)
+            print(f"run {run_id} started ({args.url}/runs/{run_id})", flush=True)
+            run = lab.wait(run_id, progress=print_progress)
+        except ApiError as exc:
+            raise ValueError(str(exc)) from None
+        if run["state"] != "done":
+            print(f"run {run_id} {run['state']}: {run['reason']}")
+            return 1
+        if args.session == "calibration":
+            print(f"run {run_id} done: fit it with POST /models {{\"name\": …, \"runs\": "
+                  f"[{run_id}, …]}} or br2lab calibrate --runs {run_id},… --out models/NAME.json")
+        else:
+            report = lab.report(run_id)
+            print(f"load estimate: {report['load_estimate_g']:.2f} ± "
+                  f"{report['load_estimate_sd_g']:.2f} g (run {run_id})")
+    return 0
+
+
+def add_commands(sub) -> None:
+    import os
+
+    p = sub.add_parser("session", help="run a calibration session or a load estimate on a "
+                                       "running service, following its progress",
+                       description=cmd_session.__doc__)
+    kinds = p.add_subparsers(dest="session", required=True, metavar="SESSION")
+    cal = kinds.add_parser("calibration", help="designed poses from both directions, measured")
+    cal.add_argument("--load", dest="load_g", type=float, required=True,
+                     help="the load hung on the tip during the session, in grams (0: none)")
+    est = kinds.add_parser("load-estimate", help="probe poses; prints the load on the tip")
+    est.add_argument("--model", help="the fitted model to estimate with (default: the "
+                                     "service's model in use)")
+    for q in (cal, est):
+        q.add_argument("--points", type=int, help="measured poses (default: the service's)")
+        q.add_argument("--settle", type=float, help="seconds after each setpoint (default: the "
+                                                    "rig file's)")
+        q.add_argument("--label", default="", help="the run's label")
+        q.add_argument("--url", default=os.environ.get("BR2LAB_URL", "http://127.0.0.1:8000"),
+                       help="the service (default $BR2LAB_URL or http://127.0.0.1:8000)")
+        q.add_argument("--token", help="its token (default $BR2LAB_TOKEN, else the data "
+                                       "folder's)")
+        q.add_argument("--data-dir", metavar="DIR", help="the service's data folder, for its "
+                                                         "token")
+        q.set_defaults(func=cmd_session)

@@ -141,6 +141,10 @@ class StoreVersionError(RuntimeError):
 
 
 
+TOKEN_FILE = "token"
+"""The service's token in the data folder (mode 0600), beside the run store."""
+
+
 def default_data_dir() -> Path:
     """``$BR2LAB_DATA_DIR``, else ``~/.local/share/br2lab`` (read when called, never at import)."""
     env = os.environ.get("BR2LAB_DATA_DIR")

@@ -13,14 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from br2lab.resources import WEB_DIR
+from br2lab.runs.store import TOKEN_FILE
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 """Host names every service accepts (TrustedHost); ``--allowed-host`` adds more."""
-
-TOKEN_FILE = "token"
-"""The token's file in the data folder (mode 0600): it survives restarts; ``--new-token``
-rotates it."""
-
 
 def new_token() -> str:
     return secrets.token_urlsafe(24)

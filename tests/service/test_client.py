@@ -83,3 +83,30 @@ def test_run_without_a_load_is_refused_before_any_request():
 ])
 def test_progress_lines_number_steps_from_one(kind, data, expected):
     assert describe(kind, data) == expected
+
+
+def test_session_command_runs_a_calibration_and_a_load_estimate(lab, capsys, tmp_path,
+                                                                  monkeypatch):
+    from br2lab.cli import main
+
+    url = str(lab.http.base_url).rstrip("/")
+    assert main(["session", "calibration", "--load", "0", "--points", "6", "--label", "cli",
+                 "--url", url, "--token", TOKEN]) == 0
+    out = capsys.readouterr().out
+    run_id = int(out.split("run ", 1)[1].split()[0])
+    assert lab.get_run(run_id)["kind"] == "calibration" and lab.get_run(run_id)["label"] == "cli"
+    assert "step 1 (waypoint 1, calibration)" in out and f"--runs {run_id}" in out
+
+    (tmp_path / "token").write_text(TOKEN + "\n")          # the token from the data folder
+    monkeypatch.delenv("BR2LAB_TOKEN", raising=False)
+    assert main(["session", "load-estimate", "--points", "3", "--url", url,
+                 "--data-dir", str(tmp_path)]) == 0
+    assert "load estimate: " in capsys.readouterr().out
+
+    with pytest.raises(SystemExit) as refused:          # a bad request: exit 2 naming the field
+        main(["session", "calibration", "--load", "99", "--url", url, "--token", TOKEN])
+    assert refused.value.code == 2 and "load_g" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as no_token:
+        main(["session", "calibration", "--load", "0", "--url", url,
+              "--data-dir", str(tmp_path / "empty")])
+    assert no_token.value.code == 2 and "--token" in capsys.readouterr().err
