@@ -24,11 +24,42 @@ try:
 except ImportError:
     expect = None
 
+ROOT = Path(__file__).resolve().parents[2]
+"""This checkout: the server child imports br2lab (and serves web/) from here, whatever is
+installed in the interpreter's environment."""
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
 TOKEN = "web-test-token-0123456789"
 VIEWPORT = {"width": 1400, "height": 1000}
+VIEWPORTS = {"1024": {"width": 1024, "height": 768}, "1440": {"width": 1440, "height": 900}}
+"""The widths a lab's screens have: every view is looked at (and screenshotted) at both."""
+
+FAST_RIG = """name = "{name}"
+[sim]
+tau_s = 0.005
+noise_kpa = 0.0
+hysteresis_kpa = 0.0
+accuracy_fs = 0.0
+[digitizer]
+kind = "{digitizer}"
+{digitizer_lines}
+[run]
+settle_s = 0.02
+samples_per_step = 2
+sample_rate_hz = 100.0
+{arm}
+"""
+"""A simulated rig whose regulators settle at once (tau 5 ms, no hysteresis, noise or error):
+what a browser test needs to run sessions and fits in seconds."""
+
+
+def fast_rig(folder: Path, name: str, *, digitizer: str = "sim", digitizer_lines: str = "",
+             arm: str = "") -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(FAST_RIG.format(name=name, digitizer=digitizer,
+                                    digitizer_lines=digitizer_lines, arm=arm))
+    return path
 
 
 def unavailable(reason: str):
@@ -51,7 +82,8 @@ class Server:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = TOKEN
-        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"))
+        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"),
+                   PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
         env.pop("BR2LAB_RIG", None)
         cmd = [sys.executable, "-m", "br2lab.cli", "serve", "--port", str(self.port),
                "--log-level", "warning"]
@@ -59,7 +91,8 @@ class Server:
             cmd += ["--rig", str(rig)]
         self.log_path = workdir / f"serve-{self.port}.log"
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - open while the server runs
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     cwd=ROOT)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -85,6 +118,27 @@ class Server:
             req.add_header("Authorization", f"Bearer {self.token}")
         with urllib.request.urlopen(req, timeout=10) as r:
             return json.loads(r.read() or b"null")
+
+    def wait_run(self, run_id: int, states=("done", "aborted", "estopped", "failed"),
+                 timeout_s: float = 60) -> dict:
+        """Wait for a run to reach one of ``states``; its GET /runs/{id}."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            run = self.api("GET", f"/runs/{run_id}")
+            if run["state"] in states:
+                return run
+            time.sleep(0.05)
+        raise AssertionError(f"run {run_id} did not reach {states}: {run['state']}")
+
+    def run(self, waypoints, *, settle_s: float = 0.0, label: str = "", wait: bool = True,
+            **body) -> int:
+        """Start an exact open-loop run of ``waypoints`` (metres) over REST; its id."""
+        run_id = self.api("POST", "/runs", {"waypoints": waypoints, "load_g": 0.0,
+                                            "method": "exact", "settle_s": settle_s,
+                                            "label": label, **body}, auth=True)["id"]
+        if wait:
+            self.wait_run(run_id)
+        return run_id
 
     def make_idle(self) -> None:
         """Leave the rig as a fresh test wants it: no live run, no latched fault."""
@@ -146,6 +200,17 @@ class Browser:
         path = self.artifacts / f"{name}.png"
         self.page.screenshot(path=str(path), full_page=True)
         return path
+
+    def at_widths(self, name: str, check=None) -> None:
+        """Look at the page at 1024 and 1440 px: ``check(page, width)`` at each, then a
+        screenshot ``name-<width>.png``; back to the default viewport after."""
+        for width, size in VIEWPORTS.items():
+            self.page.set_viewport_size(size)
+            self.page.wait_for_timeout(150)          # a resize redraws the canvases
+            if check is not None:
+                check(self.page, int(width))
+            self.screenshot(f"{name}-{width}")
+        self.page.set_viewport_size(VIEWPORT)
 
 
 def cm_rows(page) -> list[list[str]]:
