@@ -52,6 +52,7 @@ def test_bad_waypoint_shows_its_error_next_to_the_field(ui):
     page.fill("#load", "0")
     page.fill("#settle", "-1")
     page.click("#run-button")
+    page.locator("#confirm-dialog").get_by_role("button", name="Run anyway").click()   # 2 misses
     expect(page.locator("#err-settle_s")).to_contain_text("greater than or equal to 0")
 
 

@@ -46,12 +46,14 @@ def test_manual_digitizer_readings(ui, manual_server):
     expect(page.locator("#manual-prompt")).to_contain_text("waits at step")
     expect(page.locator("#run-state")).to_have_text("running")
 
-    # 5 m from the base is refused by the service (wrong unit?), shown by the reading
+    # 5 m from the base: far from the prediction, so the UI asks first; sent anyway, the
+    # service refuses it (wrong unit?), shown by the reading
     page.fill("#manual-x", "500")
     page.fill("#manual-y", "0")
     page.fill("#manual-z", "0")
     page.select_option("#manual-unit", "cm")
     page.click("#manual-submit")
+    page.locator("#confirm-dialog").get_by_role("button", name="Send it").click()
     expect(page.locator("#err-tip")).to_contain_text("wrong unit")
     ui.screenshot("manual")
 

@@ -61,7 +61,7 @@ def test_plan_run_report(ui):
     rows = page.locator("#plan-waypoints tbody tr")
     expect(rows).to_have_count(3)
     expect(rows.nth(2)).to_contain_text("nearest")
-    expect(page.locator("#plan-waypoints tbody tr.unreachable")).to_have_count(1)
+    expect(page.locator("#plan-waypoints tbody tr.miss")).to_have_count(1)
     # a drag rotates the view: a lattice node moves on the screen
     where = "() => window.br2lab.planView().screenOfNode('rot1', 30, 10)"
     before = page.evaluate(where)
@@ -88,9 +88,9 @@ def test_plan_run_report(ui):
     page.fill("#settle", "0.05")
     page.fill("#label", "web run")
     page.click("#run-button")
-    # one waypoint is out of reach: the UI asks first
+    # one waypoint is out of reach, so the plan misses it: the UI asks first
     dialog = page.locator("#confirm-dialog")
-    expect(dialog).to_contain_text("Waypoint 2 is out of reach")
+    expect(dialog).to_contain_text("waypoint 3 misses by")
     dialog.get_by_role("button", name="Run anyway").click()
     expect(page).to_have_url(re.compile(r"#run/\d+$"), timeout=20_000)
     run_id = int(page.url.rsplit("/", 1)[1])
@@ -99,7 +99,7 @@ def test_plan_run_report(ui):
     progress = page.locator("#run-progress")
     expect(progress).to_have_attribute("data-total", str(n_steps))
     expect(progress).to_have_attribute("data-applied", str(n_steps))
-    expect(progress).to_contain_text(f"at step {n_steps - 1} (of 0–{n_steps - 1})")
+    expect(progress).to_contain_text(f"step {n_steps} of {n_steps}")
     expect(progress).to_contain_text(f"{n_steps} of {n_steps} setpoints applied")
     # one sample a step from the simulated digitizer, shown against the prediction
     expect(page.locator("#samples-table tbody tr")).to_have_count(n_steps)

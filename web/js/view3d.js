@@ -1,14 +1,20 @@
 // A small, dependency-free 3D view on a 2D canvas: the workspace lattice of both halves, the
-// waypoints, the planned path, predicted and measured tips. No WebGL (a lab PC or a headless
-// browser may have none); a few thousand segments a frame is cheap for a canvas.
+// waypoints, the planned path, predicted and measured tips, and the arm's backbone. No WebGL (a
+// lab PC or a headless browser may have none); a few thousand segments a frame is cheap.
 //
-// Camera: orbit about the centre of the workspace (azimuth, elevation), a mild perspective,
-// z up. Drag rotates, shift- or right-drag pans, the wheel zooms, double-click resets; arrow
-// keys rotate and +/- zoom when the canvas has focus. Everything is given in metres and shown
-// in centimetres.
+// Camera: orbit about the centre of the data (azimuth, elevation), a mild perspective, z up.
+// The frame is the data's bounds (the lattice, else the marks), so the workspace fills the
+// canvas; the base and the arm above the lattice may lie beyond it. Drag rotates, shift- or
+// right-drag pans, the wheel zooms about the cursor (the point under it stays put),
+// double-click resets; arrow keys rotate and +/- zoom when the canvas has focus. Everything is
+// given in metres and shown in centimetres, waypoints and steps numbered from 1.
+
+import { cmOf, dist, kpaOf } from "./state.js";
 
 const HALF_COLOUR = { rot1: "37, 99, 235", rot2: "234, 130, 12" };
 const DEG = Math.PI / 180;
+const BACKBONE_COLOUR = "#0f766e";
+const ZOOM = { min: 0.3, max: 12 };
 export const PRESETS = {
   iso: { az: -55 * DEG, el: 22 * DEG },
   top: { az: -90 * DEG, el: 90 * DEG },
@@ -16,8 +22,35 @@ export const PRESETS = {
   side: { az: 0, el: 0 },
 };
 
-const cm = (v) => (100 * v).toFixed(1);
-const fmtCm = (p) => `(${cm(p[0])}, ${cm(p[1])}, ${cm(p[2])}) cm`;
+const fmtCm = (p) => `(${cmOf(p)}) cm`;
+
+/** The legend of the marks, for the views that draw them. */
+export const LEGEND = {
+  lattice: '<span><i style="background:rgba(37,99,235,.5)"></i>rot1 half</span>'
+    + '<span><i style="background:rgba(234,130,12,.55)"></i>rot2 half</span>',
+  marks: '<span><i style="border:2px solid #111;border-radius:50%;width:10px"></i>waypoint</span>'
+    + '<span><i style="background:#7c3aed;height:3px"></i>planned path (predicted tips)</span>'
+    + '<span><i style="border-top:2px dashed #666;height:0"></i>vent</span>'
+    + '<span><i style="background:#7c3aed;border-radius:50%;width:8px;height:8px"></i>predicted tip</span>'
+    + '<span><i style="background:#0f766e;height:5px"></i>the arm (model)</span>'
+    + '<span style="color:#dc2626">red: a miss · ✕ unreachable, ◆ its nearest reachable point</span>',
+  samples: '<span><i style="background:#059669;border-radius:50%;width:8px;height:8px"></i>measured tip</span>'
+    + '<span><i style="border:2px solid #db2777;border-radius:50%;width:10px"></i>current step</span>',
+};
+
+/** A PressurePlan's waypoints and steps as layers (setLayers). */
+export function waypointLayer(p) {
+  return p.waypoints.map((w) => ({
+    index: w.index, target: w.target_m, reachable: w.reachable, nearest: w.nearest_reachable_m,
+    distance: w.nearest_distance_m, predicted: w.predicted_tip_m, half: w.half, onTarget: w.on_target !== false,
+  }));
+}
+
+export function pathLayer(p) {
+  return p.steps.filter((s) => s.predicted_tip_m).map((s) => ({ tip: s.predicted_tip_m, kind: s.kind, step: s.step,
+    waypoint: s.waypoint, kpa: `${kpaOf(s)} kPa` }));
+}
+
 
 export class View3D {
   /**
@@ -33,7 +66,7 @@ export class View3D {
     this.canPick = opts.canPick || (() => false);
     this.ws = null;
     this.show = { rot1: true, rot2: true };
-    this.layers = { pending: [], waypoints: [], path: [], samples: [], current: null };
+    this.layers = { pending: [], waypoints: [], path: [], samples: [], current: null, backbone: null };
     this.cam = { ...PRESETS.iso, zoom: 1, panX: 0, panY: 0 };
     this.nodes = null;        // projected lattice nodes: Float32Array [x, y, ...] per half
     this.hits = [];           // other hoverable things: {x, y, r, text}
@@ -53,9 +86,10 @@ export class View3D {
     this.redraw();
   }
 
-  /** layers: {pending: [[x,y,z]], waypoints: [{index, target, reachable, nearest, predicted,
-   *  distance, half}], path: [{tip, kind, step, waypoint}], samples: [{tip, predicted, step}],
-   *  current: [x,y,z] | null} (any subset; the rest is kept). */
+  /** layers: {pending: [[x,y,z]], waypoints: [{index, target, reachable, onTarget, nearest,
+   *  predicted, distance, half}], path: [{tip, kind, step, waypoint}], samples: [{tip,
+   *  predicted, step}], current: [x,y,z] | null, backbone: {points: [[x,y,z]], label} | null}
+   *  (any subset; the rest is kept). */
   setLayers(layers) {
     Object.assign(this.layers, layers);
     const l = this.layers;
@@ -63,7 +97,10 @@ export class View3D {
     this.canvas.dataset.pending = String(l.pending.length);
     this.canvas.dataset.pathSteps = String(l.path.length);
     this.canvas.dataset.unreachable = String(l.waypoints.filter((w) => !w.reachable).length);
+    this.canvas.dataset.misses = String(l.waypoints.filter((w) => w.onTarget === false).length);
     this.canvas.dataset.samples = String(l.samples.length);
+    this.canvas.dataset.backbone = String(l.backbone ? l.backbone.points.length : 0);
+    if (!this.ws && !this._framed && (l.waypoints.length || l.samples.length)) { this._fitFrame(); this._fit(); this._framed = true; }
     this.redraw();
   }
 
@@ -80,13 +117,28 @@ export class View3D {
 
   // -- projection --------------------------------------------------------------------------
 
-  _fitFrame() {
-    // The frame: the workspace's bounding box and the base (origin) together.
-    let lo = [-0.05, -0.05, -0.32], hi = [0.05, 0.05, 0.0];
-    if (this.ws && this.ws.bounding_box_m) {
-      lo = this.ws.bounding_box_m[0].map((v) => Math.min(v, 0));
-      hi = this.ws.bounding_box_m[1].map((v) => Math.max(v, 0));
+  /** The points the frame must hold: the lattice (subsampled), else the marks, else the base. */
+  _framePoints() {
+    const pts = [];
+    if (this.ws) {
+      for (const half of ["rot1", "rot2"]) {
+        const g = this.ws[half];
+        for (let i = 0; i < g.length; i += 2) for (let j = 0; j < g[i].length; j += 2) pts.push(g[i][j]);
+        for (const row of g) pts.push(row[row.length - 1]);
+        pts.push(...g[g.length - 1]);
+      }
+    } else {
+      const l = this.layers;
+      pts.push(...l.waypoints.map((w) => w.target), ...l.pending, ...l.samples.map((s) => s.tip), ...l.path.map((s) => s.tip));
     }
+    return pts.length ? pts : [[0, 0, 0], [0, 0, -0.3]];
+  }
+
+  _fitFrame() {
+    // The orbit's centre and the perspective's scale: the data's bounding box.
+    const pts = this._framePoints();
+    const lo = [0, 1, 2].map((k) => Math.min(...pts.map((p) => p[k])));
+    const hi = [0, 1, 2].map((k) => Math.max(...pts.map((p) => p[k])));
     this.centre = lo.map((v, i) => (v + hi[i]) / 2);
     this.extent = Math.max(...hi.map((v, i) => v - lo[i]), 0.05);
   }
@@ -119,26 +171,19 @@ export class View3D {
     };
   }
 
-  /** Scale and centre so that the workspace and the base fill the canvas in this orientation
-   *  (done on a preset, a new workspace or a resize; not while dragging, which would jump). */
+  /** Scale and centre so that the data fill the canvas in this orientation (done on a preset,
+   *  a new workspace or a resize; not while dragging, which would jump). */
   _fit() {
     const { w: W, h: H } = this.size;
     if (!W || !H) return;
     const P = this._projector({ scale: 1, dx: -W / 2, dy: -H / 2 });
-    const pts = [[0, 0, 0]];
-    if (this.ws) {
-      for (const half of ["rot1", "rot2"]) {
-        const g = this.ws[half];
-        for (let i = 0; i < g.length; i += 5) for (let j = 0; j < g[i].length; j += 4) pts.push(g[i][j]);
-        pts.push(g[g.length - 1][g[0].length - 1]);
-      }
-    }
+    const pts = this._framePoints();
     let x0 = Infinity, x1 = -Infinity, y0 = Infinity, y1 = -Infinity;
     for (const p of pts) {
       const [x, y] = P(p);
       x0 = Math.min(x0, x); x1 = Math.max(x1, x); y0 = Math.min(y0, y); y1 = Math.max(y1, y);
     }
-    const scale = 0.84 * Math.min(W / Math.max(x1 - x0, 1e-3), H / Math.max(y1 - y0, 1e-3));
+    const scale = 0.9 * Math.min(W / Math.max(x1 - x0, 1e-3), H / Math.max(y1 - y0, 1e-3));
     this.fit = { scale, dx: -scale * (x0 + x1) / 2, dy: -scale * (y0 + y1) / 2 };
   }
 
@@ -185,6 +230,7 @@ export class View3D {
     this.hits = [];
     this._drawAxes(ctx, P);
     this._drawLattice(ctx, P);
+    this._drawBackbone(ctx, P);
     this._drawPath(ctx, P);
     this._drawSamples(ctx, P);
     this._drawWaypoints(ctx, P);
@@ -253,6 +299,33 @@ export class View3D {
     }
   }
 
+  _drawBackbone(ctx, P) {
+    const b = this.layers.backbone;
+    if (!b || !b.points.length) return;
+    ctx.strokeStyle = BACKBONE_COLOUR;
+    ctx.lineWidth = 5;
+    ctx.lineCap = "round";
+    ctx.lineJoin = "round";
+    ctx.beginPath();
+    b.points.forEach((p, k) => {
+      const q = P(p);
+      if (k === 0) ctx.moveTo(q[0], q[1]); else ctx.lineTo(q[0], q[1]);
+    });
+    ctx.stroke();
+    ctx.lineCap = "butt";
+    const tip = P(b.points[b.points.length - 1]);
+    ctx.fillStyle = BACKBONE_COLOUR;
+    ctx.beginPath();
+    ctx.arc(tip[0], tip[1], 5, 0, 2 * Math.PI);
+    ctx.fill();
+    for (const [k, p] of b.points.entries()) {
+      const q = P(p);
+      if (k % 4 === 0 || k === b.points.length - 1) {
+        this.hits.push({ x: q[0], y: q[1], r: 5, text: `${b.label || "the arm"}: ${fmtCm(p)}` });
+      }
+    }
+  }
+
   _drawPath(ctx, P) {
     const path = this.layers.path;
     if (!path.length) return;
@@ -278,7 +351,7 @@ export class View3D {
       ctx.beginPath();
       ctx.arc(q[0], q[1], 2.2, 0, 2 * Math.PI);
       ctx.fill();
-      this.hits.push({ x: q[0], y: q[1], r: 4, text: `step ${s.step} (waypoint ${s.waypoint}, ${s.kind}): `
+      this.hits.push({ x: q[0], y: q[1], r: 4, text: `step ${s.step + 1} (waypoint ${s.waypoint + 1}, ${s.kind}): `
         + `predicted tip ${fmtCm(s.tip)}` + (s.kpa ? `; ${s.kpa}` : "") });
     }
     if (this.layers.current) {
@@ -307,7 +380,7 @@ export class View3D {
       ctx.beginPath();
       ctx.arc(q[0], q[1], s.last ? 5 : 3, 0, 2 * Math.PI);
       ctx.fill();
-      this.hits.push({ x: q[0], y: q[1], r: 5, text: `sample at step ${s.step}: measured ${fmtCm(s.tip)}`
+      this.hits.push({ x: q[0], y: q[1], r: 5, text: `sample at step ${s.step + 1}: measured ${fmtCm(s.tip)}`
         + (s.predicted ? `, ${(100 * dist(s.tip, s.predicted)).toFixed(2)} cm from predicted` : "") });
     }
   }
@@ -324,8 +397,8 @@ export class View3D {
       ctx.stroke();
       ctx.setLineDash([]);
       ctx.fillStyle = "#111";
-      ctx.fillText(String(k), q[0] + 8, q[1] - 6);
-      this.hits.push({ x: q[0], y: q[1], r: 7, text: `waypoint ${k} (not planned yet): ${fmtCm(p)}` });
+      ctx.fillText(String(k + 1), q[0] + 8, q[1] - 6);
+      this.hits.push({ x: q[0], y: q[1], r: 7, text: `waypoint ${k + 1} (not planned yet): ${fmtCm(p)}` });
     }
     for (const w of this.layers.waypoints) {
       const q = P(w.target);
@@ -344,7 +417,7 @@ export class View3D {
         ctx.moveTo(n[0], n[1] - 6); ctx.lineTo(n[0] + 6, n[1]); ctx.lineTo(n[0], n[1] + 6);
         ctx.lineTo(n[0] - 6, n[1]); ctx.closePath();
         ctx.fill();
-        this.hits.push({ x: n[0], y: n[1], r: 7, text: `nearest reachable point to waypoint ${w.index}: `
+        this.hits.push({ x: n[0], y: n[1], r: 7, text: `nearest reachable point to waypoint ${w.index + 1}: `
           + `${fmtCm(w.nearest)}, ${(100 * w.distance).toFixed(2)} cm away` });
         ctx.strokeStyle = "#dc2626";              // the unreachable target: a cross
         ctx.lineWidth = 2.5;
@@ -353,7 +426,7 @@ export class View3D {
         ctx.moveTo(q[0] + 6, q[1] - 6); ctx.lineTo(q[0] - 6, q[1] + 6);
         ctx.stroke();
       } else {
-        ctx.strokeStyle = "#111";
+        ctx.strokeStyle = w.onTarget === false ? "#dc2626" : "#111";
         ctx.lineWidth = 2;
         ctx.beginPath();
         ctx.arc(q[0], q[1], 7, 0, 2 * Math.PI);
@@ -366,12 +439,25 @@ export class View3D {
         ctx.arc(r[0], r[1], 3.5, 0, 2 * Math.PI);
         ctx.fill();
       }
-      ctx.fillStyle = w.reachable ? "#111" : "#dc2626";
-      ctx.fillText(String(w.index), q[0] + 9, q[1] - 7);
-      this.hits.push({ x: q[0], y: q[1], r: 8, text: `waypoint ${w.index}: target ${fmtCm(w.target)}`
+      ctx.fillStyle = w.reachable && w.onTarget !== false ? "#111" : "#dc2626";
+      ctx.fillText(String(w.index + 1), q[0] + 9, q[1] - 7);
+      this.hits.push({ x: q[0], y: q[1], r: 8, text: `waypoint ${w.index + 1}: target ${fmtCm(w.target)}`
         + (w.predicted ? `; predicted ${fmtCm(w.predicted)}` : "")
+        + (w.onTarget === false && w.reachable && w.predicted ? `; misses by ${(100 * dist(w.target, w.predicted)).toFixed(2)} cm` : "")
         + (w.reachable ? "" : `; unreachable, nearest reachable ${(100 * w.distance).toFixed(2)} cm away`) });
     }
+  }
+
+  /** Zoom by `factor` about the screen point (x, y) (CSS px): what is under it stays there.
+   *  A screen point is W/2 + panX + zoom * a, with a fixed by the orientation: keep a. */
+  zoomAt(x, y, factor) {
+    const { w: W, h: H } = this.size;
+    const zoom = Math.max(ZOOM.min, Math.min(ZOOM.max, this.cam.zoom * factor));
+    const ax = (x - W / 2 - this.cam.panX) / this.cam.zoom, ay = (y - H / 2 - this.cam.panY) / this.cam.zoom;
+    this.cam.panX = x - W / 2 - zoom * ax;
+    this.cam.panY = y - H / 2 - zoom * ay;
+    this.cam.zoom = zoom;
+    this.redraw();
   }
 
   // -- picking and hovering ----------------------------------------------------------------
@@ -458,8 +544,8 @@ export class View3D {
     c.addEventListener("pointerleave", () => { if (this.tooltip) this.tooltip.hidden = true; });
     c.addEventListener("wheel", (e) => {
       e.preventDefault();
-      this.cam.zoom = Math.max(0.3, Math.min(8, this.cam.zoom * Math.exp(-e.deltaY * 0.0015)));
-      this.redraw();
+      const [x, y] = local(e);
+      this.zoomAt(x, y, Math.exp(-e.deltaY * 0.0015));
     }, { passive: false });
     c.addEventListener("dblclick", () => this.preset("iso"));
     c.addEventListener("keydown", (e) => {
@@ -468,16 +554,12 @@ export class View3D {
         ArrowLeft: () => { this.cam.az += step; }, ArrowRight: () => { this.cam.az -= step; },
         ArrowUp: () => { this.cam.el = Math.min(Math.PI / 2, this.cam.el + step); },
         ArrowDown: () => { this.cam.el = Math.max(-Math.PI / 2, this.cam.el - step); },
-        "+": () => { this.cam.zoom = Math.min(8, this.cam.zoom * 1.15); },
-        "=": () => { this.cam.zoom = Math.min(8, this.cam.zoom * 1.15); },
-        "-": () => { this.cam.zoom = Math.max(0.3, this.cam.zoom / 1.15); },
+        "+": () => this.zoomAt(this.size.w / 2, this.size.h / 2, 1.15),
+        "=": () => this.zoomAt(this.size.w / 2, this.size.h / 2, 1.15),
+        "-": () => this.zoomAt(this.size.w / 2, this.size.h / 2, 1 / 1.15),
         0: () => { Object.assign(this.cam, PRESETS.iso, { zoom: 1, panX: 0, panY: 0 }); this._fit(); },
       };
       if (keys[e.key]) { e.preventDefault(); keys[e.key](); this.redraw(); }
     });
   }
-}
-
-export function dist(a, b) {
-  return Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
 }

@@ -1,0 +1,142 @@
+// The rig, on every view: the top bar's state chips, the E-STOP, clearing a fault, and the
+// pressure gauges.
+//
+// Why here and not in a view: the e-stop and the rig's state must be the same whatever view
+// is open, and the gauges must show what the bridge reports (GET /rig's applied and measured
+// pressures), not the last setpoint a view happened to see: after a run ends or an e-stop
+// vents, they fall to the vented pressures. GET /rig is polled once a second and announced
+// on the bus ("rig") for the views.
+
+import { get, request } from "./api.js";
+import { authed, confirmDialog } from "./forms.js";
+import { $, LIVE, emit, esc, f1, showBanner, state } from "./state.js";
+
+const RIG_POLL_MS = 1000;
+const CHANNELS = ["bend", "rot1", "rot2"];
+
+function chip(el, text, kind, title = "") {
+  el.textContent = text;
+  el.className = `chip ${kind || ""}`;
+  el.title = title;
+}
+
+function renderRig(rig, error) {
+  state.rig = rig;
+  const conn = $("#rig-conn");
+  if (error) {
+    chip(conn, "service unreachable", "bad", error.message);
+    document.title = "unreachable · br2lab";
+    for (const id of ["#rig-state", "#rig-armed", "#rig-vented", "#rig-exec"]) chip($(id), "?", "");
+    $("#rig-kpa").textContent = "";
+    emit("rig", null);
+    return;
+  }
+  if (!rig.connected) {
+    chip(conn, `rig ${rig.rig}: disconnected`, "bad", rig.error || "");
+  } else {
+    chip(conn, `rig ${rig.rig}${rig.digitizer ? ` · digitizer ${rig.digitizer.kind}` : ""}`, "ok");
+  }
+  const ex = rig.executor || {};
+  const faulted = rig.state === "FAULT" || ex.state === "faulted";
+  chip($("#rig-state"), faulted ? "FAULT" : (rig.state || "?"),
+    faulted ? "bad blink" : { ARMED: "warn", SAFE: "ok" }[rig.state] || "",
+    (rig.faults || []).map((f) => `${f.code}: ${f.message}`).join("\n"));
+  $("#rig-state").dataset.state = faulted ? "FAULT" : (rig.state || "");
+  if (rig.connected) {
+    chip($("#rig-armed"), rig.armed ? "armed" : "disarmed", rig.armed ? "warn" : "");
+    chip($("#rig-vented"), rig.vented ? "vented" : "pressurised", rig.vented ? "ok" : "warn");
+  } else {
+    chip($("#rig-armed"), "armed?", "");
+    chip($("#rig-vented"), "vented?", "");
+  }
+  const live = ex.run_id && ex.state !== "idle";
+  const stepText = ex.step !== null && ex.step !== undefined ? ` · step ${ex.step + 1}` : "";
+  chip($("#rig-exec"), ex.state ? (live ? `${ex.state} · run ${ex.run_id}${stepText}` : ex.state) : "no executor",
+    ex.state === "faulted" ? "bad" : LIVE.has(ex.state) ? "warn" : "");
+  const a = rig.applied_kpa;
+  $("#rig-kpa").textContent = a ? `${f1(a.bend)} · ${f1(a.rot1)} · ${f1(a.rot2)} kPa` : "";
+  $("#clear-fault").hidden = !faulted;
+  document.title = `${faulted ? "FAULT · " : LIVE.has(ex.state) ? `${ex.state} · ` : ""}br2lab`;
+  if (rig.bridge && rig.bridge.limits_kpa) state.limits = rig.bridge.limits_kpa;
+  emit("rig", rig);
+}
+
+let polling = false;
+export async function pollRig() {
+  if (polling) return;
+  polling = true;
+  try {
+    renderRig(await get("/rig"));
+  } catch (err) {
+    renderRig(null, err);
+  } finally {
+    polling = false;
+  }
+}
+
+async function estop() {
+  // No token: the service vents for anyone, so this works in every tab, token or not.
+  const button = $("#estop");
+  button.classList.add("pressed");
+  try {
+    const out = await request("POST", "/estop", { body: { reason: "e-stop from the web UI" } });
+    showBanner(out.vented ? "E-STOP: every channel vented, fault latched. Clear the fault (top bar) once the arm is safe."
+      : `E-STOP latched, but the rig did not confirm venting (${out.error || "not connected"}). `
+        + "The bridge vents on its own about 1 s after it stops hearing from the host.", "bad");
+  } catch (err) {
+    showBanner(`E-STOP FAILED: ${err.message}. Stop the arm at the rig itself; the bridge vents on its own `
+      + "about 1 s after it stops hearing from the host.", "bad");
+  } finally {
+    button.classList.remove("pressed");
+    pollRig();
+  }
+}
+
+async function clearFault() {
+  const faults = ((state.rig && state.rig.faults) || []).map((f) => `${f.code}: ${f.message}`).join("; ");
+  const ok = await confirmDialog("Clear the fault?",
+    `The rig stays vented and disarmed; a new run can then start. Clear it only once the arm is `
+    + `safe and the cause is understood.${faults ? ` Faults: ${faults}.` : ""}`, "Clear fault");
+  if (!ok) return;
+  // Release only the latch shown when the operator said yes: a newer e-stop or fault is a 409.
+  const latch = state.rig ? state.rig.latch : null;
+  try {
+    renderRig(await authed("POST", "/rig/clear", { latch: latch === undefined ? null : latch }));
+    showBanner("Fault cleared. The rig is vented and disarmed.", "info", 5000);
+  } catch (err) {
+    showBanner(`Could not clear the fault: ${err.message}`, "bad");
+    pollRig();
+  }
+}
+
+/**
+ * The gauges: per actuator, what the bridge applies now (the bar) and what the regulator
+ * measures (the tick), from GET /rig; `setpoint` ({bend, rot1, rot2}) is what a live run last
+ * asked for, shown beside them while it holds the rig.
+ */
+export function renderGauges(host, setpoint = null) {
+  const rig = state.rig;
+  const limits = state.limits || {};
+  const applied = rig && rig.connected ? rig.applied_kpa : null;
+  const measured = rig && rig.connected ? rig.measured_kpa : null;
+  host.innerHTML = CHANNELS.map((c) => {
+    const v = applied ? applied[c] : null;
+    const m = measured && Number.isFinite(measured[c]) ? measured[c] : null;
+    const lim = limits[c];
+    const pct = (x) => (lim ? Math.min(100, Math.max(0, (100 * x) / lim)) : 0);
+    return `<div class="gauge" data-channel="${c}" data-kpa="${v === null ? "" : f1(v)}"><span class="name">${c}</span>`
+      + `<span class="bar"><i class="${c}" style="width:${v === null ? 0 : pct(v)}%"></i>`
+      + (m === null ? "" : `<b class="measured" style="left:${pct(m)}%" title="measured ${f1(m)} kPa"></b>`)
+      + `</span><span class="mono val">${v === null ? "–" : `${f1(v)} kPa`}${m === null ? "" : ` <span class="muted">(${f1(m)})</span>`}`
+      + `${setpoint ? ` <span class="muted" title="the run's last setpoint">→ ${f1(setpoint[c])}</span>` : ""}</span></div>`;
+  }).join("") + `<p class="muted small">${rig && rig.connected ? (rig.vented ? "Vented: " : "") : "Rig not connected. "}`
+    + `what the bridge applies now, in brackets and as a tick what the regulators measure${setpoint ? ", after the arrow the run's setpoint" : ""} `
+    + `(limits ${esc(CHANNELS.map((c) => f1(limits[c])).join(" / "))} kPa)</p>`;
+}
+
+export function initRig() {
+  $("#estop").addEventListener("click", estop);
+  $("#clear-fault").addEventListener("click", clearFault);
+  pollRig();
+  setInterval(pollRig, RIG_POLL_MS);
+}

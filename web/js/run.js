@@ -1,0 +1,506 @@
+// The Run view (#run/<id>): one run followed live from its event stream, whatever its kind
+// (open loop, feedback, calibration session, load estimate): progress as "step 3 of 24" with
+// elapsed and remaining time, the gauges, the digitizer reading form when the run waits for
+// one, the corrections of a feedback run per waypoint, the samples against the prediction,
+// the arm's backbone at the current (or last) setpoint, and a load estimate's result.
+//
+// Why every kind in one view: they are all runs of the same executor, with the same events,
+// pause, abort and e-stop; only what is shown beside them differs. A run's steps are its own
+// count of setpoints sent; a setpoint event says which plan step it carries out (none for a
+// correction), and that is how a sample finds its prediction.
+
+import { get } from "./api.js";
+import { renderErrorChart, renderPressureChart } from "./chart.js";
+import { authed, clearErrors, confirmDialog, showApiError } from "./forms.js";
+import { pollRig, renderGauges } from "./rig.js";
+import {
+  $, AXES, LIVE, backbone, cmOf, dist, duration, emit, esc, f1, f2, modelOfHash, on, parseNumber, plural, showBanner, state,
+} from "./state.js";
+import { LEGEND, View3D, pathLayer, waypointLayer } from "./view3d.js";
+
+const SAMPLE_ROWS = 300;
+const RENDER_MS = 120;          // events can come fast (a replay, a short settle): render at most this often
+const FAR_READING_M = 0.03;     // a typed reading this far from the prediction is asked about first
+const UNITS_M = { m: 1, cm: 0.01, mm: 0.001 };
+let view = null;
+
+function newRun(id) {
+  return { id, info: null, plan: null, kind: "", state: "", reason: "", step: null, waypoint: null,
+    setpoints: new Map(), samples: [], events: [], awaiting: null, ended: false, es: null,
+    offset: Infinity, report: null, backbone: { want: null, have: null, busy: false } };
+}
+
+export async function openRun(id) {
+  const current = state.run;
+  if (current && current.id === id && (current.es || current.ended)) { render(); return; }
+  closeRun();
+  const run = newRun(id);
+  state.run = run;
+  $("#tab-run-link").href = `#run/${id}`;
+  $("#run-empty").hidden = true;
+  $("#run-live").hidden = false;
+  $("#run-result").hidden = true;
+  $("#run-title").textContent = `Run ${id}`;
+  $("#run-state").textContent = "…";
+  $("#run-state").className = "badge";
+  $("#run-state").dataset.state = "";
+  clearErrors($("#view-run"));
+  try {
+    run.info = await get(`/runs/${id}`);
+  } catch (err) {
+    $("#run-live").hidden = true;
+    $("#run-empty").hidden = false;
+    $("#run-empty").innerHTML = `<p class="field-error">Run ${esc(id)}: ${esc(err.message)}</p>`;
+    return;
+  }
+  if (state.run !== run) return;
+  run.plan = run.info.plan;
+  run.kind = run.info.kind || "open_loop";
+  run.wasLive = LIVE.has(run.info.state);
+  run.state = run.info.state;
+  run.reason = run.info.reason || "";
+  const load = run.info.load_g;
+  const model = modelOfHash(run.plan.model_hash || (run.info.meta || {}).model_hash);
+  run.model = model;
+  const ws = state.ws;
+  const inUse = !model || (state.health && model === state.health.model);
+  if (ws && ws.load_g === load && inUse) view.setWorkspace(ws);
+  else {
+    get(`/workspace?load_g=${load}${inUse ? "" : `&model=${encodeURIComponent(model)}`}`)
+      .then((w) => { if (state.run === run) view.setWorkspace(w); }).catch(() => {});
+  }
+  view.setLayers({ waypoints: waypointLayer(run.plan), path: pathLayer(run.plan), samples: [], current: null, backbone: null });
+  render();
+  subscribe(run);
+}
+
+export function closeRun() {
+  if (state.run && state.run.es) state.run.es.close();
+  if (state.run) state.run.es = null;
+}
+
+function subscribe(run) {
+  const es = new EventSource(`/runs/${run.id}/events`);
+  run.es = es;
+  const on_ = (kind, fn) => es.addEventListener(kind, (e) => {
+    if (state.run !== run) return;
+    let data = {};
+    try { data = JSON.parse(e.data || "{}"); } catch { /* keep {} */ }
+    // The stream also carries the rig-wide events (e-stops, clears) of all time: keep only
+    // those from while this run was on.
+    if (data.run_id === null && kind !== "end") {
+      const info = run.info || {};
+      if (data.t_wall < (info.created_at || 0) - 0.5) return;
+      if (info.ended_at && data.t_wall > info.ended_at + 0.5) return;
+    }
+    if (data.t_wall) run.offset = Math.min(run.offset, Date.now() / 1000 - data.t_wall);
+    fn(data, e);
+    if (kind !== "end") run.events.push({ id: e.lastEventId, kind, data });
+    scheduleRender();
+  });
+  on_("state", (d) => { run.state = d.state; if (d.reason !== undefined) run.reason = d.reason || ""; });
+  on_("setpoint", (d) => {
+    run.step = d.step;
+    run.waypoint = d.waypoint;
+    const applied = (d.applied && d.applied.applied_kpa) || { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa };
+    run.setpoints.set(d.step, { kind: d.kind, planStep: d.plan_step ?? (run.kind === "open_loop" ? d.step : null),
+      waypoint: d.waypoint, kpa: { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa }, applied, t: d.t_wall });
+  });
+  on_("sample", (d) => {
+    run.samples.push({ step: d.step, waypoint: d.waypoint, tip: d.tip_m, source: d.source, n: d.n_averaged });
+    if (run.awaiting && run.awaiting.step === d.step) run.awaiting = null;
+  });
+  on_("awaiting_sample", (d) => { run.awaiting = { step: d.step, waypoint: d.waypoint }; });
+  on_("fault", (d) => { if (d.fault === "estop" && run.wasLive) showBanner(`E-STOP: ${d.reason || ""} (vented: ${d.vented ? "yes" : "no"})`, "bad"); });
+  on_("info", () => {});
+  on_("end", async () => {
+    es.close();
+    run.es = null;
+    run.ended = true;
+    run.awaiting = null;
+    try {
+      run.info = await get(`/runs/${run.id}`);
+      run.state = run.info.state;
+      run.reason = run.info.reason || "";
+    } catch { /* keep what the stream said */ }
+    if (run.kind === "load_estimate" && run.state === "done") loadEstimate(run);
+    render();
+    pollRig();
+  });
+  es.onerror = () => {
+    if (state.run !== run || run.ended) return;
+    $("#err-control").textContent = es.readyState === EventSource.CLOSED
+      ? "The event stream closed; reload the run to see the rest." : "";
+  };
+}
+
+let queued = false;
+let renderedAt = 0;
+function scheduleRender() {
+  if (queued) return;
+  queued = true;
+  const wait = Math.max(0, RENDER_MS - (performance.now() - renderedAt));
+  setTimeout(() => requestAnimationFrame(() => {
+    queued = false;
+    renderedAt = performance.now();
+    render();
+  }), wait);
+}
+
+// -- what a step and a sample are -------------------------------------------------------------
+
+const planStepOf = (run, step) => { const sp = run.setpoints.get(step); return sp ? sp.planStep : (run.kind === "open_loop" ? step : null); };
+const lastPlanSteps = (plan) => new Set((plan.waypoints || []).map((w) => w.first_step + w.n_steps - 1));
+
+/** Where a sample should be: its plan step's predicted tip, or (a correction) its waypoint's target. */
+function expected(run, s) {
+  const ps = planStepOf(run, s.step);
+  const step = ps !== null && ps !== undefined ? run.plan.steps[ps] : null;
+  if (step && step.predicted_tip_m) return { tip: step.predicted_tip_m, what: "predicted" };
+  const sp = run.setpoints.get(s.step);
+  const w = (run.plan.waypoints || [])[s.waypoint];
+  if (sp && sp.kind === "correction" && w) return { tip: w.target_m, what: "target" };
+  return null;
+}
+
+/** A feedback run's waypoints: the open-loop error, the error after each correction. */
+function corrections(run) {
+  const ends = new Map((run.plan.waypoints || []).map((w) => [w.first_step + w.n_steps - 1, w.index]));
+  const rows = (run.plan.waypoints || []).map((w) => ({ w, openLoop: null, after: [] }));
+  for (const s of run.samples) {
+    const sp = run.setpoints.get(s.step);
+    if (!sp) continue;
+    const row = rows[s.waypoint];
+    if (!row) continue;
+    const err = 100 * dist(s.tip, row.w.target_m);
+    if (sp.kind === "correction") row.after.push(err);
+    else if (sp.planStep !== null && ends.get(sp.planStep) === s.waypoint) row.openLoop = err;
+  }
+  return rows;
+}
+
+// -- rendering -----------------------------------------------------------------------------------
+
+function render() {
+  const run = state.run;
+  if (!run || !run.plan) return;
+  const plan = run.plan;
+  const n = plan.steps.length;
+  const live = LIVE.has(run.state) && !run.ended;
+  const kindName = { open_loop: "", feedback: " · closed loop", calibration: " · calibration session", load_estimate: " · load estimate" }[run.kind] || ` · ${run.kind}`;
+  $("#run-title").textContent = `Run ${run.id}${run.info && run.info.label ? ` — ${run.info.label}` : ""}`;
+  $("#run-kind").textContent = kindName.replace(" · ", "");
+  const badge = $("#run-state");
+  badge.textContent = run.state || "…";
+  badge.className = `badge state-${run.state}`;
+  badge.dataset.state = run.state;
+  $("#run-reason").textContent = run.reason;
+  $("#run-pause").disabled = !(live && run.state === "running");
+  $("#run-resume").disabled = !(live && run.state === "paused");
+  $("#run-abort").disabled = !live || run.state === "aborting";
+  $("#run-report-link").href = `#history/${run.id}`;
+  $("#run-report-link").classList.toggle("primary", !live);
+  renderLoadNote(run);
+  renderProgress(run, n, live);
+  const last = run.step !== null ? run.setpoints.get(run.step) : null;
+  renderGauges($("#run-gauges"), live && last ? last.kpa : null);
+  renderManual(run, live);
+  renderCorrections(run);
+  renderSamples(run);
+  renderBackbone(run, last);
+  const applied = new Map();
+  for (const [, sp] of run.setpoints) if (sp.planStep !== null && sp.planStep !== undefined) applied.set(sp.planStep, sp.applied);
+  const currentPlan = run.step !== null ? planStepOf(run, run.step) : null;
+  renderPressureChart($("#run-chart"), plan, { limits: state.limits, applied, current: live ? currentPlan : null });
+  const events = run.events.slice(-80).reverse().map((e) => `<li><b>${esc(e.kind)}</b> ${esc(eventText(e))}</li>`).join("");
+  $("#run-events").innerHTML = events || '<li class="muted">waiting for events…</li>';
+  renderResult(run);
+}
+
+function renderLoadNote(run) {
+  const meta = (run.info && run.info.meta) || {};
+  const trueLoad = meta.true_load_g;
+  const planned = run.info ? run.info.load_g : null;
+  const differs = trueLoad !== null && trueLoad !== undefined && Math.abs(trueLoad - planned) > 1e-6;
+  $("#run-load").innerHTML = `load ${run.kind === "load_estimate" ? "unknown (estimated by this run)" : `${f1(planned)} g planned`}`
+    + (differs ? ` · <b class="true-load">the simulated arm carried ${f1(trueLoad)} g</b>` : "")
+    + (run.model ? ` · model ${esc(run.model)}` : "");
+}
+
+function renderProgress(run, n, live) {
+  const applied = run.setpoints.size;
+  const planApplied = [...run.setpoints.values()].filter((sp) => sp.planStep !== null && sp.planStep !== undefined).length;
+  const nCorr = [...run.setpoints.values()].filter((sp) => sp.kind === "correction").length;
+  const nApproach = applied - planApplied - nCorr;      // a correction's approach from below
+  const total = Math.max(n + nCorr + nApproach, applied);
+  const wps = (run.plan.waypoints || []).length;
+  $("#run-progress-bar").style.width = `${n ? (100 * Math.min(planApplied, n)) / n : 0}%`;
+  const sp = run.step !== null ? run.setpoints.get(run.step) : null;
+  let text;
+  if (run.step === null) {
+    text = `${plural(n, "step")} planned${wps ? ` for ${plural(wps, "waypoint")}` : ""}; nothing applied yet`;
+  } else {
+    text = `step ${run.step + 1} of ${total}`
+      + (run.kind === "feedback" ? ` (${n} planned + ${plural(nCorr, "correction")}${nApproach ? ` and ${nApproach} approach` : ""})` : "")
+      + (wps ? `, waypoint ${run.waypoint + 1} of ${wps}` : "")
+      + (sp && sp.kind !== "move" ? ` (${sp.kind})` : "")
+      + ` · ${applied} of ${total} setpoints applied · ${plural(run.samples.length, "sample")}`;
+  }
+  const p = $("#run-progress");
+  p.textContent = text;
+  p.dataset.applied = String(applied);
+  p.dataset.total = String(n);
+  p.dataset.step = run.step === null ? "" : String(run.step + 1);
+
+  // time: from the run's own clock (started_at, ended_at, the setpoints' times)
+  const info = run.info || {};
+  const t = $("#run-time");
+  if (!info.started_at) { t.textContent = ""; return; }
+  const now = Date.now() / 1000 - (Number.isFinite(run.offset) ? run.offset : 0);
+  const end = run.ended || !live ? (info.ended_at || now) : now;
+  const elapsed = Math.max(0, end - info.started_at);
+  t.dataset.elapsed = elapsed.toFixed(1);
+  if (!live) {
+    t.textContent = `took ${duration(elapsed)}`;
+    t.dataset.remaining = "0";
+    return;
+  }
+  const times = [...run.setpoints.values()].map((s) => s.t).filter(Number.isFinite).sort((a, b) => a - b);
+  const perStep = times.length >= 2 ? (times[times.length - 1] - times[0]) / (times.length - 1) : (info.settle_s || 0);
+  const left = Math.max(0, n - planApplied);
+  const remaining = left * perStep + (sp ? Math.max(0, perStep - (now - sp.t)) : 0) * (left ? 1 : 0);
+  t.dataset.remaining = remaining.toFixed(1);
+  t.textContent = `elapsed ${duration(elapsed)} · remaining ≈ ${duration(remaining)} (${plural(left, "step")} left at ${duration(perStep)} each`
+    + `${run.kind === "feedback" ? ", plus any corrections" : ""}${state.rig && state.rig.digitizer && state.rig.digitizer.kind === "manual" ? ", plus the readings you type" : ""})`;
+}
+
+function renderManual(run, live) {
+  const panel = $("#manual-panel");
+  const wasHidden = panel.hidden;
+  panel.hidden = !(run.awaiting && live);
+  if (!(run.awaiting && live)) return;
+  const a = run.awaiting;
+  const exp = expectedAt(run, a.step);
+  $("#manual-prompt").textContent = `The run waits at step ${a.step + 1}${(run.plan.waypoints || []).length ? ` (waypoint ${a.waypoint + 1})` : ""} `
+    + `for a digitizer reading: touch the tip and type it in. ${exp ? `${exp.what === "target" ? "Target" : "Predicted"}: ${cmOf(exp.tip)} cm.` : ""}`;
+  if (wasHidden) $("#manual-x").focus();
+}
+
+/** What the reading at `step` should be near: the prediction, the target, or the model's tip
+ *  at the setpoint (a calibration point: GET /backbone's last point). */
+function expectedAt(run, step) {
+  const e = expected(run, { step, waypoint: run.awaiting ? run.awaiting.waypoint : 0 });
+  if (e) return e;
+  const sp = run.setpoints.get(step);
+  if (!sp) return null;
+  if (!sp.model) {
+    sp.model = "asked";
+    backbone(sp.kpa, run.info.load_g, run.model).then((b) => { sp.model = b.points_m[b.points_m.length - 1]; scheduleRender(); })
+      .catch(() => { sp.model = null; });
+  }
+  return Array.isArray(sp.model) ? { tip: sp.model, what: "predicted" } : null;
+}
+
+function renderCorrections(run) {
+  const box = $("#run-corrections");
+  box.hidden = run.kind !== "feedback";
+  if (box.hidden) return;
+  const c = run.info.controller || {};
+  const rows = corrections(run);
+  const most = Math.max(c.max_corrections || 0, ...rows.map((r) => r.after.length));
+  const tolCm = 100 * (c.tolerance_m || 0);
+  $("#corrections-caption").textContent = `(tolerance ${f2(10 * tolCm)} mm, at most ${c.max_corrections} a waypoint, ${c.method || ""})`;
+  $("#corrections-table").innerHTML = `<table class="data" id="corrections"><thead><tr><th>#</th><th>open loop (cm)</th>`
+    + Array.from({ length: most }, (_, k) => `<th>after ${k + 1}</th>`).join("")
+    + "<th>corrections</th><th>final (cm)</th></tr></thead><tbody>"
+    + rows.map((r) => {
+      const final = r.after.length ? r.after[r.after.length - 1] : r.openLoop;
+      const ok = final !== null && final <= tolCm + 1e-9;
+      return `<tr data-wp="${r.w.index}"><td class="num">${r.w.index + 1}</td><td class="num">${f2(r.openLoop)}</td>`
+        + Array.from({ length: most }, (_, k) => `<td class="num">${k < r.after.length ? f2(r.after[k]) : ""}</td>`).join("")
+        + `<td class="num corrections-used">${r.after.length}</td><td class="num ${final === null ? "" : ok ? "ok" : "bad"}">${f2(final)}</td></tr>`;
+    }).join("") + "</tbody></table>";
+}
+
+function renderSamples(run) {
+  const plan = run.plan;
+  const last = lastPlanSteps(plan);
+  const isLast = (s) => { const ps = planStepOf(run, s.step); return (ps !== null && last.has(ps)) || (run.setpoints.get(s.step) || {}).kind === "correction"; };
+  const rows = run.samples.slice(-SAMPLE_ROWS).map((s) => {
+    const e = expected(run, s);
+    const sp = run.setpoints.get(s.step) || {};
+    return `<tr class="${isLast(s) ? "at-waypoint" : ""}"><td class="num">${s.step + 1}</td><td class="num">${(plan.waypoints || []).length ? s.waypoint + 1 : "–"}</td>`
+      + `<td>${esc(sp.kind || "")}</td><td class="mono">${cmOf(s.tip)}</td><td class="mono"${e && e.what === "target" ? ' title="a correction: the target"' : ""}>${e ? cmOf(e.tip) : "–"}</td>`
+      + `<td class="num">${e ? f2(100 * dist(s.tip, e.tip)) : "–"}</td><td>${esc(s.source)}${s.n ? ` ×${s.n}` : ""}</td></tr>`;
+  }).reverse().join("");
+  $("#run-samples").innerHTML = run.samples.length
+    ? `<div class="scroll"><table class="data report" id="samples-table"><thead><tr><th>step</th><th>wp</th><th>kind</th><th>measured (cm)</th><th title="a correction's: the target">predicted (cm)</th><th class="num">|Δ| (cm)</th><th>source</th></tr></thead><tbody>${rows}</tbody></table></div>`
+      + `<p class="muted small">${run.samples.length > SAMPLE_ROWS ? `The last ${SAMPLE_ROWS} of ${run.samples.length} samples. ` : ""}`
+      + "Bold rows are the waypoints' last steps and corrections: those the report uses.</p>"
+    : '<p class="muted">No samples yet.</p>';
+  const points = run.samples.map((s) => {
+    const e = expected(run, s);
+    return e && { step: s.step, error_cm: 100 * dist(s.tip, e.tip), last: isLast(s), correction: e.what === "target" };
+  }).filter(Boolean);
+  const nCorr = [...run.setpoints.values()].filter((sp) => sp.kind === "correction").length;
+  renderErrorChart($("#run-error-chart"), Math.max(plan.steps.length + nCorr, run.setpoints.size), points);
+  const live = LIVE.has(run.state) && !run.ended;
+  view.setLayers({
+    samples: run.samples.map((s) => { const e = expected(run, s); return { tip: s.tip, step: s.step, last: isLast(s), predicted: e ? e.tip : null }; }),
+    current: run.step !== null && live ? (expected(run, { step: run.step, waypoint: run.waypoint }) || {}).tip || null : null,
+  });
+}
+
+/** The arm at the current setpoint (live) or the last one, fetched one at a time. */
+function renderBackbone(run, last) {
+  const bb = run.backbone;
+  if (!last) return;
+  const key = JSON.stringify(last.kpa);
+  bb.want = { key, kpa: last.kpa, step: run.step };
+  if (bb.busy || bb.have === key) return;
+  bb.busy = true;
+  const want = bb.want;
+  backbone(want.kpa, run.info.load_g, run.model).then((b) => {
+    if (state.run !== run) return;
+    bb.have = want.key;
+    view.setLayers({ backbone: { points: b.points_m, label: `the arm at step ${want.step + 1} (${b.model})` } });
+  }).catch(() => { bb.have = want.key; }).finally(() => {
+    bb.busy = false;
+    if (state.run === run && bb.want.key !== bb.have) renderBackbone(run, run.setpoints.get(run.step));
+  });
+}
+
+async function loadEstimate(run) {
+  try {
+    run.report = await get(`/runs/${run.id}/report`);
+  } catch (err) {
+    run.report = { error: err.message };
+  }
+  if (state.run === run) renderResult(run);
+  if (run.report && Number.isFinite(run.report.load_estimate_g)) {
+    emit("load-estimate", { run_id: run.id, load_g: run.report.load_estimate_g, sd_g: run.report.load_estimate_sd_g });
+  }
+}
+
+function renderResult(run) {
+  const box = $("#run-result");
+  if (run.kind === "calibration") {
+    box.hidden = false;
+    box.innerHTML = `<b>A calibration session</b> (${f1(run.info.load_g)} g on the tip, ${plural(run.samples.length, "point")} measured). `
+      + `${run.ended ? 'Fit a model from it in <a href="#calibrate">Calibrate</a>.' : "Fit a model from it in Calibrate once it is done."}`;
+    return;
+  }
+  if (run.kind !== "load_estimate") { box.hidden = true; return; }
+  box.hidden = false;
+  const r = run.report;
+  if (!run.ended || !r) {
+    box.innerHTML = "<b>Load estimate</b>: measuring the sag at the probe poses…";
+    return;
+  }
+  if (r.error || !Number.isFinite(r.load_estimate_g)) {
+    box.innerHTML = `<b>Load estimate</b>: ${esc(r.error || "none (the run did not finish)")}`;
+    return;
+  }
+  const sd = Number.isFinite(r.load_estimate_sd_g) ? ` ± ${f2(r.load_estimate_sd_g)}` : "";
+  box.innerHTML = `<b>Load estimate</b>: <span id="load-estimate" data-g="${r.load_estimate_g}">${f2(r.load_estimate_g)}${sd} g</span>`
+    + ` on model ${esc(r.model || "")}${Number.isFinite(r.rms_m) ? ` (rms of what remains ${f2(1000 * r.rms_m)} mm)` : ""}. `
+    + `<button id="use-estimate" class="primary small">Use ${f1(r.load_estimate_g)} g as the plan's load</button>`;
+  $("#use-estimate").addEventListener("click", () => emit("use-plan-input", { load_g: r.load_estimate_g }));
+}
+
+function eventText(e) {
+  const d = e.data;
+  switch (e.kind) {
+    case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
+    case "setpoint": return `step ${d.step + 1} (wp ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
+    case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
+    case "awaiting_sample": return `waiting for a reading at step ${d.step + 1}`;
+    case "fault": return `${d.fault}: ${d.reason || d.error || ""}`;
+    default: return JSON.stringify(d);
+  }
+}
+
+// -- control and readings ---------------------------------------------------------------------
+
+async function runControl(action) {
+  const run = state.run;
+  if (!run) return;
+  $("#err-control").textContent = "";
+  try {
+    // The state comes from the event stream, in order; the response's may already be older.
+    await authed("POST", `/runs/${run.id}/${action}`);
+    render();
+  } catch (err) {
+    showApiError(err, $("#err-control"));
+  }
+  pollRig();
+}
+
+async function submitSample() {
+  const run = state.run;
+  if (!run) return;
+  const box = $("#manual-panel");
+  clearErrors(box);
+  const tip = ["#manual-x", "#manual-y", "#manual-z"].map((s) => parseNumber($(s).value));
+  const bad = tip.map((v, k) => (Number.isFinite(v) ? null : AXES[k])).filter(Boolean);
+  if (bad.length) {
+    $("#err-tip").textContent = `${bad.join(", ")}: not a number`;
+    for (const a of bad) $(`#manual-${a}`).setAttribute("aria-invalid", "true");
+    return;
+  }
+  const unit = $("#manual-unit").value;
+  const body = { tip, unit };
+  if (run.awaiting) body.step = run.awaiting.step;
+  const exp = run.awaiting ? expectedAt(run, run.awaiting.step) : null;
+  if (exp) {
+    const off = dist(tip.map((v) => v * UNITS_M[unit]), exp.tip);
+    if (off > FAR_READING_M && !(await confirmDialog("Send a reading far from the prediction?",
+      [`The reading (${tip.join(", ")} ${unit}) is ${f2(100 * off)} cm from the ${exp.what === "target" ? "target" : "predicted tip"} `
+        + `(${cmOf(exp.tip)} cm).`, "Is the unit right, and the stylus on the tip?"], "Send it"))) {
+      $("#err-tip").textContent = "Not sent: check the reading.";
+      return;
+    }
+  }
+  try {
+    await authed("POST", `/runs/${run.id}/samples`, body);
+    for (const s of ["#manual-x", "#manual-y", "#manual-z"]) $(s).value = "";
+    run.awaiting = null;
+    render();
+  } catch (err) {
+    showApiError(err, $("#err-tip"), box);
+  }
+}
+
+// -- wiring ------------------------------------------------------------------------------------
+
+
+export function initRun() {
+  view = new View3D($("#run-canvas"), $("#run-tip"));
+  $("#run-legend").innerHTML = LEGEND.lattice + LEGEND.marks + LEGEND.samples;
+  for (const b of document.querySelectorAll("#view-run [data-preset]")) b.addEventListener("click", () => view.preset(b.dataset.preset));
+  $("#run-pause").addEventListener("click", () => runControl("pause"));
+  $("#run-resume").addEventListener("click", () => runControl("resume"));
+  $("#run-abort").addEventListener("click", () => runControl("abort"));
+  $("#manual-submit").addEventListener("click", submitSample);
+  for (const s of ["#manual-x", "#manual-y", "#manual-z"]) {
+    $(s).addEventListener("keydown", (e) => { if (e.key === "Enter") submitSample(); });
+  }
+  $("#manual-unit").addEventListener("change", () => { $("#manual-unit").dataset.chosen = "1"; });
+  on("rig", (rig) => {
+    const run = state.run;
+    if (!run || document.body.dataset.view !== "run") return;
+    const ex = (rig && rig.executor) || {};
+    // a run that waits for a typed reading (also after a reload)
+    if (ex.run_id === run.id && ex.awaiting_sample && !run.ended
+      && (!run.awaiting || run.awaiting.step !== ex.awaiting_sample.step)) run.awaiting = ex.awaiting_sample;
+    scheduleRender();      // the gauges and the clock, once a second
+  });
+}
+
+/** Once GET /health has answered: the reading form's unit is the rig's digitizer unit. */
+export function runReady() {
+  const unit = state.health.digitizer_unit;
+  if (unit && !$("#manual-unit").dataset.chosen) $("#manual-unit").value = unit;
+}
+
+export const runView = () => view;
