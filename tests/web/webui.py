@@ -180,8 +180,21 @@ class Browser:
         self.artifacts = artifacts
         self.errors: list[str] = []
         self.requests: list[str] = []
+        self.posts: list[tuple[str, object]] = []
+        """(path, JSON body) of every POST the page sent."""
         page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
-        page.on("request", lambda r: self.requests.append(r.url))
+        page.on("request", self._sent)
+
+    def _sent(self, r) -> None:
+        self.requests.append(r.url)
+        if r.method == "POST":
+            body = r.post_data
+            self.posts.append((urllib.parse.urlsplit(r.url).path,
+                               json.loads(body) if body else None))
+
+    def posted(self, path: str) -> list:
+        """The bodies POSTed to ``path`` so far."""
+        return [body for p, body in self.posts if p == path]
 
     def offsite_requests(self) -> list[str]:
         """Requests to anything but the loopback service (the lab has no internet)."""
@@ -206,11 +219,40 @@ class Browser:
         screenshot ``name-<width>.png``; back to the default viewport after."""
         for width, size in VIEWPORTS.items():
             self.page.set_viewport_size(size)
-            self.page.wait_for_timeout(150)          # a resize redraws the canvases
+            self.page.wait_for_timeout(400)          # a resize redraws the canvases and charts
             if check is not None:
                 check(self.page, int(width))
             self.screenshot(f"{name}-{width}")
         self.page.set_viewport_size(VIEWPORT)
+
+
+def colour_pixels(page, selector: str, rgb: tuple[int, int, int], tol: int = 12) -> int:
+    """How many opaque pixels of a canvas are (about) this colour."""
+    return page.evaluate("""([sel, rgb, tol]) => {
+        const c = document.querySelector(sel);
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let n = 0;
+        for (let i = 0; i < d.length; i += 4) {
+            const near = (k) => Math.abs(d[i + k] - rgb[k]) <= tol;
+            if (d[i + 3] > 200 && near(0) && near(1) && near(2)) n++;
+        }
+        return n;
+    }""", [selector, list(rgb), tol])
+
+
+def fits_inside(page, table: str, panel: str) -> dict:
+    """Whether a table fits its panel: its scroll width against the panel's client width, and
+    each header cell's edges against the panel's (a cut column has one beyond)."""
+    return page.evaluate("""([t, p]) => {
+        const table = document.querySelector(t), panel = document.querySelector(p);
+        const box = panel.getBoundingClientRect();
+        const cut = [...table.querySelectorAll('th')].filter((th) => {
+            const r = th.getBoundingClientRect();
+            return r.right > box.right + 0.5 || r.left < box.left - 0.5 || r.width < 8;
+        }).map((th) => th.textContent.trim());
+        return {scrollWidth: table.scrollWidth, clientWidth: panel.clientWidth,
+                scrolls: panel.scrollWidth > panel.clientWidth, cut};
+    }""", [table, panel])
 
 
 def cm_rows(page) -> list[list[str]]:

@@ -13,7 +13,7 @@ import { initHistory, showHistory } from "./history.js";
 import { initPlan, planReady, planView, showPlan } from "./plan.js";
 import { initRig } from "./rig.js";
 import { initRun, openRun, runReady, runView } from "./run.js";
-import { $, $$, LIVE, loadModels, ready, setModel, showBanner, state } from "./state.js";
+import { $, $$, LIVE, emit, loadModels, ready, setModel, showBanner, state } from "./state.js";
 import { parseCsv } from "./waypoints.js";
 
 const VIEWS = { plan: "plan", run: "run", history: "history", compare: "history", calibrate: "calibrate" };
@@ -63,6 +63,8 @@ async function main() {
   initRun();
   initHistory();
   initCalibrate();
+  let resizing = null;       // the SVG charts are drawn to their width: again after a resize
+  window.addEventListener("resize", () => { clearTimeout(resizing); resizing = setTimeout(() => emit("resize"), 150); });
   window.br2lab = { state, planView, runView, parseCsv };
   if (!token.get()) askToken("Paste the token that the server printed, to start runs and clear faults (the E-STOP needs none).");
   try {

@@ -204,6 +204,7 @@ export function initCalibrate() {
     if (e.target.closest("input[data-run]")) e.target.removeAttribute("aria-invalid");
   });
   on("models", renderModels);
+  on("resize", () => { if (cal.card && cal.card.fit && $("#card-residuals")) renderResiduals($("#card-residuals"), cal.card.fit.residuals || []); });
   on("runs", () => { if (document.body.dataset.view === "calibrate") loadSessions(); });
   on("rig", () => { if (cal.live && document.body.dataset.view === "calibrate") loadSessions(); });   // a session ending
 }

@@ -54,6 +54,7 @@ function renderCompareButton() {
 export async function showReport(id, quiet = false) {
   hist.reportId = id;
   hist.compare = null;
+  hist.plot = null;
   for (const tr of $$("#runs-table tr[data-run]")) tr.classList.toggle("selected", Number(tr.dataset.run) === id);
   const host = $("#report-panel");
   if (!quiet) host.innerHTML = '<p class="muted">Loading the report…</p>';
@@ -85,9 +86,10 @@ export async function showReport(id, quiet = false) {
       <a href="/runs/${rep.run_id}/export?format=json" download="run-${rep.run_id}.json">everything JSON</a> ·
       <a href="/runs/${rep.run_id}/export?format=hdf5" download="run-${rep.run_id}.h5">HDF5</a></p>`;
   if (rep.waypoints.length) {
-    renderWaypointErrors($("#report-plot"), rep.waypoints.map((r) => ({ number: r.number, reachable: r.reachable,
+    hist.plot = rep.waypoints.map((r) => ({ number: r.number, reachable: r.reachable,
       predicted: r.predicted_error_cm, measured: r.measured_error_cm,
-      open_loop: rep.kind === "feedback" ? r.open_loop_error_cm : null })));
+      open_loop: rep.kind === "feedback" ? r.open_loop_error_cm : null }));
+    renderWaypointErrors($("#report-plot"), hist.plot);
     $("#report-reuse").addEventListener("click", () => emit("use-plan-input",
       { waypoints_cm: rep.waypoints.map((r) => r.target_cm), load_g: rep.load_g }));
   }
@@ -141,6 +143,7 @@ function pointsReport(rep) {
 export async function showComparison(ids) {
   hist.compare = ids;
   hist.reportId = null;
+  hist.plot = null;
   hist.selected = new Set(ids);
   for (const tr of $$("#runs-table tr[data-run]")) tr.classList.toggle("selected", ids.includes(Number(tr.dataset.run)));
   for (const c of $$("#runs-table input[data-cmp]")) c.checked = hist.selected.has(Number(c.dataset.cmp));
@@ -206,6 +209,7 @@ export function initHistory() {
     if (hist.reportId) showReport(hist.reportId, true);
   }, POLL_MS);
   on("runs", loadRuns);
+  on("resize", () => { if (hist.plot) renderWaypointErrors($("#report-plot"), hist.plot); });
 }
 
 export function showHistory(arg, compare = false) {

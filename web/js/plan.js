@@ -147,7 +147,7 @@ function planTableHtml(p) {
     <td class="num predicted">${f2(100 * w.predicted_error_m)}</td>
     <td class="${w.on_target ? "ok" : "bad"}">${w.on_target ? "yes" : `<b>misses by ${f2(100 * w.predicted_error_m)} cm</b>`}</td>
     <td>${w.reachable ? "yes" : `<b>no</b>: nearest ${cmOf(w.nearest_reachable_m)}, ${f2(100 * w.nearest_distance_m)} cm away`}</td></tr>`).join("");
-  return `<div class="table-wrap"><table class="data clickable" id="plan-waypoints"><thead><tr><th>#</th><th>target (cm)</th><th>half</th>
+  return `<div class="table-wrap"><table class="data report clickable" id="plan-waypoints"><thead><tr><th>#</th><th>target (cm)</th><th>half</th>
     <th>bend / rot1 / rot2 (kPa)</th><th title="the steps this plan takes to the waypoint (venting included), and which">steps</th>
     <th title="Table I's optimum: the fewest actions from where the leg starts to any lattice point within 1 cm of the target (venting excluded)">optimum (Table I)</th>
     <th title="the exact planner's actions to the nearest lattice point (it goes all the way, not to 1 cm)">exact planner</th>
@@ -420,6 +420,7 @@ export function initPlan() {
   on("model", () => { plan.wsKey = null; loadWorkspace(); inputsChanged(); renderModelNote(); });
   on("models", renderModelNote);
   on("load-estimate", showEstimate);
+  on("resize", () => { if (plan.shown) renderPressureChart($("#plan-chart"), plan.shown, { limits: state.limits }); });
   on("use-plan-input", ({ waypoints_cm: wps, load_g: load }) => {
     if (wps) setWaypoints(wps);
     if (load !== undefined && load !== null) setLoad(load);

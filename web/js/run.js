@@ -187,9 +187,9 @@ function render() {
   const plan = run.plan;
   const n = plan.steps.length;
   const live = LIVE.has(run.state) && !run.ended;
-  const kindName = { open_loop: "", feedback: " · closed loop", calibration: " · calibration session", load_estimate: " · load estimate" }[run.kind] || ` · ${run.kind}`;
+  const KINDS = { open_loop: "open loop", feedback: "closed loop", calibration: "calibration session", load_estimate: "load estimate" };
   $("#run-title").textContent = `Run ${run.id}${run.info && run.info.label ? ` — ${run.info.label}` : ""}`;
-  $("#run-kind").textContent = kindName.replace(" · ", "");
+  $("#run-kind").textContent = KINDS[run.kind] || run.kind;
   const badge = $("#run-state");
   badge.textContent = run.state || "…";
   badge.className = `badge state-${run.state}`;
@@ -495,6 +495,7 @@ export function initRun() {
       && (!run.awaiting || run.awaiting.step !== ex.awaiting_sample.step)) run.awaiting = ex.awaiting_sample;
     scheduleRender();      // the gauges and the clock, once a second
   });
+  on("resize", () => { if (state.run && document.body.dataset.view === "run") scheduleRender(); });
 }
 
 /** Once GET /health has answered: the reading form's unit is the rig's digitizer unit. */
