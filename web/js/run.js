@@ -103,7 +103,8 @@ function subscribe(run) {
     run.step = d.step;
     run.waypoint = d.waypoint;
     const applied = (d.applied && d.applied.applied_kpa) || { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa };
-    run.setpoints.set(d.step, { kind: d.kind, planStep: d.plan_step ?? (run.kind === "open_loop" ? d.step : null),
+    // a feedback run's corrections carry out no plan step; every other kind's step is its plan's
+    run.setpoints.set(d.step, { kind: d.kind, planStep: d.plan_step ?? (run.kind === "feedback" ? null : d.step),
       waypoint: d.waypoint, kpa: { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa }, applied, t: d.t_wall });
   });
   on_("sample", (d) => {
@@ -149,7 +150,7 @@ function scheduleRender() {
 
 // -- what a step and a sample are -------------------------------------------------------------
 
-const planStepOf = (run, step) => { const sp = run.setpoints.get(step); return sp ? sp.planStep : (run.kind === "open_loop" ? step : null); };
+const planStepOf = (run, step) => { const sp = run.setpoints.get(step); return sp ? sp.planStep : (run.kind === "feedback" ? null : step); };
 const lastPlanSteps = (plan) => new Set((plan.waypoints || []).map((w) => w.first_step + w.n_steps - 1));
 
 /** Where a sample should be: its plan step's predicted tip, or (a correction) its waypoint's target. */
@@ -343,7 +344,11 @@ function renderSamples(run) {
     return e && { step: s.step, error_cm: 100 * dist(s.tip, e.tip), last: isLast(s), correction: e.what === "target" };
   }).filter(Boolean);
   const nCorr = [...run.setpoints.values()].filter((sp) => sp.kind === "correction").length;
-  renderErrorChart($("#run-error-chart"), Math.max(plan.steps.length + nCorr, run.setpoints.size), points);
+  if (run.samples.length && !points.length) {
+    $("#run-error-chart").innerHTML = '<p class="muted small">Nothing to compare the samples with: this run\'s plan predicts no tips.</p>';
+  } else {
+    renderErrorChart($("#run-error-chart"), Math.max(plan.steps.length + nCorr, run.setpoints.size), points);
+  }
   const live = LIVE.has(run.state) && !run.ended;
   view.setLayers({
     samples: run.samples.map((s) => { const e = expected(run, s); return { tip: s.tip, step: s.step, last: isLast(s), predicted: e ? e.tip : null }; }),
