@@ -37,7 +37,7 @@ def test_estop_during_run_then_clear_with_confirmation(ui):
     ui.screenshot("estop")
 
     # the e-stop button and the rig's state are on every view
-    for view in ("plan", "history"):
+    for view in ("plan", "history", "calibrate"):
         page.click(f"#tabs a[data-view={view}]")
         expect(page.locator(f"#view-{view}")).to_be_visible()
         expect(estop).to_be_visible()

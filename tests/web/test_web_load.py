@@ -37,7 +37,7 @@ def test_the_true_load_beside_the_planned_and_an_estimate_fills_the_load(ui, pin
     expect(note).to_contain_text("carries 6.0 g whatever is planned")
     expect(note).to_contain_text("planned: 0.0 g")
     expect(note).to_have_class(re.compile(r"\bwarn\b"))
-    ui.at_widths("plan-pinned-load")
+    ui.screenshot("plan-pinned-load")
 
     # the estimate: a short run over probe poses (the fewest the service takes), followed live
     page.locator("#estimate-box summary").click()
@@ -53,7 +53,7 @@ def test_the_true_load_beside_the_planned_and_an_estimate_fills_the_load(ui, pin
     expect(estimate).to_contain_text("±")
     grams = float(estimate.get_attribute("data-g"))
     assert grams == pytest.approx(TRUE_LOAD_G, abs=1.0)
-    ui.at_widths("run-load-estimate")
+    ui.screenshot("run-load-estimate")
     page.click("#use-estimate")
     expect(page).to_have_url(re.compile(r"#plan$"))
     expect(page.locator("#load")).to_have_value(f"{grams:.1f}")

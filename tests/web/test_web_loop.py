@@ -71,6 +71,7 @@ def test_calibrate_fit_choose_and_plan_on_the_fitted_model(ui, loop_server):
     page.click("#fit-button")
     status = page.locator("#fit-status")
     expect(status).to_have_attribute("data-state", "refused")
+    expect(status).to_contain_text("refused the fit, naming runs")
     expect(page.locator('#cal-fit-panel .field-error[data-field="runs"]')).to_contain_text(
         "measured tips")
     assert "arm5" not in {m["name"] for m in loop_server.api("GET", "/models")}

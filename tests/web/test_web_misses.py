@@ -83,13 +83,16 @@ def test_a_miss_is_red_with_its_size_and_running_it_asks_first(ui):
     assert ui.posted("/runs") == []
     assert page.url.endswith("#plan")
 
-    # a tolerance past the service's bound is refused by its field
+    # a tolerance past the service's bound is refused by its field (continuous sent too)
+    page.check("#continuous")
     page.fill("#tolerance", "12")
     expect(page.locator("#view-plan")).to_have_class(re.compile(r"\bstale\b"))
     page.click("#plan-button")
     expect(page.locator('.field-error[data-field="tolerance_m"]')).to_contain_text("0.1")
     expect(page.locator("#tolerance")).to_have_attribute("aria-invalid", "true")
     assert ui.posted("/plan")[-1]["tolerance_m"] == pytest.approx(0.12)
+    assert ui.posted("/plan")[-1]["continuous"] is True
+    page.uncheck("#continuous")
 
     # the exact method reaches every waypoint: nothing misses, the run starts unasked
     page.fill("#tolerance", "1.5")
@@ -131,7 +134,7 @@ def test_the_run_shows_step_k_of_n_time_gauges_and_the_arm(ui):
     gauge = '#run-gauges .gauge[data-channel="{}"]'
     expect(page.locator(gauge.format("bend"))).not_to_have_attribute("data-kpa", "0.0")
     expect(page.locator("#run-gauges")).to_contain_text("→")
-    ui.at_widths("run-live")
+    ui.screenshot("run-live")
 
     expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
     expect(progress).to_contain_text(f"step {n} of {n}, waypoint 4 of 4")
@@ -190,4 +193,4 @@ def test_the_workspace_fills_its_canvas_and_zooms_about_the_cursor(ui):
     spread = abs(other["x"] - under["x"]) + abs(other["y"] - under["y"])
     spread2 = abs(other2["x"] - under2["x"]) + abs(other2["y"] - under2["y"])
     assert spread2 > 1.5 * spread, (spread, spread2)
-    ui.at_widths("plan-workspace")
+    ui.screenshot("plan-workspace")

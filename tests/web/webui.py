@@ -219,7 +219,7 @@ class Browser:
         screenshot ``name-<width>.png``; back to the default viewport after."""
         for width, size in VIEWPORTS.items():
             self.page.set_viewport_size(size)
-            self.page.wait_for_timeout(400)          # a resize redraws the canvases and charts
+            self.page.wait_for_timeout(250)          # a resize redraws the canvases and charts
             if check is not None:
                 check(self.page, int(width))
             self.screenshot(f"{name}-{width}")

@@ -101,7 +101,9 @@ async function fit() {
     await loadModels();
     location.hash = `#calibrate/${encodeURIComponent(card.name)}`;
   } catch (err) {
-    status.textContent = err.status === 422 ? "The service refused the fit (nothing was kept):" : "Not fitted:";
+    const named = Object.keys(err.fields || {}).filter(Boolean);
+    status.textContent = err.status === 422 ? `The service refused the fit${named.length ? `, naming ${named.join(", ")}` : ""} (nothing was kept):`
+      : `Not fitted (HTTP ${err.status || "–"}):`;
     status.dataset.state = "refused";
     showApiError(err, $("#err-fit"), scope);
   } finally {
