@@ -3,7 +3,7 @@
 //
 // This module only starts the others and routes between the views: #plan, #run/<id>,
 // #history[/<id>], #compare/<id>,<id>,…, #calibrate[/<model>]. Each view is a module of its
-// own (plan.js, run.js, history.js, calibrate.js); the top bar with the e-stop is rig.js, the
+// own (plan.js, run.js with reading.js, history.js, calibrate.js); the top bar with the e-stop is rig.js, the
 // shared state and helpers state.js, forms and field errors forms.js (web/README.md).
 
 import { get, takeTokenFromAddress, token } from "./api.js";
@@ -12,7 +12,8 @@ import { askToken, renderTokenStatus } from "./forms.js";
 import { initHistory, showHistory } from "./history.js";
 import { initPlan, planReady, planView, showPlan } from "./plan.js";
 import { initRig } from "./rig.js";
-import { initRun, openRun, runReady, runView } from "./run.js";
+import { readingReady } from "./reading.js";
+import { initRun, openRun, runView } from "./run.js";
 import { $, $$, LIVE, emit, loadModels, ready, setModel, showBanner, state } from "./state.js";
 import { parseCsv } from "./waypoints.js";
 
@@ -77,7 +78,7 @@ async function main() {
   await loadModels();
   if (state.model && !state.models.some((m) => m.name === state.model)) setModel(null);
   planReady();
-  runReady();
+  readingReady();
   calibrateReady();
   window.addEventListener("hashchange", route);
   route();

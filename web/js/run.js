@@ -1,7 +1,7 @@
 // The Run view (#run/<id>): one run followed live from its event stream, whatever its kind
 // (open loop, feedback, calibration session, load estimate): progress as "step 3 of 24" with
 // elapsed and remaining time, the gauges, the digitizer reading form when the run waits for
-// one, the corrections of a feedback run per waypoint, the samples against the prediction,
+// one (reading.js), the corrections of a feedback run per waypoint, the samples against the prediction,
 // the arm's backbone at the current (or last) setpoint, and a load estimate's result.
 //
 // Why every kind in one view: they are all runs of the same executor, with the same events,
@@ -11,17 +11,16 @@
 
 import { get } from "./api.js";
 import { renderErrorChart, renderPressureChart } from "./chart.js";
-import { authed, clearErrors, confirmDialog, showApiError } from "./forms.js";
+import { authed, clearErrors, showApiError } from "./forms.js";
+import { initReading, renderReading } from "./reading.js";
 import { pollRig, renderGauges } from "./rig.js";
 import {
-  $, AXES, LIVE, backbone, cmOf, dist, duration, emit, esc, f1, f2, modelOfHash, on, parseNumber, plural, showBanner, state,
+  $, LIVE, backbone, cmOf, dist, duration, emit, esc, f1, f2, modelOfHash, on, plural, showBanner, state,
 } from "./state.js";
 import { LEGEND, View3D, pathLayer, waypointLayer } from "./view3d.js";
 
 const SAMPLE_ROWS = 300;
 const RENDER_MS = 120;          // events can come fast (a replay, a short settle): render at most this often
-const FAR_READING_M = 0.03;     // a typed reading this far from the prediction is asked about first
-const UNITS_M = { m: 1, cm: 0.01, mm: 0.001 };
 let view = null;
 
 function newRun(id) {
@@ -205,7 +204,7 @@ function render() {
   renderProgress(run, n, live);
   const last = run.step !== null ? run.setpoints.get(run.step) : null;
   renderGauges($("#run-gauges"), live && last ? last.kpa : null);
-  renderManual(run, live);
+  renderReading(run, live);
   renderCorrections(run);
   renderSamples(run);
   renderBackbone(run, last);
@@ -275,20 +274,8 @@ function renderProgress(run, n, live) {
     + `${run.kind === "feedback" ? ", plus any corrections" : ""}${state.rig && state.rig.digitizer && state.rig.digitizer.kind === "manual" ? ", plus the readings you type" : ""})`;
 }
 
-function renderManual(run, live) {
-  const panel = $("#manual-panel");
-  const wasHidden = panel.hidden;
-  panel.hidden = !(run.awaiting && live);
-  if (!(run.awaiting && live)) return;
-  const a = run.awaiting;
-  const exp = expectedAt(run, a.step);
-  $("#manual-prompt").textContent = `The run waits at step ${a.step + 1}${(run.plan.waypoints || []).length ? ` (waypoint ${a.waypoint + 1})` : ""} `
-    + `for a digitizer reading: touch the tip and type it in. ${exp ? `${exp.what === "target" ? "Target" : "Predicted"}: ${cmOf(exp.tip)} cm.` : ""}`;
-  if (wasHidden) $("#manual-x").focus();
-}
-
 /** What the reading at `step` should be near: the prediction, the target, or the model's tip
- *  at the setpoint (a calibration point: GET /backbone's last point). */
+ *  at the setpoint (a calibration point: GET /backbone's last point); null while it is asked. */
 function expectedAt(run, step) {
   const e = expected(run, { step, waypoint: run.awaiting ? run.awaiting.waypoint : 0 });
   if (e) return e;
@@ -425,7 +412,7 @@ function eventText(e) {
   }
 }
 
-// -- control and readings ---------------------------------------------------------------------
+// -- control ------------------------------------------------------------------------------------
 
 async function runControl(action) {
   const run = state.run;
@@ -441,41 +428,6 @@ async function runControl(action) {
   pollRig();
 }
 
-async function submitSample() {
-  const run = state.run;
-  if (!run) return;
-  const box = $("#manual-panel");
-  clearErrors(box);
-  const tip = ["#manual-x", "#manual-y", "#manual-z"].map((s) => parseNumber($(s).value));
-  const bad = tip.map((v, k) => (Number.isFinite(v) ? null : AXES[k])).filter(Boolean);
-  if (bad.length) {
-    $("#err-tip").textContent = `${bad.join(", ")}: not a number`;
-    for (const a of bad) $(`#manual-${a}`).setAttribute("aria-invalid", "true");
-    return;
-  }
-  const unit = $("#manual-unit").value;
-  const body = { tip, unit };
-  if (run.awaiting) body.step = run.awaiting.step;
-  const exp = run.awaiting ? expectedAt(run, run.awaiting.step) : null;
-  if (exp) {
-    const off = dist(tip.map((v) => v * UNITS_M[unit]), exp.tip);
-    if (off > FAR_READING_M && !(await confirmDialog("Send a reading far from the prediction?",
-      [`The reading (${tip.join(", ")} ${unit}) is ${f2(100 * off)} cm from the ${exp.what === "target" ? "target" : "predicted tip"} `
-        + `(${cmOf(exp.tip)} cm).`, "Is the unit right, and the stylus on the tip?"], "Send it"))) {
-      $("#err-tip").textContent = "Not sent: check the reading.";
-      return;
-    }
-  }
-  try {
-    await authed("POST", `/runs/${run.id}/samples`, body);
-    for (const s of ["#manual-x", "#manual-y", "#manual-z"]) $(s).value = "";
-    run.awaiting = null;
-    render();
-  } catch (err) {
-    showApiError(err, $("#err-tip"), box);
-  }
-}
-
 // -- wiring ------------------------------------------------------------------------------------
 
 
@@ -486,11 +438,7 @@ export function initRun() {
   $("#run-pause").addEventListener("click", () => runControl("pause"));
   $("#run-resume").addEventListener("click", () => runControl("resume"));
   $("#run-abort").addEventListener("click", () => runControl("abort"));
-  $("#manual-submit").addEventListener("click", submitSample);
-  for (const s of ["#manual-x", "#manual-y", "#manual-z"]) {
-    $(s).addEventListener("keydown", (e) => { if (e.key === "Enter") submitSample(); });
-  }
-  $("#manual-unit").addEventListener("change", () => { $("#manual-unit").dataset.chosen = "1"; });
+  initReading({ expectedAt, sent: render });
   on("rig", (rig) => {
     const run = state.run;
     if (!run || document.body.dataset.view !== "run") return;
@@ -501,12 +449,6 @@ export function initRun() {
     scheduleRender();      // the gauges and the clock, once a second
   });
   on("resize", () => { if (state.run && document.body.dataset.view === "run") scheduleRender(); });
-}
-
-/** Once GET /health has answered: the reading form's unit is the rig's digitizer unit. */
-export function runReady() {
-  const unit = state.health.digitizer_unit;
-  if (unit && !$("#manual-unit").dataset.chosen) $("#manual-unit").value = unit;
 }
 
 export const runView = () => view;
