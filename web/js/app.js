@@ -14,7 +14,7 @@ import { initPlan, planReady, planView, showPlan } from "./plan.js";
 import { initRig } from "./rig.js";
 import { readingReady } from "./reading.js";
 import { initRun, openRun, runView } from "./run.js";
-import { $, $$, LIVE, emit, loadModels, ready, setModel, showBanner, state } from "./state.js";
+import { $, $$, LIVE, emit, loadModels, loadService, setModel, showBanner, state } from "./state.js";
 import { parseCsv } from "./waypoints.js";
 
 const VIEWS = { plan: "plan", run: "run", history: "history", compare: "history", calibrate: "calibrate" };
@@ -68,13 +68,17 @@ async function main() {
   window.addEventListener("resize", () => { clearTimeout(resizing); resizing = setTimeout(() => emit("resize"), 150); });
   window.br2lab = { state, planView, runView, parseCsv };
   if (!token.get()) askToken("Paste the token that the server printed, to start runs and clear faults (the E-STOP needs none).");
-  try {
-    const h = await ready;
-    $("#svc-version").textContent = `${h.version} · model ${h.model} ${h.model_hash}`;
-  } catch (err) {
-    showBanner(`The service does not answer (${err.message}): reload once it runs. The E-STOP still sends.`, "bad");
-    return;
+  for (;;) {                // the views need the service's limits; the e-stop does not wait
+    try {
+      const h = await loadService();
+      $("#svc-version").textContent = `${h.version} · model ${h.model} ${h.model_hash}`;
+      break;
+    } catch (err) {
+      showBanner(`The service does not answer (${err.message}); trying again. The E-STOP still sends.`, "bad");
+      await new Promise((resolve) => { setTimeout(resolve, 2000); });
+    }
   }
+  if (!$("#banner").hidden && $("#banner").textContent.startsWith("The service does not answer")) $("#banner").hidden = true;
   await loadModels();
   if (state.model && !state.models.some((m) => m.name === state.model)) setModel(null);
   planReady();

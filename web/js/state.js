@@ -30,14 +30,14 @@ export const state = {
 
 // -- the service's limits and defaults ------------------------------------------------------
 
-/** GET /health and /openapi.json, once at start; the views wait for it. */
-export const ready = (async () => {
+/** GET /health and /openapi.json, at start (again until the service answers). */
+export async function loadService() {
   const [health, api] = await Promise.all([get("/health"), get("/openapi.json").catch(() => null)]);
   state.health = health;
   state.limits = health.limits_kpa;
   state.api = api && api.components ? api.components.schemas : {};
   return health;
-})();
+}
 
 /** A request field's JSON schema (FastAPI's: a nullable field is anyOf [schema, null]). */
 export function field(schema, name) {
