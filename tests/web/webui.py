@@ -24,11 +24,42 @@ try:
 except ImportError:
     expect = None
 
+ROOT = Path(__file__).resolve().parents[2]
+"""This checkout: the server child imports br2lab (and serves web/) from here, whatever is
+installed in the interpreter's environment."""
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
 TOKEN = "web-test-token-0123456789"
 VIEWPORT = {"width": 1400, "height": 1000}
+VIEWPORTS = {"1024": {"width": 1024, "height": 768}, "1440": {"width": 1440, "height": 900}}
+"""The widths a lab's screens have: every view is looked at (and screenshotted) at both."""
+
+FAST_RIG = """name = "{name}"
+[sim]
+tau_s = 0.005
+noise_kpa = 0.0
+hysteresis_kpa = 0.0
+accuracy_fs = 0.0
+[digitizer]
+kind = "{digitizer}"
+{digitizer_lines}
+[run]
+settle_s = 0.02
+samples_per_step = 2
+sample_rate_hz = 100.0
+{arm}
+"""
+"""A simulated rig whose regulators settle at once (tau 5 ms, no hysteresis, noise or error):
+what a browser test needs to run sessions and fits in seconds."""
+
+
+def fast_rig(folder: Path, name: str, *, digitizer: str = "sim", digitizer_lines: str = "",
+             arm: str = "") -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(FAST_RIG.format(name=name, digitizer=digitizer,
+                                    digitizer_lines=digitizer_lines, arm=arm))
+    return path
 
 
 def unavailable(reason: str):
@@ -51,7 +82,8 @@ class Server:
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = TOKEN
-        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"))
+        env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"),
+                   PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
         env.pop("BR2LAB_RIG", None)
         cmd = [sys.executable, "-m", "br2lab.cli", "serve", "--port", str(self.port),
                "--log-level", "warning"]
@@ -59,7 +91,8 @@ class Server:
             cmd += ["--rig", str(rig)]
         self.log_path = workdir / f"serve-{self.port}.log"
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - open while the server runs
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+                                     cwd=ROOT)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -85,6 +118,27 @@ class Server:
             req.add_header("Authorization", f"Bearer {self.token}")
         with urllib.request.urlopen(req, timeout=10) as r:
             return json.loads(r.read() or b"null")
+
+    def wait_run(self, run_id: int, states=("done", "aborted", "estopped", "failed"),
+                 timeout_s: float = 60) -> dict:
+        """Wait for a run to reach one of ``states``; its GET /runs/{id}."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            run = self.api("GET", f"/runs/{run_id}")
+            if run["state"] in states:
+                return run
+            time.sleep(0.05)
+        raise AssertionError(f"run {run_id} did not reach {states}: {run['state']}")
+
+    def run(self, waypoints, *, settle_s: float = 0.0, label: str = "", wait: bool = True,
+            **body) -> int:
+        """Start an exact open-loop run of ``waypoints`` (metres) over REST; its id."""
+        run_id = self.api("POST", "/runs", {"waypoints": waypoints, "load_g": 0.0,
+                                            "method": "exact", "settle_s": settle_s,
+                                            "label": label, **body}, auth=True)["id"]
+        if wait:
+            self.wait_run(run_id)
+        return run_id
 
     def make_idle(self) -> None:
         """Leave the rig as a fresh test wants it: no live run, no latched fault."""
@@ -126,8 +180,21 @@ class Browser:
         self.artifacts = artifacts
         self.errors: list[str] = []
         self.requests: list[str] = []
+        self.posts: list[tuple[str, object]] = []
+        """(path, JSON body) of every POST the page sent."""
         page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
-        page.on("request", lambda r: self.requests.append(r.url))
+        page.on("request", self._sent)
+
+    def _sent(self, r) -> None:
+        self.requests.append(r.url)
+        if r.method == "POST":
+            body = r.post_data
+            self.posts.append((urllib.parse.urlsplit(r.url).path,
+                               json.loads(body) if body else None))
+
+    def posted(self, path: str) -> list:
+        """The bodies POSTed to ``path`` so far."""
+        return [body for p, body in self.posts if p == path]
 
     def offsite_requests(self) -> list[str]:
         """Requests to anything but the loopback service (the lab has no internet)."""
@@ -146,6 +213,46 @@ class Browser:
         path = self.artifacts / f"{name}.png"
         self.page.screenshot(path=str(path), full_page=True)
         return path
+
+    def at_widths(self, name: str, check=None) -> None:
+        """Look at the page at 1024 and 1440 px: ``check(page, width)`` at each, then a
+        screenshot ``name-<width>.png``; back to the default viewport after."""
+        for width, size in VIEWPORTS.items():
+            self.page.set_viewport_size(size)
+            self.page.wait_for_timeout(250)          # a resize redraws the canvases and charts
+            if check is not None:
+                check(self.page, int(width))
+            self.screenshot(f"{name}-{width}")
+        self.page.set_viewport_size(VIEWPORT)
+
+
+def colour_pixels(page, selector: str, rgb: tuple[int, int, int], tol: int = 12) -> int:
+    """How many opaque pixels of a canvas are (about) this colour."""
+    return page.evaluate("""([sel, rgb, tol]) => {
+        const c = document.querySelector(sel);
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let n = 0;
+        for (let i = 0; i < d.length; i += 4) {
+            const near = (k) => Math.abs(d[i + k] - rgb[k]) <= tol;
+            if (d[i + 3] > 200 && near(0) && near(1) && near(2)) n++;
+        }
+        return n;
+    }""", [selector, list(rgb), tol])
+
+
+def fits_inside(page, table: str, panel: str) -> dict:
+    """Whether a table fits its panel: its scroll width against the panel's client width, and
+    each header cell's edges against the panel's (a cut column has one beyond)."""
+    return page.evaluate("""([t, p]) => {
+        const table = document.querySelector(t), panel = document.querySelector(p);
+        const box = panel.getBoundingClientRect();
+        const cut = [...table.querySelectorAll('th')].filter((th) => {
+            const r = th.getBoundingClientRect();
+            return r.right > box.right + 0.5 || r.left < box.left - 0.5 || r.width < 8;
+        }).map((th) => th.textContent.trim());
+        return {scrollWidth: table.scrollWidth, clientWidth: panel.clientWidth,
+                scrolls: panel.scrollWidth > panel.clientWidth, cut};
+    }""", [table, panel])
 
 
 def cm_rows(page) -> list[list[str]]:
