@@ -95,7 +95,9 @@ def test_a_clear_confirmed_before_a_newer_estop_does_not_release_it(ui):
     expect(page.locator("#rig-state")).to_have_text("FAULT")
     page.click("#clear-fault")
     expect(page.locator("#confirm-dialog")).to_be_visible()
-    ui.server.api("POST", "/estop", {"reason": "a second e-stop, from elsewhere"})
+    with page.expect_response(lambda r: r.url.endswith("/rig") and r.ok, timeout=20_000):
+        ui.server.api("POST", "/estop", {"reason": "a second e-stop, from elsewhere"})
+    # the page has polled the rig since: it knows the newer latch, the operator has not seen it
     page.locator("#confirm-dialog").get_by_role("button", name="Clear fault").click()
     expect(page.locator("#banner")).to_contain_text("Could not clear the fault")
     expect(page.locator("#banner")).to_contain_text("a second e-stop, from elsewhere")

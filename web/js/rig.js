@@ -93,13 +93,14 @@ async function estop() {
 }
 
 async function clearFault() {
+  // Release only the latch the dialog shows: one latched while it is open (the rig bar keeps
+  // polling) was never seen by the operator, and the service refuses it with a 409.
+  const latch = state.rig ? state.rig.latch : null;
   const faults = ((state.rig && state.rig.faults) || []).map((f) => `${f.code}: ${f.message}`).join("; ");
   const ok = await confirmDialog("Clear the fault?",
     `The rig stays vented and disarmed; a new run can then start. Clear it only once the arm is `
     + `safe and the cause is understood.${faults ? ` Faults: ${faults}.` : ""}`, "Clear fault");
   if (!ok) return;
-  // Release only the latch shown when the operator said yes: a newer e-stop or fault is a 409.
-  const latch = state.rig ? state.rig.latch : null;
   try {
     renderRig(await authed("POST", "/rig/clear", { latch: latch === undefined ? null : latch }));
     showBanner("Fault cleared. The rig is vented and disarmed.", "info", 5000);
