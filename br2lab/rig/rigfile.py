@@ -305,6 +305,11 @@ class CalibrationSpec(_Table):
             raise ValueError(str(exc)) from None
 
 
+REGULATOR_SETTLE_S = 0.3
+"""An ITV0050 step settles in about 0.1-0.4 s, depending on the volume downstream (the FREE):
+a tip measured sooner is measured moving."""
+
+
 class RigConfig(_Table):
     """A whole rig. ``make_regulator()`` / ``make_digitizer()`` build the drivers it names."""
 
@@ -347,6 +352,14 @@ class RigConfig(_Table):
 
     def limits(self) -> ChannelLimits:
         return ChannelLimits({c.name: c.limit_kpa for c in self.channels})
+
+    @property
+    def settle_floor_s(self) -> float:
+        """The shortest settle time after which a measured tip is at rest: the twin's 2.5 time
+        constants (92 % of a step), or ``REGULATOR_SETTLE_S`` for real regulators."""
+        if self.transport.kind == "sim":
+            return round(2.5 * self.sim.tau_s, 3)
+        return REGULATOR_SETTLE_S
 
     def make_regulator(self):
         """The Regulator this rig file describes (not yet connected)."""

@@ -116,7 +116,8 @@ def _meta(run: dict[str, Any]) -> dict[str, Any]:
             "controller": run.get("controller", {}), "label": run.get("label", ""),
             "state": run["state"], "reason": run.get("reason", ""), "load_g": run["load_g"],
             "true_load_g": meta.get("true_load_g"), "rig": meta.get("rig", ""),
-            "settle_s": run.get("settle_s"), "created_at": run.get("created_at")}
+            "settle_s": run.get("settle_s"), "created_at": run.get("created_at"),
+            "warnings": list(meta.get("warnings", []))}
 
 
 def _cm(v) -> list[float]:
@@ -159,6 +160,8 @@ def render_csv(report: dict[str, Any]) -> str:
     for key in META_KEYS:
         if key in report:
             out.write(f"# {key}: {_cell(report[key])}\n")
+    for warning in report.get("warnings", []):
+        out.write(f"# warning: {warning}\n")
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(CSV_COLUMNS)
     for r in report["waypoints"]:
@@ -222,6 +225,7 @@ def render_markdown(report: dict[str, Any]) -> str:
     ]
     if report.get("reason"):
         lines += ["", f"Reason: {report['reason']}"]
+    lines += [f"\nWarning: {w}" for w in report.get("warnings", [])]
     return "\n".join(lines) + "\n"
 
 

@@ -425,13 +425,14 @@ class Lab:
             if executor.busy:
                 raise RigBusy(f"run {executor.run_id} holds the rig ({executor.state})")
             settle = self.settle_s if settle_s is None else settle_s
+            warnings = self._settle_warnings(settle)
             true_load = self._carry(load_g)
             run_id = self.store.create_run(
                 plan=plan, load_g=load_g, policy=policy, method=method, settle_s=settle,
                 label=label, kind=controller.kind, controller=controller.settings(), meta={
                     "rig": self.rig.name, "bridge": getattr(self.bridge_info, "bridge", ""),
                     "cal_id": getattr(self.bridge_info, "cal_id", ""), **(meta or {}),
-                    "true_load_g": true_load})
+                    "true_load_g": true_load, "warnings": warnings})
             executor.settle_s = settle
             try:
                 executor.start(run_id, controller)
@@ -439,6 +440,16 @@ class Lab:
                 self.store.set_state(run_id, "failed", f"not started: {exc}")
                 raise
             return run_id
+
+    def _settle_warnings(self, settle_s: float) -> list[str]:
+        """A settle time too short for the regulators: the run goes on (a lab may want it),
+        but its measurements are of a moving tip, and the run and its report say so."""
+        floor = self.rig.settle_floor_s
+        if self.rig.digitizer.kind == "none" or settle_s >= floor:
+            return []
+        return [f"settle_s {settle_s:g} s is shorter than the regulators take to settle "
+                f"(about {floor:g} s on rig '{self.rig.name}'): tips are measured before the "
+                f"arm is at rest"]
 
     def _carry(self, load_g: float) -> float | None:
         """The simulated arm carries the run's load (unless the rig file pins one); returns the

@@ -244,6 +244,8 @@ class RunCreated(BaseModel):
     state: str
     url: str
     events: str
+    warnings: list[str] = Field(default_factory=list, description="in words: what may make the "
+                                                                  "run's measurements unsound")
 
 
 class PlanStepOut(BaseModel):

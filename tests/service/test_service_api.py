@@ -415,3 +415,21 @@ def test_backbone_ends_at_the_models_tip_and_refuses_what_the_model_refuses(clie
     assert both.status_code == 422 and "rot2_kpa" in str(both.json()["detail"])
     high = client.get(f"/backbone?bend_kpa={MAX_KPA['bend'] + 1}")
     assert high.status_code == 422 and "bend_kpa" in str(high.json()["detail"])
+
+
+def test_a_settle_time_shorter_than_the_regulators_is_run_but_said(client):
+    floor = client.get("/rig").json()
+    reply = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
+                                       "method": "exact", "settle_s": 0.01}, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    (warning,) = reply.json()["warnings"]
+    assert "settle_s 0.01 s" in warning and "0.3 s" in warning, (warning, floor)
+    run_id = reply.json()["id"]
+    wait_state(client, run_id, ("done",))
+    assert client.get(f"/runs/{run_id}/report").json()["warnings"] == [warning]
+    assert f"# warning: {warning}" in client.get(f"/runs/{run_id}/report?format=csv").text
+    assert f"Warning: {warning}" in client.get(f"/runs/{run_id}/report?format=md").text
+    ok = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
+                                    "method": "exact", "settle_s": 0.3}, headers=AUTH)
+    assert ok.status_code == 202 and ok.json()["warnings"] == []
+    wait_state(client, ok.json()["id"], ("done",))

@@ -180,3 +180,15 @@ def test_pause_resume_abort(ui):
     for button in ("#run-pause", "#run-resume", "#run-abort"):
         expect(page.locator(button)).to_be_disabled()
     expect(page.locator("#rig-vented")).to_have_text("vented")
+
+
+def test_a_run_with_a_settle_too_short_for_the_regulators_says_so(ui):
+    short = ui.server.run([[0.069418, -0.011553, -0.298296]], settle_s=0.01, label="hasty")
+    page = ui.open(f"/#run/{short}")
+    warnings = page.locator("#run-warnings")
+    expect(warnings).to_be_visible()
+    expect(warnings).to_contain_text("settle_s 0.01 s is shorter than the regulators take")
+    calm = ui.server.run([[0.069418, -0.011553, -0.298296]], settle_s=0.3, label="calm")
+    page = ui.open(f"/#run/{calm}")
+    expect(page.locator("#run-load")).to_contain_text("planned")
+    expect(warnings).to_be_hidden()

@@ -225,6 +225,9 @@ function renderLoadNote(run) {
   $("#run-load").innerHTML = `load ${run.kind === "load_estimate" ? "unknown (estimated by this run)" : `${f1(planned)} g planned`}`
     + (differs ? ` · <b class="true-load">the simulated arm carried ${f1(trueLoad)} g</b>` : "")
     + (run.model ? ` · model ${esc(run.model)}` : "");
+  const warnings = meta.warnings || [];       // said when the run was made (a short settle)
+  $("#run-warnings").innerHTML = warnings.map((w) => `<li>${esc(w)}</li>`).join("");
+  $("#run-warnings").hidden = warnings.length === 0;
 }
 
 function renderProgress(run, n, live) {

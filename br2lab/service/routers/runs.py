@@ -34,8 +34,10 @@ STARTS = replies(401, 403, 409, 413, 503)
 
 
 def _created(lab, run_id: int) -> dict:
-    return {"id": run_id, "state": lab.run_state(run_id), "url": f"/runs/{run_id}",
-            "events": f"/runs/{run_id}/events"}
+    run = lab.get_run(run_id)
+    return {"id": run_id, "state": run["state"], "url": f"/runs/{run_id}",
+            "events": f"/runs/{run_id}/events",
+            "warnings": run.get("meta", {}).get("warnings", [])}
 
 
 @router.post("/runs", status_code=202, response_model=RunCreated, dependencies=AUTH,
