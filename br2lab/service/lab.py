@@ -391,8 +391,7 @@ class Lab:
         if feedback is None:
             controller = OpenLoop(plan)
         else:
-            if self.digitizer is None and self.rig.digitizer.kind == "none":
-                raise PlanError("feedback", f"needs a digitizer; rig '{self.rig.name}' has none")
+            self._require_digitizer("feedback", "closing the loop")
             model = self.model_for_hash(plan.model_hash)
             policy = workspace = None
             if feedback.method == "policy":
@@ -446,6 +445,11 @@ class Lab:
         if isinstance(self.digitizer, SimDigitizer):
             return self.digitizer.carry(load_g)
         return None
+
+    def _require_digitizer(self, field: str, what: str) -> None:
+        """422 before anything moves: ``what`` measures the tip, and the rig cannot."""
+        if self.digitizer is None and self.rig.digitizer.kind == "none":
+            raise PlanError(field, f"{what} needs a digitizer; rig '{self.rig.name}' has none")
 
     def _refuse_if_latched(self) -> None:
         latch = self._latch
@@ -513,6 +517,8 @@ class Lab:
     def start_calibration(self, *, load_g: float, points: int, settle_s: float | None,
                           label: str, seed: int = 0) -> int:
         """A calibration session: an ordinary run over the designed setpoints."""
+        self._require_digitizer("points", "a calibration session (a tip measured at every "
+                                          "point)")
         session = Calibration(points, limits_kpa=self.rig.limits().limits_kpa, seed=seed)
         return self._start(session, plan=session.plan_dict(load_g, self.model_file.hash),
                            load_g=load_g, settle_s=settle_s, label=label,
@@ -523,6 +529,8 @@ class Lab:
         """A short run over the probe setpoints; its report carries the load estimate.
         ``load_g`` is what a simulated arm carries meanwhile (rehearsal); a real one carries
         whatever hangs on it, which is the point."""
+        self._require_digitizer("points", "a load estimate (a tip measured at every probe "
+                                          "pose)")
         mf = self.model(model)
         probe = LoadEstimate(points, model_name=mf.name, model_hash=mf.hash,
                              limits_kpa=self.rig.limits().limits_kpa)
