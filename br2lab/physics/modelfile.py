@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -136,7 +137,11 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
                       f"{PARAM_UNITS[key]!r}")
         values[key] = entry["value"]
         if entry.get("sd") is not None:
-            sds[key] = entry["sd"]
+            sd = entry["sd"]
+            if isinstance(sd, bool) or not isinstance(sd, (int, float)) or \
+                    not math.isfinite(sd) or sd < 0:
+                raise bad(f"params.{key}.sd", f"= {sd!r} must be a finite number >= 0")
+            sds[key] = sd
     try:
         params = RodParams(**values)
     except (TypeError, ValueError) as exc:
@@ -149,10 +154,19 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
         raise bad("solver.n_steps", f"= {n_steps!r} must be an integer in [2, 1000]")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 < tol < 1e-3:
         raise bad("solver.tol", f"= {tol!r} must be a number in (0, 1e-3) N m")
+    provenance, fit = data.get("provenance") or {}, data.get("fit")
+    if not isinstance(provenance, dict):
+        raise bad("provenance", "must be an object")
+    if fit is not None and not isinstance(fit, dict):
+        raise bad("fit", "must be an object (a fit's report)")
+    for where, value in (("provenance", provenance), ("fit", fit)):
+        try:                       # served as JSON: no NaN or infinity anywhere in it
+            json.dumps(value, allow_nan=False)
+        except ValueError:
+            raise bad(where, "holds a number that is not finite") from None
     mf = ModelFile(name=name, params=params, n_steps=n_steps, tol=float(tol),
                    description=str(data.get("description", "")),
-                   provenance=dict(data.get("provenance") or {}), uncertainty=sds,
-                   fit=data.get("fit"))
+                   provenance=dict(provenance), uncertainty=sds, fit=fit)
     if "hash" in data and data["hash"] != mf.hash:
         raise bad("hash", f"= {data['hash']!r} does not match its parameters ({mf.hash}): the "
                   "file was edited after it was written. Remove the hash line to accept the "
@@ -189,6 +203,9 @@ def load_model(name_or_path: str | os.PathLike | None = None, *,
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise ModelFileError(f"model file {path}: not readable JSON ({exc})") from None
+    except RecursionError:
+        raise ModelFileError(f"model file {path}: not readable JSON (nested too deep)") \
+            from None
     return dataclasses.replace(from_dict(data, source=str(path)), path=path)
 
 

@@ -103,8 +103,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(ModelNotFound)
     async def _no_model(request, exc: ModelNotFound):
-        return JSONResponse({"detail": f"no model named {exc.args[0]!r} (GET /models lists "
-                                       "them)"}, status_code=404)
+        why = f": {public(exc.args[1])}" if len(exc.args) > 1 else ""
+        return JSONResponse({"detail": f"no usable model named {exc.args[0]!r}{why} (GET "
+                                       "/models lists those there are)"}, status_code=404)
 
     @app.exception_handler(RigBusy)
     async def _busy(request, exc: RigBusy):

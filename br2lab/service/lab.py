@@ -601,6 +601,10 @@ class Lab:
         for mf in self.models():
             if mf.name == name:
                 return mf.to_dict() | {"in_use": mf.hash == self.model_file.hash}
+        try:                                 # a file of that name the listing left out: why
+            self.model(name)
+        except PlanError as exc:
+            raise ModelNotFound(name, exc.message) from None
         raise ModelNotFound(name)
 
     @staticmethod

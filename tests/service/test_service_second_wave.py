@@ -4,6 +4,13 @@ would use them. Each test is a defect that was found and fixed, or an attack tha
 
 from __future__ import annotations
 
+import json
+import math
+
+import pytest
+
+from br2lab.physics.modelfile import nominal_model_file
+from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import AUTH, make_client
 
 NO_DIGITIZER_RIG = """
@@ -39,3 +46,49 @@ def test_a_rig_without_a_digitizer_refuses_measuring_runs_before_pressurising(tm
             assert "digitizer" in reply.json()["detail"][0]["msg"]
         assert client.get("/runs").json() == []
         assert client.get("/rig").json()["vented"]
+
+
+# -- model files in the data folder's models/, corrupt or edited by hand ---------------------
+
+def _model_file(name: str, **changes) -> dict:
+    data = nominal_model_file().to_dict() | {"name": name}
+    for key, value in changes.items():
+        data[key] = value
+    return data
+
+
+BROKEN_MODEL_FILES = {
+    "prov-list": json.dumps(_model_file("prov-list", provenance=[1, 2])),
+    "prov-text": json.dumps(_model_file("prov-text", provenance="by hand")),
+    "fit-text": json.dumps(_model_file("fit-text", fit="hello")),
+    "fit-nan": json.dumps(_model_file("fit-nan", fit={"rms_m": math.inf, "residuals": []})),
+    "sd-text": json.dumps(_model_file("sd-text", params=nominal_model_file().to_dict()["params"]
+                                      | {"length_m": {"value": 0.31, "unit": "m",
+                                                      "sd": "big"}})),
+    "nested": "[" * 100_000 + "]" * 100_000,
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN_MODEL_FILES))
+def test_a_broken_model_file_is_refused_by_name_and_breaks_nothing_else(tmp_path, name):
+    """One hand-edited file in models/ (a provenance or fit that is not an object, numbers that
+    are not finite, JSON nested past the parser) made GET /models a 500, and every route that
+    looks through the models with it (reports of calibrations, fits, feedback on a fitted
+    model). Now the file is left out of GET /models, GET /models/{name} and plans that name
+    it say why, naming the file, and the other models work."""
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / f"{name}.json").write_text(BROKEN_MODEL_FILES[name])
+    with make_client(tmp_path) as client:
+        reply = client.get("/models")
+        assert reply.status_code == 200, reply.text
+        assert [m["name"] for m in reply.json()] == ["nominal"]
+        reply = client.get(f"/models/{name}")
+        assert reply.status_code == 404
+        assert f"<data>/models/{name}.json" in reply.json()["detail"]
+        reply = client.post("/plan", json={"waypoints": [PAPER_WAYPOINTS[0]], "load_g": 0,
+                                           "method": "exact", "model": name})
+        assert reply.status_code == 422, reply.text
+        assert reply.json()["detail"][0]["loc"] == ["body", "model"]
+        assert f"<data>/models/{name}.json" in reply.json()["detail"][0]["msg"]
+        assert client.post("/plan", json={"waypoints": [PAPER_WAYPOINTS[0]], "load_g": 0,
+                                          "method": "exact"}).status_code == 200
