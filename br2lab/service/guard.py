@@ -103,7 +103,7 @@ class _Gate:
 
 ROUTE_KINDS = (
     ("POST", re.compile(r"/plan|/runs"), "planning"),
-    ("GET", re.compile(r"/workspace"), "planning"),
+    ("GET", re.compile(r"/workspace|/backbone"), "planning"),
     ("GET", re.compile(r"/runs/[^/]+/events"), "streams"),
     ("GET", re.compile(r"/runs(/[^/]+(/export|/report)?)?"), "reading"),
 )

@@ -585,14 +585,16 @@ class Lab:
         return self.planning.workspace(load_g, self._model_name(model))
 
     def backbone(self, kpa: dict[str, float], load_g: float, model: str | None) -> dict:
-        """The centreline at a setpoint; one point is ~1 ms of solver, done here."""
+        """The centreline at a setpoint, computed where plans are (``Planning``): a point is
+        ~1 ms of solver on the nominal model, seconds on a model file of 1 000 RK4 steps, and
+        in this interpreter a flood of them held up the e-stop for as long."""
         mf = self.model(model)
         try:
-            path = mf.model.backbone(kpa["bend"], kpa["rot1"], kpa["rot2"], load_g)[0]
+            path = self.planning.backbone(mf, kpa, load_g)
         except ValueError as exc:                 # both rotating FREEs: the model refuses it
             raise FieldError("rot2_kpa", str(exc)) from None
         return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
-                "points_m": np.round(path, 5).tolist()}
+                "points_m": path}
 
     def model_cards(self) -> list[dict[str, Any]]:
         return [mf.card() | {"in_use": mf.hash == self.model_file.hash} for mf in self.models()]

@@ -12,11 +12,13 @@ Every call returns what the route needs (a PressurePlan, the workspace as JSON-r
 fitted model file, a load estimate); a PlanError or CalibrationError raised in a worker is
 raised again here, with its field. A request may name another model than the one in use: each
 planner process keeps planners for the few models asked for last (``Planners``). Fits run here
-too: seconds of least squares must not hold the service's interpreter.
+too: seconds of least squares must not hold the service's interpreter; and backbones (a rod
+solve each, seconds on a model file of 1 000 RK4 steps).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -125,6 +127,11 @@ def _estimate_load(planners: Planners, model, data):
     return estimate_load(model.model, data)
 
 
+def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
+    path = model_file.model.backbone(kpa["bend"], kpa["rot1"], kpa["rot2"], load_g)[0]
+    return np.round(path, 5).tolist()
+
+
 def _warm(planners: Planners) -> int:
     return os.getpid()
 
@@ -220,6 +227,11 @@ class Planning:
     def fit(self, base, runs, **kwargs):
         """``br2lab.control.calibration.fit`` on a worker (seconds of CPU)."""
         return self._call(_fit, base, runs, kwargs)
+
+    def backbone(self, model_file, kpa: dict, load_g: float) -> list:
+        """The centreline at one setpoint (milliseconds, or seconds on a model file of 1 000
+        RK4 steps: not in the service's interpreter either)."""
+        return self._call(_backbone, dataclasses.replace(model_file), kpa, load_g)
 
     def estimate_load(self, model, data) -> dict:
         return self._call(_estimate_load, model, data)

@@ -120,3 +120,19 @@ def test_a_declared_body_over_the_limit_is_refused_before_it_is_read(path):
         ok = await client.post("/estop", content=b"x" * 1000)
         assert ok.status_code == 200 and ok.text == "1000"
     run(main())
+
+
+@pytest.mark.parametrize("path", ["/backbone", "/workspace"])
+def test_backbones_take_the_planning_bound(path):
+    """GET /backbone is rod-solver work (seconds on a model file of 1 000 steps): it takes a
+    planning slot like a plan, so a flood of it waits its turn or gets 503, never runs wide."""
+    async def main():
+        inner, app, client = guarded(planning=1, planning_queue=0, queue_wait_s=600)
+        first = asyncio.ensure_future(client.post("/plan", json={}))
+        await started(inner, 1)
+        refused = await asyncio.wait_for(client.get(path), 10)
+        assert refused.status_code == 503 and "planning" in refused.json()["detail"]
+        assert (await client.post("/estop")).status_code == 200
+        inner.release.set()
+        assert (await first).status_code == 200
+    run(main())

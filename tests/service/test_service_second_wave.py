@@ -92,3 +92,20 @@ def test_a_broken_model_file_is_refused_by_name_and_breaks_nothing_else(tmp_path
         assert f"<data>/models/{name}.json" in reply.json()["detail"][0]["msg"]
         assert client.post("/plan", json={"waypoints": [PAPER_WAYPOINTS[0]], "load_g": 0,
                                           "method": "exact"}).status_code == 200
+
+
+def test_backbones_are_computed_where_plans_are(client):
+    """GET /backbone ran the rod solver in the service's interpreter, ungated: 24 clients of
+    it held the e-stop up to 0.7 s (3 s on a model file of 1 000 steps; bench/
+    estop_second_wave.py). Now it goes to the planning workers like a plan."""
+    planning = client.app.state.lab.planning
+    calls = []
+    call = planning._call
+    planning._call = lambda fn, *args: calls.append(fn.__name__) or call(fn, *args)
+    reply = client.get("/backbone?bend_kpa=100&rot1_kpa=50&load_g=6")
+    assert reply.status_code == 200, reply.text
+    assert calls == ["_backbone"]
+    points = reply.json()["points_m"]
+    assert points[0] == [0.0, 0.0, 0.0] and len(points) > 10
+    reply = client.get("/backbone?rot1_kpa=1&rot2_kpa=1")
+    assert reply.status_code == 422 and "both rotating" in reply.json()["detail"][0]["msg"]
