@@ -105,7 +105,8 @@ ROUTE_KINDS = (
     ("POST", re.compile(r"/plan|/runs"), "planning"),
     ("GET", re.compile(r"/workspace|/backbone"), "planning"),
     ("GET", re.compile(r"/runs/[^/]+/events"), "streams"),
-    ("GET", re.compile(r"/runs(/[^/]+(/export|/report)?)?"), "reading"),
+    ("GET", re.compile(r"/runs(/[^/]+(/export|/report)?)?|/reports|/models(/[^/]+)?"),
+     "reading"),
 )
 """Which requests take which bounded resource (the rest only count in ``in_flight``)."""
 

@@ -136,3 +136,20 @@ def test_backbones_take_the_planning_bound(path):
         inner.release.set()
         assert (await first).status_code == 200
     run(main())
+
+
+@pytest.mark.parametrize("path", ["/reports?runs=1,2", "/models", "/models/nominal"])
+def test_reports_side_by_side_and_model_listings_take_the_reading_bound(path):
+    """GET /reports (20 runs' reports, built in the service's interpreter) and GET /models
+    (every model file read and hashed) were counted by no bound but the 256 in progress."""
+    async def main():
+        inner, app, client = guarded(reading=1, reading_queue=0, queue_wait_s=600)
+        first = asyncio.ensure_future(client.get("/runs/1/report"))
+        await started(inner, 1)
+        refused = await asyncio.wait_for(client.get(path), 10)
+        assert refused.status_code == 503 and "reading" in refused.json()["detail"]
+        assert (await client.post("/estop")).status_code == 200
+        inner.release.set()
+        assert (await first).status_code == 200
+        assert (await client.get(path)).status_code == 200
+    run(main())
