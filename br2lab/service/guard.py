@@ -103,6 +103,7 @@ class _Gate:
 
 ROUTE_KINDS = (
     ("POST", re.compile(r"/plan|/runs"), "planning"),
+    ("POST", re.compile(r"/models"), "fitting"),
     ("GET", re.compile(r"/workspace|/backbone"), "planning"),
     ("GET", re.compile(r"/runs/[^/]+/events"), "streams"),
     ("GET", re.compile(r"/runs(/[^/]+(/export|/report)?)?|/reports|/models(/[^/]+)?"),
@@ -122,6 +123,8 @@ class Admission:
             "planning": _Gate("planning", limits.planning, limits.planning_queue,
                               limits.queue_wait_s),
             "reading": _Gate("reading", limits.reading, limits.reading_queue,
+                             limits.queue_wait_s),
+            "fitting": _Gate("fitting", limits.fitting, limits.fitting_queue,
                              limits.queue_wait_s),
             "streams": _Gate("streams", limits.streams, 0, limits.queue_wait_s),
         }

@@ -61,6 +61,11 @@ class Limits:
     reading: int = 2
     """Exports, reports and runs read at once; more wait in ``reading_queue``."""
     reading_queue: int = 16
+    fitting: int = 1
+    """Model fits (``POST /models``, seconds on a planning worker each) at once; more wait in
+    ``fitting_queue`` (none by default: a fit is a 503 while another runs, so fits never fill
+    the workers' queue ahead of plans)."""
+    fitting_queue: int = 0
     queue_wait_s: float = 20.0
     """A request waits at most this for its turn, then gets 503."""
     streams: int = 32
@@ -77,8 +82,8 @@ class Limits:
     """Idle time after a response before the connection is closed (uvicorn's own timer)."""
 
     def __post_init__(self) -> None:
-        for name in ("max_body_bytes", "max_plan_steps", "planning", "reading", "streams",
-                     "in_flight", "keep_alive_s"):
+        for name in ("max_body_bytes", "max_plan_steps", "planning", "reading", "fitting",
+                     "streams", "in_flight", "keep_alive_s"):
             if not getattr(self, name) >= 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.max_connections < self.in_flight + 64:

@@ -153,3 +153,23 @@ def test_reports_side_by_side_and_model_listings_take_the_reading_bound(path):
         assert (await first).status_code == 200
         assert (await client.get(path)).status_code == 200
     run(main())
+
+
+def test_one_fit_at_a_time_and_none_waiting_so_plans_keep_a_worker():
+    """POST /models is seconds of least squares on a planning worker. Unbounded, 24 clients
+    of it kept 24 fits queued on the two workers (and 24 request threads waiting on them),
+    plans waiting behind; now one fit runs, the next is 503 at once, and plans go on."""
+    async def main():
+        inner, app, client = guarded(queue_wait_s=600)
+        fit = asyncio.ensure_future(client.post("/models", json={}))
+        await started(inner, 1)
+        refused = await asyncio.wait_for(client.post("/models", json={}), 10)
+        assert refused.status_code == 503 and refused.headers["retry-after"] == "1"
+        assert "at most 1 fitting requests at once (0 more may wait" in refused.json()["detail"]
+        plan = asyncio.ensure_future(client.post("/plan", json={}))
+        await started(inner, 2)                     # a plan is admitted while the fit runs
+        assert (await client.post("/estop")).status_code == 200
+        inner.release.set()
+        assert (await fit).status_code == (await plan).status_code == 200
+        assert (await client.get("/models")).status_code == 200     # a GET is no fit
+    run(main())
