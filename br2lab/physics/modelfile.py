@@ -23,6 +23,7 @@ import json
 import math
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -209,13 +210,23 @@ def load_model(name_or_path: str | os.PathLike | None = None, *,
     return dataclasses.replace(from_dict(data, source=str(path)), path=path)
 
 
-def save_model(model_file: ModelFile, path: str | os.PathLike) -> Path:
-    """Write atomically (a crash leaves the old file or the new one, never half of one)."""
+def save_model(model_file: ModelFile, path: str | os.PathLike, *,
+               exclusive: bool = False) -> Path:
+    """Write atomically (a crash leaves the old file or the new one, never half of one), through
+    a temporary file of this writer's own (two writers at once never share one). ``exclusive``:
+    never replace a file, FileExistsError if ``path`` exists (even one written a moment ago by
+    another writer)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(model_file.to_dict(), indent=2, ensure_ascii=False) + "\n")
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        tmp.write_text(json.dumps(model_file.to_dict(), indent=2, ensure_ascii=False) + "\n")
+        if exclusive:
+            os.link(tmp, path)             # atomic, and refuses an existing name
+        else:
+            tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -119,6 +119,8 @@ class Lab:
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
         self._local_planners: dict[str, Planner] = {}
+        self._fitting: set[str] = set()
+        """Names of the models being fitted now (a second fit of one is a 409)."""
         self.planning = Planning(model=settings.model, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
@@ -541,8 +543,26 @@ class Lab:
                   pressures: str, folds: int, base: str | None) -> ModelFile:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
-        if any(mf.name == name for mf in self.models()):
-            raise RigBusy(f"a model named {name!r} exists already: choose another name")
+        taken = RigBusy(f"a model named {name!r} exists already: choose another name")
+        with self._connect_lock:          # one fit of a name at a time: the second is a 409
+            if name in self._fitting or any(mf.name == name for mf in self.models()):
+                raise taken
+            self._fitting.add(name)
+        try:
+            fitted = self._fit(name, runs, params, pressures, folds, base)
+            try:                          # never over a file, whoever wrote it meanwhile
+                save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
+                           exclusive=True)
+            except FileExistsError:
+                raise taken from None
+        finally:
+            with self._connect_lock:
+                self._fitting.discard(name)
+        self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
+                                               "runs": runs})
+        return fitted
+
+    def _fit(self, name, runs, params, pressures, folds, base) -> ModelFile:
         base_model = self.model(base)
         data = []
         for run_id in runs:
@@ -551,13 +571,9 @@ class Lab:
                 raise FieldError("runs", f"run {run_id} is still {run['state']}")
             data.append(FitRun.from_records(run, self.store.setpoints(run_id),
                                             self.store.samples(run_id)))
-        fitted = self.planning.fit(base_model, data, name=name,
-                                   params=tuple(params) if params else FIT_PARAMS,
-                                   pressures=pressures, folds=folds)
-        save_model(fitted, self.settings.folder() / "models" / f"{name}.json")
-        self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
-                                               "runs": runs})
-        return fitted
+        return self.planning.fit(base_model, data, name=name,
+                                 params=tuple(params) if params else FIT_PARAMS,
+                                 pressures=pressures, folds=folds)
 
     # -- what the routes read ---------------------------------------------------------------
 

@@ -4,12 +4,15 @@ would use them. Each test is a defect that was found and fixed, or an attack tha
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+import threading
 
 import pytest
 
-from br2lab.physics.modelfile import nominal_model_file
+from br2lab.physics.modelfile import nominal_model_file, save_model
+from br2lab.runs.executor import RigBusy
 from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import AUTH, make_client
 
@@ -109,3 +112,61 @@ def test_backbones_are_computed_where_plans_are(client):
     assert points[0] == [0.0, 0.0, 0.0] and len(points) > 10
     reply = client.get("/backbone?rot1_kpa=1&rot2_kpa=1")
     assert reply.status_code == 422 and "both rotating" in reply.json()["detail"][0]["msg"]
+
+
+def test_two_fits_of_one_name_at_once_keep_the_first_and_refuse_the_second(client, tmp_path):
+    """Both fits passed the name check before either was written, then both wrote the file
+    (through one temporary file name): the second replaced the first (a model file is never to
+    be overwritten: policies and plans are bound to its hash), or the two writes tore it. Now
+    the name is taken by the first and the write refuses to replace a file."""
+    lab = client.app.state.lab
+    run_id = lab.store.create_run(plan={}, load_g=0.0, kind="calibration")
+    lab.store.set_state(run_id, "done")
+    state = threading.Condition()
+    fitting, ended = [], []
+
+    def fake_fit(base, data, *, name, **kwargs):
+        with state:                # both fitting at once, unless the other was refused
+            fitting.append(name)
+            state.notify_all()
+            state.wait_for(lambda: len(fitting) == 2 or ended, timeout=60)
+        return dataclasses.replace(nominal_model_file(), name=name,
+                                   description=threading.current_thread().name)
+
+    lab.planning.fit = fake_fit
+    outcomes = {}
+
+    def fit(who):
+        try:
+            outcomes[who] = lab.fit_model(name="twice", runs=[run_id], params=None,
+                                          pressures="commanded", folds=0, base=None).description
+        except RigBusy as exc:
+            outcomes[who] = f"409 {exc}"
+        finally:
+            with state:
+                ended.append(who)
+                state.notify_all()
+
+    threads = [threading.Thread(target=fit, args=(who,), name=who) for who in ("a", "b")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    kept = [o for o in outcomes.values() if not o.startswith("409")]
+    refused = [o for o in outcomes.values() if o.startswith("409")]
+    assert len(kept) == 1 and len(refused) == 1, outcomes
+    assert "twice" in refused[0]
+    saved = json.loads((tmp_path / "models" / "twice.json").read_text())
+    assert saved["description"] == kept[0]
+    assert sorted(p.name for p in (tmp_path / "models").iterdir()) == ["twice.json"]
+
+
+def test_save_model_exclusive_never_replaces_a_file(tmp_path):
+    path = tmp_path / "m.json"
+    save_model(nominal_model_file(), path, exclusive=True)
+    first = path.read_text()
+    with pytest.raises(FileExistsError):
+        save_model(dataclasses.replace(nominal_model_file(), description="other"), path,
+                   exclusive=True)
+    assert path.read_text() == first and sorted(p.name for p in tmp_path.iterdir()) == [
+        "m.json"]
