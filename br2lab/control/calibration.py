@@ -335,6 +335,11 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
                                       f"(these can: {', '.join(sorted(BOUNDS))})")
     if not runs:
         raise CalibrationError("runs", "give at least one run with measured tips")
+    ids = [r.run_id for r in runs]
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:                     # the same points again: standard deviations it has not earned
+        raise CalibrationError("runs", f"name run {twice[0]} more than once: each run's "
+                                       "points count once")
     if isinstance(folds, bool) or not isinstance(folds, int) or not 0 <= folds <= 20 or \
             folds == 1:
         raise CalibrationError("folds", f"must be 0 (no cross-validation) or 2 to 20, got "

@@ -170,3 +170,20 @@ def test_save_model_exclusive_never_replaces_a_file(tmp_path):
                    exclusive=True)
     assert path.read_text() == first and sorted(p.name for p in tmp_path.iterdir()) == [
         "m.json"]
+
+
+def _done_run(lab, kind: str = "calibration") -> int:
+    run_id = lab.store.create_run(plan={}, load_g=0.0, kind=kind)
+    lab.store.set_state(run_id, "done")
+    return run_id
+
+
+def test_a_fit_counts_each_run_once(client):
+    """``runs: [3, 3, 3, 3, 3]`` fitted the same points five times over: the same parameters,
+    with standard deviations √5 smaller than the data supports."""
+    run_id = _done_run(client.app.state.lab)
+    reply = client.post("/models", json={"name": "dup", "runs": [run_id, run_id]}, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["detail"][0]["loc"] == ["body", "runs"]
+    assert f"run {run_id} more than once" in reply.json()["detail"][0]["msg"]
+
