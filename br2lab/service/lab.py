@@ -563,7 +563,10 @@ class Lab:
         return fitted
 
     def _fit(self, name, runs, params, pressures, folds, base) -> ModelFile:
-        base_model = self.model(base)
+        try:
+            base_model = self.model(base)
+        except PlanError as exc:
+            raise FieldError("base", exc.message) from None
         data = []
         for run_id in runs:
             run = self.store.get_run(run_id)

@@ -187,3 +187,13 @@ def test_a_fit_counts_each_run_once(client):
     assert reply.json()["detail"][0]["loc"] == ["body", "runs"]
     assert f"run {run_id} more than once" in reply.json()["detail"][0]["msg"]
 
+
+def test_a_base_model_the_service_does_not_have_is_refused_at_base(client):
+    """It was refused at ``model``, a field POST /models does not have."""
+    run_id = _done_run(client.app.state.lab)
+    reply = client.post("/models", json={"name": "b", "runs": [run_id], "base": "nope"},
+                        headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    assert reply.json()["detail"][0]["loc"] == ["body", "base"]
+    assert "'nope' is not known" in reply.json()["detail"][0]["msg"]
+    assert not (client.app.state.settings.folder() / "models").exists()
