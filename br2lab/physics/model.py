@@ -43,6 +43,10 @@ class ModelInputError(ValueError):
     """A pressure or load the model refuses; the message names the field, value and limit."""
 
 
+class RodSolverError(RuntimeError):
+    """The rod solver did not converge at these parameters (a model it cannot solve)."""
+
+
 PARAM_UNITS = {
     "length_m": "m", "bend_stiffness_nm2": "N m^2", "twist_stiffness_nm2": "N m^2",
     "mass_per_length_kg_m": "kg/m", "kappa_max_per_m": "1/m", "tau_max_rad_per_m": "rad/m",
@@ -338,7 +342,8 @@ class BR2Model:
                              cols)
 
     def solve(self, bend_kpa, rot1_kpa, rot2_kpa=0.0, load_g=0.0) -> Solution:
-        """Validate, then solve every point of the batch; raises RuntimeError if Newton fails."""
+        """Validate, then solve every point of the batch; raises RodSolverError (a RuntimeError)
+        if Newton fails."""
         return self._solve(self._columns([self.params], *validate_pressures(
             bend_kpa, rot1_kpa, rot2_kpa, load_g)))
 
@@ -425,7 +430,7 @@ class BR2Model:
         while todo.size:
             if stages > self.max_stages:
                 worst = int(todo[np.argmax(residual[todo])])
-                raise RuntimeError(
+                raise RodSolverError(
                     f"rod solver did not converge for {todo.size} point(s) even with "
                     f"{self.max_stages} continuation stages (worst |m(L)| = "
                     f"{residual[worst]:.3g} N m at index {worst})")

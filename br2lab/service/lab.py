@@ -34,6 +34,7 @@ from br2lab.control.load import LoadEstimate
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
 from br2lab.control.policy import list_policies, policy_dir
 from br2lab.errors import FieldError
+from br2lab.physics.model import ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
@@ -610,7 +611,7 @@ class Lab:
         mf = self.model(model)
         try:
             path = self.planning.backbone(mf, kpa, load_g)
-        except ValueError as exc:                 # both rotating FREEs: the model refuses it
+        except ModelInputError as exc:            # both rotating FREEs: the model refuses it
             raise FieldError("rot2_kpa", str(exc)) from None
         return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
                 "points_m": path}

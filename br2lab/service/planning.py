@@ -158,13 +158,25 @@ def _exit_with(service_pid: int) -> None:
     os._exit(0)
 
 
-def _in_worker(fn, args):
+def _solving(fn, planners, args, model_name):
+    """``fn`` on ``planners``; a model the rod solver cannot solve is the request's ``model``
+    (a 422 naming it), not a server error."""
+    from br2lab.physics.model import RodSolverError
+
+    try:
+        return fn(planners, *args)
+    except RodSolverError as exc:
+        raise PlanError("model", f"{model_name!r} cannot be solved by the rod solver ({exc}): "
+                                 "check its model file's parameters") from None
+
+
+def _in_worker(fn, args, model_name="the model"):
     """Run ``fn`` on the worker's planners; a PlanError or CalibrationError comes back as a
     value (they do not pickle: their constructors take two arguments)."""
     from br2lab.control.calibration import CalibrationError
 
     try:
-        return "ok", fn(_worker_planners, *args)
+        return "ok", _solving(fn, _worker_planners, args, model_name)
     except PlanError as exc:
         return "plan_error", (exc.field, exc.message)
     except CalibrationError as exc:
@@ -191,12 +203,18 @@ class Planning:
         for _ in range(self.workers):    # one task each spawns them all
             self._pool.submit(_in_worker, _warm, ())
 
-    def _call(self, fn, *args):
+    def _name(self, model) -> str:
+        """A model's name for messages (the model in use: its name, never its path)."""
+        if model is not None and not isinstance(model, str):
+            return model.name                    # a ModelFile
+        return model or Path(self._spec[0] or "nominal").stem
+
+    def _call(self, fn, *args, model=None):
         if self._pool is None:
-            return fn(self._planners, *args)
+            return _solving(fn, self._planners, args, self._name(model))
         pool = self._pool
         try:
-            kind, value = pool.submit(_in_worker, fn, args).result()
+            kind, value = pool.submit(_in_worker, fn, args, self._name(model)).result()
         except BrokenProcessPool:
             with self._pool_lock:
                 if self._pool is pool:       # the first to notice restarts them
@@ -216,25 +234,26 @@ class Planning:
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
         return self._call(_plan, waypoints, load_g, method, policy, model, continuous,
-                          tolerance_m)
+                          tolerance_m, model=model)
 
     def adopt(self, data: dict, model: str | None = None) -> PressurePlan:
-        return self._call(_adopt, data, model)
+        return self._call(_adopt, data, model, model=model)
 
     def workspace(self, load_g: float, model: str | None = None) -> dict:
-        return self._call(_workspace, load_g, model)
+        return self._call(_workspace, load_g, model, model=model)
 
     def fit(self, base, runs, **kwargs):
         """``br2lab.control.calibration.fit`` on a worker (seconds of CPU)."""
-        return self._call(_fit, base, runs, kwargs)
+        return self._call(_fit, base, runs, kwargs, model=base)
 
     def backbone(self, model_file, kpa: dict, load_g: float) -> list:
         """The centreline at one setpoint (milliseconds, or seconds on a model file of 1 000
         RK4 steps: not in the service's interpreter either)."""
-        return self._call(_backbone, dataclasses.replace(model_file), kpa, load_g)
+        return self._call(_backbone, dataclasses.replace(model_file), kpa, load_g,
+                          model=model_file)
 
     def estimate_load(self, model, data) -> dict:
-        return self._call(_estimate_load, model, data)
+        return self._call(_estimate_load, model, data, model=model)
 
     def close(self) -> None:
         """Stop the workers and wait for them (without waiting, the interpreter's exit can

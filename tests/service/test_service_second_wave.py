@@ -104,7 +104,7 @@ def test_backbones_are_computed_where_plans_are(client):
     planning = client.app.state.lab.planning
     calls = []
     call = planning._call
-    planning._call = lambda fn, *args: calls.append(fn.__name__) or call(fn, *args)
+    planning._call = lambda fn, *args, **kw: calls.append(fn.__name__) or call(fn, *args, **kw)
     reply = client.get("/backbone?bend_kpa=100&rot1_kpa=50&load_g=6")
     assert reply.status_code == 200, reply.text
     assert calls == ["_backbone"]
@@ -197,3 +197,22 @@ def test_a_base_model_the_service_does_not_have_is_refused_at_base(client):
     assert reply.json()["detail"][0]["loc"] == ["body", "base"]
     assert "'nope' is not known" in reply.json()["detail"][0]["msg"]
     assert not (client.app.state.settings.folder() / "models").exists()
+
+
+def test_a_model_file_the_rod_solver_cannot_solve_is_a_422_naming_the_model(tmp_path):
+    """A hand-edited model within every bound of a model file (a bundle 10⁵ times softer,
+    500 times heavier) that the rod solver cannot solve: GET /backbone, GET /workspace and
+    POST /plan on it were 500s (after up to minutes of continuation stages for a plan)."""
+    params = nominal_model_file().to_dict()["params"]
+    params["bend_stiffness_nm2"]["value"] = 1e-7
+    params["mass_per_length_kg_m"]["value"] = 100.0
+    data = _model_file("limp", params=params)
+    del data["hash"]
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "limp.json").write_text(json.dumps(data))
+    with make_client(tmp_path) as client:
+        reply = client.get("/backbone?bend_kpa=100&model=limp")
+        assert reply.status_code == 422, reply.text
+        assert reply.json()["detail"][0]["loc"][-1] == "model"
+        assert "limp" in reply.json()["detail"][0]["msg"]
+        assert "did not converge" in reply.json()["detail"][0]["msg"]
