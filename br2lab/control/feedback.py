@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from br2lab.control.controllers import Measurement, OpenLoop, Setpoint
-from br2lab.control.mdp import transition, valid_actions
+from br2lab.control.mdp import ACTION_STEPS, transition, valid_actions
 from br2lab.control.planner import PressurePlan
 from br2lab.control.policy import QPolicy
 from br2lab.physics.model import BR2Model
@@ -246,6 +246,11 @@ class Feedback:
         table[ib, ir] = tip                  # observe the measured tip, not the model's
         obs = self.policy.observe(table, np.array([ib]), np.array([ir]), target[None])
         mask = valid_actions(np.array([ib]), np.array([ir]), lat)
+        # and within this rig's limits, which may be below the lattice's (the arm's)
+        mask &= ((ib + ACTION_STEPS[:, 0]) * lat.bend_step_kpa <= self.limits["bend"] + 1e-9) \
+            & ((ir + ACTION_STEPS[:, 1]) * lat.rot_step_kpa <= self.limits[half] + 1e-9)
+        if not mask.any():
+            return []
         action = self.policy.greedy_actions(obs, mask)
         nb, nr, valid = transition(np.array([ib]), np.array([ir]), action, lat)
         if not valid[0]:

@@ -156,3 +156,24 @@ def test_closed_loop_runs_a_continuous_plan_with_its_approach_steps():
     errors = errors_by_waypoint(drive(Feedback(plan, truth, FeedbackSpec(tolerance_m=0.001)),
                                       truth, 6.0), plan, truth, 6.0)
     assert all(e[0] < 1e-4 and len(e) == 1 for e in errors.values())   # on target, no correction
+
+
+@pytest.mark.parametrize("seed", [7, 11, 19, 23])
+def test_the_policys_corrections_keep_to_lower_rig_limits_too(nominal, planner, seed):
+    """A lattice action of the Q-network could take a FREE past a rig file's lowered limit
+    (arms 7, 11, 19, 23 with a truthful digitizer): the driver refused that setpoint and the
+    run failed in the middle of a correction. Actions past a limit are not taken."""
+    truth = BR2Model(random_arm(seed))
+    rng = np.random.default_rng(seed)
+    limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
+    plan = planner.plan(reachable_targets(truth, 3, 0.0, seed), 0.0, method="policy")
+    assert all(s.kpa[k] <= limits[k] for s in plan.steps for k in ACTUATORS)  # runnable
+    controller = Feedback(plan, nominal, FeedbackSpec(method="policy", tolerance_m=0.0002,
+                                                      max_corrections=8),
+                          limits_kpa=limits, policy=planner.policy(),
+                          workspace=planner.workspace(0.0))
+    issued = drive(controller, truth, 0.0)
+    assert any(s.kind == "correction" for s in issued)
+    for s in issued:
+        assert all(0.0 <= s.kpa[k] <= limits[k] for k in ACTUATORS), (s, limits)
+        assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0), s
