@@ -125,6 +125,9 @@ class Feedback:
         if measurement is None:
             raise RuntimeError("feedback needs a digitizer: the rig has none (or it was not "
                                "read at the waypoint)")
+        if not np.all(np.isfinite(measurement.tip_m)):
+            raise RuntimeError(f"the digitizer's tip {measurement.tip_m} at step "
+                               f"{measurement.step} is not finite: no correction is made of it")
         state = self._waypoint_state(w, done, measurement)
         error = float(np.linalg.norm(state["tip"] - state["target"]))
         state["errors_m"].append(error)

@@ -177,3 +177,24 @@ def test_the_policys_corrections_keep_to_lower_rig_limits_too(nominal, planner, 
     for s in issued:
         assert all(0.0 <= s.kpa[k] <= limits[k] for k in ACTUATORS), (s, limits)
         assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0), s
+
+
+@pytest.mark.parametrize("method", ["newton", "policy"])
+def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_it(
+        nominal, planner, method):
+    """A digitizer reading of NaN went into the Newton step: the next correction's pressures
+    were NaN (stored as the run's setpoint before the driver refused it) or least squares
+    failed with an SVD error. Now the controller refuses the reading, naming it, and the
+    executor vents and fails the run."""
+    truth = BR2Model(random_arm(5))
+    plan = planner.plan(reachable_targets(truth, 2, 0.0, 5), 0.0, method="policy")
+    controller = Feedback(plan, nominal, FeedbackSpec(method=method),
+                          policy=planner.policy(), workspace=planner.workspace(0.0))
+    issued, sp = [], controller.first()
+    with pytest.raises(RuntimeError, match="not finite"):
+        while sp is not None:
+            issued.append(sp)
+            tip = (float("nan"), 0.0, -0.3)
+            m = Measurement(step=len(issued) - 1, tip_m=tip, samples_m=(tip,), source="test")
+            sp = controller.next(sp, m)
+    assert all(np.isfinite(s.kpa[k]) for s in issued for k in ACTUATORS)
