@@ -46,7 +46,7 @@ from br2lab.physics.modelfile import (
 from br2lab.rig.digitizer import SimDigitizer
 from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
-from br2lab.rig.safety import LimitError
+from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
 from br2lab.runs.report import build_report, compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
@@ -384,8 +384,8 @@ class Lab:
                   feedback: FeedbackSpec | None = None) -> int:
         """Run a plan, open loop or (``feedback``) closed on the measured tip; RigBusy (409)
         when the rig is held or faulted."""
-        limits = self.rig.limits()
-        for step in plan.steps:           # a rig file may set limits below the arm's
+        limits = self.limits()
+        for step in plan.steps:        # the rig file or the bridge may set limits below the arm's
             try:
                 limits.check(step.kpa)
             except LimitError as exc:
@@ -448,6 +448,14 @@ class Lab:
         if isinstance(self.digitizer, SimDigitizer):
             return self.digitizer.carry(load_g)
         return None
+
+    def limits(self) -> ChannelLimits:
+        """The limits the driver enforces: the rig file's, tightened by those the bridge
+        reported at hello (the rig file's alone while it is not connected)."""
+        self.try_connect()
+        regulator = self.regulator
+        limits = getattr(regulator, "limits", None)
+        return limits if isinstance(limits, ChannelLimits) else self.rig.limits()
 
     def _require_digitizer(self, field: str, what: str) -> None:
         """422 before anything moves: ``what`` measures the tip, and the rig cannot."""
@@ -522,7 +530,7 @@ class Lab:
         """A calibration session: an ordinary run over the designed setpoints."""
         self._require_digitizer("points", "a calibration session (a tip measured at every "
                                           "point)")
-        session = Calibration(points, limits_kpa=self.rig.limits().limits_kpa, seed=seed)
+        session = Calibration(points, limits_kpa=self.limits().limits_kpa, seed=seed)
         return self._start(session, plan=session.plan_dict(load_g, self.model_file.hash),
                            load_g=load_g, settle_s=settle_s, label=label,
                            meta={"model_hash": self.model_file.hash})
@@ -536,7 +544,7 @@ class Lab:
                                           "pose)")
         mf = self.model(model)
         probe = LoadEstimate(points, model_name=mf.name, model_hash=mf.hash,
-                             limits_kpa=self.rig.limits().limits_kpa)
+                             limits_kpa=self.limits().limits_kpa)
         return self._start(probe, plan=probe.plan_dict(), load_g=load_g or 0.0,
                            settle_s=settle_s, label=label, meta={"model_hash": mf.hash})
 

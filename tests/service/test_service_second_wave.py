@@ -14,7 +14,7 @@ import pytest
 from br2lab.physics.modelfile import nominal_model_file, save_model
 from br2lab.runs.executor import RigBusy
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.service.svc import AUTH, make_client
+from tests.service.svc import AUTH, make_client, wait_state
 
 NO_DIGITIZER_RIG = """
 name = "no-digitizer"
@@ -216,3 +216,27 @@ def test_a_model_file_the_rod_solver_cannot_solve_is_a_422_naming_the_model(tmp_
         assert reply.json()["detail"][0]["loc"][-1] == "model"
         assert "limp" in reply.json()["detail"][0]["msg"]
         assert "did not converge" in reply.json()["detail"][0]["msg"]
+
+
+def test_runs_keep_to_the_bridges_limits_when_they_are_below_the_rig_files(client):
+    """The driver takes the stricter of the rig file's limits and those the bridge reports at
+    hello; plans, calibration designs, probes and corrections were checked against the rig
+    file's alone, so on a bridge with lower limits a run was refused by the driver half-way
+    (the arm pressurised, the run failed). Now they are made and checked within the limits
+    the driver enforces."""
+    lab = client.app.state.lab
+    lab.regulator.limits = lab.regulator.limits.tightened({"bend": 100.0, "rot1": 120.0,
+                                                          "rot2": 120.0})
+    high = client.post("/runs", json={"waypoints": [PAPER_WAYPOINTS[1]], "load_g": 0,
+                                      "settle_s": 0.0}, headers=AUTH)
+    assert high.status_code == 422, high.text
+    assert "bend_kpa" in high.json()["detail"][0]["msg"] and "100" in high.text
+    for path, body in (("/calibrations", {"load_g": 0, "points": 6, "settle_s": 0.0}),
+                       ("/load-estimates", {"points": 2, "settle_s": 0.0})):
+        reply = client.post(path, json=body, headers=AUTH)
+        assert reply.status_code == 202, reply.text
+        run = wait_state(client, reply.json()["id"], ("done", "failed"))
+        assert run["state"] == "done", run["reason"]
+        steps = client.get(f"/runs/{run['id']}/export").json()["setpoints"]
+        assert max(s["bend_kpa"] for s in steps) <= 100.0
+        assert max(max(s["rot1_kpa"], s["rot2_kpa"]) for s in steps) <= 120.0
