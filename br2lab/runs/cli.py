@@ -47,7 +47,7 @@ def add_commands(subparsers) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from br2lab.control.calibration import FIT_PARAMS, CalibrationError, FitRun, fit
     from br2lab.physics.modelfile import save_model
-    from br2lab.runs.store import RunNotFound, RunStore, default_data_dir
+    from br2lab.runs.store import LIVE_STATES, RunNotFound, RunStore, default_data_dir
 
     base = load_model_arg(args)
     folder = Path(args.data_dir) if args.data_dir else default_data_dir()
@@ -59,6 +59,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 run = store.get_run(run_id)
             except RunNotFound:
                 raise CalibrationError("runs", f"no run {run_id} in {store.path}") from None
+            if run["state"] in LIVE_STATES:      # a service is recording it: not all there yet
+                raise CalibrationError("runs", f"run {run_id} is still {run['state']}")
             runs.append(FitRun.from_records(run, store.setpoints(run_id), store.samples(run_id)))
     finally:
         store.close()

@@ -71,3 +71,23 @@ def test_the_store_is_only_read(recorded):
         reader._db.execute("UPDATE runs SET label='x'")
     reader.close()
     assert store.get_run(run_id) == before
+
+
+FEW = ["--fit", "bend_stiffness_nm2,kappa_max_per_m", "--folds", "0"]
+
+
+def test_calibrate_refuses_a_run_that_is_still_live(recorded, tmp_path, capsys):
+    """Beside a running service, a session still being recorded was fitted on the points it
+    had so far (the service refuses that with a 422)."""
+    folder, _, store = recorded
+    live = store.create_run(plan={}, load_g=0.0, kind="calibration")
+    store.set_state(live, "running")
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "--runs", str(live), *FEW, "--out", str(tmp_path / "m.json"),
+                  "--data-dir", str(folder)])
+        assert exc.value.code == 2
+        assert f"runs: run {live} is still running" in capsys.readouterr().err
+        assert not (tmp_path / "m.json").exists()
+    finally:
+        store.set_state(live, "aborted", "test")
