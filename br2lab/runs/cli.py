@@ -1,9 +1,10 @@
 """``br2lab calibrate``: fit a model to runs in the run store and write it as a model file.
 
     br2lab calibrate --runs 3,4 --out models/NAME.json [--model BASE] [--fit a,b,...]
-                     [--pressures commanded|measured] [--folds 5] [--data-dir DIR]
+                     [--pressures commanded|measured] [--folds 5] [--force] [--data-dir DIR]
 
-The store is opened read-only, so this works beside a running service. Bad input (an unknown
+The store is opened read-only, so this works beside a running service; runs it is still
+recording are refused. An existing --out is not replaced without --force. Bad input (an unknown
 run, too few points, parameters the points cannot tell apart) exits 2 naming the field.
 """
 
@@ -40,6 +41,9 @@ def add_commands(subparsers) -> None:
                    help="fit against what was commanded (the chain, regulators included; the "
                         "default) or what the regulators reported")
     p.add_argument("--folds", type=int, default=5, help="k-fold held-out error (0: none)")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it exists (policies and runs bound to the old model's "
+                        "hash will no longer find it)")
     p.add_argument("--data-dir", metavar="DIR", help="folder of the run store")
     p.set_defaults(func=cmd_calibrate)
 
@@ -50,6 +54,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from br2lab.runs.store import LIVE_STATES, RunNotFound, RunStore, default_data_dir
 
     base = load_model_arg(args)
+    out = Path(args.out)
+    if out.exists() and not args.force:       # before seconds of fitting
+        raise CalibrationError("out", f"{out} exists: a model file is not replaced (policies "
+                                      "and runs are bound to its hash); choose another name, "
+                                      "or --force")
     folder = Path(args.data_dir) if args.data_dir else default_data_dir()
     store = RunStore(folder / "runs.sqlite3", read_only=True)
     try:
@@ -64,7 +73,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             runs.append(FitRun.from_records(run, store.setpoints(run_id), store.samples(run_id)))
     finally:
         store.close()
-    out = Path(args.out)
     params = tuple(p for p in args.fit.split(",") if p) if args.fit else FIT_PARAMS
     fitted = fit(base, runs, name=out.stem, params=params, pressures=args.pressures,
                  folds=args.folds)
@@ -78,6 +86,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"rms {1000 * report['rms_before_m']:.2f} mm ({base.name}) -> "
           f"{1000 * report['rms_m']:.2f} mm, held out "
           + (f"{1000 * held:.2f} mm ({report['folds']} folds)" if held is not None else "-"))
-    print(f"wrote {save_model(fitted, out)} (model {fitted.hash})")
+    try:
+        written = save_model(fitted, out, exclusive=not args.force)
+    except FileExistsError:                   # written by another meanwhile
+        raise CalibrationError("out", f"{out} exists (written while this fit ran); choose "
+                                      "another name, or --force") from None
+    print(f"wrote {written} (model {fitted.hash})")
     return 0
 

@@ -91,3 +91,19 @@ def test_calibrate_refuses_a_run_that_is_still_live(recorded, tmp_path, capsys):
         assert not (tmp_path / "m.json").exists()
     finally:
         store.set_state(live, "aborted", "test")
+
+
+def test_calibrate_never_replaces_a_model_file_unless_forced(recorded, tmp_path, capsys):
+    """--out naming a file that exists replaced it without a word; a model file's hash is what
+    policies, plans and runs are bound to, and the service never overwrites one."""
+    folder, run_id, _ = recorded
+    out = tmp_path / "mine.json"
+    out.write_text("the operator's own\n")
+    args = ["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--data-dir",
+            str(folder)]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2 and "out: " in capsys.readouterr().err
+    assert out.read_text() == "the operator's own\n"
+    assert main([*args, "--force"]) == 0
+    assert load_model(out).name == "mine"
