@@ -11,6 +11,7 @@ run, too few points, parameters the points cannot tell apart) exits 2 naming the
 from __future__ import annotations
 
 import argparse
+import sqlite3
 from pathlib import Path
 
 from br2lab.cliargs import add_model_option, load_model_arg
@@ -51,7 +52,13 @@ def add_commands(subparsers) -> None:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from br2lab.control.calibration import FIT_PARAMS, CalibrationError, FitRun, fit
     from br2lab.physics.modelfile import save_model
-    from br2lab.runs.store import LIVE_STATES, RunNotFound, RunStore, default_data_dir
+    from br2lab.runs.store import (
+        LIVE_STATES,
+        RunNotFound,
+        RunStore,
+        StoreVersionError,
+        default_data_dir,
+    )
 
     base = load_model_arg(args)
     out = Path(args.out)
@@ -60,7 +67,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                                       "and runs are bound to its hash); choose another name, "
                                       "or --force")
     folder = Path(args.data_dir) if args.data_dir else default_data_dir()
-    store = RunStore(folder / "runs.sqlite3", read_only=True)
+    try:
+        store = RunStore(folder / "runs.sqlite3", read_only=True)
+    except (RunNotFound, StoreVersionError, sqlite3.Error) as exc:
+        raise CalibrationError("data-dir", str(exc).strip("'\"")) from None
     try:
         runs = []
         for run_id in args.runs:
@@ -91,6 +101,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except FileExistsError:                   # written by another meanwhile
         raise CalibrationError("out", f"{out} exists (written while this fit ran); choose "
                                       "another name, or --force") from None
+    except OSError as exc:                    # a folder, a place that takes no files
+        raise CalibrationError("out", f"cannot write {out}: {exc.strerror}") from None
     print(f"wrote {written} (model {fitted.hash})")
     return 0
 

@@ -107,3 +107,21 @@ def test_calibrate_never_replaces_a_model_file_unless_forced(recorded, tmp_path,
     assert out.read_text() == "the operator's own\n"
     assert main([*args, "--force"]) == 0
     assert load_model(out).name == "mine"
+
+
+def test_calibrate_says_what_it_cannot_read_or_write_without_a_traceback(recorded, tmp_path,
+                                                                         capsys):
+    """A data folder with no store, and an --out that cannot be written (a folder, a place
+    that takes no files), ended in a Python traceback (exit 1)."""
+    folder, run_id, _ = recorded
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--runs", "1", *FEW, "--out", str(tmp_path / "m.json"),
+              "--data-dir", str(tmp_path / "nothing-here")])
+    assert exc.value.code == 2 and "data-dir: no run store at" in capsys.readouterr().err
+    (tmp_path / "folder.json").mkdir()
+    for out in (tmp_path / "folder.json", "/proc/m.json"):
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--force",
+                  "--data-dir", str(folder)])
+        assert exc.value.code == 2 and f"out: cannot write {out}" in capsys.readouterr().err
+    assert (tmp_path / "folder.json").is_dir() and list(tmp_path.glob(".*tmp")) == []
