@@ -105,9 +105,12 @@ class Lab:
         self.digitizer_info = None
         self.executor: Executor | None = None
         self.connect_error: str | None = None
-        self._folders = {str(p): label for p, label in (
+        folders = {str(p): label for p, label in (
+            *((p, "<models>") for d in settings.model_dirs()[1:] for p in (d, d.resolve())),
             (policy_dir().resolve(), "<policies>"), (settings.folder().resolve(), "<data>"),
             (Path(__file__).resolve().parents[2], "<br2lab>"), (Path.home(), "~"))}
+        self._folders = dict(sorted(folders.items(), key=lambda kv: -len(kv[0])))
+        """What ``public`` hides, the longest first (a folder inside another)."""
         self._latch: Latch | None = None
         """The service's own e-stop latch: set by ``estop``, released only by a
         ``clear_fault`` that names it, whatever happens to the bridge link in between."""

@@ -240,3 +240,22 @@ def test_runs_keep_to_the_bridges_limits_when_they_are_below_the_rig_files(clien
         steps = client.get(f"/runs/{run['id']}/export").json()["setpoints"]
         assert max(s["bend_kpa"] for s in steps) <= 100.0
         assert max(max(s["rot1_kpa"], s["rot2_kpa"]) for s in steps) <= 120.0
+
+
+def test_messages_about_model_files_in_br2lab_model_dir_do_not_show_its_path(
+        tmp_path, monkeypatch):
+    """A broken file in $BR2LAB_MODEL_DIR was named with the folder's full path in the 422
+    and the 404 (the data folder, the policies and the home folder read <data>, <policies>,
+    ~); now <models>."""
+    folder = tmp_path / "lab-models" / "secret-place"
+    folder.mkdir(parents=True)
+    (folder / "edited.json").write_text(json.dumps(_model_file("edited", hash="0" * 16)))
+    monkeypatch.setenv("BR2LAB_MODEL_DIR", str(folder))
+    with make_client(tmp_path / "data") as client:
+        for reply in (client.post("/plan", json={"waypoints": [PAPER_WAYPOINTS[0]],
+                                                 "load_g": 0, "model": "edited"}),
+                      client.get("/models/edited"), client.get("/backbone?model=edited")):
+            assert reply.status_code in (404, 422), reply.text
+            assert "edited.json" in reply.text and "hash" in reply.text
+            assert str(tmp_path) not in reply.text and "secret-place" not in reply.text
+            assert "<models>/edited.json" in reply.text
