@@ -124,6 +124,7 @@ class Lab:
         self._start_lock = threading.Lock()
         self._local_planners: dict[str, Planner] = {}
         self._fitting: set[str] = set()
+        self._fitting_lock = threading.Lock()
         """Names of the models being fitted now (a second fit of one is a 409)."""
         self.planning = Planning(model=settings.model, policy=settings.policy,
                                  force_policy=settings.force_policy,
@@ -556,11 +557,13 @@ class Lab:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
         taken = RigBusy(f"a model named {name!r} exists already: choose another name")
-        with self._connect_lock:          # one fit of a name at a time: the second is a 409
-            if name in self._fitting or any(mf.name == name for mf in self.models()):
+        with self._fitting_lock:          # one fit of a name at a time: the second is a 409
+            if name in self._fitting:
                 raise taken
             self._fitting.add(name)
         try:
+            if any(mf.name == name for mf in self.models()):
+                raise taken
             fitted = self._fit(name, runs, params, pressures, folds, base)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
@@ -568,7 +571,7 @@ class Lab:
             except FileExistsError:
                 raise taken from None
         finally:
-            with self._connect_lock:
+            with self._fitting_lock:
                 self._fitting.discard(name)
         self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
                                                "runs": runs})
