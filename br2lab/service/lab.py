@@ -513,10 +513,15 @@ class Lab:
                               if run_id in (mf.provenance.get("runs") or [])
                               and mf.provenance.get("kind") == "fitted"]
         elif run.get("kind") == "load_estimate" and run["state"] == "done":
-            model = self.model_for_hash(run["controller"].get("model_hash", ""))
-            report |= self.planning.estimate_load(
-                model, FitRun.from_records(run, setpoints, samples))
-            report["model"] = model.name
+            try:
+                model = self.model_for_hash(run["controller"].get("model_hash", ""))
+                report |= self.planning.estimate_load(
+                    model, FitRun.from_records(run, setpoints, samples))
+                report["model"] = model.name
+            except (ValueError, PlanError) as exc:   # too few tips; a model no longer here
+                message = exc.message if isinstance(exc, PlanError) else str(exc)
+                report |= {"load_estimate_g": None, "load_estimate_sd_g": None,
+                           "load_estimate_error": self.public(message)}
         return report
 
     @staticmethod

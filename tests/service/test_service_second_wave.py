@@ -259,3 +259,24 @@ def test_messages_about_model_files_in_br2lab_model_dir_do_not_show_its_path(
             assert "edited.json" in reply.text and "hash" in reply.text
             assert str(tmp_path) not in reply.text and "secret-place" not in reply.text
             assert "<models>/edited.json" in reply.text
+
+
+def test_a_load_estimate_that_cannot_be_made_is_said_in_its_report_not_a_500(client):
+    """A finished load-estimate run whose tips do not make an estimate (fewer than two: such
+    runs were made on rigs without a digitizer), or whose model the service no longer has:
+    GET /runs/{id}/report was a 500 (or a 422 telling to plan again), and GET /reports of any
+    set of runs holding it failed with it."""
+    lab = client.app.state.lab
+    tipless = lab.store.create_run(plan={}, load_g=0.0, kind="load_estimate",
+                                   controller={"model_hash": lab.model_file.hash})
+    lab.store.set_state(tipless, "done")
+    gone = lab.store.create_run(plan={}, load_g=0.0, kind="load_estimate",
+                                controller={"model_hash": "0123456789abcdef"})
+    lab.store.set_state(gone, "done")
+    for run_id, why in ((tipless, "at least 2 measured tips"), (gone, "0123456789abcdef")):
+        reply = client.get(f"/runs/{run_id}/report")
+        assert reply.status_code == 200, reply.text
+        report = reply.json()
+        assert report["load_estimate_g"] is None and why in report["load_estimate_error"]
+    reply = client.get(f"/reports?runs={tipless},{gone}")
+    assert reply.status_code == 200 and len(reply.json()["runs"]) == 2
