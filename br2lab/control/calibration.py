@@ -156,7 +156,8 @@ class FitRun:
     """(T, 3) commanded bend, rot1, rot2 of every setpoint, in the order applied."""
     reached_kpa: np.ndarray
     """(T, 3) what the regulators reported at the sample of each setpoint (commanded where
-    nothing was reported)."""
+    nothing was reported; 0 where 0 was commanded: a venting FREE's last kPa, or a reading a
+    little below 0, is not a pressurised FREE)."""
     index: np.ndarray
     """(M,) the path position of each measured tip."""
     tips_m: np.ndarray
@@ -179,8 +180,9 @@ class FitRun:
             if t is None:
                 continue
             measured = s.get("measured_kpa") or {}
-            if measured:
-                reached[t] = [measured.get(k, path[t, j]) for j, k in enumerate(ACTUATORS)]
+            if measured:             # a FREE commanded to 0 is vented, whatever it reads
+                reached[t] = [max(float(measured.get(k, path[t, j])), 0.0) if path[t, j] > 0
+                              else 0.0 for j, k in enumerate(ACTUATORS)]
             if kinds.get(s["step"]) in ("approach", "vent"):
                 continue
             index.append(t)

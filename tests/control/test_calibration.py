@@ -135,3 +135,25 @@ def test_bad_fits_are_refused_naming_the_field():
         fit(load_model(), [synthesize(TWIN, one_half)], name="half", folds=0)
     with pytest.raises(CalibrationError, match="runs: give at least one run"):
         fit(load_model(), [], name="none")
+
+
+def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
+    """``pressures = "measured"`` put the regulators' readings into the rod model as they
+    came: a rotating FREE commanded to 0 still reads a kPa or two while it vents (or a little
+    below 0), so the first pose after a switch of halves had both rotating FREEs pressurised
+    and every such fit was refused ('did not converge ... both rotating FREEs'). A FREE
+    commanded to 0 is vented; the others read what they read."""
+    setpoints = design(16)
+    rows = [{"step": i, "kind": sp.kind, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
+            for i, sp in enumerate(setpoints)]
+    path = np.array([[sp.kpa[k] for k in ACTUATORS] for sp in setpoints])
+    reached = path + np.where(path > 0, 0.4, 1.8)          # every vented FREE still reads
+    reached[::3] -= 2.0                                     # and some read below 0
+    tips = BR2Model(TWIN).tip_path(*np.clip(np.where(path > 0, reached, 0.0), 0, None).T, 0.0)
+    samples = [{"step": i, "x_m": t[0], "y_m": t[1], "z_m": t[2],
+                "measured_kpa": dict(zip(ACTUATORS, r))} for i, (t, r) in
+               enumerate(zip(tips, reached.tolist()))]
+    data = FitRun.from_records({"id": 1, "load_g": 0.0}, rows, samples)
+    fitted = fit(load_model(), [data], name="measured", pressures="measured", folds=0,
+                 params=("bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m"))
+    assert fitted.fit["rms_m"] < fitted.fit["rms_before_m"]
