@@ -143,7 +143,8 @@ class RodParams:
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                    not math.isfinite(value):
                 raise ValueError(f"RodParams.{field.name} must be a finite number, got {value!r}")
         positive = ("length_m", "bend_stiffness_nm2", "twist_stiffness_nm2", "bend_ref_kpa",
                     "rot_ref_kpa", "bend_exponent")

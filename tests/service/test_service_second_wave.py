@@ -69,6 +69,9 @@ BROKEN_MODEL_FILES = {
                                       | {"length_m": {"value": 0.31, "unit": "m",
                                                       "sd": "big"}})),
     "nested": "[" * 100_000 + "]" * 100_000,
+    "bool-length": json.dumps({k: v for k, v in _model_file(
+        "bool-length", params=nominal_model_file().to_dict()["params"]
+        | {"length_m": {"value": True, "unit": "m"}}).items() if k != "hash"}),
 }
 
 
