@@ -200,6 +200,12 @@ def load_model(name_or_path: str | os.PathLike | None = None, *,
                directories: list[Path] | None = None) -> ModelFile:
     """Load and validate a model file by name or path; the nominal model by default."""
     path = resolve(name_or_path, directories)
+    return _load(path, by_name=path != Path(os.fspath(name_or_path or NOMINAL)))
+
+
+def _load(path: Path, *, by_name: bool) -> ModelFile:
+    """The model file at ``path``; ``by_name``: found in a model folder, where a file is its
+    model's name (``<name>.json``), so one named otherwise is refused."""
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -207,7 +213,11 @@ def load_model(name_or_path: str | os.PathLike | None = None, *,
     except RecursionError:
         raise ModelFileError(f"model file {path}: not readable JSON (nested too deep)") \
             from None
-    return dataclasses.replace(from_dict(data, source=str(path)), path=path)
+    mf = from_dict(data, source=str(path))
+    if by_name and mf.name != path.stem:
+        raise ModelFileError(f"{path}: name = {mf.name!r} is not its file's name "
+                             f"{path.stem!r} (a model in a model folder is <name>.json)")
+    return dataclasses.replace(mf, path=path)
 
 
 def save_model(model_file: ModelFile, path: str | os.PathLike, *,
@@ -238,7 +248,7 @@ def list_models(directories: list[Path] | None = None) -> list[ModelFile]:
             if path.stem in seen:
                 continue
             try:
-                seen[path.stem] = load_model(path)
+                seen[path.stem] = _load(path, by_name=True)
             except ModelFileError:
                 continue
     return [seen[k] for k in sorted(seen)]

@@ -69,6 +69,7 @@ BROKEN_MODEL_FILES = {
                                       | {"length_m": {"value": 0.31, "unit": "m",
                                                       "sd": "big"}})),
     "nested": "[" * 100_000 + "]" * 100_000,
+    "renamed": json.dumps(_model_file("another-name")),
     "bool-length": json.dumps({k: v for k, v in _model_file(
         "bool-length", params=nominal_model_file().to_dict()["params"]
         | {"length_m": {"value": True, "unit": "m"}}).items() if k != "hash"}),
@@ -80,8 +81,10 @@ def test_a_broken_model_file_is_refused_by_name_and_breaks_nothing_else(tmp_path
     """One hand-edited file in models/ (a provenance or fit that is not an object, numbers that
     are not finite, JSON nested past the parser) made GET /models a 500, and every route that
     looks through the models with it (reports of calibrations, fits, feedback on a fitted
-    model). Now the file is left out of GET /models, GET /models/{name} and plans that name
-    it say why, naming the file, and the other models work."""
+    model). A file whose name is not its file's was listed under a name no plan could use,
+    and planned under the file's name as the other model. Now the file is left out of GET
+    /models, GET /models/{name} and plans that name it say why, naming the file, and the
+    other models work."""
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / f"{name}.json").write_text(BROKEN_MODEL_FILES[name])
     with make_client(tmp_path) as client:
