@@ -37,6 +37,9 @@ DEFAULT_POINTS = 36
 """Measured setpoints of a session by default: 18 poses, each from below and from above."""
 
 MIN_POINTS = 6
+MAX_FIT_POINTS = 2000
+"""Measured tips one fit may use: 1 000 took 22 s and 360 MB without folds (four times that
+with five), and nothing stops a fit once it runs."""
 APPROACH_KPA = 15.0
 """How far below or above a pose its approach setpoint lies: wider than any play, so the
 approach fixes the side the FREE holds from."""
@@ -352,6 +355,10 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         raise CalibrationError(
             "runs", f"have {n_points} measured tips; fitting {len(names)} parameters needs at "
                     f"least {max(needed, MIN_POINTS)} (run a calibration session, or fit fewer)")
+    if n_points > MAX_FIT_POINTS:
+        raise CalibrationError(
+            "runs", f"have {n_points} measured tips, more than the {MAX_FIT_POINTS} a fit takes "
+                    "(minutes of a planning worker): fit the calibration sessions, not every run")
     if folds and n_points < 2 * folds:
         raise CalibrationError("folds", f"{folds} folds need at least {2 * folds} points, the "
                                         f"runs have {n_points}")

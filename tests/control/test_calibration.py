@@ -9,6 +9,7 @@ import pytest
 
 from br2lab.control.calibration import (
     APPROACH_KPA,
+    MAX_FIT_POINTS,
     Calibration,
     CalibrationError,
     FitRun,
@@ -157,3 +158,17 @@ def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
     fitted = fit(load_model(), [data], name="measured", pressures="measured", folds=0,
                  params=("bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m"))
     assert fitted.fit["rms_m"] < fitted.fit["rms_before_m"]
+
+
+def test_a_fit_of_more_points_than_a_worker_can_fit_in_minutes_is_refused_first():
+    """Nothing bounded the points of a fit: ``runs`` naming every run of a long history
+    (50 runs of 1 000 measured waypoints) held a planning worker for the better part of an
+    hour (1 000 points: 22 s and 360 MB without folds, four times that with five) and could
+    run it out of memory, with no way to stop it. Now refused before any solving."""
+    n = MAX_FIT_POINTS // 4 + 1
+    runs = [FitRun(run_id=i + 1, load_g=0.0, path_kpa=np.zeros((n, 3)),
+                   reached_kpa=np.zeros((n, 3)), index=np.arange(n), tips_m=np.zeros((n, 3)),
+                   steps=np.arange(n)) for i in range(4)]
+    with pytest.raises(CalibrationError, match=f"runs: have {4 * n} measured tips, more "
+                                               f"than the {MAX_FIT_POINTS}"):
+        fit(load_model(), runs, name="all")
