@@ -20,7 +20,8 @@ once when refused):
 - ``backbone``: ``GET /backbone`` on the model in use, at random pressures;
 - ``backbone-heavy``: the same on the heavy model;
 - ``reports``: ``GET /reports?runs=`` of the 20 runs;
-- ``hdf5``: ``GET /runs/{id}/export?format=hdf5`` of the biggest run;
+- ``hdf5``: ``GET /runs/{id}/export?format=hdf5`` of a run of ``--big-run-waypoints``
+  waypoints (300: about 2 300 setpoints, a 1.8 MB file);
 - ``models``: ``GET /models``;
 - ``fits``: ``POST /models`` fits, each under a new name;
 - ``feedback``: one feedback run at a time (restarted when it ends), no other clients; the
@@ -153,6 +154,9 @@ def main() -> int:
     parser.add_argument("--client-processes", type=int, default=2)
     parser.add_argument("--phases", default=",".join(PHASES),
                         help=f"comma separated, of {', '.join(PHASES)}")
+    parser.add_argument("--big-run-waypoints", type=int, default=300,
+                        help="waypoints of the run the HDF5 clients download (about 8 steps "
+                             "each)")
     parser.add_argument("--timeout", type=float, default=30.0, help="per e-stop, seconds")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
@@ -197,7 +201,12 @@ def main() -> int:
                         "waypoints": tips[rng.integers(0, len(tips), 8)].round(5).tolist(),
                         "load_g": 0, "method": "exact", "settle_s": 0.0}))
                     wait_run(port, history[-1])
-                biggest = history[-1]
+                biggest = start(port, "/runs", {
+                    "waypoints": tips[rng.integers(0, len(tips), args.big_run_waypoints)]
+                    .round(5).tolist(), "load_g": 0, "method": "exact", "settle_s": 0.0})
+                wait_run(port, biggest)
+                status, h5 = call(port, "GET", f"/runs/{biggest}/export")
+                figures["big_run_setpoints"] = len(h5["setpoints"]) if status == 200 else status
                 estop_trials(port, log, 3, args.timeout, "warm-up")
                 idle = estop_trials(port, log, args.trials, args.timeout, "idle")
                 print(f"idle: request to vented p50 {idle['p50_ms']} ms, p99 {idle['p99_ms']} "
