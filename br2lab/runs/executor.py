@@ -33,6 +33,7 @@ from collections import deque
 import numpy as np
 
 from br2lab.control.controllers import Controller, Measurement, Setpoint
+from br2lab.rig.safety import LimitError
 from br2lab.runs.store import RunStore
 
 log = logging.getLogger("br2lab.runs.executor")
@@ -230,7 +231,7 @@ class Executor:
                 with self._cond:
                     self._waypoint_of[step] = setpoint.waypoint
                     self._step = step
-                kpa = setpoint.kpa
+                kpa = self._allowed(setpoint.kpa)
                 sent = self.store.record_setpoint(
                     run_id, step=step, waypoint=setpoint.waypoint, bend_kpa=kpa["bend"],
                     rot1_kpa=kpa["rot1"], rot2_kpa=kpa["rot2"], kind=setpoint.kind,
@@ -251,6 +252,17 @@ class Executor:
             self._vent_quietly()
             reason = self._stop_reason or f"{type(exc).__name__}: {exc}"
             self._finish(run_id, "faulted" if self._faulted else "failed", reason)
+
+    def _allowed(self, kpa: dict[str, float]) -> dict[str, float]:
+        """What any controller's setpoint must be before it is stored and sent: within the
+        limits the driver enforces, finite, and one rotating FREE at a time (the two twist
+        the arm against itself). A LimitError fails the run, which vents."""
+        checked = getattr(self.regulator, "limits", None)
+        checked = checked.check(kpa) if checked is not None else dict(kpa)
+        if checked.get("rot1", 0.0) > 0.0 and checked.get("rot2", 0.0) > 0.0:
+            raise LimitError(f"rot1_kpa = {checked['rot1']:g} and rot2_kpa = "
+                             f"{checked['rot2']:g}: rot1 and rot2 are never pressurised at once")
+        return kpa
 
     def _measure(self, run_id: int, step: int, setpoint: Setpoint) -> Measurement | None:
         """Settle, then the tip of this setpoint: sampled, typed in, or None when the rig has

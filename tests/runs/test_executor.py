@@ -99,3 +99,49 @@ def test_without_a_digitizer_the_controller_gets_no_measurement(rig, model):
     run_id = _run(store, executor, controller)
     assert store.get_run(run_id)["state"] == "done"
     assert controller.seen == [None] and len(store.setpoints(run_id)) == 1
+
+
+class Listed:
+    """A controller that issues the setpoints it is given, whatever they are."""
+
+    kind = "listed"
+
+    def __init__(self, *kpas):
+        self.kpas = list(kpas)
+
+    def settings(self):
+        return {}
+
+    def first(self):
+        self._i = 0
+        return self._setpoint()
+
+    def next(self, done, measurement):
+        self._i += 1
+        return self._setpoint()
+
+    def _setpoint(self):
+        if self._i >= len(self.kpas):
+            return None
+        return Setpoint(kpa=dict(zip(("bend", "rot1", "rot2"), self.kpas[self._i])),
+                        waypoint=0, kind="move")
+
+
+@pytest.mark.parametrize("bad, why", [((60.0, 40.0, 30.0), "rot1 and rot2"),
+                                      ((float("nan"), 0.0, 0.0), "not finite"),
+                                      ((60.0, 500.0, 0.0), "outside the limit")])
+def test_a_setpoint_no_controller_may_make_is_refused_before_it_is_stored_or_sent(
+        rig, bad, why):
+    """The controllers keep to the limits and pressurise one rotating FREE at a time; the
+    executor did not check: the driver refused an out-of-limit or NaN setpoint only after the
+    run had stored it as sent, and nothing on the host (the rod model aside) refused rot1 and
+    rot2 at once. Now any controller's setpoint is checked before it is stored: the run
+    fails naming it, vented, and the store holds only what was sent."""
+    regulator, _, store = rig
+    executor = Executor(regulator, None, store, settle_s=0.0, samples_per_step=1,
+                        sample_rate_hz=50.0)
+    run_id = _run(store, executor, Listed((60.0, 40.0, 0.0), bad))
+    run = store.get_run(run_id)
+    assert run["state"] == "failed" and why in run["reason"], run["reason"]
+    assert [s["step"] for s in store.setpoints(run_id)] == [0]
+    assert all(v == 0.0 for v in regulator.status().applied_kpa.values())
