@@ -25,7 +25,10 @@ once when refused):
 - ``models``: ``GET /models``;
 - ``fits``: ``POST /models`` fits, each under a new name;
 - ``feedback``: one feedback run at a time (restarted when it ends), no other clients; the
-  e-stop ends the run it finds.
+  e-stop ends the run it finds;
+- ``policy-runs``: ``POST /runs`` with ``feedback: {method: policy}`` at a new load each
+  (the policy's tip table at that load is made in the service's interpreter before the run
+  lock is looked at: 409 for all but one).
 
 With ``--json`` the last line is one JSON object: per phase the p50/p99/max request-to-vented
 in ms, the failures, and the load clients' replies by status.
@@ -55,7 +58,8 @@ from br2lab.physics.modelfile import nominal_model_file, save_model  # noqa: E40
 from br2lab.rig.harness import BridgeProcess  # noqa: E402
 from br2lab.service.process import ServiceProcess  # noqa: E402
 
-PHASES = ("backbone", "backbone-heavy", "reports", "hdf5", "models", "fits", "feedback")
+PHASES = ("backbone", "backbone-heavy", "reports", "hdf5", "models", "fits", "feedback",
+          "policy-runs")
 FIT = ["bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend_exponent",
        "rot2_gain", "base_tilt_x_rad", "base_tilt_y_rad"]
 
@@ -228,6 +232,10 @@ def main() -> int:
                     "reports": lambda k: [raw("GET", f"/reports?runs={ids}")],
                     "hdf5": lambda k: [raw("GET", f"/runs/{biggest}/export?format=hdf5")],
                     "models": lambda k: [raw("GET", "/models")],
+                    "policy-runs": lambda k: [raw("POST", "/runs", {
+                        "waypoints": targets[:1], "load_g": round(float(load), 1),
+                        "settle_s": 0.5, "feedback": {"method": "policy"}}, token=True)
+                        for load in np.random.default_rng(k).uniform(0, 50, 2000)],
                     "fits": lambda k: [raw("POST", "/models", {
                         "name": f"fit-{k}-{i}", "runs": cals, "fit": FIT, "folds": 0},
                         token=True) for i in range(2000)],
