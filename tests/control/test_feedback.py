@@ -198,3 +198,42 @@ def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_i
             m = Measurement(step=len(issued) - 1, tip_m=tip, samples_m=(tip,), source="test")
             sp = controller.next(sp, m)
     assert all(np.isfinite(s.kpa[k]) for s in issued for k in ACTUATORS)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), method=st.sampled_from(["newton", "policy"]),
+       lie=st.sampled_from(["truth", "far", "constant", "random"]),
+       play=st.sampled_from([0.0, 12.0, 30.0]))
+def test_no_correction_leaves_lowered_limits_whatever_the_digitizer_says(
+        nominal, planner, seed, method, lie, play):
+    """Either method, a rig's lowered limits, a model with up to the largest play a model
+    file may hold, and a digitizer that tells the truth, reads centimetres to decimetres off,
+    always reads the same point, or reads anything within a metre: every setpoint stays
+    within the limits, one rotating FREE at a time."""
+    rng = np.random.default_rng(seed)
+    truth = BR2Model(random_arm(seed % 50))
+    model = BR2Model(dataclasses.replace(nominal.params, bend_play_kpa=play,
+                                         rot1_play_kpa=play, rot2_play_kpa=play))
+    limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
+    plan = planner.plan(reachable_targets(truth, 2, 0.0, seed), 0.0,
+                        method="exact" if method == "newton" else "policy")
+    if any(s.kpa[k] > limits[k] for s in plan.steps for k in ACTUATORS):
+        return                                    # start_run refuses such a plan
+    controller = Feedback(plan, model, FeedbackSpec(method=method, tolerance_m=1e-4,
+                                                    max_corrections=8), limits_kpa=limits,
+                          policy=planner.policy() if method == "policy" else None,
+                          workspace=planner.workspace(0.0) if method == "policy" else None)
+    issued, sp = [], controller.first()
+    while sp is not None:
+        issued.append(sp)
+        assert all(0.0 <= sp.kpa[k] <= limits[k] for k in ACTUATORS), (sp, limits)
+        assert not (sp.kpa["rot1"] > 0 and sp.kpa["rot2"] > 0), sp
+        path = np.array([[s.kpa[k] for k in ACTUATORS] for s in issued])
+        tip = truth.tip_path(path[:, 0], path[:, 1], path[:, 2], 0.0)[-1]
+        tip = {"truth": tip, "far": tip + rng.normal(0.0, 0.1, 3),
+               "constant": np.array([0.1, 0.05, -0.2]),
+               "random": rng.uniform(-0.55, 0.55, 3)}[lie]
+        m = Measurement(step=len(issued) - 1, tip_m=tuple(tip), samples_m=(tuple(tip),),
+                        source="test")
+        sp = controller.next(sp, m)
+        assert len(issued) < 500
