@@ -561,14 +561,18 @@ class Lab:
                   pressures: str, folds: int, base: str | None) -> ModelFile:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
+        key = name.casefold()             # unique whatever the case: some file systems ignore it
         taken = RigBusy(f"a model named {name!r} exists already: choose another name")
         with self._fitting_lock:          # one fit of a name at a time: the second is a 409
-            if name in self._fitting:
+            if key in self._fitting:
                 raise taken
-            self._fitting.add(name)
+            self._fitting.add(key)
         try:
-            if any(mf.name == name for mf in self.models()):
-                raise taken
+            same = [mf.name for mf in self.models() if mf.name.casefold() == key] + [
+                p.stem for d in self.model_dirs() for p in Path(d).glob("*.json")
+                if p.stem.casefold() == key]            # a file left out of the listing too
+            if same:
+                raise RigBusy(f"a model named {same[0]!r} exists already: choose another name")
             fitted = self._fit(name, runs, params, pressures, folds, base)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
@@ -577,7 +581,7 @@ class Lab:
                 raise taken from None
         finally:
             with self._fitting_lock:
-                self._fitting.discard(name)
+                self._fitting.discard(key)
         self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
                                                "runs": runs})
         return fitted

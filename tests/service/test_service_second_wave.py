@@ -286,3 +286,14 @@ def test_a_load_estimate_that_cannot_be_made_is_said_in_its_report_not_a_500(cli
         assert report["load_estimate_g"] is None and why in report["load_estimate_error"]
     reply = client.get(f"/reports?runs={tipless},{gone}")
     assert reply.status_code == 200 and len(reply.json()["runs"]) == 2
+
+
+def test_a_fit_may_not_take_a_name_that_differs_from_another_only_in_case(client):
+    """``NOMINAL`` was a new name on Linux; in a data folder on a file system that ignores
+    case (a Docker volume on macOS) its file is also ``nominal.json``, found first, and the
+    service's own model would no longer load. Names are unique whatever their case."""
+    run_id = _done_run(client.app.state.lab)
+    for name in ("NOMINAL", "Nominal"):
+        reply = client.post("/models", json={"name": name, "runs": [run_id]}, headers=AUTH)
+        assert reply.status_code == 409, reply.text
+        assert "'nominal'" in reply.json()["detail"]
