@@ -39,8 +39,14 @@ def _kpa(rows: list[dict], key: str | None = None) -> np.ndarray:
     return out
 
 
+def _str(value) -> str:
+    """Text HDF5 can hold: its strings end at a NUL, so each NUL is kept as U+FFFD (a label or
+    an e-stop reason may carry one; the JSON export keeps it exactly)."""
+    return str(value).replace("\x00", "\ufffd")
+
+
 def _text(values: list[str]) -> np.ndarray:
-    return np.array([str(v) for v in values], dtype=h5py.string_dtype())
+    return np.array([_str(v) for v in values], dtype=h5py.string_dtype())
 
 
 def export_hdf5(document: dict[str, Any]) -> bytes:
@@ -52,7 +58,8 @@ def export_hdf5(document: dict[str, Any]) -> bytes:
         for key in ("id", "label", "kind", "state", "reason", "load_g", "policy", "method",
                     "settle_s", "created_at", "started_at", "ended_at"):
             value = run.get(key)
-            f.attrs[key] = np.nan if value is None else value
+            f.attrs[key] = np.nan if value is None else _str(value) if isinstance(value, str) \
+                else value
         for key in ("meta", "controller", "plan"):
             f.attrs[key] = json.dumps(run.get(key, {}))
 

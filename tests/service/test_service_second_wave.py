@@ -5,10 +5,12 @@ would use them. Each test is a defect that was found and fixed, or an attack tha
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import threading
 
+import h5py
 import pytest
 
 from br2lab.physics.modelfile import nominal_model_file, save_model
@@ -297,3 +299,21 @@ def test_a_fit_may_not_take_a_name_that_differs_from_another_only_in_case(client
         reply = client.post("/models", json={"name": name, "runs": [run_id]}, headers=AUTH)
         assert reply.status_code == 409, reply.text
         assert "'nominal'" in reply.json()["detail"]
+
+
+def test_a_nul_in_a_label_or_an_estop_reason_does_not_make_the_run_unexportable(client):
+    """HDF5 strings cannot hold a NUL: a label with one, or an e-stop reason with one (POST
+    /estop needs no token), made the run's HDF5 export a 500 for good. The text is kept with
+    U+FFFD for each NUL (the JSON export keeps it exactly)."""
+    run_id = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
+                                        "settle_s": 0.2, "label": "cal\x00ibration"},
+                         headers=AUTH).json()["id"]
+    wait_state(client, run_id, "running")
+    assert client.post("/estop", json={"reason": "stop\x00now"}).status_code == 200
+    wait_state(client, run_id, "estopped")
+    reply = client.get(f"/runs/{run_id}/export?format=hdf5")
+    assert reply.status_code == 200, reply.text
+    with h5py.File(io.BytesIO(reply.content), "r") as f:
+        assert f.attrs["label"] == "cal\ufffdibration"
+        assert "stop\ufffdnow" in f.attrs["reason"]
+    assert client.get(f"/runs/{run_id}").json()["label"] == "cal\x00ibration"
