@@ -160,6 +160,14 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
         raise bad("provenance", "must be an object")
     if fit is not None and not isinstance(fit, dict):
         raise bad("fit", "must be an object (a fit's report)")
+    runs = provenance.get("runs", [])
+    if not isinstance(runs, list) or not all(isinstance(r, int) and not isinstance(r, bool)
+                                             for r in runs):
+        raise bad("provenance.runs", "must be a list of run ids")
+    residuals = (fit or {}).get("residuals", [])
+    if not isinstance(residuals, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("run"), int) for r in residuals):
+        raise bad("fit.residuals", "must be a list of points, each with the run it came from")
     for where, value in (("provenance", provenance), ("fit", fit)):
         try:                       # served as JSON: no NaN or infinity anywhere in it
             json.dumps(value, allow_nan=False)

@@ -317,3 +317,28 @@ def test_a_nul_in_a_label_or_an_estop_reason_does_not_make_the_run_unexportable(
         assert f.attrs["label"] == "cal\ufffdibration"
         assert "stop\ufffdnow" in f.attrs["reason"]
     assert client.get(f"/runs/{run_id}").json()["label"] == "cal\x00ibration"
+
+
+@pytest.mark.parametrize("provenance, fit", [
+    ({"kind": "fitted", "runs": 1}, {}),
+    ({"kind": "fitted", "runs": [1]}, {"residuals": [1, "x"]}),
+    ({"kind": "fitted", "runs": [1]}, {"residuals": [{"step": 0}]}),
+    ({"kind": "fitted", "runs": [1]}, {"residuals": "all good"}),
+])
+def test_a_hand_edited_fit_report_does_not_break_the_report_of_its_calibration(
+        tmp_path, provenance, fit):
+    """A calibration's report lists the fits made from it, from the model files' provenance
+    and residuals: a model file whose runs or residuals were edited into another shape made
+    GET /runs/{id}/report of that calibration (and any GET /reports with it) a 500."""
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "edited.json").write_text(json.dumps(
+        _model_file("edited", provenance=provenance, fit=fit)))
+    with make_client(tmp_path) as client:
+        run_id = _done_run(client.app.state.lab)
+        assert run_id == 1
+        reply = client.get(f"/runs/{run_id}/report")
+        assert reply.status_code == 200, reply.text
+        fits = reply.json()["fits"]
+        assert [f["model"] for f in fits] in ([], ["edited"])
+        assert all(f["residuals"] == [] for f in fits)
+        assert client.get(f"/reports?runs={run_id}").status_code == 200
