@@ -30,7 +30,7 @@ from scipy.stats import qmc
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
 from br2lab.physics.model import EXTENSION_RANGES, RodParams
-from br2lab.physics.modelfile import ModelFile, check_name
+from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
 from br2lab.units import ACTUATORS, MAX_KPA
 
 DEFAULT_POINTS = 36
@@ -329,6 +329,8 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         check_name(name)
     except ValueError as exc:
         raise CalibrationError("name", str(exc).removeprefix("name ")) from None
+    if name.casefold() == NOMINAL:      # looked up by name, it would shadow the shipped one
+        raise CalibrationError("name", f"= {name!r} is the shipped model's name: choose another")
     if pressures not in ("commanded", "measured"):
         raise CalibrationError("pressures", f"must be commanded or measured, got {pressures!r}")
     names = tuple(dict.fromkeys(params))

@@ -125,3 +125,17 @@ def test_calibrate_says_what_it_cannot_read_or_write_without_a_traceback(recorde
                   "--data-dir", str(folder)])
         assert exc.value.code == 2 and f"out: cannot write {out}" in capsys.readouterr().err
     assert (tmp_path / "folder.json").is_dir() and list(tmp_path.glob(".*tmp")) == []
+
+
+@pytest.mark.parametrize("name", ["nominal", "NOMINAL"])
+def test_calibrate_refuses_the_shipped_models_name(recorded, tmp_path, capsys, name):
+    """``--out <data>/models/nominal.json`` wrote a fitted model named nominal: found before
+    the shipped one by name, it became the nominal model of the service's next start (and its
+    policies, bound to the shipped model's hash, no longer loaded)."""
+    folder, run_id, _ = recorded
+    out = tmp_path / "models" / f"{name}.json"
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--data-dir",
+              str(folder)])
+    assert exc.value.code == 2 and "name: " in capsys.readouterr().err
+    assert not out.exists()
