@@ -249,8 +249,8 @@ class Planning:
     def backbone(self, model_file, kpa: dict, load_g: float) -> list:
         """The centreline at one setpoint (milliseconds, or seconds on a model file of 1 000
         RK4 steps: not in the service's interpreter either)."""
-        return self._call(_backbone, dataclasses.replace(model_file), kpa, load_g,
-                          model=model_file)
+        bare = dataclasses.replace(model_file, fit=None, provenance={}, uncertainty={})
+        return self._call(_backbone, bare, kpa, load_g, model=model_file)   # no residuals
 
     def estimate_load(self, model, data) -> dict:
         return self._call(_estimate_load, model, data, model=model)
