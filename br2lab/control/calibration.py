@@ -30,13 +30,16 @@ from scipy.stats import qmc
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
 from br2lab.physics.model import EXTENSION_RANGES, RodParams
-from br2lab.physics.modelfile import ModelFile, check_name
+from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
 from br2lab.units import ACTUATORS, MAX_KPA
 
 DEFAULT_POINTS = 36
 """Measured setpoints of a session by default: 18 poses, each from below and from above."""
 
 MIN_POINTS = 6
+MAX_FIT_POINTS = 2000
+"""Measured tips one fit may use: 1 000 took 22 s and 360 MB without folds (four times that
+with five), and nothing stops a fit once it runs."""
 APPROACH_KPA = 15.0
 """How far below or above a pose its approach setpoint lies: wider than any play, so the
 approach fixes the side the FREE holds from."""
@@ -156,7 +159,8 @@ class FitRun:
     """(T, 3) commanded bend, rot1, rot2 of every setpoint, in the order applied."""
     reached_kpa: np.ndarray
     """(T, 3) what the regulators reported at the sample of each setpoint (commanded where
-    nothing was reported)."""
+    nothing was reported; 0 where 0 was commanded: a venting FREE's last kPa, or a reading a
+    little below 0, is not a pressurised FREE)."""
     index: np.ndarray
     """(M,) the path position of each measured tip."""
     tips_m: np.ndarray
@@ -179,8 +183,9 @@ class FitRun:
             if t is None:
                 continue
             measured = s.get("measured_kpa") or {}
-            if measured:
-                reached[t] = [measured.get(k, path[t, j]) for j, k in enumerate(ACTUATORS)]
+            if measured:             # a FREE commanded to 0 is vented, whatever it reads
+                reached[t] = [max(float(measured.get(k, path[t, j])), 0.0) if path[t, j] > 0
+                              else 0.0 for j, k in enumerate(ACTUATORS)]
             if kinds.get(s["step"]) in ("approach", "vent"):
                 continue
             index.append(t)
@@ -324,6 +329,8 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         check_name(name)
     except ValueError as exc:
         raise CalibrationError("name", str(exc).removeprefix("name ")) from None
+    if name.casefold() == NOMINAL:      # looked up by name, it would shadow the shipped one
+        raise CalibrationError("name", f"= {name!r} is the shipped model's name: choose another")
     if pressures not in ("commanded", "measured"):
         raise CalibrationError("pressures", f"must be commanded or measured, got {pressures!r}")
     names = tuple(dict.fromkeys(params))
@@ -335,6 +342,11 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
                                       f"(these can: {', '.join(sorted(BOUNDS))})")
     if not runs:
         raise CalibrationError("runs", "give at least one run with measured tips")
+    ids = [r.run_id for r in runs]
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:                     # the same points again: standard deviations it has not earned
+        raise CalibrationError("runs", f"name run {twice[0]} more than once: each run's "
+                                       "points count once")
     if isinstance(folds, bool) or not isinstance(folds, int) or not 0 <= folds <= 20 or \
             folds == 1:
         raise CalibrationError("folds", f"must be 0 (no cross-validation) or 2 to 20, got "
@@ -345,6 +357,10 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         raise CalibrationError(
             "runs", f"have {n_points} measured tips; fitting {len(names)} parameters needs at "
                     f"least {max(needed, MIN_POINTS)} (run a calibration session, or fit fewer)")
+    if n_points > MAX_FIT_POINTS:
+        raise CalibrationError(
+            "runs", f"have {n_points} measured tips, more than the {MAX_FIT_POINTS} a fit takes "
+                    "(minutes of a planning worker): fit the calibration sessions, not every run")
     if folds and n_points < 2 * folds:
         raise CalibrationError("folds", f"{folds} folds need at least {2 * folds} points, the "
                                         f"runs have {n_points}")

@@ -20,8 +20,10 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import re
+import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -136,7 +138,11 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
                       f"{PARAM_UNITS[key]!r}")
         values[key] = entry["value"]
         if entry.get("sd") is not None:
-            sds[key] = entry["sd"]
+            sd = entry["sd"]
+            if isinstance(sd, bool) or not isinstance(sd, (int, float)) or \
+                    not math.isfinite(sd) or sd < 0:
+                raise bad(f"params.{key}.sd", f"= {sd!r} must be a finite number >= 0")
+            sds[key] = sd
     try:
         params = RodParams(**values)
     except (TypeError, ValueError) as exc:
@@ -149,10 +155,27 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
         raise bad("solver.n_steps", f"= {n_steps!r} must be an integer in [2, 1000]")
     if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 < tol < 1e-3:
         raise bad("solver.tol", f"= {tol!r} must be a number in (0, 1e-3) N m")
+    provenance, fit = data.get("provenance") or {}, data.get("fit")
+    if not isinstance(provenance, dict):
+        raise bad("provenance", "must be an object")
+    if fit is not None and not isinstance(fit, dict):
+        raise bad("fit", "must be an object (a fit's report)")
+    runs = provenance.get("runs", [])
+    if not isinstance(runs, list) or not all(isinstance(r, int) and not isinstance(r, bool)
+                                             for r in runs):
+        raise bad("provenance.runs", "must be a list of run ids")
+    residuals = (fit or {}).get("residuals", [])
+    if not isinstance(residuals, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("run"), int) for r in residuals):
+        raise bad("fit.residuals", "must be a list of points, each with the run it came from")
+    for where, value in (("provenance", provenance), ("fit", fit)):
+        try:                       # served as JSON: no NaN or infinity anywhere in it
+            json.dumps(value, allow_nan=False)
+        except ValueError:
+            raise bad(where, "holds a number that is not finite") from None
     mf = ModelFile(name=name, params=params, n_steps=n_steps, tol=float(tol),
                    description=str(data.get("description", "")),
-                   provenance=dict(data.get("provenance") or {}), uncertainty=sds,
-                   fit=data.get("fit"))
+                   provenance=dict(provenance), uncertainty=sds, fit=fit)
     if "hash" in data and data["hash"] != mf.hash:
         raise bad("hash", f"= {data['hash']!r} does not match its parameters ({mf.hash}): the "
                   "file was edited after it was written. Remove the hash line to accept the "
@@ -185,20 +208,43 @@ def load_model(name_or_path: str | os.PathLike | None = None, *,
                directories: list[Path] | None = None) -> ModelFile:
     """Load and validate a model file by name or path; the nominal model by default."""
     path = resolve(name_or_path, directories)
+    return _load(path, by_name=path != Path(os.fspath(name_or_path or NOMINAL)))
+
+
+def _load(path: Path, *, by_name: bool) -> ModelFile:
+    """The model file at ``path``; ``by_name``: found in a model folder, where a file is its
+    model's name (``<name>.json``), so one named otherwise is refused."""
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise ModelFileError(f"model file {path}: not readable JSON ({exc})") from None
-    return dataclasses.replace(from_dict(data, source=str(path)), path=path)
+    except RecursionError:
+        raise ModelFileError(f"model file {path}: not readable JSON (nested too deep)") \
+            from None
+    mf = from_dict(data, source=str(path))
+    if by_name and mf.name != path.stem:
+        raise ModelFileError(f"{path}: name = {mf.name!r} is not its file's name "
+                             f"{path.stem!r} (a model in a model folder is <name>.json)")
+    return dataclasses.replace(mf, path=path)
 
 
-def save_model(model_file: ModelFile, path: str | os.PathLike) -> Path:
-    """Write atomically (a crash leaves the old file or the new one, never half of one)."""
+def save_model(model_file: ModelFile, path: str | os.PathLike, *,
+               exclusive: bool = False) -> Path:
+    """Write atomically (a crash leaves the old file or the new one, never half of one), through
+    a temporary file of this writer's own (two writers at once never share one). ``exclusive``:
+    never replace a file, FileExistsError if ``path`` exists (even one written a moment ago by
+    another writer)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(model_file.to_dict(), indent=2, ensure_ascii=False) + "\n")
-    tmp.replace(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        tmp.write_text(json.dumps(model_file.to_dict(), indent=2, ensure_ascii=False) + "\n")
+        if exclusive:
+            os.link(tmp, path)             # atomic, and refuses an existing name
+        else:
+            tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -210,7 +256,7 @@ def list_models(directories: list[Path] | None = None) -> list[ModelFile]:
             if path.stem in seen:
                 continue
             try:
-                seen[path.stem] = load_model(path)
+                seen[path.stem] = _load(path, by_name=True)
             except ModelFileError:
                 continue
     return [seen[k] for k in sorted(seen)]

@@ -34,6 +34,7 @@ from br2lab.control.load import LoadEstimate
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
 from br2lab.control.policy import list_policies, policy_dir
 from br2lab.errors import FieldError
+from br2lab.physics.model import ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
@@ -45,7 +46,7 @@ from br2lab.physics.modelfile import (
 from br2lab.rig.digitizer import SimDigitizer
 from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
-from br2lab.rig.safety import LimitError
+from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
 from br2lab.runs.report import build_report, compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
@@ -104,9 +105,12 @@ class Lab:
         self.digitizer_info = None
         self.executor: Executor | None = None
         self.connect_error: str | None = None
-        self._folders = {str(p): label for p, label in (
+        folders = {str(p): label for p, label in (
+            *((p, "<models>") for d in settings.model_dirs()[1:] for p in (d, d.resolve())),
             (policy_dir().resolve(), "<policies>"), (settings.folder().resolve(), "<data>"),
             (Path(__file__).resolve().parents[2], "<br2lab>"), (Path.home(), "~"))}
+        self._folders = dict(sorted(folders.items(), key=lambda kv: -len(kv[0])))
+        """What ``public`` hides, the longest first (a folder inside another)."""
         self._latch: Latch | None = None
         """The service's own e-stop latch: set by ``estop``, released only by a
         ``clear_fault`` that names it, whatever happens to the bridge link in between."""
@@ -119,6 +123,9 @@ class Lab:
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
         self._local_planners: dict[str, Planner] = {}
+        self._fitting: set[str] = set()
+        self._fitting_lock = threading.Lock()
+        """Names of the models being fitted now (a second fit of one is a 409)."""
         self.planning = Planning(model=settings.model, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
@@ -381,8 +388,8 @@ class Lab:
                   feedback: FeedbackSpec | None = None) -> int:
         """Run a plan, open loop or (``feedback``) closed on the measured tip; RigBusy (409)
         when the rig is held or faulted."""
-        limits = self.rig.limits()
-        for step in plan.steps:           # a rig file may set limits below the arm's
+        limits = self.limits()
+        for step in plan.steps:        # the rig file or the bridge may set limits below the arm's
             try:
                 limits.check(step.kpa)
             except LimitError as exc:
@@ -391,8 +398,7 @@ class Lab:
         if feedback is None:
             controller = OpenLoop(plan)
         else:
-            if self.digitizer is None and self.rig.digitizer.kind == "none":
-                raise PlanError("feedback", f"needs a digitizer; rig '{self.rig.name}' has none")
+            self._require_digitizer("feedback", "closing the loop")
             model = self.model_for_hash(plan.model_hash)
             policy = workspace = None
             if feedback.method == "policy":
@@ -458,6 +464,19 @@ class Lab:
             return self.digitizer.carry(load_g)
         return None
 
+    def limits(self) -> ChannelLimits:
+        """The limits the driver enforces: the rig file's, tightened by those the bridge
+        reported at hello (the rig file's alone while it is not connected)."""
+        self.try_connect()
+        regulator = self.regulator
+        limits = getattr(regulator, "limits", None)
+        return limits if isinstance(limits, ChannelLimits) else self.rig.limits()
+
+    def _require_digitizer(self, field: str, what: str) -> None:
+        """422 before anything moves: ``what`` measures the tip, and the rig cannot."""
+        if self.digitizer is None and self.rig.digitizer.kind == "none":
+            raise PlanError(field, f"{what} needs a digitizer; rig '{self.rig.name}' has none")
+
     def _refuse_if_latched(self) -> None:
         latch = self._latch
         if latch is not None:
@@ -505,10 +524,15 @@ class Lab:
                               if run_id in (mf.provenance.get("runs") or [])
                               and mf.provenance.get("kind") == "fitted"]
         elif run.get("kind") == "load_estimate" and run["state"] == "done":
-            model = self.model_for_hash(run["controller"].get("model_hash", ""))
-            report |= self.planning.estimate_load(
-                model, FitRun.from_records(run, setpoints, samples))
-            report["model"] = model.name
+            try:
+                model = self.model_for_hash(run["controller"].get("model_hash", ""))
+                report |= self.planning.estimate_load(
+                    model, FitRun.from_records(run, setpoints, samples))
+                report["model"] = model.name
+            except (ValueError, PlanError) as exc:   # too few tips; a model no longer here
+                message = exc.message if isinstance(exc, PlanError) else str(exc)
+                report |= {"load_estimate_g": None, "load_estimate_sd_g": None,
+                           "load_estimate_error": self.public(message)}
         return report
 
     @staticmethod
@@ -524,7 +548,9 @@ class Lab:
     def start_calibration(self, *, load_g: float, points: int, settle_s: float | None,
                           label: str, seed: int = 0) -> int:
         """A calibration session: an ordinary run over the designed setpoints."""
-        session = Calibration(points, limits_kpa=self.rig.limits().limits_kpa, seed=seed)
+        self._require_digitizer("points", "a calibration session (a tip measured at every "
+                                          "point)")
+        session = Calibration(points, limits_kpa=self.limits().limits_kpa, seed=seed)
         return self._start(session, plan=session.plan_dict(load_g, self.model_file.hash),
                            load_g=load_g, settle_s=settle_s, label=label,
                            meta={"model_hash": self.model_file.hash})
@@ -534,9 +560,11 @@ class Lab:
         """A short run over the probe setpoints; its report carries the load estimate.
         ``load_g`` is what a simulated arm carries meanwhile (rehearsal); a real one carries
         whatever hangs on it, which is the point."""
+        self._require_digitizer("points", "a load estimate (a tip measured at every probe "
+                                          "pose)")
         mf = self.model(model)
         probe = LoadEstimate(points, model_name=mf.name, model_hash=mf.hash,
-                             limits_kpa=self.rig.limits().limits_kpa)
+                             limits_kpa=self.limits().limits_kpa)
         return self._start(probe, plan=probe.plan_dict(), load_g=load_g or 0.0,
                            settle_s=settle_s, label=label, meta={"model_hash": mf.hash})
 
@@ -544,9 +572,36 @@ class Lab:
                   pressures: str, folds: int, base: str | None) -> ModelFile:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
-        if any(mf.name == name for mf in self.models()):
-            raise RigBusy(f"a model named {name!r} exists already: choose another name")
-        base_model = self.model(base)
+        key = name.casefold()             # unique whatever the case: some file systems ignore it
+        taken = RigBusy(f"a model named {name!r} exists already: choose another name")
+        with self._fitting_lock:          # one fit of a name at a time: the second is a 409
+            if key in self._fitting:
+                raise taken
+            self._fitting.add(key)
+        try:
+            same = [mf.name for mf in self.models() if mf.name.casefold() == key] + [
+                p.stem for d in self.model_dirs() for p in Path(d).glob("*.json")
+                if p.stem.casefold() == key]            # a file left out of the listing too
+            if same:
+                raise RigBusy(f"a model named {same[0]!r} exists already: choose another name")
+            fitted = self._fit(name, runs, params, pressures, folds, base)
+            try:                          # never over a file, whoever wrote it meanwhile
+                save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
+                           exclusive=True)
+            except FileExistsError:
+                raise taken from None
+        finally:
+            with self._fitting_lock:
+                self._fitting.discard(key)
+        self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
+                                               "runs": runs})
+        return fitted
+
+    def _fit(self, name, runs, params, pressures, folds, base) -> ModelFile:
+        try:
+            base_model = self.model(base)
+        except PlanError as exc:
+            raise FieldError("base", exc.message) from None
         data = []
         for run_id in runs:
             run = self.store.get_run(run_id)
@@ -554,13 +609,9 @@ class Lab:
                 raise FieldError("runs", f"run {run_id} is still {run['state']}")
             data.append(FitRun.from_records(run, self.store.setpoints(run_id),
                                             self.store.samples(run_id)))
-        fitted = self.planning.fit(base_model, data, name=name,
-                                   params=tuple(params) if params else FIT_PARAMS,
-                                   pressures=pressures, folds=folds)
-        save_model(fitted, self.settings.folder() / "models" / f"{name}.json")
-        self.store.record_event(None, "info", {"model_fitted": name, "hash": fitted.hash,
-                                               "runs": runs})
-        return fitted
+        return self.planning.fit(base_model, data, name=name,
+                                 params=tuple(params) if params else FIT_PARAMS,
+                                 pressures=pressures, folds=folds)
 
     # -- what the routes read ---------------------------------------------------------------
 
@@ -588,14 +639,16 @@ class Lab:
         return self.planning.workspace(load_g, self._model_name(model))
 
     def backbone(self, kpa: dict[str, float], load_g: float, model: str | None) -> dict:
-        """The centreline at a setpoint; one point is ~1 ms of solver, done here."""
+        """The centreline at a setpoint, computed where plans are (``Planning``): a point is
+        ~1 ms of solver on the nominal model, seconds on a model file of 1 000 RK4 steps, and
+        in this interpreter a flood of them held up the e-stop for as long."""
         mf = self.model(model)
         try:
-            path = mf.model.backbone(kpa["bend"], kpa["rot1"], kpa["rot2"], load_g)[0]
-        except ValueError as exc:                 # both rotating FREEs: the model refuses it
+            path = self.planning.backbone(mf, kpa, load_g)
+        except ModelInputError as exc:            # both rotating FREEs: the model refuses it
             raise FieldError("rot2_kpa", str(exc)) from None
         return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
-                "points_m": np.round(path, 5).tolist()}
+                "points_m": path}
 
     def model_cards(self) -> list[dict[str, Any]]:
         return [mf.card() | {"in_use": mf.hash == self.model_file.hash} for mf in self.models()]
@@ -604,6 +657,10 @@ class Lab:
         for mf in self.models():
             if mf.name == name:
                 return mf.to_dict() | {"in_use": mf.hash == self.model_file.hash}
+        try:                                 # a file of that name the listing left out: why
+            self.model(name)
+        except PlanError as exc:
+            raise ModelNotFound(name, exc.message) from None
         raise ModelNotFound(name)
 
     @staticmethod

@@ -9,6 +9,7 @@ import pytest
 
 from br2lab.control.calibration import (
     APPROACH_KPA,
+    MAX_FIT_POINTS,
     Calibration,
     CalibrationError,
     FitRun,
@@ -135,3 +136,39 @@ def test_bad_fits_are_refused_naming_the_field():
         fit(load_model(), [synthesize(TWIN, one_half)], name="half", folds=0)
     with pytest.raises(CalibrationError, match="runs: give at least one run"):
         fit(load_model(), [], name="none")
+
+
+def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
+    """``pressures = "measured"`` put the regulators' readings into the rod model as they
+    came: a rotating FREE commanded to 0 still reads a kPa or two while it vents (or a little
+    below 0), so the first pose after a switch of halves had both rotating FREEs pressurised
+    and every such fit was refused ('did not converge ... both rotating FREEs'). A FREE
+    commanded to 0 is vented; the others read what they read."""
+    setpoints = design(16)
+    rows = [{"step": i, "kind": sp.kind, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
+            for i, sp in enumerate(setpoints)]
+    path = np.array([[sp.kpa[k] for k in ACTUATORS] for sp in setpoints])
+    reached = path + np.where(path > 0, 0.4, 1.8)          # every vented FREE still reads
+    reached[::3] -= 2.0                                     # and some read below 0
+    tips = BR2Model(TWIN).tip_path(*np.clip(np.where(path > 0, reached, 0.0), 0, None).T, 0.0)
+    samples = [{"step": i, "x_m": t[0], "y_m": t[1], "z_m": t[2],
+                "measured_kpa": dict(zip(ACTUATORS, r))} for i, (t, r) in
+               enumerate(zip(tips, reached.tolist()))]
+    data = FitRun.from_records({"id": 1, "load_g": 0.0}, rows, samples)
+    fitted = fit(load_model(), [data], name="measured", pressures="measured", folds=0,
+                 params=("bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m"))
+    assert fitted.fit["rms_m"] < fitted.fit["rms_before_m"]
+
+
+def test_a_fit_of_more_points_than_a_worker_can_fit_in_minutes_is_refused_first():
+    """Nothing bounded the points of a fit: ``runs`` naming every run of a long history
+    (50 runs of 1 000 measured waypoints) held a planning worker for the better part of an
+    hour (1 000 points: 22 s and 360 MB without folds, four times that with five) and could
+    run it out of memory, with no way to stop it. Now refused before any solving."""
+    n = MAX_FIT_POINTS // 4 + 1
+    runs = [FitRun(run_id=i + 1, load_g=0.0, path_kpa=np.zeros((n, 3)),
+                   reached_kpa=np.zeros((n, 3)), index=np.arange(n), tips_m=np.zeros((n, 3)),
+                   steps=np.arange(n)) for i in range(4)]
+    with pytest.raises(CalibrationError, match=f"runs: have {4 * n} measured tips, more "
+                                               f"than the {MAX_FIT_POINTS}"):
+        fit(load_model(), runs, name="all")

@@ -156,3 +156,84 @@ def test_closed_loop_runs_a_continuous_plan_with_its_approach_steps():
     errors = errors_by_waypoint(drive(Feedback(plan, truth, FeedbackSpec(tolerance_m=0.001)),
                                       truth, 6.0), plan, truth, 6.0)
     assert all(e[0] < 1e-4 and len(e) == 1 for e in errors.values())   # on target, no correction
+
+
+@pytest.mark.parametrize("seed", [7, 11, 19, 23])
+def test_the_policys_corrections_keep_to_lower_rig_limits_too(nominal, planner, seed):
+    """A lattice action of the Q-network could take a FREE past a rig file's lowered limit
+    (arms 7, 11, 19, 23 with a truthful digitizer): the driver refused that setpoint and the
+    run failed in the middle of a correction. Actions past a limit are not taken."""
+    truth = BR2Model(random_arm(seed))
+    rng = np.random.default_rng(seed)
+    limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
+    plan = planner.plan(reachable_targets(truth, 3, 0.0, seed), 0.0, method="policy")
+    assert all(s.kpa[k] <= limits[k] for s in plan.steps for k in ACTUATORS)  # runnable
+    controller = Feedback(plan, nominal, FeedbackSpec(method="policy", tolerance_m=0.0002,
+                                                      max_corrections=8),
+                          limits_kpa=limits, policy=planner.policy(),
+                          workspace=planner.workspace(0.0))
+    issued = drive(controller, truth, 0.0)
+    assert any(s.kind == "correction" for s in issued)
+    for s in issued:
+        assert all(0.0 <= s.kpa[k] <= limits[k] for k in ACTUATORS), (s, limits)
+        assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0), s
+
+
+@pytest.mark.parametrize("method", ["newton", "policy"])
+def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_it(
+        nominal, planner, method):
+    """A digitizer reading of NaN went into the Newton step: the next correction's pressures
+    were NaN (stored as the run's setpoint before the driver refused it) or least squares
+    failed with an SVD error. Now the controller refuses the reading, naming it, and the
+    executor vents and fails the run."""
+    truth = BR2Model(random_arm(5))
+    plan = planner.plan(reachable_targets(truth, 2, 0.0, 5), 0.0, method="policy")
+    controller = Feedback(plan, nominal, FeedbackSpec(method=method),
+                          policy=planner.policy(), workspace=planner.workspace(0.0))
+    issued, sp = [], controller.first()
+    with pytest.raises(RuntimeError, match="not finite"):
+        while sp is not None:
+            issued.append(sp)
+            tip = (float("nan"), 0.0, -0.3)
+            m = Measurement(step=len(issued) - 1, tip_m=tip, samples_m=(tip,), source="test")
+            sp = controller.next(sp, m)
+    assert all(np.isfinite(s.kpa[k]) for s in issued for k in ACTUATORS)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), method=st.sampled_from(["newton", "policy"]),
+       lie=st.sampled_from(["truth", "far", "constant", "random"]),
+       play=st.sampled_from([0.0, 12.0, 30.0]))
+def test_no_correction_leaves_lowered_limits_whatever_the_digitizer_says(
+        nominal, planner, seed, method, lie, play):
+    """Either method, a rig's lowered limits, a model with up to the largest play a model
+    file may hold, and a digitizer that tells the truth, reads centimetres to decimetres off,
+    always reads the same point, or reads anything within a metre: every setpoint stays
+    within the limits, one rotating FREE at a time."""
+    rng = np.random.default_rng(seed)
+    truth = BR2Model(random_arm(seed % 50))
+    model = BR2Model(dataclasses.replace(nominal.params, bend_play_kpa=play,
+                                         rot1_play_kpa=play, rot2_play_kpa=play))
+    limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
+    plan = planner.plan(reachable_targets(truth, 2, 0.0, seed), 0.0,
+                        method="exact" if method == "newton" else "policy")
+    if any(s.kpa[k] > limits[k] for s in plan.steps for k in ACTUATORS):
+        return                                    # start_run refuses such a plan
+    controller = Feedback(plan, model, FeedbackSpec(method=method, tolerance_m=1e-4,
+                                                    max_corrections=8), limits_kpa=limits,
+                          policy=planner.policy() if method == "policy" else None,
+                          workspace=planner.workspace(0.0) if method == "policy" else None)
+    issued, sp = [], controller.first()
+    while sp is not None:
+        issued.append(sp)
+        assert all(0.0 <= sp.kpa[k] <= limits[k] for k in ACTUATORS), (sp, limits)
+        assert not (sp.kpa["rot1"] > 0 and sp.kpa["rot2"] > 0), sp
+        path = np.array([[s.kpa[k] for k in ACTUATORS] for s in issued])
+        tip = truth.tip_path(path[:, 0], path[:, 1], path[:, 2], 0.0)[-1]
+        tip = {"truth": tip, "far": tip + rng.normal(0.0, 0.1, 3),
+               "constant": np.array([0.1, 0.05, -0.2]),
+               "random": rng.uniform(-0.55, 0.55, 3)}[lie]
+        m = Measurement(step=len(issued) - 1, tip_m=tuple(tip), samples_m=(tuple(tip),),
+                        source="test")
+        sp = controller.next(sp, m)
+        assert len(issued) < 500

@@ -71,3 +71,71 @@ def test_the_store_is_only_read(recorded):
         reader._db.execute("UPDATE runs SET label='x'")
     reader.close()
     assert store.get_run(run_id) == before
+
+
+FEW = ["--fit", "bend_stiffness_nm2,kappa_max_per_m", "--folds", "0"]
+
+
+def test_calibrate_refuses_a_run_that_is_still_live(recorded, tmp_path, capsys):
+    """Beside a running service, a session still being recorded was fitted on the points it
+    had so far (the service refuses that with a 422)."""
+    folder, _, store = recorded
+    live = store.create_run(plan={}, load_g=0.0, kind="calibration")
+    store.set_state(live, "running")
+    try:
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "--runs", str(live), *FEW, "--out", str(tmp_path / "m.json"),
+                  "--data-dir", str(folder)])
+        assert exc.value.code == 2
+        assert f"runs: run {live} is still running" in capsys.readouterr().err
+        assert not (tmp_path / "m.json").exists()
+    finally:
+        store.set_state(live, "aborted", "test")
+
+
+def test_calibrate_never_replaces_a_model_file_unless_forced(recorded, tmp_path, capsys):
+    """--out naming a file that exists replaced it without a word; a model file's hash is what
+    policies, plans and runs are bound to, and the service never overwrites one."""
+    folder, run_id, _ = recorded
+    out = tmp_path / "mine.json"
+    out.write_text("the operator's own\n")
+    args = ["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--data-dir",
+            str(folder)]
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2 and "out: " in capsys.readouterr().err
+    assert out.read_text() == "the operator's own\n"
+    assert main([*args, "--force"]) == 0
+    assert load_model(out).name == "mine"
+
+
+def test_calibrate_says_what_it_cannot_read_or_write_without_a_traceback(recorded, tmp_path,
+                                                                         capsys):
+    """A data folder with no store, and an --out that cannot be written (a folder, a place
+    that takes no files), ended in a Python traceback (exit 1)."""
+    folder, run_id, _ = recorded
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--runs", "1", *FEW, "--out", str(tmp_path / "m.json"),
+              "--data-dir", str(tmp_path / "nothing-here")])
+    assert exc.value.code == 2 and "data-dir: no run store at" in capsys.readouterr().err
+    (tmp_path / "folder.json").mkdir()
+    for out in (tmp_path / "folder.json", "/proc/m.json"):
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--force",
+                  "--data-dir", str(folder)])
+        assert exc.value.code == 2 and f"out: cannot write {out}" in capsys.readouterr().err
+    assert (tmp_path / "folder.json").is_dir() and list(tmp_path.glob(".*tmp")) == []
+
+
+@pytest.mark.parametrize("name", ["nominal", "NOMINAL"])
+def test_calibrate_refuses_the_shipped_models_name(recorded, tmp_path, capsys, name):
+    """``--out <data>/models/nominal.json`` wrote a fitted model named nominal: found before
+    the shipped one by name, it became the nominal model of the service's next start (and its
+    policies, bound to the shipped model's hash, no longer loaded)."""
+    folder, run_id, _ = recorded
+    out = tmp_path / "models" / f"{name}.json"
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(out), "--data-dir",
+              str(folder)])
+    assert exc.value.code == 2 and "name: " in capsys.readouterr().err
+    assert not out.exists()
