@@ -150,7 +150,16 @@ def _cell(v) -> str:
         return ""
     if isinstance(v, bool):
         return "1" if v else "0"
-    return f"{v:.2f}" if isinstance(v, float) else str(v)
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    text = " ".join(str(v).splitlines())        # one line: the metadata block is line based
+    # an operator's text that a spreadsheet would run as a formula is kept as text
+    return "'" + text if text[:1] in ("=", "+", "-", "@", "\t") and isinstance(v, str) else text
+
+
+def _md(text: str) -> str:
+    """An operator's text (label, reason) inside a Markdown table or heading, as it was typed."""
+    return " ".join(str(text).splitlines()).replace("|", "\\|")
 
 
 def render_csv(report: dict[str, Any]) -> str:
@@ -190,7 +199,7 @@ def render_markdown(report: dict[str, Any]) -> str:
     s = report["summary"]
     feedback = report.get("kind") == "feedback"
     lines = [
-        f"### Run {report['run_id']}{' — ' + report['label'] if report['label'] else ''}: "
+        f"### Run {report['run_id']}{' — ' + _md(report['label']) if report['label'] else ''}: "
         f"{report['state']}, load {report['load_g']:g} g"
         + (f" (the simulated arm carried {report['true_load_g']:g} g)"
            if report.get("true_load_g") not in (None, report["load_g"]) else "")
@@ -224,7 +233,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         + f", rig {report.get('rig', '')}, settle {_fmt(report.get('settle_s'))} s.",
     ]
     if report.get("reason"):
-        lines += ["", f"Reason: {report['reason']}"]
+        lines += ["", f"Reason: {_md(report['reason'])}"]
     lines += [f"\nWarning: {w}" for w in report.get("warnings", [])]
     return "\n".join(lines) + "\n"
 
@@ -232,7 +241,7 @@ def render_markdown(report: dict[str, Any]) -> str:
 def _points_markdown(report: dict[str, Any]) -> str:
     """A calibration's or a load estimate's points, with the fits or the estimate."""
     lines = [f"### Run {report['run_id']} ({report['kind']})"
-             f"{' — ' + report['label'] if report['label'] else ''}: {report['state']}, "
+             f"{' — ' + _md(report['label']) if report['label'] else ''}: {report['state']}, "
              f"load {report['load_g']:g} g", ""]
     if "load_estimate_g" in report:
         lines += [f"Load estimate: {report['load_estimate_g']:.2f} ± "
@@ -296,7 +305,7 @@ def render_comparison(table: dict[str, Any], fmt: str) -> str:
         f"run {r['run_id']}, {r['load_g']:g} g: kPa (bend, rot) · predicted / measured cm"
         for r in runs) + " |"
     lines = ["### Table II: " + ", ".join(
-        f"run {r['run_id']}" + (f" ({r['label']})" if r["label"] else "") for r in runs),
+        f"run {r['run_id']}" + (f" ({_md(r['label'])})" if r["label"] else "") for r in runs),
         "", head,
              "|---:|" + "---|" * len(runs)]
     for row in rows:

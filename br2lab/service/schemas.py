@@ -126,7 +126,7 @@ class LoadEstimateRequest(_Strict):
 
 class ModelRequest(_Strict):
     name: ModelName = Field(description="the new model's name (it must not exist yet)")
-    runs: list[Annotated[int, Field(ge=1, le=2**63 - 1)]] = Field(
+    runs: list[Annotated[int, Field(ge=1, le=2**63 - 1, strict=True)]] = Field(
         min_length=1, max_length=50, description="runs whose measured tips the fit uses")
     fit: list[Annotated[str, Field(max_length=64)]] | None = Field(
         None, max_length=40, description="rod parameters to fit (default: the arm's stiffness, "

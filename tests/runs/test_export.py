@@ -47,3 +47,18 @@ def test_the_hdf5_export_holds_the_whole_run(rig, model):
                            [s["measured_kpa"]["bend"] for s in samples])
         assert [json.loads(d) for d in f["events/data"].asstr()[:]] == \
             [e["data"] for e in document["events"]]
+
+
+def test_an_operators_text_cannot_become_a_formula_or_break_a_table():
+    from br2lab.runs.report import _cell, _md, render_comparison
+
+    assert _cell("=HYPERLINK(\"http://x\")") == "'=HYPERLINK(\"http://x\")"
+    assert _cell("+1") == "'+1" and _cell("pilot, 6 g") == "pilot, 6 g"
+    assert _cell(-1.5) == "-1.50"                                  # numbers stay numbers
+    assert _cell("two\nlines") == "two lines"                      # the # header stays a line
+    assert _md("a | b\nc") == "a \\| b c"
+    table = {"runs": [{"run_id": 1, "label": "x | y", "load_g": 0.0,
+                       "predicted_error_mean_cm": None, "predicted_error_std_cm": None,
+                       "measured_error_mean_cm": None, "measured_error_std_cm": None}],
+             "waypoints": []}
+    assert "run 1 (x \\| y)" in render_comparison(table, "md")
