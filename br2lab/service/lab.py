@@ -402,6 +402,7 @@ class Lab:
             model = self.model_for_hash(plan.model_hash)
             policy = workspace = None
             if feedback.method == "policy":
+                self._refuse_if_busy()        # before a tip table is built here for nothing
                 planner = self.local_planner(model)
                 policy, workspace = planner.policy(plan.policy or None), \
                     planner.workspace(plan.load_g)
@@ -456,6 +457,13 @@ class Lab:
         return [f"settle_s {settle_s:g} s is shorter than the regulators take to settle "
                 f"(about {floor:g} s on rig '{self.rig.name}'): tips are measured before the "
                 f"arm is at rest"]
+
+    def _refuse_if_busy(self) -> None:
+        """RigBusy (409) now, for work that would only be refused at the run lock after it."""
+        self._refuse_if_latched()
+        executor = self.require_rig()
+        if executor.busy:
+            raise RigBusy(f"run {executor.run_id} holds the rig ({executor.state})")
 
     def _carry(self, load_g: float) -> float | None:
         """The simulated arm carries the run's load (unless the rig file pins one); returns the

@@ -433,3 +433,16 @@ def test_a_settle_time_shorter_than_the_regulators_is_run_but_said(client):
                                     "method": "exact", "settle_s": 0.3}, headers=AUTH)
     assert ok.status_code == 202 and ok.json()["warnings"] == []
     wait_state(client, ok.json()["id"], ("done",))
+
+
+def test_a_policy_feedback_run_refused_as_busy_builds_nothing_first(client):
+    first = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
+                                       "method": "exact", "settle_s": 0.3}, headers=AUTH)
+    assert first.status_code == 202, first.text
+    busy = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 7.3,
+                                      "feedback": {"method": "policy"}}, headers=AUTH)
+    assert busy.status_code == 409, busy.text
+    lab = client.app.state.lab
+    assert all(7.3 not in p._workspaces for p in lab._local_planners.values())
+    client.post(f"/runs/{first.json()['id']}/abort", headers=AUTH)
+    wait_state(client, first.json()["id"], ("aborted",))
