@@ -33,7 +33,6 @@ from collections import deque
 import numpy as np
 
 from br2lab.control.controllers import Controller, Measurement, Setpoint
-from br2lab.rig.safety import LimitError
 from br2lab.runs.store import RunStore
 
 log = logging.getLogger("br2lab.runs.executor")
@@ -256,11 +255,12 @@ class Executor:
     def _allowed(self, kpa: dict[str, float]) -> dict[str, float]:
         """What any controller's setpoint must be before it is stored and sent: within the
         limits the driver enforces, finite, and one rotating FREE at a time (the two twist
-        the arm against itself). A LimitError fails the run, which vents."""
+        the arm against itself). A ValueError (the driver's LimitError is one) fails the run,
+        which vents."""
         checked = getattr(self.regulator, "limits", None)
         checked = checked.check(kpa) if checked is not None else dict(kpa)
         if checked.get("rot1", 0.0) > 0.0 and checked.get("rot2", 0.0) > 0.0:
-            raise LimitError(f"rot1_kpa = {checked['rot1']:g} and rot2_kpa = "
+            raise ValueError(f"rot1_kpa = {checked['rot1']:g} and rot2_kpa = "
                              f"{checked['rot2']:g}: rot1 and rot2 are never pressurised at once")
         return kpa
 
