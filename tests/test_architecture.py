@@ -78,6 +78,11 @@ def test_every_room_says_what_it_holds_and_may_import():
         assert doc and "May import" in doc, room
 
 
+SIBLING = "sha" + "red"     # the workplace's folder beside the repository (spelt so that
+NEIGHBOUR_PATHS = (f"../{SIBLING}",) + tuple(f"{SIBLING}/{sub}" for sub in  # this file names
+                                             ("reference", "paper", "MODEL"))  # it nowhere)
+
+
 def test_nothing_in_the_repository_points_outside_it():
     """A fresh clone is the whole project: no file names a folder beside the repository."""
     import subprocess
@@ -88,11 +93,10 @@ def test_nothing_in_the_repository_points_outside_it():
     outside = []
     for name in files:
         path = root / name
-        if path.suffix in {".png", ".pt", ".sqlite3", ".npz", ".lvbitx"} or not path.is_file() \
-                or path == Path(__file__):
+        if path.suffix in {".png", ".pt", ".sqlite3", ".npz", ".lvbitx"} or not path.is_file():
             continue
         text = path.read_text(errors="ignore")
-        for needle in ("../shared", "shared/reference", "shared/paper", "shared/MODEL"):
+        for needle in NEIGHBOUR_PATHS:
             if needle in text:
                 outside.append(f"{name}: {needle}")
     assert not outside, outside
