@@ -19,24 +19,26 @@ def parse_loads(text: str) -> list[float]:
     return loads
 
 
-def positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def bounded(cast, expected: str, ok, limit: str):
+    """An argparse type: ``cast`` of the text, refused unless ``ok(value)``; the messages say
+    what was expected, or the limit and the value given."""
+    def parse(text: str):
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not ok(value):
+            shown = format(value, "g") if isinstance(value, float) else value
+            raise argparse.ArgumentTypeError(f"{limit}, got {shown}")
+        return value
+    parse.__name__ = expected
+    return parse
 
 
-def seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+positive_int = bounded(int, "a positive integer", lambda v: v >= 1,
+                       "expected a positive integer")
+seed = bounded(int, "a non-negative integer", lambda v: v >= 0,
+               "expected a non-negative integer")
 
 
 def add_model_option(parser: argparse.ArgumentParser) -> None:

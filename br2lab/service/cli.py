@@ -19,31 +19,15 @@ import socket
 import sys
 from pathlib import Path
 
-from br2lab.cliargs import add_model_option
+from br2lab.cliargs import add_model_option, bounded
 
 FD_RESERVE = 256
 """File descriptors kept free of client connections: the run store, the bridge's sockets (the
 e-stop opens one of its own), log files, the policy's files."""
 
 
-def port_number(text: str) -> int:
-    try:
-        port = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 1 <= port <= 65535:
-        raise argparse.ArgumentTypeError(f"must be in 1..65535, got {port}")
-    return port
-
-
-def seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not 0 < value <= 600:
-        raise argparse.ArgumentTypeError(f"must be in (0, 600] s, got {value:g}")
-    return value
+port_number = bounded(int, "a port number", lambda p: 1 <= p <= 65535, "must be in 1..65535")
+seconds = bounded(float, "seconds", lambda v: 0 < v <= 600, "must be in (0, 600] s")
 
 
 def raise_fd_limit() -> int:
