@@ -62,3 +62,33 @@ def read_events(client: TestClient, run_id: int, **params) -> list[tuple[int | N
             elif line.startswith("data: "):
                 data += line[6:]
     return out
+
+
+FAST_RIG = """name = "{name}"
+[sim]
+tau_s = 0.005
+noise_kpa = 0.0
+hysteresis_kpa = 0.0
+accuracy_fs = 0.0
+[digitizer]
+kind = "{digitizer}"
+{digitizer_lines}
+[run]
+settle_s = {settle_s}
+samples_per_step = 2
+sample_rate_hz = 100.0
+{arm}
+"""
+"""A simulated rig whose regulators settle at once (tau 5 ms, no hysteresis, noise or error):
+what a test needs to run sessions and fits in seconds."""
+
+
+def fast_rig(folder, name: str, *, digitizer: str = "sim", digitizer_lines: str = "",
+             arm: str = "", settle_s: float = 0.02):
+    """The ``FAST_RIG`` file ``folder/<name>.toml`` (its path)."""
+    from pathlib import Path
+
+    path = Path(folder) / f"{name}.toml"
+    path.write_text(FAST_RIG.format(name=name, digitizer=digitizer, settle_s=settle_s,
+                                    digitizer_lines=digitizer_lines, arm=arm))
+    return path

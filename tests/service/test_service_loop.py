@@ -12,24 +12,7 @@ import pytest
 from br2lab.physics.arms import random_arm
 from br2lab.physics.model import BR2Model
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.service.svc import AUTH, make_client, wait_state
-
-FAST_RIG = """
-name = "sim-{kind}"
-[sim]
-tau_s = 0.005
-noise_kpa = 0.0
-hysteresis_kpa = 0.0
-accuracy_fs = 0.0
-[digitizer]
-kind = "{kind}"
-{digitizer}
-[run]
-settle_s = 0.03
-samples_per_step = 2
-sample_rate_hz = 100.0
-{arm}
-"""
+from tests.service.svc import AUTH, fast_rig, make_client, wait_state
 
 ARM_SEED = 5
 FIT = ["bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend_exponent",
@@ -39,16 +22,14 @@ FIT = ["bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend_expon
 
 def rig_file(tmp_path, kind: str, arm: bool = True) -> str:
     digitizer = 'noise_m = 0.0\nunit = "m"' if kind == "sim" else 'unit = "m"'
-    text = FAST_RIG.format(kind=kind, digitizer=digitizer if kind == "sim" else 'unit = "m"',
-                           arm=(f"[arm]\nrandom = {ARM_SEED}\nbend_play_kpa = 0.0\n"
-                                "rot1_play_kpa = 0.0\nrot2_play_kpa = 0.0\nstiffening_bend_per_kpa "
-                                "= 0.0\nstiffening_rot_per_kpa = 0.0\ntip_mass_g = 0.0\n"
-                                "twist_stiffness_nm2 = 0.012\nmass_per_length_kg_m = 0.2\n"
-                                "rot1_gain = 1.0\nrot1_offset_kpa = 0.0\nrot2_offset_kpa = 0.0\n"
-                                if arm else ""))
-    path = tmp_path / f"rig-{kind}.toml"
-    path.write_text(text)
-    return str(path)
+    return str(fast_rig(tmp_path, f"rig-{kind}", digitizer=kind, digitizer_lines=digitizer,
+                        settle_s=0.03, arm=(
+                            f"[arm]\nrandom = {ARM_SEED}\nbend_play_kpa = 0.0\n"
+                            "rot1_play_kpa = 0.0\nrot2_play_kpa = 0.0\nstiffening_bend_per_kpa "
+                            "= 0.0\nstiffening_rot_per_kpa = 0.0\ntip_mass_g = 0.0\n"
+                            "twist_stiffness_nm2 = 0.012\nmass_per_length_kg_m = 0.2\n"
+                            "rot1_gain = 1.0\nrot1_offset_kpa = 0.0\nrot2_offset_kpa = 0.0\n"
+                            if arm else "")))
 
 
 def post(client, path: str, body: dict, status: int = 202) -> dict:

@@ -16,25 +16,11 @@ import pytest
 from br2lab.physics.modelfile import nominal_model_file, save_model
 from br2lab.runs.executor import RigBusy
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.service.svc import AUTH, make_client, wait_state
-
-NO_DIGITIZER_RIG = """
-name = "no-digitizer"
-[sim]
-tau_s = 0.005
-noise_kpa = 0.0
-hysteresis_kpa = 0.0
-accuracy_fs = 0.0
-[digitizer]
-kind = "none"
-[run]
-settle_s = 0.01
-"""
+from tests.service.svc import AUTH, fast_rig, make_client, wait_state
 
 
 def no_digitizer_client(tmp_path):
-    rig = tmp_path / "no-digitizer.toml"
-    rig.write_text(NO_DIGITIZER_RIG)
+    rig = fast_rig(tmp_path, "no-digitizer", digitizer="none", settle_s=0.01)
     return make_client(tmp_path, rig_path=str(rig))
 
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.service.svc import fast_rig  # noqa: F401 - the browser tests take it from here
+
 # A missing Playwright is a skip (or, with BR2LAB_REQUIRE_BROWSER=1, a failure; see the
 # playwright_browser fixture), not an import error at collection.
 try:
@@ -34,33 +36,6 @@ TOKEN = "web-test-token-0123456789"
 VIEWPORT = {"width": 1400, "height": 1000}
 VIEWPORTS = {"1024": {"width": 1024, "height": 768}, "1440": {"width": 1440, "height": 900}}
 """The widths a lab's screens have: every view is looked at (and screenshotted) at both."""
-
-FAST_RIG = """name = "{name}"
-[sim]
-tau_s = 0.005
-noise_kpa = 0.0
-hysteresis_kpa = 0.0
-accuracy_fs = 0.0
-[digitizer]
-kind = "{digitizer}"
-{digitizer_lines}
-[run]
-settle_s = 0.02
-samples_per_step = 2
-sample_rate_hz = 100.0
-{arm}
-"""
-"""A simulated rig whose regulators settle at once (tau 5 ms, no hysteresis, noise or error):
-what a browser test needs to run sessions and fits in seconds."""
-
-
-def fast_rig(folder: Path, name: str, *, digitizer: str = "sim", digitizer_lines: str = "",
-             arm: str = "") -> Path:
-    path = folder / f"{name}.toml"
-    path.write_text(FAST_RIG.format(name=name, digitizer=digitizer,
-                                    digitizer_lines=digitizer_lines, arm=arm))
-    return path
-
 
 def unavailable(reason: str):
     if os.environ.get("BR2LAB_REQUIRE_BROWSER") == "1":
