@@ -402,7 +402,8 @@ class Lab:
             model = self.model_for_hash(plan.model_hash)
             policy = workspace = None
             if feedback.method == "policy":
-                self._refuse_if_busy()        # before a tip table is built here for nothing
+                self._refuse_if_latched()     # before a tip table is built here for nothing
+                self._refuse_if_busy(self.require_rig())
                 planner = self.local_planner(model)
                 policy, workspace = planner.policy(plan.policy or None), \
                     planner.workspace(plan.load_g)
@@ -429,8 +430,7 @@ class Lab:
                 "(POST /rig/clear with the latch of GET /rig)")
         with self._start_lock, self._latch_lock:    # an e-stop either sees this run or stops it
             self._refuse_if_latched()
-            if executor.busy:
-                raise RigBusy(f"run {executor.run_id} holds the rig ({executor.state})")
+            self._refuse_if_busy(executor)
             settle = self.settle_s if settle_s is None else settle_s
             warnings = self._settle_warnings(settle)
             true_load = self._carry(load_g)
@@ -458,10 +458,9 @@ class Lab:
                 f"(about {floor:g} s on rig '{self.rig.name}'): tips are measured before the "
                 f"arm is at rest"]
 
-    def _refuse_if_busy(self) -> None:
-        """RigBusy (409) now, for work that would only be refused at the run lock after it."""
-        self._refuse_if_latched()
-        executor = self.require_rig()
+    @staticmethod
+    def _refuse_if_busy(executor: Executor) -> None:
+        """RigBusy (409) while a run holds the rig."""
         if executor.busy:
             raise RigBusy(f"run {executor.run_id} holds the rig ({executor.state})")
 
