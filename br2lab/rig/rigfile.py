@@ -2,7 +2,8 @@
 
 A rig file says what this lab's rig is, so the same run can go to the simulator, to a myRIO
 over the USB LAN, or over a serial cable by changing one file. With no file the simulated rig
-is used (``default_rig()``, the same as ``rigs/sim.toml``).
+is used (``default_rig()``, the same as ``rigs/sim.toml``); a shipped rig file may be named
+alone (``--rig compose-sim``).
 
 Each table is a pydantic model: bounds stand in ``Field``, unknown keys are refused, and every
 default stands here and nowhere else (the drivers and the executor take their defaults from
@@ -30,6 +31,7 @@ from pydantic import (
 )
 
 from br2lab.physics.model import RodParams
+from br2lab.resources import RIGS_DIR
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
 from br2lab.units import ACTUATORS, MAX_KPA
@@ -410,18 +412,28 @@ def default_rig() -> RigConfig:
     return RigConfig()
 
 
+def shipped_rigs() -> list[str]:
+    """The names of the rig files shipped with br2lab (``rigs/<name>.toml``)."""
+    return sorted(p.stem for p in RIGS_DIR.glob("*.toml"))
+
+
 def load_rig(path: str | Path | None = None) -> RigConfig:
-    """Read and validate a rig file; ``None`` gives the default simulated rig."""
+    """Read and validate a rig file; ``None`` gives the default simulated rig. A bare name
+    with no such file here (``compose-sim``) is the shipped rig file of that name, so an
+    installed br2lab finds its rigs from any folder."""
     if path is None:
         return default_rig()
-    path = Path(path)
+    path, source = Path(path), str(path)
+    if not path.exists() and str(path) in shipped_rigs():
+        path, source = RIGS_DIR / f"{path}.toml", f"rigs/{path}.toml"
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise RigFileError(f"{path}: no such rig file") from None
+        raise RigFileError(f"{source}: no such rig file (shipped rig files, by name: "
+                           f"{', '.join(shipped_rigs())})") from None
     except tomllib.TOMLDecodeError as exc:
-        raise RigFileError(f"{path}: not valid TOML: {exc}") from None
-    return parse_rig(data, source=str(path), base_dir=path.parent)
+        raise RigFileError(f"{source}: not valid TOML: {exc}") from None
+    return parse_rig(data, source=source, base_dir=path.parent)
 
 
 def parse_rig(data: dict, *, source: str = "<rig>", base_dir: Path | None = None) -> RigConfig:

@@ -131,7 +131,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             return await static.get_response(static.get_path(request.scope), request.scope)
         files = sorted(p.relative_to(settings.web_dir).as_posix()
                        for p in settings.web_dir.rglob("*")
-                       if p.is_file() and not p.name.startswith(".") and p.suffix != ".md")
+                       if p.is_file() and not p.name.startswith(".")
+                       and p.suffix not in (".md", ".py", ".pyc"))   # not its package's files
         for path in ["", *files]:
             app.add_api_route(f"/{path}", web_file, methods=["GET"], include_in_schema=False,
                               name=f"web:{path or 'index'}")

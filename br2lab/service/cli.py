@@ -139,7 +139,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def add_commands(sub) -> None:
     p = sub.add_parser("serve", help="run the REST service and web UI")
-    p.add_argument("--rig", metavar="RIGFILE", help="rig file (TOML); default: the simulated rig")
+    p.add_argument("--rig", metavar="RIGFILE",
+                   help="rig file (TOML), or a shipped rig's name (compose-sim, local-zmq, "
+                        "...); default: the simulated rig")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=port_number, default=8000, help="port (default 8000)")
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
