@@ -5,4 +5,6 @@ Online:   waypoints -> Planner -> PressurePlan -> Executor -> Regulator -> bridg
           Digitizer -> run store -> report
 """
 
-__version__ = "0.1.0"
+__version__ = "0.3.0"
+"""The one version number: the wheel's (pyproject.toml reads it), ``br2lab --version``,
+``GET /health``, every export and every model file written (CHANGELOG.md, docs/formats.md)."""

@@ -12,11 +12,11 @@ import br2lab
 PACKAGE = Path(br2lab.__file__).parent
 
 ALLOWED = {
-    "physics": {"units", "resources"},
+    "physics": {"units", "resources", ""},
     "control": {"physics", "units", "resources"},
     "learning": {"control", "physics", "units", "resources", "cliargs", ""},
     "rig": {"physics", "units", "resources", "cliargs"},
-    "runs": {"control", "physics", "units", "cliargs"},
+    "runs": {"control", "physics", "units", "cliargs", ""},
     "service": {"control", "physics", "rig", "runs", "units", "resources", "cliargs", ""},
     "client": {"runs"},
     "units": set(),
@@ -25,7 +25,8 @@ ALLOWED = {
     "errors": set(),
     "cliargs": {"physics"},
 }
-"""Room -> the rooms it may import ("" is ``br2lab`` itself, for its version). ``cli`` (the
+"""Room -> the rooms it may import ("" is ``br2lab`` itself, for its version: the CLI, /health,
+exports and model files carry it). ``cli`` (the
 dispatcher) may import every room; ``learning`` is offline: no online room imports it."""
 
 

@@ -3,5 +3,5 @@ pressure lattice and its tip table per load (``workspace``), and model files, th
 use with its units, provenance and hash (``modelfile``). Pure NumPy/SciPy; ``docs/model.md`` is
 its specification.
 
-May import: ``br2lab.units``, ``br2lab.resources``.
+May import: ``br2lab.units``, ``br2lab.resources``, ``br2lab`` (its version, in model files).
 """

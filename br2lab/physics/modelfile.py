@@ -234,11 +234,14 @@ def save_model(model_file: ModelFile, path: str | os.PathLike, *,
     a temporary file of this writer's own (two writers at once never share one). ``exclusive``:
     never replace a file, FileExistsError if ``path`` exists (even one written a moment ago by
     another writer)."""
+    from br2lab import __version__
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    document = {**model_file.to_dict(), "br2lab": __version__}     # the release that wrote it
     try:
-        tmp.write_text(json.dumps(model_file.to_dict(), indent=2, ensure_ascii=False) + "\n")
+        tmp.write_text(json.dumps(document, indent=2, ensure_ascii=False) + "\n")
         if exclusive:
             os.link(tmp, path)             # atomic, and refuses an existing name
         else:

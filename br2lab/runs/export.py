@@ -11,7 +11,9 @@ Everything ``RunStore.export_json`` holds, in arrays a reader opens without br2l
                      samples averaged: raw_m (K, 3) with raw_first (M,) and raw_count (M,)
     /events          id, kind, data (JSON text), t_wall
 
-Pressures in kPa, positions in metres, times in seconds (``t_wall`` since the epoch).
+Pressures in kPa, positions in metres, times in seconds (``t_wall`` since the epoch). Every
+export, JSON, CSV or HDF5, carries its ``format`` (``FORMAT``, docs/formats.md) and the
+version of br2lab that wrote it.
 """
 
 from __future__ import annotations
@@ -23,9 +25,21 @@ from typing import Any
 import h5py
 import numpy as np
 
+from br2lab import __version__
 from br2lab.units import ACTUATORS
 
-FORMAT = "br2lab-run/1"
+FORMAT = "br2lab-run/2"
+"""The exports' format: 2 since 0.3.0 (the version of br2lab in each, the CSV's ``#`` lines)."""
+
+
+def export_json(document: dict[str, Any]) -> dict[str, Any]:
+    """``RunStore.export_json(run_id)`` as served: its format and br2lab's version first."""
+    return {"format": FORMAT, "br2lab": __version__, **document}
+
+
+def export_csv(table: str) -> str:
+    """``RunStore.export_csv(run_id)`` as served: ``# key: value`` lines first, as reports."""
+    return f"# format: {FORMAT}\n# br2lab: {__version__}\n{table}"
 
 
 def _kpa(rows: list[dict], key: str | None = None) -> np.ndarray:
@@ -55,6 +69,7 @@ def export_hdf5(document: dict[str, Any]) -> bytes:
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
         f.attrs["format"] = FORMAT
+        f.attrs["br2lab"] = __version__
         for key in ("id", "label", "kind", "state", "reason", "load_g", "policy", "method",
                     "settle_s", "created_at", "started_at", "ended_at"):
             value = run.get(key)

@@ -690,10 +690,14 @@ class Lab:
         return self.store.events(run_id, after)
 
     def export_json(self, run_id: int) -> dict[str, Any]:
-        return self.store.export_json(run_id)
+        from br2lab.runs.export import export_json
+
+        return export_json(self.store.export_json(run_id))
 
     def export_csv(self, run_id: int) -> str:
-        return self.store.export_csv(run_id)
+        from br2lab.runs.export import export_csv
+
+        return export_csv(self.store.export_csv(run_id))
 
     def export_hdf5(self, run_id: int) -> bytes:
         from br2lab.runs.export import export_hdf5

@@ -99,7 +99,8 @@ def test_run_to_completion_records_every_step(client):
     rig = client.get("/rig").json()
     assert rig["state"] == "SAFE" and rig["vented"] and not rig["armed"]
     csv_text = client.get(f"/runs/{run_id}/export?format=csv").text
-    assert len(csv_text.strip().splitlines()) == len(plan["steps"]) + 1
+    rows = [line for line in csv_text.strip().splitlines() if not line.startswith("#")]
+    assert len(rows) == len(plan["steps"]) + 1
 
 
 def test_event_stream_carries_states_setpoints_samples_and_resumes(client):
