@@ -5,6 +5,7 @@ Examples::
     python -m br2bridge --backend sim --zmq tcp://127.0.0.1:5555 --pub tcp://127.0.0.1:5556
     python -m br2bridge --backend sim --serial /dev/ttyUSB0 --baud 115200
     python -m br2bridge --config /home/admin/br2bridge.json          # on the myRIO
+    python -m br2bridge install-service --config /home/admin/br2bridge.json   # start on boot
 
 Configuration is a JSON file (``--config``) and/or flags; flags win. The bridge prints one line
 ``br2bridge ready ...`` on stdout when it listens, vents on exit and on every catchable signal
@@ -95,7 +96,8 @@ def _parse_pairs(items, flag: str, convert=float) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="br2bridge", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="br2bridge install-service --help: start it on boot")
     p.add_argument("--version", action="version", version="br2bridge %s" % __version__)
     p.add_argument("--config", help="JSON configuration file (see hardware/README.md)")
     p.add_argument("--backend", choices=("sim", "nifpga"), help="DAC backend (default sim)")
@@ -230,8 +232,9 @@ def _check_timing(cfg: dict) -> None:
         raise ConfigError("config: telemetry_hz must be in [0, 1000] (0 = off), got %r" % hz)
 
 
-def build_core(cfg: dict, clock=None) -> BridgeCore:
-    """The core and its backend from a merged configuration (raises ConfigError)."""
+def bridge_config(cfg: dict) -> BridgeConfig:
+    """The channels (limits, calibrations) and watchdog of a merged configuration, checked
+    as the bridge checks them before it starts (raises ConfigError naming the field)."""
     try:
         channels = [ChannelConfig(c["name"], c["limit_kpa"], load_calibration(c.get("calibration")),
                                   slew_kpa_s=c.get("slew_kpa_s") or None, ao=c.get("ao"),
@@ -247,6 +250,13 @@ def build_core(cfg: dict, clock=None) -> BridgeCore:
                           "its measured table (hardware/README.md, 'Calibrating a channel'), or "
                           "pass --allow-nominal-calibration (config allow_nominal_calibration: "
                           "true) while you measure it" % ", ".join(nominal))
+    return config
+
+
+def build_core(cfg: dict, clock=None) -> BridgeCore:
+    """The core and its backend from a merged configuration (raises ConfigError)."""
+    config = bridge_config(cfg)
+    channels = config.channels
     max_volts = {c.name: c.volts_max for c in channels}
     names = [c.name for c in channels]
     try:
@@ -263,6 +273,10 @@ def build_core(cfg: dict, clock=None) -> BridgeCore:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["install-service"]:
+        from .install import main as install_service
+        return install_service(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         cfg = load_config(args)
