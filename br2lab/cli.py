@@ -12,9 +12,10 @@ import sys
 from br2lab.cliargs import add_cache_option, add_model_option, load_model_arg, parse_loads
 
 COMMAND_MODULES = ("br2lab.learning.cli", "br2lab.rig.cli", "br2lab.runs.cli", "br2lab.client",
-                   "br2lab.service.cli")
+                   "br2lab.service.cli", "br2lab.service.doctor")
 """Modules whose ``add_commands(subparsers)`` add their subcommands (train, evaluate, sweep,
-rig, calibrate, session, serve); each imports its heavy libraries inside the command."""
+rig, calibrate, session, serve, doctor); each imports its heavy libraries inside the
+command."""
 
 
 def cmd_workspace(args: argparse.Namespace) -> int:
@@ -52,9 +53,10 @@ DESCRIPTION = """Lab control for the BR² soft continuum arm: the rod model and 
 DQN policies trained on it, the rig (regulators over ZeroMQ or serial, digitizers), calibration
 of the model from digitized runs, and the REST service with its web UI."""
 
-EPILOG = """Start with `br2lab serve` (the service and web UI on the simulated rig) or `br2lab rig
-check RIGFILE` (is the hardware there?). `br2lab COMMAND --help` describes each command; the
-README lists the environment variables (BR2LAB_DATA_DIR, BR2LAB_CACHE_DIR, BR2LAB_MODEL, ...)."""
+EPILOG = """Start with `br2lab serve` (the service and web UI on the simulated rig), `br2lab
+doctor` (is this computer ready?) or `br2lab rig check RIGFILE` (is the hardware there?).
+`br2lab COMMAND --help` describes each command; the README lists the environment variables
+(BR2LAB_DATA_DIR, BR2LAB_CACHE_DIR, BR2LAB_MODEL, ...)."""
 
 
 def build_parser() -> argparse.ArgumentParser:

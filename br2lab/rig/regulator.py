@@ -459,6 +459,22 @@ class BridgeClient:
         self._hb_thread.start()
         return self.info
 
+    def probe(self) -> tuple[dict, dict]:
+        """The bridge's ``hello`` and ``status`` replies, on the link opened for them and closed
+        after: a monitor's look (``br2lab doctor``) that arms, vents, clears and feeds nothing,
+        so a host driving a run is not disturbed (PROTOCOL.md section 5). Not while connected."""
+        with self._lock:
+            if self.info is not None:
+                raise RigError(f"regulator at {self.endpoint} is connected: probe before "
+                               "connect() or after close()")
+            self._link.open()
+            try:
+                hello, _ = self._call_locked("hello")
+                status, _ = self._call_locked("status")
+            finally:
+                self._link.close()
+        return hello, status
+
     def close(self, vent: bool = True) -> None:
         """Stop heartbeats, vent (unless told not to, best effort), close the link."""
         self._stop_heartbeats()
