@@ -36,6 +36,8 @@ from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
 from br2lab.units import ACTUATORS, MAX_KPA
 
+RIG_FORMAT = "br2lab-rig/1"
+"""A rig file's ``format`` (optional: a file without one is of this format; docs/formats.md)."""
 TRANSPORTS = ("sim", "zmq", "serial")
 _HCI_BAUD_RATES = (9600, 14400, 19200, 28800, 38400, 57600, 115200)
 """The MicroScribe's rates (``br2lab.rig.hci.BAUD_RATES``; tests/rig checks they agree)."""
@@ -315,6 +317,7 @@ a tip measured sooner is measured moving."""
 class RigConfig(_Table):
     """A whole rig. ``make_regulator()`` / ``make_digitizer()`` build the drivers it names."""
 
+    format: str = RIG_FORMAT
     name: str = Field("sim", min_length=1)
     channels: tuple[ChannelSpec, ...] = Field(default_factory=_default_channels)
     transport: TransportSpec = Field(default_factory=TransportSpec)
@@ -343,6 +346,14 @@ class RigConfig(_Table):
         channels = [({"name": name, "limit_kpa": MAX_KPA[name]} | ch) if isinstance(ch, dict)
                     else ch for name, ch in table.items()]
         return data | {"channels": tuple(channels)}
+
+    @field_validator("format")
+    @classmethod
+    def _this_format(cls, value: str) -> str:
+        if value != RIG_FORMAT:
+            raise ValueError(f"= {value!r} is not {RIG_FORMAT!r}: a rig file of another br2lab "
+                             "release (docs/formats.md says how to bring it to this one)")
+        return value
 
     @property
     def registration(self) -> RigidTransform | None:

@@ -37,8 +37,10 @@ DEFAULT_CHANNELS = [
     {"name": "rot2", "limit_kpa": 193.05, "ao": "B_0", "monitor": "B_0"},
 ]
 
-CONFIG_KEYS = {"channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq", "pub",
-               "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority",
+CONFIG_FORMAT = "br2bridge-config/1"
+"""The configuration file's ``format`` (optional: a file without one is of this format)."""
+CONFIG_KEYS = {"format", "channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq",
+               "pub", "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority",
                "allow_nominal_calibration"}
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
 SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
@@ -151,6 +153,9 @@ def load_config(args) -> dict:
         unknown = set(cfg) - CONFIG_KEYS
         if unknown:
             raise ConfigError("config: unknown field(s) %s" % ", ".join(sorted(unknown)))
+        if cfg.get("format", CONFIG_FORMAT) != CONFIG_FORMAT:
+            raise ConfigError("config: format %r is not %r: a configuration of another bridge "
+                              "release" % (cfg["format"], CONFIG_FORMAT))
     channels = [dict(c) for c in cfg.get("channels", DEFAULT_CHANNELS)]
     for i, ch in enumerate(channels):
         if not isinstance(ch, dict) or "name" not in ch or "limit_kpa" not in ch:
