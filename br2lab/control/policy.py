@@ -51,7 +51,7 @@ class PolicyMismatchError(ValueError):
 
 
 def policy_dir() -> Path:
-    """``$BR2LAB_POLICY_DIR``, else the repository's ``policies/``."""
+    """``$BR2LAB_POLICY_DIR``, else the shipped ``policies/`` (``br2lab.resources``)."""
     env = os.environ.get("BR2LAB_POLICY_DIR")
     return Path(env) if env else POLICIES_DIR
 

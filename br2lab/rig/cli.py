@@ -27,7 +27,8 @@ def add_commands(subparsers) -> None:
 
     check = sub.add_parser("check", help="connect, print identity and status, vent")
     check.add_argument("rigfile", nargs="?", default=None,
-                       help="rig file (TOML); default: the simulated rig (rigs/sim.toml)")
+                       help="rig file (TOML) or a shipped rig's name; default: the simulated "
+                            "rig (rigs/sim.toml)")
     check.add_argument("--json", action="store_true", help="print one JSON object instead")
     check.add_argument("--no-digitizer", action="store_true", help="leave the digitizer alone")
     add_model_option(check)
