@@ -18,7 +18,7 @@ from pathlib import Path
 import dockerfile
 from docker.utils.build import exclude_paths
 
-from tests.deploy.conftest import REPO, TORCH, build_wheel, make_venv, run
+from tests.deploy.envs import REPO, TORCH, build_wheel, make_venv, run
 
 
 @dataclass

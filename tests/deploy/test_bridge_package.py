@@ -24,16 +24,7 @@ import br2lab
 from br2lab.rig.harness import NullModem
 from br2lab.rig.regulator import SerialRegulator, ZmqRegulator
 from br2lab.service.process import free_port
-from tests.deploy.conftest import (
-    INSTALL_TIMEOUT_S,
-    REPO,
-    build_wheel,
-    clean_env,
-    copy_files,
-    make_venv,
-    run,
-    source_files,
-)
+from tests.deploy.envs import INSTALL_TIMEOUT_S, REPO, clean_env, make_venv, run
 
 HARDWARE = REPO / "hardware"
 ceiling = pytest.mark.timeout(INSTALL_TIMEOUT_S + 600)    # pip, not a speed check
@@ -187,14 +178,6 @@ def wait_for_line(path: Path, text: str, timeout_s: float = 120.0) -> None:
 
 
 # -- the wheel and the zipapp, alone ----------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def bridge_wheel(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("bridge-wheel")
-    names = [n[len("hardware/"):] for n in source_files() if n.startswith("hardware/")]
-    copy_files(names, HARDWARE, root / "source")
-    return build_wheel(root / "source", root / "dist")
-
 
 @pytest.mark.slow
 @ceiling

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from br2lab.service.process import free_port
-from tests.deploy.conftest import INSTALL_TIMEOUT_S, REPO, plan_and_run, run
+from tests.deploy.envs import INSTALL_TIMEOUT_S, REPO, plan_and_run, run
 from tests.deploy.image import host_path, image_env, in_image
 
 COMPOSE_FILE = REPO / "docker-compose.yml"
@@ -102,7 +102,8 @@ def test_the_compose_stack_as_plain_processes_runs_a_run(image, processes, tmp_p
         if "--rig" in args:     # the compose network's name for the bridge is loopback here
             i = args.index("--rig") + 1
             rig_file = run([image.bin / "python", "-c", "from br2lab.resources import RIGS_DIR; "
-                            "print(RIGS_DIR)"], env=env).stdout.strip() + f"/{args[i]}.toml"
+                            "print(RIGS_DIR)"], env=env, cwd=tmp_path).stdout.strip() + \
+                f"/{args[i]}.toml"
             mapped = tmp_path / f"{args[i]}.toml"
             text = open(rig_file).read()
             assert "tcp://bridge:5555" in text

@@ -15,7 +15,7 @@ import h5py
 import pytest
 
 import br2lab
-from tests.deploy.conftest import REPO
+from tests.deploy.envs import REPO
 from tests.service.svc import AUTH, FAST, fast_rig, make_client, wait_state
 
 PAGE = (REPO / "docs" / "formats.md").read_text()

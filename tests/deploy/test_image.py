@@ -14,7 +14,7 @@ import pytest
 
 import br2lab
 from br2lab.service.process import free_port
-from tests.deploy.conftest import INSTALL_TIMEOUT_S, REPO, WAYPOINT
+from tests.deploy.envs import INSTALL_TIMEOUT_S, REPO, WAYPOINT
 from tests.deploy.image import build, context_files, image_env, in_image, stages
 
 slow = pytest.mark.slow

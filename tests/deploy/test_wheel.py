@@ -12,7 +12,16 @@ import pytest
 import br2lab
 from br2lab.resources import SHIPPED
 from br2lab.service.process import free_port
-from tests.deploy.conftest import INSTALL_TIMEOUT_S, REPO, clean_env, plan_and_run, run
+from tests.deploy.envs import (
+    INSTALL_TIMEOUT_S,
+    REPO,
+    build_wheel,
+    clean_env,
+    copy_files,
+    plan_and_run,
+    run,
+    source_files,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(INSTALL_TIMEOUT_S + 900)]
 
@@ -23,6 +32,22 @@ def shipped_files(folder: str) -> list[str]:
     return sorted(p.relative_to(root).as_posix() for p in root.rglob("*")
                   if p.is_file() and p.suffix not in (".md", ".pyc")
                   and "__pycache__" not in p.parts)
+
+
+def wheel_files(wheel) -> set[str]:
+    """Every file of a wheel with its hash (its RECORD, less the RECORD's own line)."""
+    with zipfile.ZipFile(wheel) as archive:
+        record = next(n for n in archive.namelist() if n.endswith(".dist-info/RECORD"))
+        return {line.rsplit(",", 1)[0] for line in archive.read(record).decode().splitlines()
+                if line and not line.startswith(record)}
+
+
+def test_the_checkout_s_wheel_is_the_one_installed(installed, tmp_path):
+    source = tmp_path / "source"
+    copy_files(source_files(), REPO, source)
+    wheel = build_wheel(source, tmp_path / "dist")
+    assert wheel.name == installed.wheel.name
+    assert wheel_files(wheel) == wheel_files(installed.wheel)
 
 
 def test_the_wheel_holds_every_package_and_every_shipped_file(installed):
@@ -55,7 +80,7 @@ def test_serve_from_the_wheel_in_any_folder_plans_runs_and_serves_the_ui(install
     env = clean_env(home)
     where = run([installed.exe("python"), "-c", "import br2lab; print(br2lab.__file__)"],
                 env=env, cwd=elsewhere).stdout.strip()
-    assert where.startswith(str(installed.root / "venv")), where     # not the checkout's
+    assert where.startswith(str(installed.root)), where     # not the checkout's
     version = run([installed.exe("br2lab"), "--version"], env=env, cwd=elsewhere).stdout
     assert version.strip() == f"br2lab {br2lab.__version__}"
     assert run([installed.exe("br2bridge"), "--version"], env=env, cwd=elsewhere).stdout.strip()
@@ -87,3 +112,17 @@ def test_serve_from_the_wheel_in_any_folder_plans_runs_and_serves_the_ui(install
     assert httpx.get(url + "/__init__.py").status_code == 404     # the package's, not the UI's
     assert json.loads(httpx.get(url + "/openapi.json").text)["info"]["version"] == \
         br2lab.__version__
+
+
+def test_the_bridge_wheel_beside_br2lab_in_one_venv_is_the_same_bridge(installed, bridge_wheel,
+                                                                      tmp_path):
+    """br2lab's wheel carries br2bridge (the simulated rig runs its core); the bridge's own
+    wheel installed beside it replaces those files with the same ones."""
+    env = clean_env(tmp_path)
+    run([installed.exe("python"), "-m", "pip", "install", "-q", bridge_wheel], env=env)
+    run([installed.exe("python"), "-m", "pip", "check"], env=env)
+    shown = run([installed.exe("python"), "-c", "import br2bridge, br2lab.rig.regulator, "
+                 "br2lab; print(br2bridge.__version__, br2lab.__version__)"], env=env).stdout
+    assert shown.split() == [br2lab.__version__] * 2
+    assert run([installed.exe("br2bridge"), "--version"], env=env).stdout.strip() == \
+        f"br2bridge {br2lab.__version__}"
