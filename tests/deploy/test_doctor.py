@@ -225,3 +225,22 @@ def test_beside_a_running_service(capsys, tmp_path):
             f"held by a running br2lab service (pid {server.proc.pid})")
         assert f"127.0.0.1:{server.port} is br2lab" in checks["port"]["found"]
         assert "the service is running" in checks["port"]["found"]
+
+
+def test_serial_lines_a_running_service_holds_are_left_alone(capsys, tmp_path):
+    from br2lab.runs.store import hold_data_folder, release_data_folder
+
+    data = hold_data_folder(tmp_path / "data")          # as a service holds it
+    try:
+        with NullModem() as cable:
+            rig = rig_file(tmp_path, f'kind = "serial"\nport = "{cable.port_a}"',
+                           f'kind = "microscribe"\nport = "{cable.port_b}"')
+            code, checks = doctor(capsys, tmp_path, "--rig", rig, data=data)
+            assert code == 0, failed(checks)
+            assert checks["lock"]["found"].startswith(f"held by a running br2lab service (pid "
+                                                      f"{os.getpid()})")
+            assert "not probed, the running service" in checks["bridge"]["found"]
+            assert "not opened, the running service" in checks["digitizer port"]["found"]
+            assert cable.bytes_relayed == 0              # not a byte on either line
+    finally:
+        release_data_folder(data)
