@@ -118,11 +118,12 @@ def test_the_bridge_wheel_beside_br2lab_in_one_venv_is_the_same_bridge(installed
                                                                       tmp_path):
     """br2lab's wheel carries br2bridge (the simulated rig runs its core); the bridge's own
     wheel installed beside it replaces those files with the same ones."""
-    env = clean_env(tmp_path)
-    run([installed.exe("python"), "-m", "pip", "install", "-q", bridge_wheel], env=env)
-    run([installed.exe("python"), "-m", "pip", "check"], env=env)
-    shown = run([installed.exe("python"), "-c", "import br2bridge, br2lab.rig.regulator, "
-                 "br2lab; print(br2bridge.__version__, br2lab.__version__)"], env=env).stdout
+    env, python = clean_env(tmp_path), installed.exe("python")
+    here = {"env": env, "cwd": tmp_path}            # not the checkout, whose br2lab is not this
+    run([python, "-m", "pip", "install", "-q", bridge_wheel], **here)
+    run([python, "-m", "pip", "check"], **here)
+    shown = run([python, "-c", "import br2bridge, br2lab.rig.regulator, br2lab; "
+                 "print(br2bridge.__version__, br2lab.__version__)"], **here).stdout
     assert shown.split() == [br2lab.__version__] * 2
-    assert run([installed.exe("br2bridge"), "--version"], env=env).stdout.strip() == \
-        f"br2bridge {br2lab.__version__}"
+    bridge = run([installed.exe("br2bridge"), "--version"], **here).stdout
+    assert bridge.strip() == f"br2bridge {br2lab.__version__}"
