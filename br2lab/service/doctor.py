@@ -27,8 +27,13 @@ import time
 from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from br2lab.cliargs import add_model_option
+
+if TYPE_CHECKING:                 # the command line imports this module to list its commands
+    from br2lab.rig.rigfile import RigConfig
+    from br2lab.service.settings import Settings
 
 MIN_FREE_MB = 500
 """Free space wanted on the data folder's disk: a run store grows by about 1 MB per 1 000
@@ -52,11 +57,11 @@ class Check:
 class Context:
     """What the checks share: the service's settings and what earlier checks learnt."""
 
-    settings: object
+    settings: Settings
     host: str
     port: int
     min_free_mb: float
-    rig: object = None
+    rig: RigConfig | None = None
     service_pid: str | None = None
     """The pid of the br2lab service holding the data folder, if one does."""
 
