@@ -193,11 +193,13 @@ def test_the_doctor_arms_vents_and_feeds_nothing(capsys, tmp_path, bridge):
     code, checks = doctor(capsys, tmp_path, "--rig", zmq_rig(tmp_path, bridge.endpoint))
     assert code == 0, failed(checks)
     assert "state ARMED" in checks["bridge"]["found"]
+    t1 = time.monotonic()
     _, after = ZmqRegulator(bridge.endpoint).probe()
     assert after["state"] == "ARMED" and after["last_seq"] == before["last_seq"]
     assert after["applied_kpa"]["bend"] == pytest.approx(30.0)       # not vented
-    # the watchdog's count went on all along: nothing the doctor sent fed it
-    assert after["heartbeat_age_s"] >= before["heartbeat_age_s"] + (time.monotonic() - t0) - 0.25
+    # the watchdog's count went on all along: nothing the doctor sent fed it (the ages were read
+    # before t0 and after t1, on the clock this process shares with the bridge; 4 decimals)
+    assert after["heartbeat_age_s"] - before["heartbeat_age_s"] >= (t1 - t0) - 0.001
 
 
 def test_the_digitizer_port_missing_and_there(capsys, tmp_path):
