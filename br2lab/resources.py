@@ -17,7 +17,7 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
-SHIPPED = ("policies", "models", "rigs", "web")
+SHIPPED = ("policies", "models", "rigs", "web", "arms")
 """The shipped folders, each the package ``br2lab.<name>``."""
 
 
@@ -35,3 +35,4 @@ POLICIES_DIR = shipped("policies")
 MODELS_DIR = shipped("models")
 RIGS_DIR = shipped("rigs")
 WEB_DIR = shipped("web")
+ARMS_DIR = shipped("arms")
