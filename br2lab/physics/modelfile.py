@@ -1,14 +1,19 @@
-"""Model files: one rod model in use, named, with its units, provenance and hash.
+"""Model files: one rod model in use, named, with its arm, units, provenance and hash.
 
-A model file (``models/<name>.json``) holds every ``RodParams`` field with its unit, the solver
+A model file (``models/<name>.json``, format ``br2lab-model/2``) names its arm (``arm: {name,
+hash}``: the arm file ``arms/<name>.toml`` and its structure hash) and holds the arm's
+parameters with their units (those it leaves out are the arm file's values), the solver
 settings, where the numbers came from (the documented defaults, or a fit to digitized runs with
-its uncertainties and held-out error) and the hash of the model it defines. ``models/nominal.json``
-ships with br2lab and is the model in use unless a command is given ``--model`` (or the service
-``BR2LAB_MODEL``): library code never builds a default model of its own, so a fitted model
-reaches the planner, the simulated digitizer, training and evaluation by the same road.
+its uncertainties and held-out error) and the hash of the model it defines. A
+``br2lab-model/1`` file (no arm) is the BR²'s (``LEGACY_ARM``) and reads as it always did; the
+writer writes ``br2lab-model/2``. ``models/nominal.json`` ships with br2lab and is the BR²'s
+model in use unless a command is given ``--model`` (or the service ``BR2LAB_MODEL``); every
+other arm's nominal model is its arm file's own values (``load_model(arm=...)``). Library code
+never builds a default model of its own, so a fitted model reaches the planner, the simulated
+digitizer, training and evaluation by the same road.
 
-    mf = load_model("nominal")           # a name in the model folders, or a path to a file
-    mf.model.tip_positions(120.0, 40.0)  # the BR2Model it defines
+    mf = load_model("nominal")                  # a name in the model folders, or a path
+    mf.model.tip_positions([120.0, 40.0, 0.0])  # the RodModel it defines
     save_model(mf, "models/mine.json")
 
 A file whose ``hash`` does not match its parameters is refused: it was edited by hand after it
@@ -29,10 +34,13 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from br2lab.physics.model import PARAM_UNITS, BR2Model, RodParams
+from br2lab.physics.arm import LEGACY_ARM, Arm, ArmError, load_arm
+from br2lab.physics.model import RodModel
 from br2lab.resources import MODELS_DIR
 
-MODEL_FORMAT = "br2lab-model/1"
+MODEL_FORMAT = "br2lab-model/2"
+MODEL_FORMAT_V1 = "br2lab-model/1"
+"""The format before arm files: the BR²'s parameters, no ``arm``."""
 NOMINAL = "nominal"
 """The shipped model: the documented default parameters (``docs/model.md``)."""
 
@@ -60,10 +68,11 @@ def check_name(name: str, field_name: str = "name") -> str:
 
 @dataclass(frozen=True)
 class ModelFile:
-    """One model: the rod parameters and solver settings, and what is known of them."""
+    """One model: an arm with its parameter values, the solver settings, and what is known of
+    them."""
 
     name: str
-    params: RodParams
+    arm: Arm
     n_steps: int = 20
     tol: float = 1e-9
     description: str = ""
@@ -77,8 +86,8 @@ class ModelFile:
     path: Path | None = field(default=None, compare=False)
 
     @cached_property
-    def model(self) -> BR2Model:
-        return BR2Model(self.params, n_steps=self.n_steps, tol=self.tol)
+    def model(self) -> RodModel:
+        return RodModel(self.arm, n_steps=self.n_steps, tol=self.tol)
 
     @property
     def hash(self) -> str:
@@ -86,13 +95,17 @@ class ModelFile:
 
     def to_dict(self) -> dict[str, Any]:
         params = {}
-        for f in dataclasses.fields(RodParams):
-            entry: dict[str, Any] = {"value": getattr(self.params, f.name),
-                                     "unit": PARAM_UNITS[f.name]}
-            if f.name in self.uncertainty:
-                entry["sd"] = self.uncertainty[f.name]
-            params[f.name] = entry
+        values = self.arm.parameters
+        for name, info in self.arm.parameter_info.items():
+            if not info.named and values[name] == info.identity and \
+                    name not in self.uncertainty:
+                continue                  # a term this arm leaves at its identity
+            entry: dict[str, Any] = {"value": values[name], "unit": info.unit}
+            if name in self.uncertainty:
+                entry["sd"] = self.uncertainty[name]
+            params[name] = entry
         out = {"format": MODEL_FORMAT, "name": self.name, "description": self.description,
+               "arm": {"name": self.arm.name, "hash": self.arm.structure_hash},
                "params": params, "solver": {"n_steps": self.n_steps, "tol": self.tol},
                "provenance": self.provenance, "hash": self.hash}
         if self.fit is not None:
@@ -107,6 +120,28 @@ class ModelFile:
         return out
 
 
+def _arm_of(data: dict, bad) -> Arm:
+    """The arm a model file names (``br2lab-model/1``: the BR²), its structure checked."""
+    if data.get("format") == MODEL_FORMAT_V1:
+        if "arm" in data:
+            raise bad("arm", f"is not a field of {MODEL_FORMAT_V1} (a BR² model file)")
+        return load_arm(LEGACY_ARM)
+    named = data.get("arm")
+    if not isinstance(named, dict) or set(named) != {"name", "hash"} or \
+            not all(isinstance(v, str) for v in named.values()):
+        raise bad("arm", "must be an object {name, hash}: the arm file's name and its "
+                         "structure hash")
+    try:
+        arm = load_arm(named["name"])
+    except ArmError as exc:
+        raise bad("arm.name", f"= {named['name']!r}: {exc}") from None
+    if arm.structure_hash != named["hash"]:
+        raise bad("arm.hash", f"= {named['hash']!r} is not arm {arm.name}'s structure "
+                  f"{arm.structure_hash}: the arm file's segments, channels or parameters "
+                  "changed since this model was made")
+    return arm
+
+
 def from_dict(data: Any, source: str = "<model>") -> ModelFile:
     """Validate a decoded model file; ``ModelFileError`` names the source and the field."""
     def bad(where: str, message: str) -> ModelFileError:
@@ -114,8 +149,10 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
 
     if not isinstance(data, dict):
         raise bad("", "must be a JSON object")
-    if data.get("format") != MODEL_FORMAT:
-        raise bad("format", f"= {data.get('format')!r} must be {MODEL_FORMAT!r}")
+    if data.get("format") not in (MODEL_FORMAT, MODEL_FORMAT_V1):
+        raise bad("format", f"= {data.get('format')!r} must be {MODEL_FORMAT!r} (or "
+                            f"{MODEL_FORMAT_V1!r}, the BR²'s before arm files)")
+    arm = _arm_of(data, bad)
     name = data.get("name")
     try:
         check_name(name)
@@ -124,18 +161,18 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
     params_in = data.get("params")
     if not isinstance(params_in, dict):
         raise bad("params", "must be an object of {value, unit} entries")
-    known = {f.name for f in dataclasses.fields(RodParams)}
-    unknown = sorted(set(params_in) - known)
+    known = arm.parameter_info
+    unknown = sorted(set(params_in) - set(known))
     if unknown:
-        raise bad(f"params.{unknown[0]}",
-                  f"is not a rod parameter (known: {', '.join(sorted(known))})")
+        raise bad(f"params.{unknown[0]}", f"is not a parameter of arm {arm.name} (known: "
+                                          f"{', '.join(sorted(known))})")
     values, sds = {}, {}
     for key, entry in params_in.items():
         if not isinstance(entry, dict) or "value" not in entry:
             raise bad(f"params.{key}", "must be an object with a value and its unit")
-        if entry.get("unit") != PARAM_UNITS[key]:
+        if entry.get("unit") != known[key].unit:
             raise bad(f"params.{key}.unit", f"= {entry.get('unit')!r} must be "
-                      f"{PARAM_UNITS[key]!r}")
+                      f"{known[key].unit!r}")
         values[key] = entry["value"]
         if entry.get("sd") is not None:
             sd = entry["sd"]
@@ -144,8 +181,8 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
                 raise bad(f"params.{key}.sd", f"= {sd!r} must be a finite number >= 0")
             sds[key] = sd
     try:
-        params = RodParams(**values)
-    except (TypeError, ValueError) as exc:
+        arm = arm.with_params(values)
+    except ArmError as exc:
         raise bad("params", str(exc)) from None
     solver = data.get("solver", {})
     if not isinstance(solver, dict):
@@ -173,7 +210,7 @@ def from_dict(data: Any, source: str = "<model>") -> ModelFile:
             json.dumps(value, allow_nan=False)
         except ValueError:
             raise bad(where, "holds a number that is not finite") from None
-    mf = ModelFile(name=name, params=params, n_steps=n_steps, tol=float(tol),
+    mf = ModelFile(name=name, arm=arm, n_steps=n_steps, tol=float(tol),
                    description=str(data.get("description", "")),
                    provenance=dict(provenance), uncertainty=sds, fit=fit)
     if "hash" in data and data["hash"] != mf.hash:
@@ -205,10 +242,30 @@ def resolve(name_or_path: str | os.PathLike | None = None,
 
 
 def load_model(name_or_path: str | os.PathLike | None = None, *,
+               arm: Arm | str | os.PathLike | None = None,
                directories: list[Path] | None = None) -> ModelFile:
-    """Load and validate a model file by name or path; the nominal model by default."""
+    """Load and validate a model file by name or path; the nominal model by default.
+
+    ``arm`` (an Arm, or an arm's name or file): the model must be of that arm (else
+    ``ModelFileError`` naming both); with no model named, that arm's nominal model
+    (``models/nominal.json`` for the BR², the arm file's own values for any other arm)."""
+    wanted = None
+    if arm is not None:
+        try:
+            wanted = load_arm(arm)
+        except ArmError as exc:
+            raise ModelFileError(str(exc)) from None
+        if name_or_path in (None, NOMINAL) and wanted.name != LEGACY_ARM:
+            return nominal_model_file(wanted)
     path = resolve(name_or_path, directories)
-    return _load(path, by_name=path != Path(os.fspath(name_or_path or NOMINAL)))
+    mf = _load(path, by_name=path != Path(os.fspath(name_or_path or NOMINAL)))
+    if wanted is not None and (mf.arm.name != wanted.name or
+                               mf.arm.structure_hash != wanted.structure_hash):
+        raise ModelFileError(f"model {mf.name} is a model of arm {mf.arm.name} "
+                             f"({mf.arm.structure_hash}), not of arm {wanted.name} "
+                             f"({wanted.structure_hash}): choose a model of that arm, or "
+                             "leave the arm out (a model names its arm)")
+    return mf
 
 
 def _load(path: Path, *, by_name: bool) -> ModelFile:
@@ -265,13 +322,22 @@ def list_models(directories: list[Path] | None = None) -> list[ModelFile]:
     return [seen[k] for k in sorted(seen)]
 
 
-def nominal_model_file() -> ModelFile:
-    """The documented defaults as a model file (what ``models/nominal.json`` holds)."""
+def nominal_model_file(arm: Arm | None = None) -> ModelFile:
+    """An arm's nominal model, its arm file's own values (the BR², by default: the documented
+    defaults, what ``models/nominal.json`` holds)."""
+    arm = arm if arm is not None else load_arm(LEGACY_ARM)
+    created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    if arm.name == LEGACY_ARM:
+        return ModelFile(
+            name=NOMINAL, arm=arm,
+            description="The documented default BR² rod model: a physically grounded "
+                        "parameter set, not a fit to any one arm (docs/model.md). Calibrate "
+                        "it from digitized runs to get a model of your arm.",
+            provenance={"kind": "nominal", "source": "docs/model.md, default parameters",
+                        "created_utc": created})
     return ModelFile(
-        name=NOMINAL, params=RodParams(),
-        description="The documented default BR² rod model: a physically grounded parameter "
-                    "set, not a fit to any one arm (docs/model.md). Calibrate it from "
-                    "digitized runs to get a model of your arm.",
-        provenance={"kind": "nominal", "source": "docs/model.md, default parameters",
-                    "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(
-                        timespec="seconds")})
+        name=NOMINAL, arm=arm,
+        description=f"The nominal model of arm {arm.name}: its description's own values "
+                    f"({arm.source}), not a fit. Calibrate it from digitized runs to get a "
+                    "model of your arm.",
+        provenance={"kind": "nominal", "source": arm.source, "created_utc": created})
