@@ -175,7 +175,7 @@ def main() -> int:
         tmp = Path(tmp)
         log_path = tmp / "bridge.jsonl"
         heavy = nominal_model_file()
-        heavy = type(heavy)(name="heavy", params=heavy.params, n_steps=1000, tol=1e-9,
+        heavy = type(heavy)(name="heavy", arm=heavy.arm, n_steps=1000, tol=1e-9,
                             description="1 000 RK4 steps", provenance={"kind": "edited"})
         save_model(heavy, tmp / "data" / "models" / "heavy.json")
         with BridgeProcess(zmq="tcp://127.0.0.1:*", log=log_path) as bridge:

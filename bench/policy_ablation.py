@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from br2lab.learning.artifact import policy_from_result  # noqa: E402
 from br2lab.learning.dqn import PRESETS, train  # noqa: E402
 from br2lab.learning.evaluation import evaluate  # noqa: E402
-from br2lab.physics.model import BR2Model  # noqa: E402
+from br2lab.physics.modelfile import load_model  # noqa: E402
 from br2lab.physics.workspace import load_workspaces  # noqa: E402
 
 VARIANTS = {
@@ -53,7 +53,7 @@ def main() -> int:
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
 
-    model = BR2Model()
+    model = load_model().model
     loads = [float(v) for v in args.loads.split(",")]
     workspaces = load_workspaces(model, sorted(set(loads) | {0.0}))
     rows = []

@@ -27,7 +27,7 @@ from br2lab.control.mdp import transition, valid_actions  # noqa: E402
 from br2lab.control.policy import load_policy  # noqa: E402
 from br2lab.control.rollout import rollout  # noqa: E402
 from br2lab.learning.evaluation import draw_pairs  # noqa: E402
-from br2lab.physics.model import BR2Model  # noqa: E402
+from br2lab.physics.modelfile import load_model  # noqa: E402
 from br2lab.physics.workspace import REACH_TOL_M, load_workspaces  # noqa: E402
 
 
@@ -64,7 +64,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, help="default: the preset's max_episode_steps")
     args = parser.parse_args()
-    model = BR2Model()
+    model = load_model().model
     loads = [float(x) for x in args.loads.split(",")]
     print("policy    load  max_steps | last point: <=1.5 1.5-3 >=3 success | "
           "plan (Table I): <=1.5 1.5-3 >=3 success")

@@ -53,15 +53,16 @@ def rehearse(config: dict) -> dict:
     from br2lab.control.feedback import Feedback, FeedbackSpec
     from br2lab.control.load import LoadEstimate, estimate_load
     from br2lab.control.planner import Planner
+    from br2lab.physics.arm import load_arm
     from br2lab.physics.arms import random_arm
-    from br2lab.physics.model import BR2Model
+    from br2lab.physics.model import RodModel
     from br2lab.physics.modelfile import load_model
     from br2lab.rig import SimDigitizer, SimRegulator
     from br2lab.runs.executor import Executor
     from br2lab.runs.store import RunStore
 
     seed, load = config["arm"], config["load_g"]
-    arm = BR2Model(random_arm(seed))
+    arm = RodModel(random_arm(seed, load_arm("br2")))
     # The bridge's watchdog at 5 s, not 1: this rehearses the arm, not the link, and Ray's
     # workers run niced on shared cores (one starved heartbeat latched LINK_LOST in a run).
     regulator = SimRegulator(tau_s=0.02, seed=seed, heartbeat_timeout_s=5.0)
@@ -102,7 +103,8 @@ def rehearse(config: dict) -> dict:
     rng = np.random.default_rng([seed, 7])
     n = config["targets"]
     bend, rot, half = rng.uniform(40, 165, n), rng.uniform(15, 180, n), np.arange(n) % 2
-    targets = arm.tip_positions(bend, rot * (half == 0), rot * (half == 1), load)
+    targets = arm.tip_positions(np.stack([bend, rot * (half == 0), rot * (half == 1)], -1),
+                                load)
     try:
         nominal = load_model()
         plan = Planner(nominal.model).plan(targets, load, method="exact")

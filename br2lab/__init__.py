@@ -1,6 +1,6 @@
 """br2lab: lab control for the BR² soft continuum arm.
 
-Offline:  RodParams -> BR2Model -> Workspace -> Env -> DQN -> policies/ -> evaluation
+Offline:  arms/<name>.toml -> Arm -> RodModel -> Workspace -> Env -> DQN -> policies/ -> evaluation
 Online:   waypoints -> Planner -> PressurePlan -> Executor -> Regulator -> bridge -> arm,
           Digitizer -> run store -> report
 """

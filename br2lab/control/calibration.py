@@ -16,7 +16,6 @@ command to tip, regulators included, which is what an open-loop plan needs; ``pr
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import math
 import time
@@ -29,7 +28,7 @@ from scipy.stats import qmc
 
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
-from br2lab.physics.model import EXTENSION_RANGES, RodParams
+from br2lab.physics.arm import Arm
 from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
 from br2lab.units import ACTUATORS, MAX_KPA
 
@@ -43,33 +42,6 @@ with five), and nothing stops a fit once it runs."""
 APPROACH_KPA = 15.0
 """How far below or above a pose its approach setpoint lies: wider than any play, so the
 approach fixes the side the FREE holds from."""
-
-FIT_PARAMS = ("bend_stiffness_nm2", "twist_stiffness_nm2", "kappa_max_per_m",
-              "tau_max_rad_per_m", "bend_exponent", "bend_offset_kpa", "rot1_offset_kpa",
-              "rot2_offset_kpa", "rot2_gain", "stiffening_bend_per_kpa",
-              "stiffening_rot_per_kpa", "base_tilt_x_rad", "base_tilt_y_rad", "bend_play_kpa",
-              "rot1_play_kpa", "rot2_play_kpa", "tip_mass_g")
-"""What a fit frees by default: the arm's stiffness and FREE laws and every term a real arm
-adds (``docs/model.md``). The length and the mass per length are weighed, not fitted; the first
-rotating FREE's gain is ``tau_max_rad_per_m``."""
-
-BOUNDS = {"bend_stiffness_nm2": (0.003, 0.1), "twist_stiffness_nm2": (0.002, 0.1),
-          "kappa_max_per_m": (1.0, 20.0), "tau_max_rad_per_m": (0.5, 15.0),
-          "bend_exponent": (0.7, 2.0), "twist_saturation_per_kpa": (0.0, 0.05),
-          "stiffening_bend_per_kpa": (-0.002, 0.01), "stiffening_rot_per_kpa": (-0.002, 0.01),
-          "coupling": (-1.0, 1.0), "mass_per_length_kg_m": (0.05, 0.6),
-          **EXTENSION_RANGES}
-"""Where a fitted parameter may go: physical, and wide around the plausible ranges."""
-
-SCALES = {"bend_stiffness_nm2": 0.015, "twist_stiffness_nm2": 0.012, "kappa_max_per_m": 7.7,
-          "tau_max_rad_per_m": 5.2, "bend_exponent": 1.0, "twist_saturation_per_kpa": 0.01,
-          "stiffening_bend_per_kpa": 1e-3, "stiffening_rot_per_kpa": 1e-3, "coupling": 0.1,
-          "mass_per_length_kg_m": 0.2, "bend_offset_kpa": 10.0, "rot1_offset_kpa": 10.0,
-          "rot2_offset_kpa": 10.0, "rot1_gain": 1.0, "rot2_gain": 1.0, "bend_play_kpa": 3.0,
-          "rot1_play_kpa": 3.0, "rot2_play_kpa": 3.0, "base_tilt_x_rad": 0.02,
-          "base_tilt_y_rad": 0.02, "tip_mass_g": 2.0}
-"""A typical size of each parameter: the fit works in units of these."""
-
 
 class CalibrationError(FieldError):
     """A session or a fit br2lab refuses; ``field`` names what was wrong (HTTP 422)."""
@@ -209,41 +181,42 @@ def play_many(path_kpa: np.ndarray, half_widths: np.ndarray) -> np.ndarray:
 
 
 class _Problem:
-    """Residuals of a parameter vector (in units of ``SCALES``) against the measured tips."""
+    """Residuals of a parameter vector (in units of each parameter's typical size, its
+    ``scale``) against the measured tips."""
 
     def __init__(self, base: ModelFile, runs: list[FitRun], names: tuple[str, ...],
                  pressures: str, mask: np.ndarray | None = None):
         self.base, self.runs, self.names, self.pressures = base, runs, names, pressures
-        self.scale = np.array([SCALES[n] for n in names])
+        self.info = [base.arm.parameter_info[n] for n in names]
+        self.scale = np.array([p.scale for p in self.info])
         self.measured = np.concatenate([r.tips_m for r in runs])
         self.loads = np.concatenate([np.full(len(r.index), r.load_g) for r in runs])
         self.mask = np.ones(len(self.measured), dtype=bool) if mask is None else mask
         self._moments: np.ndarray | None = None
 
-    def params(self, x: np.ndarray) -> RodParams:
-        return dataclasses.replace(self.base.params, **{
+    def arm(self, x: np.ndarray) -> Arm:
+        return self.base.arm.with_params({
             n: float(v) for n, v in zip(self.names, np.asarray(x) * self.scale)})
 
-    def predict(self, sets: list[RodParams], warm: bool = False) -> np.ndarray:
+    def predict(self, sets: list[Arm], warm: bool = False) -> np.ndarray:
         """(S, M, 3) tips of every measured point under each set of parameters; ``warm``
         starts every set's solve from the first set's equilibria (the Jacobian's sets are
         small perturbations of it)."""
-        plays = np.array([p.plays_kpa for p in sets])
+        plays = np.array([a.plays_kpa for a in sets])
         held = []
         for run in self.runs:
             path = run.path_kpa if self.pressures == "commanded" else run.reached_kpa
             held.append(play_many(path, plays)[:, run.index])
         held = np.concatenate(held, axis=1)
-        held = np.clip(held, 0.0, [MAX_KPA[k] for k in ACTUATORS])
+        held = np.clip(held, 0.0, self.base.arm.limits_kpa)
         guess = np.tile(self._moments, (len(sets), 1)) if warm and self._moments is not None \
             else None
-        solution = self.base.model.solve_for_params(sets, held[..., 0], held[..., 1],
-                                                    held[..., 2], self.loads, guess_nm=guess)
+        solution = self.base.model.solve_for_arms(sets, held, self.loads, guess_nm=guess)
         self._moments = solution.base_moment_nm[:len(self.measured)]
         return solution.tip_m.reshape(len(sets), -1, 3)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        return self._residuals(self.predict([self.params(x)])[0])
+        return self._residuals(self.predict([self.arm(x)])[0])
 
     def _residuals(self, tips: np.ndarray) -> np.ndarray:
         return (tips - self.measured)[self.mask].ravel()
@@ -254,23 +227,24 @@ class _Problem:
         lower, upper = self.bounds()
         step = np.where(x + step > upper, -step, step)     # stay inside the bounds
         xs = [x] + [x + np.eye(len(x))[i] * step[i] for i in range(len(x))]
-        self.predict([self.params(x)])                       # the equilibria to start from
-        tips = self.predict([self.params(v) for v in xs], warm=True)
+        self.predict([self.arm(x)])                          # the equilibria to start from
+        tips = self.predict([self.arm(v) for v in xs], warm=True)
         f0 = self._residuals(tips[0])
         return np.stack([(self._residuals(tips[i + 1]) - f0) / step[i]
                          for i in range(len(x))], axis=1)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        low = np.array([BOUNDS[n][0] for n in self.names]) / self.scale
-        high = np.array([BOUNDS[n][1] for n in self.names]) / self.scale
+        low = np.array([p.fit_bounds[0] for p in self.info]) / self.scale
+        high = np.array([p.fit_bounds[1] for p in self.info]) / self.scale
         return low, high
 
 
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
-        params: tuple[str, ...] | list[str] = FIT_PARAMS, pressures: str = "commanded",
+        params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
         folds: int = 5, seed: int = 0) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
+    ``params``: the parameters to free (public names), by default the arm's ``[fit].free``.
     Raises ``CalibrationError`` naming the field when the data cannot determine the model (too
     few points, parameters the points do not tell apart) or the fit does not converge: nothing
     is made of a fit that failed."""
@@ -279,7 +253,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     names, n_points = check
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
-    x0 = np.clip(np.array([getattr(base.params, n) for n in names]) / problem.scale, low, high)
+    x0 = np.clip(np.array([base.arm.parameters[n] for n in names]) / problem.scale, low, high)
     solution = _solve(problem, x0)
     jac = problem.jacobian(solution.x)
     _check_identifiable(jac, names)
@@ -288,7 +262,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     sigma2 = float(np.sum(residual ** 2)) / dof
     cov = sigma2 * np.linalg.pinv(jac.T @ jac)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0)) * problem.scale
-    fitted = problem.params(solution.x)
+    fitted = problem.arm(solution.x)
     before = np.linalg.norm(_base_predictions(problem) - problem.measured, axis=1)
     after = np.linalg.norm(residual, axis=1)
     held_out = _cross_validate(problem, solution.x, folds, seed)
@@ -313,7 +287,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         "iterations": int(solution.nfev), "seconds": round(seconds, 2),
         "residuals": points}
     return ModelFile(
-        name=name, params=fitted, n_steps=base.n_steps, tol=base.tol,
+        name=name, arm=fitted, n_steps=base.n_steps, tol=base.tol,
         description=f"{base.name} fitted to runs {', '.join(str(r.run_id) for r in runs)} "
                     f"({n_points} points): rms {100 * report['rms_m']:.2f} cm, held out "
                     + (f"{100 * report['kfold_rms_m']:.2f} cm" if held_out is not None else "-"),
@@ -333,13 +307,15 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         raise CalibrationError("name", f"= {name!r} is the shipped model's name: choose another")
     if pressures not in ("commanded", "measured"):
         raise CalibrationError("pressures", f"must be commanded or measured, got {pressures!r}")
-    names = tuple(dict.fromkeys(params))
+    names = tuple(dict.fromkeys(base.arm.fit_free if params is None else params))
     if not names:
         raise CalibrationError("fit", "name at least one parameter to fit")
-    unknown = [n for n in names if n not in BOUNDS]
+    info = base.arm.parameter_info
+    free = sorted(n for n, p in info.items() if p.fit_bounds is not None)
+    unknown = [n for n in names if n not in info or info[n].fit_bounds is None]
     if unknown:
         raise CalibrationError("fit", f"{unknown[0]!r} is not a parameter a fit can free "
-                                      f"(these can: {', '.join(sorted(BOUNDS))})")
+                                      f"(these can: {', '.join(free)})")
     if not runs:
         raise CalibrationError("runs", "give at least one run with measured tips")
     ids = [r.run_id for r in runs]
@@ -365,8 +341,8 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
         raise CalibrationError("folds", f"{folds} folds need at least {2 * folds} points, the "
                                         f"runs have {n_points}")
     for name_ in names:
-        value = getattr(base.params, name_)
-        low, high = BOUNDS[name_]
+        value = base.arm.parameters[name_]
+        low, high = info[name_].fit_bounds
         if not low <= value <= high:
             raise CalibrationError("model", f"{base.name}'s {name_} = {value} is outside the "
                                             f"fit's range [{low}, {high}]")
@@ -412,7 +388,7 @@ def _check_identifiable(jac: np.ndarray, names: tuple[str, ...]) -> None:
 
 
 def _base_predictions(problem: _Problem) -> np.ndarray:
-    return problem.predict([problem.base.params])[0]
+    return problem.predict([problem.base.arm])[0]
 
 
 def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> np.ndarray | None:
@@ -429,7 +405,7 @@ def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> 
             solution = _solve(train, x, max_evaluations=30)    # from the full fit: near
         except CalibrationError:
             solution = None
-        tips = train.predict([train.params(solution.x if solution is not None else x)])[0]
+        tips = train.predict([train.arm(solution.x if solution is not None else x)])[0]
         held_out[fold == k] = np.linalg.norm(tips - problem.measured, axis=1)[fold == k]
     return held_out
 

@@ -30,7 +30,7 @@ from br2lab.control.controllers import Measurement, OpenLoop, Setpoint
 from br2lab.control.mdp import ACTION_STEPS, transition, valid_actions
 from br2lab.control.planner import PressurePlan
 from br2lab.control.policy import QPolicy
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.physics.workspace import Workspace
 from br2lab.units import MAX_KPA
 
@@ -70,7 +70,7 @@ class Feedback:
 
     kind = "feedback"
 
-    def __init__(self, plan: PressurePlan, model: BR2Model, spec: FeedbackSpec | None = None, *,
+    def __init__(self, plan: PressurePlan, model: RodModel, spec: FeedbackSpec | None = None, *,
                  limits_kpa: dict[str, float] | None = None, policy: QPolicy | None = None,
                  workspace: Workspace | None = None):
         self.spec = spec or FeedbackSpec()
@@ -108,8 +108,7 @@ class Feedback:
     def _held(self, kpa: dict[str, float], half: str) -> np.ndarray:
         """(bend, rot) the FREEs hold after the command ``kpa``: minus the model's play when
         approached from below, plus it from above."""
-        p = self.model.params
-        plays = {"bend": p.bend_play_kpa, "rot1": p.rot1_play_kpa, "rot2": p.rot2_play_kpa}
+        plays = self.model.arm.mapping(self.model.arm.plays_kpa)
         return np.array([kpa[k] - plays[k] if self._rising[k] else kpa[k] + plays[k]
                          if kpa[k] > 0 else 0.0 for k in ("bend", half)])
 
@@ -193,9 +192,10 @@ class Feedback:
         lo, hi = np.maximum(held - h, 0.0), np.minimum(held + h, top)
         points = np.array([[lo[0], held[1]], [hi[0], held[1]], [held[0], lo[1]],
                            [held[0], hi[1]]])
-        rot, zero = points[:, 1], np.zeros(4)
-        tips = self.model.tip_positions(points[:, 0], rot if half == "rot1" else zero,
-                                        zero if half == "rot1" else rot, self.plan.load_g)
+        arm = self.model.arm
+        kpa = np.zeros((4, len(arm.channel_names)))
+        kpa[:, arm.index("bend")], kpa[:, arm.index(half)] = points[:, 0], points[:, 1]
+        tips = self.model.tip_positions(kpa, self.plan.load_g)
         width = np.maximum(hi - lo, 1e-9)
         return np.stack([(tips[1] - tips[0]) / width[0], (tips[3] - tips[2]) / width[1]],
                         axis=1)
@@ -209,8 +209,8 @@ class Feedback:
             state["jacobian"] = self._model_jacobian(np.maximum(held, 0.0), half)
         dh, *_ = np.linalg.lstsq(state["jacobian"], state["target"] - tip, rcond=None)
         dh = dh * min(1.0, state["radius"] / max(float(np.abs(dh).max()), 1e-12))
-        p = self.model.params
-        play = np.array([p.bend_play_kpa, p.rot1_play_kpa if half == "rot1" else p.rot2_play_kpa])
+        plays = self.model.arm.mapping(self.model.arm.plays_kpa)
+        play = np.array([plays["bend"], plays[half]])
         top = np.array([self.limits["bend"], self.limits[half]])
         command = np.clip(np.round(held + dh + play, 3), 0.0, top)
         current = self._u(done.kpa, half)
@@ -234,8 +234,8 @@ class Feedback:
         if self.workspace is None:
             return (0, 0)
         lat = self.workspace.lattice
-        return (int(round(kpa["bend"] / lat.bend_step_kpa)),
-                int(round(kpa[half] / lat.rot_step_kpa)))
+        return (int(round(kpa["bend"] / lat.axes[0].step_kpa)),
+                int(round(kpa[half] / lat.axes[1].step_kpa)))
 
     def _policy_step(self, state: dict[str, Any], done: Setpoint) -> list[Setpoint]:
         """One greedy action of the Q-network, observing the measured tip minus the target (on
@@ -250,8 +250,8 @@ class Feedback:
         obs = self.policy.observe(table, np.array([ib]), np.array([ir]), target[None])
         mask = valid_actions(np.array([ib]), np.array([ir]), lat)
         # and within this rig's limits, which may be below the lattice's (the arm's)
-        mask &= ((ib + ACTION_STEPS[:, 0]) * lat.bend_step_kpa <= self.limits["bend"] + 1e-9) \
-            & ((ir + ACTION_STEPS[:, 1]) * lat.rot_step_kpa <= self.limits[half] + 1e-9)
+        mask &= ((ib + ACTION_STEPS[:, 0]) * lat.axes[0].step_kpa <= self.limits["bend"] + 1e-9) \
+            & ((ir + ACTION_STEPS[:, 1]) * lat.axes[1].step_kpa <= self.limits[half] + 1e-9)
         if not mask.any():
             return []
         action = self.policy.greedy_actions(obs, mask)
@@ -259,7 +259,6 @@ class Feedback:
         if not valid[0]:
             return []
         state["lattice"] = (int(nb[0]), int(nr[0]))
-        bend, rot1, rot2 = lat.pressures(nb, nr, 0 if half == "rot1" else 1)
-        return [Setpoint(kpa={"bend": float(bend[0]), "rot1": float(rot1[0]),
-                              "rot2": float(rot2[0])}, waypoint=state["index"],
+        kpa = lat.pressures(np.stack([nb, nr], axis=-1), 0 if half == "rot1" else 1)[0]
+        return [Setpoint(kpa=self.model.arm.mapping(kpa), waypoint=state["index"],
                          kind="correction", measure=True)]

@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 
 from br2lab.control.calibration import FitRun, play_many
 from br2lab.control.controllers import Designed, Setpoint
-from br2lab.physics.model import LOAD_MAX_G, BR2Model
+from br2lab.physics.model import LOAD_MAX_G, RodModel
 from br2lab.units import ACTUATORS, MAX_KPA
 
 POSES = ((0.95, 0.0), (0.95, 0.5), (0.85, 0.9), (0.75, 0.3))
@@ -67,26 +67,24 @@ class LoadEstimate(Designed):
                           for i, sp in enumerate(self.setpoints)]}
 
 
-def estimate_load(model: BR2Model, data: FitRun) -> dict[str, Any]:
+def estimate_load(model: RodModel, data: FitRun) -> dict[str, Any]:
     """The load (g) that best explains the measured tips on ``model``: the estimate, its
     standard deviation, and the rms of what remains. ValueError with fewer than 2 tips."""
     n = len(data.index)
     if n < 2:
         raise ValueError(f"tips: a load estimate needs at least 2 measured tips, the run has {n}")
-    held = play_many(data.path_kpa, np.array([model.params.plays_kpa]))[0][data.index]
-    held = np.clip(held, 0.0, [MAX_KPA[k] for k in ACTUATORS])
+    held = play_many(data.path_kpa, np.array([model.arm.plays_kpa]))[0][data.index]
+    held = np.clip(held, 0.0, model.arm.limits_kpa)
 
     def tips(load_g: float) -> np.ndarray:
-        return model.tip_positions(held[:, 0], held[:, 1], held[:, 2],
-                                   float(np.clip(load_g, 0.0, LOAD_MAX_G)))
+        return model.tip_positions(held, float(np.clip(load_g, 0.0, LOAD_MAX_G)))
 
     def residuals(x):
         return (tips(x[0]) - data.tips_m).ravel()
 
     def jacobian(x):
         h = 0.05 if x[0] + 0.05 <= LOAD_MAX_G else -0.05
-        batch = model.tip_positions(np.tile(held[:, 0], 2), np.tile(held[:, 1], 2),
-                                    np.tile(held[:, 2], 2),
+        batch = model.tip_positions(np.tile(held, (2, 1)),
                                     np.repeat([x[0], x[0] + h], n)).reshape(2, n, 3)
         return ((batch[1] - batch[0]) / h).reshape(-1, 1)
 

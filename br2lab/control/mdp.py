@@ -100,7 +100,7 @@ def valid_actions(i_bend, i_rot, lattice: Lattice) -> np.ndarray:
     """(..., 12) bool: which actions keep both pressures within [0, P_max]."""
     nb = np.asarray(i_bend)[..., None] + ACTION_STEPS[:, 0]
     nr = np.asarray(i_rot)[..., None] + ACTION_STEPS[:, 1]
-    return (nb >= 0) & (nb < lattice.bend_count) & (nr >= 0) & (nr < lattice.rot_count)
+    return (nb >= 0) & (nb < lattice.shape[0]) & (nr >= 0) & (nr < lattice.shape[1])
 
 
 def transition(i_bend, i_rot, actions, lattice: Lattice):
@@ -108,7 +108,7 @@ def transition(i_bend, i_rot, actions, lattice: Lattice):
     i_bend, i_rot, actions = np.asarray(i_bend), np.asarray(i_rot), np.asarray(actions)
     nb = i_bend + ACTION_STEPS[actions, 0]
     nr = i_rot + ACTION_STEPS[actions, 1]
-    valid = (nb >= 0) & (nb < lattice.bend_count) & (nr >= 0) & (nr < lattice.rot_count)
+    valid = (nb >= 0) & (nb < lattice.shape[0]) & (nr >= 0) & (nr < lattice.shape[1])
     return np.where(valid, nb, i_bend), np.where(valid, nr, i_rot), valid
 
 
@@ -122,8 +122,8 @@ def observe(tips_m: np.ndarray, i_bend, i_rot, target_m, lattice: Lattice,
         delta = np.rint(delta / spec.state_grid_m) * (spec.state_grid_m / spec.delta_unit_m)
     elif spec.delta_unit_m != 1.0:
         delta = delta / spec.delta_unit_m
-    pressures = np.stack([np.asarray(i_bend) / (lattice.bend_count - 1),
-                          np.asarray(i_rot) / (lattice.rot_count - 1)], axis=-1)
+    pressures = np.stack([np.asarray(i_bend) / (lattice.shape[0] - 1),
+                          np.asarray(i_rot) / (lattice.shape[1] - 1)], axis=-1)
     return np.concatenate([delta, pressures], axis=-1).astype(np.float32)
 
 

@@ -91,7 +91,7 @@ def nearest_reachable(workspace: Workspace, target_m) -> tuple[np.ndarray, np.nd
 
     Returns ((..., 2) indices (i_bend, i_rot), (...) distances). Half 0 only: mirror first.
     """
-    return workspace.nearest_on_half(check_target_m(target_m), half=0)
+    return workspace.nearest_on_sheet(check_target_m(target_m), sheet=0)
 
 
 def nearest_reachable_from(workspace: Workspace, source, target_m,
@@ -103,9 +103,9 @@ def nearest_reachable_from(workspace: Workspace, source, target_m,
     target = check_target_m(target_m).reshape(-1, 3)
     tips = workspace.tips_m[0]
     lattice = workspace.lattice
-    fb = axis_min_actions(np.arange(lattice.bend_count))
-    fr = axis_min_actions(np.arange(lattice.rot_count))
-    ib, ir = np.arange(lattice.bend_count), np.arange(lattice.rot_count)
+    fb = axis_min_actions(np.arange(lattice.shape[0]))
+    fr = axis_min_actions(np.arange(lattice.shape[1]))
+    ib, ir = np.arange(lattice.shape[0]), np.arange(lattice.shape[1])
     index = np.empty((source.shape[0], 2), dtype=np.int64)
     distance = np.empty(source.shape[0])
     for start in range(0, source.shape[0], 2048):
@@ -116,7 +116,7 @@ def nearest_reachable_from(workspace: Workspace, source, target_m,
                 + fr[np.abs(ir[None, :] - s[:, 1:])][:, None, :])
         cost = np.where(d <= dmin[:, None, None] + tie_m, cost, np.iinfo(np.int64).max)
         flat = cost.reshape(len(s), -1).argmin(axis=1)
-        index[start:start + 2048] = np.stack(np.divmod(flat, lattice.rot_count), axis=1)
+        index[start:start + 2048] = np.stack(np.divmod(flat, lattice.shape[1]), axis=1)
         distance[start:start + 2048] = dmin
     return index, distance
 
@@ -143,9 +143,9 @@ def min_actions_within(workspace: Workspace, source, target_m, tol_m: float = 0.
     source = np.asarray(source, dtype=np.int64).reshape(-1, 2)
     target = check_target_m(target_m).reshape(-1, 3)
     lattice = workspace.lattice
-    fb = axis_min_actions(np.arange(lattice.bend_count))
-    fr = axis_min_actions(np.arange(lattice.rot_count))
-    ib, ir = np.arange(lattice.bend_count), np.arange(lattice.rot_count)
+    fb = axis_min_actions(np.arange(lattice.shape[0]))
+    fr = axis_min_actions(np.arange(lattice.shape[1]))
+    ib, ir = np.arange(lattice.shape[0]), np.arange(lattice.shape[1])
     big = np.iinfo(np.int64).max // 4
     result = np.empty(source.shape[0], dtype=np.int64)
     for start in range(0, source.shape[0], 2048):
@@ -179,9 +179,9 @@ def exact_plan(workspace: Workspace, source, target_m, tol_m: float = 0.01) -> P
     fewest actions away among equally near points, e.g. all points of zero bending)."""
     lattice = workspace.lattice
     source = tuple(int(v) for v in source)
-    if not (0 <= source[0] < lattice.bend_count and 0 <= source[1] < lattice.rot_count):
+    if not (0 <= source[0] < lattice.shape[0] and 0 <= source[1] < lattice.shape[1]):
         raise ValueError(f"source = {source} is outside the lattice "
-                         f"[0, {lattice.bend_count - 1}] x [0, {lattice.rot_count - 1}]")
+                         f"[0, {lattice.shape[0] - 1}] x [0, {lattice.shape[1] - 1}]")
     goal, distance = nearest_reachable_from(workspace, [source], np.reshape(target_m, (1, 3)))
     goal, distance = goal[0], distance[0]
     actions = np.array(shortest_path(source, goal), dtype=np.int64)

@@ -22,7 +22,7 @@ Rules the plan follows, and why:
   whose model tip is nearest the target, by least squares on the model from the lattice
   point. On a model with play (a fitted one) the FREEs are brought to them from below (an
   ``approach`` step first) and commanded their play above, so the held pressures are the ones
-  solved for; predictions then follow the path of pressures (``BR2Model.tip_path``).
+  solved for; predictions then follow the path of pressures (``RodModel.tip_path``).
 """
 
 from __future__ import annotations
@@ -45,10 +45,10 @@ from br2lab.control.policy import (
 )
 from br2lab.control.rollout import rollout
 from br2lab.errors import FieldError
-from br2lab.physics.model import LOAD_MAX_G, BR2Model, validate_pressures
+from br2lab.physics.arm import LEGACY_ARM, Arm, load_arm
+from br2lab.physics.model import LOAD_MAX_G, RodModel
 from br2lab.physics.splines import TipSplines
-from br2lab.physics.workspace import HALVES, REACH_TOL_M, Lattice, Workspace, load_workspace
-from br2lab.units import BEND_MAX_KPA, ROT_MAX_KPA
+from br2lab.physics.workspace import REACH_TOL_M, Lattice, Workspace, load_workspace
 
 METHODS = ("policy", "exact")
 DEFAULT_TOLERANCE_M = 0.015
@@ -152,29 +152,35 @@ class PressurePlan:
                    tolerance_m=float(data.get("tolerance_m", DEFAULT_TOLERANCE_M)),
                    warnings=tuple(data.get("warnings", ())))
 
-    def check_limits(self) -> None:
-        """Raise ``ValueError`` if any setpoint crosses a limit or pressurises rot1 and rot2."""
+    def check_limits(self, arm: Arm | None = None) -> None:
+        """Raise ``ValueError`` if any setpoint crosses a limit of ``arm`` or pressurises two
+        channels of an exclusive group (``Arm.check_pressures``); ``arm`` defaults to the
+        BR²'s until plans carry their arm."""
         if not self.steps:
             raise ValueError("steps: a plan needs at least one step")
-        validate_pressures(np.array([s.bend_kpa for s in self.steps]),
-                           np.array([s.rot1_kpa for s in self.steps]),
-                           np.array([s.rot2_kpa for s in self.steps]))
+        arm = arm if arm is not None else load_arm(LEGACY_ARM)
+        arm.check_pressures(np.array([arm.vector(s.kpa) for s in self.steps]))
 
 
 def _tuple3(v) -> tuple[float, float, float]:
     return tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
 
 
+def _kpa_fields(arm: Arm, kpa) -> dict[str, float]:
+    """A pressure vector (C,) as a step's ``<channel>_kpa`` fields."""
+    return {f"{c}_kpa": float(v) for c, v in zip(arm.channel_names, kpa)}
+
+
 class Planner:
     """Plans waypoints on the model. Keeps workspaces and policies loaded (thread safe)."""
 
-    def __init__(self, model: BR2Model, lattice: Lattice | None = None,
+    def __init__(self, model: RodModel, lattice: Lattice | None = None,
                  default_policy: str | None = None, force_policy: bool = False,
                  policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = ()):
         """``policies`` and ``workspaces`` already loaded (evaluation plans with the policy it
         evaluates, on the workspaces it holds) are used as they are."""
         self.model = model
-        self.lattice = lattice or Lattice()
+        self.lattice = lattice or Lattice.from_arm(model.arm)
         self.default_policy = default_policy
         self.force_policy = force_policy
         self._workspaces: dict[float, Workspace] = {ws.load_g: ws for ws in workspaces}
@@ -260,14 +266,15 @@ class Planner:
             near = ws.tips_m[half][tuple(nearest_idx[w])]
             last = steps[-1]
             summaries.append(WaypointPlan(
-                index=w, target_m=_tuple3(target), half=HALVES[half], first_step=first,
+                index=w, target_m=_tuple3(target), half=self.lattice.sheet_label(half),
+                first_step=first,
                 n_steps=len(steps) - first, bend_kpa=last.bend_kpa, rot1_kpa=last.rot1_kpa,
                 rot2_kpa=last.rot2_kpa, predicted_tip_m=_tuple3(tip),
                 predicted_error_m=float(np.linalg.norm(tip - target)),
                 reachable=bool(nearest_dist[w] <= REACH_TOL_M),
                 nearest_reachable_m=_tuple3(near), nearest_distance_m=float(nearest_dist[w]),
                 optimal_steps=optimal, exact_steps=len(exact.actions)))
-        if any(self.model.params.plays_kpa):
+        if np.any(self.model.arm.plays_kpa):
             steps, summaries = self._along_the_path(steps, summaries, targets, ws.load_g)
         summaries = _judged(summaries, tolerance_m)
         plan = PressurePlan(
@@ -277,7 +284,7 @@ class Planner:
             waypoints=tuple(summaries), steps=tuple(steps),
             meta={"continuous": True} if continuous else {}, tolerance_m=tolerance_m,
             warnings=_warnings(summaries, tolerance_m))
-        plan.check_limits()
+        plan.check_limits(self.model.arm)
         return plan
 
     def _finish(self, target, half: int, last: PlanStep, load_g: float, waypoint: int,
@@ -288,14 +295,15 @@ class Planner:
         feel past their offsets; the command adds the offset and the play back (held from
         below), and never exceeds a limit."""
         splines = self.splines(load_g)
-        name = HALVES[half]
-        p = self.model.params
-        offset = np.array([p.bend_offset_kpa, p.rot1_offset_kpa if half == 0 else
-                           p.rot2_offset_kpa])
-        play = np.array([p.bend_play_kpa, p.rot1_play_kpa if half == 0 else p.rot2_play_kpa])
-        top = np.array([BEND_MAX_KPA, ROT_MAX_KPA]) - np.maximum(offset, 0.0) - play
-        u = np.clip(np.array(splines.felt(last.bend_kpa - play[0], last.kpa[name] - play[1],
-                                          half)).ravel(), 0.0, top)
+        arm = self.model.arm
+        channels = self.lattice.sheet_channels(half)
+        offset = np.array([arm.leaves[f"{c}.offset_kpa"] for c in channels])
+        play = np.array([arm.leaves[f"{c}.play_kpa"] for c in channels])
+        limit = np.array([arm.limits_kpa[arm.index(c)] for c in channels])
+        top = limit - np.maximum(offset, 0.0) - play
+        u = np.clip(np.array(splines.felt(last.kpa[channels[0]] - play[0],
+                                          last.kpa[channels[1]] - play[1], half)).ravel(),
+                    0.0, top)
         for _ in range(30):
             residual = splines.tip(u[0], u[1], half)[0] - target
             du, *_ = np.linalg.lstsq(splines.jacobian(u[0], u[1], half)[0], -residual,
@@ -305,13 +313,12 @@ class Planner:
                 break
             u = new
         command = np.where(u > 0.0, np.round(u + offset + play, 3), 0.0)
-        command = np.clip(command, 0.0, [BEND_MAX_KPA, ROT_MAX_KPA])
+        command = np.clip(command, 0.0, limit)
         tip = splines.tip(u[0], u[1], half)[0]
 
         def step(values, i, kind, predicted):
-            return PlanStep(step=i, waypoint=waypoint, bend_kpa=float(values[0]),
-                            rot1_kpa=float(values[1]) if name == "rot1" else 0.0,
-                            rot2_kpa=float(values[1]) if name == "rot2" else 0.0,
+            kpa = arm.vector(dict(zip(channels, values)), fill=0.0)
+            return PlanStep(step=i, waypoint=waypoint, **_kpa_fields(arm, kpa),
                             predicted_tip_m=_tuple3(predicted), kind=kind)
 
         out = []
@@ -336,8 +343,8 @@ class Planner:
 
     def _along_the_path(self, steps, summaries, targets, load_g):
         """Predictions of a model with play: the tip after each step along the whole path."""
-        path = np.array([[s.bend_kpa, s.rot1_kpa, s.rot2_kpa] for s in steps])
-        tips = self.model.tip_path(path[:, 0], path[:, 1], path[:, 2], load_g)
+        path = np.array([self.model.arm.vector(s.kpa) for s in steps])
+        tips = self.model.tip_path(path, load_g)
         steps = [dataclasses.replace(s, predicted_tip_m=_tuple3(t)) for s, t in zip(steps, tips)]
         summaries = [dataclasses.replace(w, predicted_tip_m=_tuple3(tips[w.last_step]),
                                          predicted_error_m=float(np.linalg.norm(
@@ -364,8 +371,9 @@ class Planner:
             steps = data["steps"]
             waypoint_of = np.array([int(s["waypoint"]) for s in steps], dtype=np.int64)
             numbers = [int(s["step"]) for s in steps]
-            pressures = np.array([[float(s[k]) for k in ("bend_kpa", "rot1_kpa", "rot2_kpa")]
-                                  for s in steps], dtype=float).reshape(-1, 3)
+            arm = self.model.arm
+            pressures = np.array([[float(s[f"{c}_kpa"]) for c in arm.channel_names]
+                                  for s in steps], dtype=float).reshape(-1, len(arm.channel_names))
             kinds = [str(s.get("kind", "move")) for s in steps]
         except PlanError as exc:
             raise bad(f"{exc.field.replace('waypoints', 'waypoints target_m')}: "
@@ -386,18 +394,17 @@ class Planner:
         if any(k not in STEP_KINDS for k in kinds):
             raise bad(f"a step's kind must be one of {', '.join(STEP_KINDS)}")
         try:
-            validate_pressures(pressures[:, 0], pressures[:, 1], pressures[:, 2])
+            arm.check_pressures(pressures)
         except ValueError as exc:
             raise bad(str(exc)) from None
-        tips = self.model.tip_positions(pressures[:, 0], pressures[:, 1], pressures[:, 2],
-                                        load_g)
+        tips = self.model.tip_positions(pressures, load_g)
         ws = self.workspace(load_g)
         mirrored, halves = to_rot1_half(targets)
         nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
         plan_steps = tuple(
-            PlanStep(step=i, waypoint=int(waypoint_of[i]), bend_kpa=float(p[0]),
-                     rot1_kpa=float(p[1]), rot2_kpa=float(p[2]), predicted_tip_m=_tuple3(tips[i]),
-                     kind=kinds[i]) for i, p in enumerate(pressures))
+            PlanStep(step=i, waypoint=int(waypoint_of[i]), **_kpa_fields(arm, p),
+                     predicted_tip_m=_tuple3(tips[i]), kind=kinds[i])
+            for i, p in enumerate(pressures))
         summaries = []
         previous, previous_half = (0, 0), 0
         for w, target in enumerate(targets):
@@ -409,9 +416,9 @@ class Planner:
             previous_half = half
             near = ws.tips_m[half][tuple(np.atleast_2d(nearest_idx)[w])]
             summaries.append(WaypointPlan(
-                index=w, target_m=_tuple3(target), half=HALVES[half], first_step=int(idx[0]),
-                n_steps=int(idx.size), bend_kpa=float(pressures[last, 0]),
-                rot1_kpa=float(pressures[last, 1]), rot2_kpa=float(pressures[last, 2]),
+                index=w, target_m=_tuple3(target), half=self.lattice.sheet_label(half),
+                first_step=int(idx[0]),
+                n_steps=int(idx.size), **_kpa_fields(arm, pressures[last]),
                 predicted_tip_m=_tuple3(tips[last]),
                 predicted_error_m=float(np.linalg.norm(tips[last] - target)),
                 reachable=bool(np.atleast_1d(nearest_dist)[w] <= REACH_TOL_M),
@@ -433,19 +440,19 @@ class Planner:
                             meta={"adopted": True}, tolerance_m=tolerance_m,
                             warnings=_warnings(summaries, tolerance_m))
 
-    def _nearest_index(self, kpa) -> tuple[int, int]:
-        """The lattice point nearest a setpoint (bend, rot1, rot2) on its half."""
-        lat = self.lattice
-        rot = kpa[1] if kpa[1] > 0 else kpa[2]
-        return (int(np.clip(np.rint(kpa[0] / lat.bend_step_kpa), 0, lat.bend_count - 1)),
-                int(np.clip(np.rint(rot / lat.rot_step_kpa), 0, lat.rot_count - 1)))
+    def _nearest_index(self, kpa) -> tuple[int, ...]:
+        """The lattice point nearest a setpoint (C,) on its sheet: per axis, the pressure of the
+        one of its channels that is on, to the nearest step."""
+        arm, lat = self.model.arm, self.lattice
+        values = np.array([max(kpa[arm.index(c)] for c in axis.channels) for axis in lat.axes])
+        return tuple(int(v) for v in np.clip(np.rint(values / lat.steps_kpa), 0,
+                                             np.array(lat.shape) - 1))
 
     def _steps(self, ws: Workspace, path, half: int, waypoint: int, start: int, kind: str):
-        idx = np.asarray(path, dtype=np.int64).reshape(-1, 2)
-        bend, rot1, rot2 = ws.lattice.pressures(idx[:, 0], idx[:, 1], half)
-        tips = ws.tips_m[half][idx[:, 0], idx[:, 1]]
-        return [PlanStep(step=start + i, waypoint=waypoint, bend_kpa=float(bend[i]),
-                         rot1_kpa=float(rot1[i]), rot2_kpa=float(rot2[i]),
+        idx = np.asarray(path, dtype=np.int64).reshape(-1, ws.lattice.dims)
+        kpa = ws.lattice.pressures(idx, half)
+        tips = ws.tip(idx, half)
+        return [PlanStep(step=start + i, waypoint=waypoint, **_kpa_fields(self.model.arm, kpa[i]),
                          predicted_tip_m=_tuple3(tips[i]), kind=kind) for i in range(len(idx))]
 
 

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from br2lab.control.mdp import N_ACTIONS, OBS_DIM, MDPSpec, observe
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.physics.workspace import Lattice
 from br2lab.resources import POLICIES_DIR
 
@@ -146,7 +146,7 @@ class QPolicy:
     def observe(self, tips_m: np.ndarray, i_bend, i_rot, target_m) -> np.ndarray:
         """Observations (N, 5) as the policy saw them in training (``br2lab.control.mdp.observe``).
 
-        ``tips_m`` is a (bend_count, rot_count, 3) tip table, e.g. ``workspace.tips_m[0]``.
+        ``tips_m`` is a (*lattice.shape, 3) tip table of one sheet, e.g. ``workspace.tips_m[0]``.
         """
         return observe(tips_m, np.asarray(i_bend), np.asarray(i_rot), target_m, self.lattice,
                        self.spec)
@@ -240,7 +240,7 @@ def read_card(name: str | None = None, directory: str | Path | None = None) -> t
     return path, card
 
 
-def load_policy(name: str | None = None, *, model: BR2Model, force: bool = False,
+def load_policy(name: str | None = None, *, model: RodModel, force: bool = False,
                 directory: str | Path | None = None, lattice: Lattice | None = None) -> QPolicy:
     """Load a frozen policy by name (or directory path); default ``DEFAULT_POLICY``.
 
@@ -259,7 +259,15 @@ def load_policy(name: str | None = None, *, model: BR2Model, force: bool = False
             f"model in use is {model.hash()}: its actions were learnt on another workspace. "
             "Retrain it on this model (br2lab train --model FILE), plan with method 'exact' "
             "(which works on any model at once), or force the load (force=True / --force).")
-    card_lattice = Lattice(**card["lattice"])
+    arm_lattice = Lattice.from_arm(model.arm)
+    if arm_lattice is None:
+        raise PolicyMismatchError(f"policy {card['name']!r}: arm {model.arm.name} has no "
+                                  "lattice, and a policy's actions are steps of one")
+    try:
+        card_lattice = arm_lattice.with_payload(card["lattice"])
+    except ValueError as exc:
+        raise PolicyMismatchError(f"policy {card['name']!r}: its card's lattice does not fit "
+                                  f"arm {model.arm.name}'s ({exc}). " + retrain) from None
     trained_on = card.get("lattice_hash", card_lattice.hash())
     if not force:
         if card_lattice.hash() != trained_on:

@@ -59,10 +59,10 @@ def check_sources(workspace: Workspace, sources) -> np.ndarray:
     if src.ndim != 2 or src.shape[1] != 2 or not np.issubdtype(src.dtype, np.integer):
         raise ValueError(f"sources must be (N, 2) integer lattice indices, got {src.shape}")
     lat = workspace.lattice
-    if np.any((src[:, 0] < 0) | (src[:, 0] >= lat.bend_count) | (src[:, 1] < 0)
-              | (src[:, 1] >= lat.rot_count)):
-        raise ValueError(f"sources: indices outside the lattice [0, {lat.bend_count - 1}] x "
-                         f"[0, {lat.rot_count - 1}]")
+    if np.any((src[:, 0] < 0) | (src[:, 0] >= lat.shape[0]) | (src[:, 1] < 0)
+              | (src[:, 1] >= lat.shape[1])):
+        raise ValueError(f"sources: indices outside the lattice [0, {lat.shape[0] - 1}] x "
+                         f"[0, {lat.shape[1] - 1}]")
     return src.astype(np.int64)
 
 

@@ -20,7 +20,7 @@ import torch
 
 from br2lab.control.policy import CARD_FILE, CARD_VERSION, WEIGHTS_FILE, QPolicy
 from br2lab.learning.dqn import TrainResult
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.physics.workspace import Lattice, Workspace
 
 
@@ -44,7 +44,7 @@ def _git_sha() -> str | None:
 
 
 def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace,
-                model: BR2Model, name: str | None = None) -> Path:
+                model: RodModel, name: str | None = None) -> Path:
     """Write ``weights.pt`` and ``card.json`` for a trained network; returns the directory."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -57,8 +57,8 @@ def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace
         "card_version": CARD_VERSION, "name": name or directory.name,
         "preset": result.config.preset, "seed": result.config.seed,
         "config": result.config.to_dict(), "mdp": result.config.mdp_spec().to_dict(),
-        "model_hash": model.hash(), "model_params": model.params.to_dict(),
-        "lattice": dict(workspace.lattice.__dict__), "lattice_hash": workspace.lattice.hash(),
+        "model_hash": model.hash(), "arm": model.arm.name, "model_params": model.arm.parameters,
+        "lattice": workspace.lattice.payload(), "lattice_hash": workspace.lattice.hash(),
         "trained_load_g": workspace.load_g,
         "training": {"episodes": result.episodes, "env_steps": result.env_steps,
                      "updates": result.updates, "seconds": round(result.seconds, 1),

@@ -46,8 +46,8 @@ def step_reward(error_prev_m, error_next_m, i_bend_next, i_rot_next, valid, latt
     """
     error_prev_m, error_next_m = np.asarray(error_prev_m), np.asarray(error_next_m)
     margin = spec.boundary_margin_steps
-    near_limit = ((np.asarray(i_bend_next) >= lattice.bend_count - 1 - margin)
-                  | (np.asarray(i_rot_next) >= lattice.rot_count - 1 - margin))
+    near_limit = ((np.asarray(i_bend_next) >= lattice.shape[0] - 1 - margin)
+                  | (np.asarray(i_rot_next) >= lattice.shape[1] - 1 - margin))
     zeta = np.where(near_limit, -spec.boundary_penalty, 0.0)
     shaped = (-spec.step_cost + (error_prev_m - spec.shaping_gamma * error_next_m)
               / spec.error_unit_m + zeta)
@@ -87,9 +87,9 @@ def _check_index(index, lattice: Lattice, field: str) -> tuple[int, int]:
     except (TypeError, ValueError):
         raise ValueError(f"{field} must be a pair of lattice indices (i_bend, i_rot), "
                          f"got {index!r}") from None
-    if not (0 <= i_bend < lattice.bend_count and 0 <= i_rot < lattice.rot_count):
+    if not (0 <= i_bend < lattice.shape[0] and 0 <= i_rot < lattice.shape[1]):
         raise ValueError(f"{field} = ({i_bend}, {i_rot}) is outside the lattice "
-                         f"[0, {lattice.bend_count - 1}] x [0, {lattice.rot_count - 1}]")
+                         f"[0, {lattice.shape[0] - 1}] x [0, {lattice.shape[1] - 1}]")
     return i_bend, i_rot
 
 
@@ -280,8 +280,8 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
         return {"error_m": error, "reached": error <= self.spec_mdp.target_tol_m,
                 "action_mask": valid_actions(i_bend, i_rot, self.lattice).astype(np.int8),
                 "index": np.array(self._index, dtype=np.int64),
-                "pressures_kpa": np.array([i_bend * self.lattice.bend_step_kpa,
-                                           i_rot * self.lattice.rot_step_kpa]),
+                "pressures_kpa": np.array([i_bend * self.lattice.axes[0].step_kpa,
+                                           i_rot * self.lattice.axes[1].step_kpa]),
                 "target_m": self._target_m.copy()}
 
 
@@ -366,12 +366,12 @@ class BR2LatticeVectorEnv(VectorEnv):
 
     def _check_indices(self, index, n: int, field: str) -> np.ndarray:
         index = np.broadcast_to(np.asarray(index, dtype=np.int64), (n, 2))
-        bad = ((index[:, 0] < 0) | (index[:, 0] >= self.lattice.bend_count)
-               | (index[:, 1] < 0) | (index[:, 1] >= self.lattice.rot_count))
+        bad = ((index[:, 0] < 0) | (index[:, 0] >= self.lattice.shape[0])
+               | (index[:, 1] < 0) | (index[:, 1] >= self.lattice.shape[1]))
         if bad.any():
             raise ValueError(f"{field} has indices outside the lattice "
-                             f"[0, {self.lattice.bend_count - 1}] x "
-                             f"[0, {self.lattice.rot_count - 1}]")
+                             f"[0, {self.lattice.shape[0] - 1}] x "
+                             f"[0, {self.lattice.shape[1] - 1}]")
         return index
 
     def step(self, actions):

@@ -62,7 +62,7 @@ def greedy_lookahead(workspace: Workspace, sources, targets_m, max_steps: int | 
         nb = ib[:, None] + ACTION_STEPS[:, 0]
         nr = ir[:, None] + ACTION_STEPS[:, 1]
         valid = valid_actions(ib, ir, lattice) & allowed
-        nb, nr = np.clip(nb, 0, lattice.bend_count - 1), np.clip(nr, 0, lattice.rot_count - 1)
+        nb, nr = np.clip(nb, 0, lattice.shape[0] - 1), np.clip(nr, 0, lattice.shape[1] - 1)
         e = np.linalg.norm(tips[nb, nr] - target[:, None, :], axis=2)
         e = np.where(valid, e, np.inf)
         now = np.linalg.norm(tips[ib, ir] - target, axis=1)
@@ -171,9 +171,11 @@ def evaluate(policy, workspaces: dict[float, Workspace], n: int = 10_000, seed: 
 
 def paper_waypoints_m(workspace_0g: Workspace) -> np.ndarray:
     """(4, 3) the tips at the paper's 0 g pressures of Table II."""
-    bend, rot = np.array(PAPER_WAYPOINTS_KPA).T
-    ib, ir, half = workspace_0g.lattice.indices(bend, rot)
-    return workspace_0g.tips_m[0][ib, ir]
+    lattice = workspace_0g.lattice
+    kpa = np.zeros((len(PAPER_WAYPOINTS_KPA), len(lattice.channels)))
+    kpa[:, [lattice.channels.index(c) for c in lattice.sheet_channels(0)]] = PAPER_WAYPOINTS_KPA
+    index, _ = lattice.indices(kpa)
+    return workspace_0g.tip(index, 0)
 
 
 def waypoint_tables(policy, model, workspaces: dict[float, Workspace],
@@ -224,7 +226,7 @@ paper's first), and a lateral sweep at constant bending (its second)."""
 
 def fig3_waypoints(lattice) -> list[list[tuple[int, int]]]:
     """``FIG3_TRAJECTORIES`` as lattice indices (on the paper's lattice (50, 0), (50, 28), ...)."""
-    scale = np.array([lattice.bend_count - 1, lattice.rot_count - 1])
+    scale = np.array([lattice.shape[0] - 1, lattice.shape[1] - 1])
     return [[tuple(int(v) for v in np.rint(np.array(f) * scale)) for f in traj]
             for traj in FIG3_TRAJECTORIES]
 

@@ -572,6 +572,11 @@ class Arm:
         draw order (``[random]``, or the generic spreads of the leaves' kinds)."""
         return self._s.random
 
+    @property
+    def nominal(self) -> Arm:
+        """This arm with its description's own values (what ``with_params`` started from)."""
+        return Arm(self._s, {path: float(v) for path, (_, v) in _leaf_values(self.spec).items()})
+
     def with_params(self, values: Mapping[str, float]) -> Arm:
         """A new Arm with these parameters (public names) set, ties together; ``ArmError``
         (a ValueError) naming a name it does not know, a value that is not a finite number or
@@ -762,7 +767,8 @@ class Arm:
                               ("extension_per_kpa", "stretch 1 + sum x e")):
                 worst = 1.0 + self._worst(seg, key)
                 if worst <= 0:
-                    names = sorted({name_of(f"{c}.{key}") for c in seg.channels})
+                    names = sorted({name_of(f"{c}.{key}") for c in seg.channels
+                                    if self._leaves[f"{c}.{key}"]})
                     limits = ", ".join(f"{c} {self.channels[self.index(c)].limit_kpa:g}"
                                        for c in seg.channels)
                     raise ArmError(f"{', '.join(names)}: make the {what} of segment {seg.name} "
@@ -950,6 +956,8 @@ def _resolve(spec: ArmSpec, source: str) -> Arm:
         if not CHANNEL_PATTERN.match(alias) and alias not in kinds:
             raise bad(where, "must be a lower-case name (letters, digits, '_'), or a leaf's "
                              "own path")
+        if alias in ("arm", "model"):
+            raise bad(where, "is reserved (the model hash's own keys)")
         leaves = (target,) if isinstance(target, str) else tuple(target)
         if not leaves:
             raise bad(where, "must name at least one leaf")

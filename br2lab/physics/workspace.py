@@ -434,7 +434,8 @@ def sample_pressures(arm: Arm, points: int = 4096, seed: int = 0) -> np.ndarray:
     grouped = {c for g in arm.exclusive for c in g}
     for k, choice in enumerate(choices):
         free = [i for i, c in enumerate(names) if c not in grouped or c in choice]
-        unit = qmc.Sobol(d=len(free), scramble=True, seed=[seed, k]).random_base2(
+        rng = np.random.default_rng([seed, k])
+        unit = qmc.Sobol(d=len(free), scramble=True, seed=rng).random_base2(
             max(1, (per - 1).bit_length()))
         block = np.zeros((len(unit), len(names)))
         block[:, free] = unit * arm.limits_kpa[free]

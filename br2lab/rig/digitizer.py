@@ -30,7 +30,6 @@ import numpy as np
 from br2lab.physics.model import play
 from br2lab.rig import hci
 from br2lab.rig.registration import RigidTransform
-from br2lab.units import MAX_KPA
 
 __all__ = ["Digitizer", "DigitizerDisconnected", "DigitizerError", "DigitizerInfo",
            "ManualDigitizer", "MicroScribeDigitizer", "SimDigitizer", "TipSample"]
@@ -122,7 +121,8 @@ class SimDigitizer:
     model, to rehearse the sim-to-real gap). Each read puts the reached pressures through the
     arm's play (the FREEs' hysteresis; its state is kept from read to read, so the tip follows
     the path of pressures the executor samples through every settle window), then its offsets,
-    and looks the tip up in a table of the arm at the load it carries.
+    and looks the tip up in a table of the arm at the load it carries (the tip splines of a
+    two-axis lattice; an arm without one is solved directly, slower).
 
     The rod model refuses pressures outside the limits and both rotating FREEs at once; the
     regulators can briefly reach either (static error, or one FREE still venting while the
@@ -152,16 +152,15 @@ class SimDigitizer:
         self.offset_m = offset
         self._rng = np.random.default_rng(seed)
         self._seq = 0
-        self._held = np.zeros(3)          # the play's state: what each FREE holds (kPa)
+        self._held = np.zeros(len(model.arm.channel_names))   # the play's state (kPa)
         self._tables: dict = {}
 
     def connect(self) -> DigitizerInfo:
         self._splines(self.true_load_g)   # tabulate now, not during the first run's first step
-        params = self.model.params
-        return DigitizerInfo(kind="sim", model="BR2Model rod", details={
+        return DigitizerInfo(kind="sim", model=f"RodModel rod ({self.model.arm.name})", details={
             "true_load_g": self.pinned_load_g, "noise_m": self.noise_m,
             "offset_m": self.offset_m.tolist(), "model_hash": self.model.hash(),
-            "hysteresis": any(params.plays_kpa)})
+            "hysteresis": bool(np.any(self.model.arm.plays_kpa))})
 
     def carry(self, load_g: float) -> float:
         """The load the arm carries from now on, unless the rig file pins one; returns the load
@@ -177,15 +176,21 @@ class SimDigitizer:
         1e-5 mm of a direct solve for the nominal laws, ``tests/rig/test_digitizer_sim.py``, at
         about 10 µs a reading instead of ~30 ms)."""
         splines = self._splines(self.true_load_g)
-        p = self.model.params
+        arm = self.model.arm
+        if splines is None:                  # no two-axis lattice: the rod model itself
+            return self.model.tip_positions(_netted(arm, kpa), self.true_load_g)[0]
+        first, second = (axis.channels for axis in splines.lattice.axes)
         felt = {}
-        for half, name in ((0, "rot1"), (1, "rot2")):
-            bend, felt[name] = splines.felt(kpa.get("bend", 0.0), kpa.get(name, 0.0), half)
+        for sheet, name in enumerate(second):
+            bend, felt[name] = splines.felt(kpa.get(first[0], 0.0), kpa.get(name, 0.0), sheet)
         bend = round(float(bend), 2)                               # 0.01 kPa, as a gauge reads
-        twist1, twist2 = p.rot1_gain * float(felt["rot1"]), p.rot2_gain * float(felt["rot2"])
+        if len(second) == 1:
+            return splines.tip(bend, round(float(felt[second[0]]), 2), 0)[0]
+        gain = [arm.leaves[f"{name}.gain"] for name in second]
+        twist1, twist2 = gain[0] * float(felt[second[0]]), gain[1] * float(felt[second[1]])
         half = 0 if twist1 >= twist2 else 1
-        rot = (twist1 - twist2) / p.rot1_gain if half == 0 else (twist2 - twist1) / p.rot2_gain
-        rot = round(min(rot, MAX_KPA[("rot1", "rot2")[half]]), 2)
+        rot = (twist1 - twist2) / gain[0] if half == 0 else (twist2 - twist1) / gain[1]
+        rot = round(min(rot, arm.limits_kpa[arm.index(second[half])]), 2)
         return splines.tip(bend, rot, half)[0]
 
     def _true_kpa(self) -> dict[str, float] | None:
@@ -201,16 +206,22 @@ class SimDigitizer:
         """The arm's tip splines at ``load_g`` (one load at a time: runs change it rarely)."""
         if self._tables.get("load") != load_g:
             from br2lab.physics.splines import TipSplines
+            from br2lab.physics.workspace import Lattice
 
-            self._tables = {"load": load_g, "splines": TipSplines(self.model, load_g)}
+            lattice = Lattice.from_arm(self.model.arm)
+            two_axes = lattice is not None and lattice.dims == 2 and \
+                len(lattice.axes[0].channels) == 1
+            self._tables = {"load": load_g, "splines": TipSplines(self.model, load_g, lattice)
+                            if two_axes else None}
         return self._tables["splines"]
 
     def read(self) -> TipSample:
         reading = self.regulator.read()
         truth = self._true_kpa() or reading.kpa
-        reached = np.array([truth.get(name, 0.0) for name in ("bend", "rot1", "rot2")])
-        self._held = play(reached[None], self.model.params.plays_kpa, self._held)[0]
-        tip = self.tip_at(dict(zip(("bend", "rot1", "rot2"), self._held))) + self.offset_m
+        names = self.model.arm.channel_names
+        reached = np.array([truth.get(name, 0.0) for name in names])
+        self._held = play(reached[None], self.model.arm.plays_kpa, self._held)[0]
+        tip = self.tip_at(dict(zip(names, self._held))) + self.offset_m
         if self.noise_m:
             tip = tip + self._rng.normal(0.0, self.noise_m, 3)
         self._seq += 1
@@ -225,6 +236,17 @@ class SimDigitizer:
 
     def close(self) -> None:
         pass
+
+
+def _netted(arm, kpa: dict[str, float]) -> np.ndarray:
+    """Held pressures (C,) clamped to the limits, each exclusive group netted to its channel
+    held highest (what the rod model accepts; a twin's regulators briefly reach more)."""
+    held = np.clip(np.array([kpa.get(c, 0.0) for c in arm.channel_names]), 0.0, arm.limits_kpa)
+    for group in arm.exclusive:
+        columns = [arm.index(c) for c in group]
+        top = columns[int(np.argmax(held[columns]))]
+        held[[c for c in columns if c != top]] = 0.0
+    return held
 
 
 # -- MicroScribe --------------------------------------------------------------------------------

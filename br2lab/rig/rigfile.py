@@ -30,7 +30,6 @@ from pydantic import (
     model_validator,
 )
 
-from br2lab.physics.model import RodParams
 from br2lab.resources import RIGS_DIR
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
@@ -252,8 +251,10 @@ class RunSpec(_Table):
 
 class ArmSpec(BaseModel):
     """The simulated arm's truth (the sim digitizer only): ``random = SEED`` draws an arm
-    (``br2lab.physics.arms``), and any ``RodParams`` field set here overrides it. Without an
-    ``[arm]`` table the simulated arm is the model in use."""
+    (``br2lab.physics.arms``) around the model's arm's own description, and any of its
+    parameters set here overrides it (checked against the BR²'s when the file is read, against
+    the model's arm when the digitizer is made). Without an ``[arm]`` table the simulated arm
+    is the model in use."""
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
@@ -261,20 +262,21 @@ class ArmSpec(BaseModel):
 
     @model_validator(mode="after")
     def _known_parameters(self) -> ArmSpec:
-        self.params()
+        self.arm()
         return self
 
     @property
     def overrides(self) -> dict[str, float]:
         return dict(self.model_extra or {})
 
-    def params(self) -> RodParams:
-        """The arm: the nominal parameters, randomised when asked, then the overrides."""
-        import dataclasses
-
+    def arm(self, model_arm=None):
+        """The arm: ``model_arm``'s description (default the BR²'s), randomised when asked,
+        then the overrides."""
+        from br2lab.physics.arm import LEGACY_ARM, ArmError, load_arm
         from br2lab.physics.arms import random_arm
 
-        fields = {f.name for f in dataclasses.fields(RodParams)}
+        base = (model_arm if model_arm is not None else load_arm(LEGACY_ARM)).nominal
+        fields = base.parameter_info
         for key, value in self.overrides.items():
             if key not in fields:
                 raise ValueError(f"arm.{key} is not a rod parameter (known: random, "
@@ -282,11 +284,11 @@ class ArmSpec(BaseModel):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or \
                     not math.isfinite(value):
                 raise ValueError(f"arm.{key} = {value!r} must be a finite number")
-        base = random_arm(self.random) if self.random is not None else RodParams()
         try:
-            return dataclasses.replace(base, **{k: float(v) for k, v in self.overrides.items()})
-        except ValueError as exc:
-            raise ValueError(f"arm: {str(exc).removeprefix('RodParams.')}") from None
+            base = random_arm(self.random, base) if self.random is not None else base
+            return base.with_params({k: float(v) for k, v in self.overrides.items()})
+        except ArmError as exc:
+            raise ValueError(f"arm: {exc}") from None
 
 
 class CalibrationSpec(_Table):
@@ -404,8 +406,7 @@ class RigConfig(_Table):
                 raise ValueError("the sim digitizer needs the regulator whose pressures it reads "
                                  "and the rod model of the simulated arm")
             if self.arm is not None:
-                from br2lab.physics.model import BR2Model
-                model = BR2Model(self.arm.params(), n_steps=model.n_steps, tol=model.tol)
+                model = model.with_arm(self.arm.arm(model.arm))
             return SimDigitizer(regulator, model, true_load_g=d.true_load_g, noise_m=d.noise_m,
                                 offset_m=d.offset_m, seed=d.seed)
         if d.kind == "microscribe":

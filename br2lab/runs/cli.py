@@ -50,7 +50,7 @@ def add_commands(subparsers) -> None:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from br2lab.control.calibration import FIT_PARAMS, CalibrationError, FitRun, fit
+    from br2lab.control.calibration import CalibrationError, FitRun, fit
     from br2lab.physics.modelfile import save_model
     from br2lab.runs.store import (
         LIVE_STATES,
@@ -83,15 +83,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             runs.append(FitRun.from_records(run, store.setpoints(run_id), store.samples(run_id)))
     finally:
         store.close()
-    params = tuple(p for p in args.fit.split(",") if p) if args.fit else FIT_PARAMS
+    params = tuple(p for p in args.fit.split(",") if p) if args.fit else None
     fitted = fit(base, runs, name=out.stem, params=params, pressures=args.pressures,
                  folds=args.folds)
     report = fitted.fit
     print(f"fitted {fitted.name} to runs {', '.join(map(str, args.runs))}: "
           f"{report['n_points']} points in {report['seconds']:.1f} s")
     for name in report["params"]:
-        print(f"  {name:<26} {getattr(base.params, name):>12.6g} -> "
-              f"{getattr(fitted.params, name):>12.6g} ± {fitted.uncertainty[name]:.2g}")
+        print(f"  {name:<26} {base.arm.parameters[name]:>12.6g} -> "
+              f"{fitted.arm.parameters[name]:>12.6g} ± {fitted.uncertainty[name]:.2g}")
     held = report["kfold_rms_m"]
     print(f"rms {1000 * report['rms_before_m']:.2f} mm ({base.name}) -> "
           f"{1000 * report['rms_m']:.2f} mm, held out "

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from br2lab.control.calibration import FIT_PARAMS, Calibration, FitRun
+from br2lab.control.calibration import Calibration, FitRun
 from br2lab.control.controllers import OpenLoop
 from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.load import LoadEstimate
@@ -617,7 +617,7 @@ class Lab:
             data.append(FitRun.from_records(run, self.store.setpoints(run_id),
                                             self.store.samples(run_id)))
         return self.planning.fit(base_model, data, name=name,
-                                 params=tuple(params) if params else FIT_PARAMS,
+                                 params=tuple(params) if params else None,
                                  pressures=pressures, folds=folds)
 
     # -- what the routes read ---------------------------------------------------------------

@@ -108,8 +108,8 @@ def _workspace(planners: Planners, load_g: float, model=None) -> dict:
     ws = planners.get(model).workspace(load_g)
     low, high = ws.bounding_box()
     return {"load_g": ws.load_g, "shape": list(ws.lattice.shape),
-            "bend_kpa": ws.lattice.bend_kpa.round(3).tolist(),
-            "rot_kpa": ws.lattice.rot_kpa.round(3).tolist(),
+            "bend_kpa": ws.lattice.axes[0].values_kpa.round(3).tolist(),
+            "rot_kpa": ws.lattice.axes[1].values_kpa.round(3).tolist(),
             "rot1": np.round(ws.tips_m[0], 5).tolist(),
             "rot2": np.round(ws.tips_m[1], 5).tolist(),
             "bounding_box_m": [low.tolist(), high.tolist()]}
@@ -128,7 +128,8 @@ def _estimate_load(planners: Planners, model, data):
 
 
 def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
-    path = model_file.model.backbone(kpa["bend"], kpa["rot1"], kpa["rot2"], load_g)[0]
+    model = model_file.model
+    path = model.backbone(model.arm.vector(kpa, fill=0.0), load_g)[0]
     return np.round(path, 5).tolist()
 
 

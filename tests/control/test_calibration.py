@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -16,15 +14,17 @@ from br2lab.control.calibration import (
     design,
     fit,
 )
-from br2lab.physics.model import BR2Model, RodParams
+from br2lab.physics.arm import Arm
+from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import load_model
 from br2lab.units import ACTUATORS, MAX_KPA
+from tests.br2 import br2_arm, kpa
 
-TWIN = RodParams(bend_stiffness_nm2=0.018, kappa_max_per_m=7.1, tau_max_rad_per_m=4.8,
-                 bend_exponent=1.18, bend_offset_kpa=9.0, rot1_offset_kpa=4.0,
-                 rot2_offset_kpa=2.0, rot2_gain=1.08, stiffening_bend_per_kpa=0.0012,
-                 base_tilt_x_rad=0.012, base_tilt_y_rad=-0.02, bend_play_kpa=2.5,
-                 rot1_play_kpa=3.0, rot2_play_kpa=2.0, tip_mass_g=2.0)
+TWIN = br2_arm(bend_stiffness_nm2=0.018, kappa_max_per_m=7.1, tau_max_rad_per_m=4.8,
+               bend_exponent=1.18, bend_offset_kpa=9.0, rot1_offset_kpa=4.0,
+               rot2_offset_kpa=2.0, rot2_gain=1.08, stiffening_bend_per_kpa=0.0012,
+               base_tilt_x_rad=0.012, base_tilt_y_rad=-0.02, bend_play_kpa=2.5,
+               rot1_play_kpa=3.0, rot2_play_kpa=2.0, tip_mass_g=2.0)
 """A twin arm (rot1's gain at 1: the fit's tau_max is rot1's twist)."""
 
 RECOVERED = ("bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend_exponent",
@@ -34,10 +34,10 @@ RECOVERED = ("bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend
 other without changing the tips: the held-out error says so)."""
 
 
-def synthesize(arm: RodParams, setpoints, load_g=0.0, noise_m=0.0, seed=0, run_id=1):
+def synthesize(arm: Arm, setpoints, load_g=0.0, noise_m=0.0, seed=0, run_id=1):
     """The run store's rows of a session on ``arm``, its tips computed along the path."""
     path = np.array([[sp.kpa[k] for k in ACTUATORS] for sp in setpoints])
-    tips = BR2Model(arm).tip_path(path[:, 0], path[:, 1], path[:, 2], load_g)
+    tips = RodModel(arm).tip_path(path, load_g)
     tips = tips + np.random.default_rng(seed).normal(0.0, noise_m, tips.shape)
     rows = [{"step": i, "kind": sp.kind, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
             for i, sp in enumerate(setpoints)]
@@ -92,8 +92,8 @@ def test_a_fit_recovers_the_parameters_of_a_twin_arm(twin_fit):
     assert report["rms_before_m"] > 0.01 and report["rms_m"] < 1e-4
     assert report["kfold_rms_m"] < 5e-4 and report["n_points"] == 36
     for name in RECOVERED:
-        assert getattr(fitted.params, name) == pytest.approx(getattr(TWIN, name), rel=0.05,
-                                                             abs=5e-4), name
+        assert fitted.arm.parameters[name] == pytest.approx(TWIN.parameters[name], rel=0.05,
+                                                            abs=5e-4), name
     assert fitted.provenance["kind"] == "fitted" and fitted.provenance["runs"] == [1]
     assert set(fitted.uncertainty) == set(report["params"])
     assert len(report["residuals"]) == 36
@@ -105,10 +105,9 @@ def test_the_fitted_model_predicts_poses_it_never_saw(twin_fit):
     bend, rot = rng.uniform(20, 170, 30), rng.uniform(0, 190, 30)
     for half in ("rot1", "rot2"):
         r1, r2 = (rot, 0 * rot) if half == "rot1" else (0 * rot, rot)
-        arm = BR2Model(dataclasses.replace(TWIN, bend_play_kpa=0, rot1_play_kpa=0,
-                                           rot2_play_kpa=0)).tip_positions(bend, r1, r2, 6.0)
-        ours = BR2Model(dataclasses.replace(fitted.params, bend_play_kpa=0, rot1_play_kpa=0,
-                                            rot2_play_kpa=0)).tip_positions(bend, r1, r2, 6.0)
+        no_play = {"bend_play_kpa": 0, "rot1_play_kpa": 0, "rot2_play_kpa": 0}
+        arm = RodModel(TWIN.with_params(no_play)).tip_positions(kpa(bend, r1, r2), 6.0)
+        ours = RodModel(fitted.arm.with_params(no_play)).tip_positions(kpa(bend, r1, r2), 6.0)
         assert np.linalg.norm(arm - ours, axis=1).max() < 1e-3, half
 
 
@@ -125,8 +124,10 @@ def test_bad_fits_are_refused_naming_the_field():
     few = synthesize(TWIN, design(6))
     with pytest.raises(CalibrationError, match="runs: have 6 measured tips"):
         fit(load_model(), [few], name="few")
-    with pytest.raises(CalibrationError, match="fit: 'length_m' is not a parameter"):
-        fit(load_model(), [data], name="x", params=["length_m"])
+    with pytest.raises(CalibrationError, match="fit: 'gravity_m_s2' is not a parameter"):
+        fit(load_model(), [data], name="x", params=["gravity_m_s2"])
+    with pytest.raises(CalibrationError, match="fit: 'youngs_modulus' is not a parameter"):
+        fit(load_model(), [data], name="x", params=["youngs_modulus"])
     with pytest.raises(CalibrationError, match="name"):
         fit(load_model(), [data], name="../escape")
     with pytest.raises(CalibrationError, match="pressures"):
@@ -150,7 +151,7 @@ def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
     path = np.array([[sp.kpa[k] for k in ACTUATORS] for sp in setpoints])
     reached = path + np.where(path > 0, 0.4, 1.8)          # every vented FREE still reads
     reached[::3] -= 2.0                                     # and some read below 0
-    tips = BR2Model(TWIN).tip_path(*np.clip(np.where(path > 0, reached, 0.0), 0, None).T, 0.0)
+    tips = RodModel(TWIN).tip_path(np.clip(np.where(path > 0, reached, 0.0), 0, None), 0.0)
     samples = [{"step": i, "x_m": t[0], "y_m": t[1], "z_m": t[2],
                 "measured_kpa": dict(zip(ACTUATORS, r))} for i, (t, r) in
                enumerate(zip(tips, reached.tolist()))]

@@ -3,8 +3,6 @@ correction from below, and never leaves the limits, whatever the arm and the tar
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -13,10 +11,10 @@ from hypothesis import strategies as st
 from br2lab.control.controllers import Measurement
 from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.planner import Planner
-from br2lab.physics.arms import random_arm
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import load_model
 from br2lab.units import ACTUATORS, MAX_KPA
+from tests.br2 import br2_model, kpa
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +27,7 @@ def planner(nominal):
     return Planner(nominal)
 
 
-def drive(controller, arm: BR2Model, load_g: float, noise_m: float = 0.0, seed: int = 0):
+def drive(controller, arm: RodModel, load_g: float, noise_m: float = 0.0, seed: int = 0):
     """Run a controller against an arm without a rig: each setpoint's tip is the arm's along
     the whole path of commands so far (its play included). Returns the setpoints."""
     rng = np.random.default_rng(seed)
@@ -37,7 +35,7 @@ def drive(controller, arm: BR2Model, load_g: float, noise_m: float = 0.0, seed: 
     while sp is not None:
         issued.append(sp)
         path = np.array([[s.kpa[k] for k in ACTUATORS] for s in issued])
-        tip = arm.tip_path(path[:, 0], path[:, 1], path[:, 2], load_g)[-1]
+        tip = arm.tip_path(path, load_g)[-1]
         tip = tip + rng.normal(0.0, noise_m, 3)
         m = Measurement(step=len(issued) - 1, tip_m=tuple(tip), samples_m=(tuple(tip),),
                         source="test")
@@ -49,7 +47,7 @@ def drive(controller, arm: BR2Model, load_g: float, noise_m: float = 0.0, seed: 
 def errors_by_waypoint(setpoints, plan, arm, load_g):
     out = {w.index: [] for w in plan.waypoints}
     path = np.array([[s.kpa[k] for k in ACTUATORS] for s in setpoints])
-    tips = arm.tip_path(path[:, 0], path[:, 1], path[:, 2], load_g)
+    tips = arm.tip_path(path, load_g)
     for i, s in enumerate(setpoints):
         if s.measure:
             out[s.waypoint].append(float(np.linalg.norm(tips[i] - plan.waypoints[s.waypoint]
@@ -57,15 +55,15 @@ def errors_by_waypoint(setpoints, plan, arm, load_g):
     return out
 
 
-def reachable_targets(arm: BR2Model, n: int, load_g: float, seed: int) -> np.ndarray:
+def reachable_targets(arm: RodModel, n: int, load_g: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     bend, rot = rng.uniform(40, 165, n), rng.uniform(20, 180, n)
     half = np.arange(n) % 2
-    return arm.tip_positions(bend, rot * (half == 0), rot * (half == 1), load_g)
+    return arm.tip_positions(kpa(bend, rot * (half == 0), rot * (half == 1)), load_g)
 
 
 def test_closed_loop_reaches_tolerance_on_a_calibrated_model_of_an_arm_with_hysteresis():
-    truth = BR2Model(random_arm(11))
+    truth = br2_model(11)
     plan = Planner(truth).plan(reachable_targets(truth, 6, 6.0, 1), 6.0, method="exact")
     controller = Feedback(plan, truth, FeedbackSpec(tolerance_m=0.001, max_corrections=3))
     errors = errors_by_waypoint(drive(controller, truth, 6.0), plan, truth, 6.0)
@@ -75,7 +73,7 @@ def test_closed_loop_reaches_tolerance_on_a_calibrated_model_of_an_arm_with_hyst
 
 
 def test_closed_loop_corrects_centimetres_on_the_nominal_model(nominal, planner):
-    truth = BR2Model(random_arm(13))
+    truth = br2_model(13)
     plan = planner.plan(reachable_targets(truth, 6, 6.0, 2), 6.0, method="exact")
     controller = Feedback(plan, nominal, FeedbackSpec(tolerance_m=0.002, max_corrections=6))
     errors = errors_by_waypoint(drive(controller, truth, 6.0), plan, truth, 6.0)
@@ -85,7 +83,7 @@ def test_closed_loop_corrects_centimetres_on_the_nominal_model(nominal, planner)
 
 
 def test_every_measured_correction_holds_its_frees_from_below(nominal, planner):
-    truth = BR2Model(random_arm(5))
+    truth = br2_model(5)
     plan = planner.plan(reachable_targets(truth, 5, 0.0, 3), 0.0, method="exact")
     setpoints = drive(Feedback(plan, nominal, FeedbackSpec(max_corrections=5)), truth, 0.0)
     corrections = [i for i, s in enumerate(setpoints) if s.kind == "correction"]
@@ -101,7 +99,7 @@ def test_every_measured_correction_holds_its_frees_from_below(nominal, planner):
 @given(seed=st.integers(0, 10_000), load=st.sampled_from([0.0, 6.0, 18.0]),
        far=st.booleans())
 def test_no_correction_ever_leaves_the_limits(nominal, planner, seed, load, far):
-    truth = BR2Model(random_arm(seed % 50))
+    truth = br2_model(seed % 50)
     rng = np.random.default_rng(seed)
     targets = reachable_targets(truth, 3, load, seed)
     if far:                                        # off the workspace: corrections push limits
@@ -115,8 +113,8 @@ def test_no_correction_ever_leaves_the_limits(nominal, planner, seed, load, far)
 
 
 def test_lower_rig_limits_bound_the_corrections_too(nominal, planner):
-    truth = BR2Model(dataclasses.replace(random_arm(7), kappa_max_per_m=5.0))  # needs more bend
-    plan = planner.plan(reachable_targets(BR2Model(random_arm(7)), 3, 0.0, 4), 0.0,
+    truth = br2_model(7, kappa_max_per_m=5.0)                 # needs more bend
+    plan = planner.plan(reachable_targets(br2_model(7), 3, 0.0, 4), 0.0,
                         method="exact")
     limits = {"bend": 120.0, "rot1": 150.0, "rot2": 150.0}
     spec = FeedbackSpec(max_corrections=6)
@@ -126,7 +124,7 @@ def test_lower_rig_limits_bound_the_corrections_too(nominal, planner):
 
 
 def test_the_policy_on_the_measured_tip_moves_on_the_lattice(nominal, planner):
-    truth = BR2Model(random_arm(8))
+    truth = br2_model(8)
     plan = planner.plan(reachable_targets(truth, 4, 0.0, 5), 0.0, method="policy")
     controller = Feedback(plan, nominal, FeedbackSpec(method="policy", tolerance_m=0.004,
                                                       max_corrections=6),
@@ -135,8 +133,8 @@ def test_the_policy_on_the_measured_tip_moves_on_the_lattice(nominal, planner):
     lat = planner.lattice
     for s in setpoints:
         if s.kind == "correction":                 # one lattice action each: lattice pressures
-            assert s.kpa["bend"] / lat.bend_step_kpa == pytest.approx(
-                round(s.kpa["bend"] / lat.bend_step_kpa), abs=1e-6)
+            assert s.kpa["bend"] / lat.axes[0].step_kpa == pytest.approx(
+                round(s.kpa["bend"] / lat.axes[0].step_kpa), abs=1e-6)
     errors = errors_by_waypoint(setpoints, plan, truth, 0.0)
     assert np.mean([e[-1] for e in errors.values()]) < np.mean([e[0] for e in errors.values()])
 
@@ -149,7 +147,7 @@ def test_bad_feedback_settings_are_refused_naming_the_field():
 
 
 def test_closed_loop_runs_a_continuous_plan_with_its_approach_steps():
-    truth = BR2Model(random_arm(12))
+    truth = br2_model(12)
     plan = Planner(truth).plan(reachable_targets(truth, 4, 6.0, 6), 6.0, method="exact",
                                continuous=True)
     assert any(s.kind == "approach" for s in plan.steps)       # the arm has play: approached
@@ -163,7 +161,7 @@ def test_the_policys_corrections_keep_to_lower_rig_limits_too(nominal, planner, 
     """A lattice action of the Q-network could take a FREE past a rig file's lowered limit
     (arms 7, 11, 19, 23 with a truthful digitizer): the driver refused that setpoint and the
     run failed in the middle of a correction. Actions past a limit are not taken."""
-    truth = BR2Model(random_arm(seed))
+    truth = br2_model(seed)
     rng = np.random.default_rng(seed)
     limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
     plan = planner.plan(reachable_targets(truth, 3, 0.0, seed), 0.0, method="policy")
@@ -186,7 +184,7 @@ def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_i
     were NaN (stored as the run's setpoint before the driver refused it) or least squares
     failed with an SVD error. Now the controller refuses the reading, naming it, and the
     executor vents and fails the run."""
-    truth = BR2Model(random_arm(5))
+    truth = br2_model(5)
     plan = planner.plan(reachable_targets(truth, 2, 0.0, 5), 0.0, method="policy")
     controller = Feedback(plan, nominal, FeedbackSpec(method=method),
                           policy=planner.policy(), workspace=planner.workspace(0.0))
@@ -211,9 +209,9 @@ def test_no_correction_leaves_lowered_limits_whatever_the_digitizer_says(
     always reads the same point, or reads anything within a metre: every setpoint stays
     within the limits, one rotating FREE at a time."""
     rng = np.random.default_rng(seed)
-    truth = BR2Model(random_arm(seed % 50))
-    model = BR2Model(dataclasses.replace(nominal.params, bend_play_kpa=play,
-                                         rot1_play_kpa=play, rot2_play_kpa=play))
+    truth = br2_model(seed % 50)
+    model = nominal.with_arm(nominal.arm.with_params(
+        {"bend_play_kpa": play, "rot1_play_kpa": play, "rot2_play_kpa": play}))
     limits = {k: round(MAX_KPA[k] * f, 2) for k, f in zip(ACTUATORS, rng.uniform(0.6, 1.0, 3))}
     plan = planner.plan(reachable_targets(truth, 2, 0.0, seed), 0.0,
                         method="exact" if method == "newton" else "policy")
@@ -229,7 +227,7 @@ def test_no_correction_leaves_lowered_limits_whatever_the_digitizer_says(
         assert all(0.0 <= sp.kpa[k] <= limits[k] for k in ACTUATORS), (sp, limits)
         assert not (sp.kpa["rot1"] > 0 and sp.kpa["rot2"] > 0), sp
         path = np.array([[s.kpa[k] for k in ACTUATORS] for s in issued])
-        tip = truth.tip_path(path[:, 0], path[:, 1], path[:, 2], 0.0)[-1]
+        tip = truth.tip_path(path, 0.0)[-1]
         tip = {"truth": tip, "far": tip + rng.normal(0.0, 0.1, 3),
                "constant": np.array([0.1, 0.05, -0.2]),
                "random": rng.uniform(-0.55, 0.55, 3)}[lie]

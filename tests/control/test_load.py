@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from br2lab.control.load import LoadEstimate, design, estimate_load
-from br2lab.physics.arms import random_arm
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.units import ACTUATORS, MAX_KPA
+from tests.br2 import br2_arm
 from tests.control.test_calibration import synthesize
 
 
@@ -35,16 +35,16 @@ def test_probes_are_bent_poses_on_both_halves_approached_from_below():
 
 @pytest.mark.parametrize("load_g", [0.0, 6.0, 12.5, 18.0])
 def test_the_load_is_recovered_from_the_sag(load_g):
-    arm = random_arm(9)
+    arm = br2_arm(9)
     data = synthesize(arm, design(), load_g=load_g)
-    result = estimate_load(BR2Model(arm), data)
+    result = estimate_load(RodModel(arm), data)
     assert result["load_estimate_g"] == pytest.approx(load_g, abs=0.05)
     assert result["rms_m"] < 2e-4 and result["n_points"] == 7     # 0.05 g is ~0.1 mm here
 
 
 def test_the_estimate_says_how_sure_it_is():
-    arm = random_arm(10)
-    estimates = [estimate_load(BR2Model(arm), synthesize(arm, design(), load_g=9.0,
+    arm = br2_arm(10)
+    estimates = [estimate_load(RodModel(arm), synthesize(arm, design(), load_g=9.0,
                                                           noise_m=3e-4, seed=s))
                  for s in range(8)]
     values = np.array([e["load_estimate_g"] for e in estimates])
@@ -52,4 +52,4 @@ def test_the_estimate_says_how_sure_it_is():
     assert np.all(np.abs(values - 9.0) < 3.0)
     assert 0.2 * values.std() < sds.mean() < 5 * values.std() + 0.05   # sd of the right size
     with pytest.raises(ValueError, match="at least 2"):
-        estimate_load(BR2Model(arm), synthesize(arm, design(2)[:3], load_g=6.0))
+        estimate_load(RodModel(arm), synthesize(arm, design(2)[:3], load_g=6.0))

@@ -16,13 +16,14 @@ from br2lab.control.oracle import (
     nearest_reachable,
     shortest_path,
 )
-from br2lab.physics.model import BR2Model
 from br2lab.physics.workspace import Lattice, compute_workspace
+from tests.br2 import BR2, br2_model
 
 
 @pytest.fixture(scope="module")
 def ws():
-    return compute_workspace(BR2Model(), 6.0, Lattice(bend_count=12, rot_count=7))
+    return compute_workspace(br2_model(), 6.0,
+                             Lattice.from_arm(BR2).resized({"bend": 12, "rot": 7}))
 
 
 @pytest.mark.parametrize("shape", [(5, 5), (9, 2), (21, 13), (51, 29)])

@@ -65,7 +65,7 @@ def test_steps_move_by_the_papers_actions(planner):
             assert moved.size == 0
         else:
             assert moved.size == 1
-            unit = lat.bend_step_kpa if moved[0] == 0 else lat.rot_step_kpa
+            unit = lat.axes[0].step_kpa if moved[0] == 0 else lat.axes[1].step_kpa
             assert round(abs(delta[moved[0]]) / unit, 6) in (1.0, 2.0, 4.0)
         prev = now
 
@@ -154,14 +154,13 @@ def test_unknown_policy_is_refused_with_the_known_names(planner):
 
 
 def test_a_continuous_finish_reaches_targets_between_the_lattice_points(planner):
-    from br2lab.physics.arms import random_arm
-    from br2lab.physics.model import BR2Model
+    from tests.br2 import br2_model, kpa
 
     rng = np.random.default_rng(8)
     bend, rot = rng.uniform(30, 170, 6), rng.uniform(5, 190, 6)
     half = np.arange(6) % 2
-    for model in (planner.model, BR2Model(random_arm(2))):       # nominal, and one with play
-        targets = model.tip_positions(bend, rot * (half == 0), rot * (half == 1), 6.0)
+    for model in (planner.model, br2_model(2)):                  # nominal, and one with play
+        targets = model.tip_positions(kpa(bend, rot * (half == 0), rot * (half == 1)), 6.0)
         lattice = Planner(model).plan(targets, 6.0, method="exact")
         plan = Planner(model).plan(targets, 6.0, method="exact", continuous=True)
         assert plan.meta == {"continuous": True}
@@ -170,7 +169,7 @@ def test_a_continuous_finish_reaches_targets_between_the_lattice_points(planner)
         for s in plan.steps:
             assert all(0.0 <= s.kpa[k] <= MAX_KPA[k] for k in MAX_KPA)
             assert not (s.rot1_kpa > 0 and s.rot2_kpa > 0)
-        plays = any(model.params.plays_kpa)
+        plays = bool(np.any(model.arm.plays_kpa))
         kinds = [s.kind for s in plan.steps]
         assert ("approach" in kinds) == plays
         if plays:           # every finish is approached from below: the play holds it low

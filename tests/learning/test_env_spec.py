@@ -12,13 +12,14 @@ from gymnasium.utils.env_checker import check_env
 
 from br2lab.control.mdp import ACTION_STEPS, MDPSpec, observe, to_rot1_half
 from br2lab.learning.env import BR2LatticeEnv, BR2LatticeVectorEnv
-from br2lab.physics.model import BR2Model
 from br2lab.physics.workspace import Lattice, compute_workspace
+from tests.br2 import BR2, br2_model
 
 
 @pytest.fixture(scope="module")
 def ws():
-    return compute_workspace(BR2Model(), 0.0, Lattice(bend_count=11, rot_count=9))
+    return compute_workspace(br2_model(), 0.0,
+                             Lattice.from_arm(BR2).resized({"bend": 11, "rot": 9}))
 
 
 def _action(db, dr):

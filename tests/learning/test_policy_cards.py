@@ -18,11 +18,12 @@ from br2lab.control.policy import (
 )
 from br2lab.learning.artifact import save_policy
 from br2lab.learning.dqn import PRESETS, train
-from br2lab.physics.model import BR2Model, RodParams
 from br2lab.physics.modelfile import load_model
 from br2lab.physics.workspace import Lattice, compute_workspace
+from tests.br2 import BR2, br2_model
 
-SMALL = Lattice(bend_count=9, rot_count=7, bend_max_kpa=70.0, rot_max_kpa=120.0)
+PAPER = Lattice.from_arm(BR2)
+SMALL = PAPER.resized({"bend": 9, "rot": 7}, {"bend": 70.0, "rot": 120.0})
 
 NOMINAL = load_model().model
 """The shipped model file's model: what the shipped policies were trained on."""
@@ -30,7 +31,7 @@ NOMINAL = load_model().model
 
 @pytest.fixture(scope="module")
 def trained():
-    model = BR2Model()
+    model = br2_model()
     ws = compute_workspace(model, 0.0, SMALL)
     config = PRESETS["improved"].replace(episodes=60, num_envs=4, hidden=(16,),
                                          learning_starts=32, batch_size=32, buffer_size=1000,
@@ -64,7 +65,7 @@ def test_save_load_round_trip(trained, tmp_path):
 def test_mismatched_model_is_refused_unless_forced(trained, tmp_path):
     model, ws, result = trained
     save_policy(tmp_path / "tiny", result, ws, model)
-    other = BR2Model(RodParams(bend_stiffness_nm2=0.02))
+    other = br2_model(bend_stiffness_nm2=0.02)
     with pytest.raises(PolicyMismatchError, match="trained on model") as info:
         load_policy("tiny", model=other, directory=tmp_path)
     assert isinstance(info.value, ValueError)
@@ -85,7 +86,7 @@ def test_shipped_policies_load_and_carry_their_figures():
     cards = {card["name"]: card for card in list_policies()}
     assert {"paper", DEFAULT_POLICY} <= set(cards), f"policies in {policy_dir()}: {sorted(cards)}"
     assert DEFAULT_POLICY == "improved" and cards[DEFAULT_POLICY]["default"]
-    model = BR2Model()
+    model = br2_model()
     for name in ("paper", DEFAULT_POLICY):
         card = cards[name]
         assert card["preset"] == name and card["model_hash"] == model.hash()
@@ -127,12 +128,12 @@ def test_other_lattice_is_refused_unless_forced(trained, tmp_path):
     save_policy(tmp_path / "tiny", result, ws, model)
     assert load_policy("tiny", model=NOMINAL, directory=tmp_path, lattice=SMALL).lattice == SMALL
     with pytest.raises(PolicyMismatchError, match="trained on lattice"):
-        load_policy("tiny", model=NOMINAL, directory=tmp_path, lattice=Lattice())
-    assert load_policy("tiny", model=NOMINAL, directory=tmp_path, lattice=Lattice(),
+        load_policy("tiny", model=NOMINAL, directory=tmp_path, lattice=PAPER)
+    assert load_policy("tiny", model=NOMINAL, directory=tmp_path, lattice=PAPER,
                        force=True).forced
     # the run-time check: a policy of one lattice is not rolled out on another's workspace
-    other = compute_workspace(model, 0.0, Lattice(bend_count=7, rot_count=7, bend_max_kpa=70.0,
-                                                  rot_max_kpa=120.0))
+    other = compute_workspace(model, 0.0, PAPER.resized({"bend": 7, "rot": 7},
+                                                        {"bend": 70.0, "rot": 120.0}))
     policy = load_policy("tiny", model=NOMINAL, directory=tmp_path)
     source, target = np.array([[0, 0]]), other.tips_m[0][6, 6][None]
     with pytest.raises(PolicyMismatchError, match="lattice"):
@@ -174,5 +175,5 @@ def test_shipped_weights_match_their_cards():
     for card in list_policies():
         digest = hashlib.sha256((policy_dir() / card["name"] / "weights.pt").read_bytes())
         assert digest.hexdigest() == card["weights_sha256"], card["name"]
-        assert Lattice(**card["lattice"]).hash() == card["lattice_hash"]
-        assert load_policy(card["name"], model=NOMINAL, lattice=Lattice()).name == card["name"]
+        assert PAPER.with_payload(card["lattice"]).hash() == card["lattice_hash"]
+        assert load_policy(card["name"], model=NOMINAL, lattice=PAPER).name == card["name"]

@@ -21,11 +21,11 @@ from br2lab.learning.evaluation import (
     summarise,
     wilson_interval,
 )
-from br2lab.physics.model import BR2Model
 from br2lab.physics.modelfile import load_model
 from br2lab.physics.workspace import Lattice, compute_workspace
+from tests.br2 import BR2, br2_model
 
-SMALL = Lattice(bend_count=11, rot_count=9, bend_max_kpa=70.0, rot_max_kpa=120.0)
+SMALL = Lattice.from_arm(BR2).resized({"bend": 11, "rot": 9}, {"bend": 70.0, "rot": 120.0})
 
 NOMINAL = load_model().model
 """The shipped model file's model: what the shipped policies were trained on."""
@@ -33,7 +33,7 @@ NOMINAL = load_model().model
 
 @pytest.fixture(scope="module")
 def setup():
-    model = BR2Model()
+    model = br2_model()
     ws = compute_workspace(model, 0.0, SMALL)
     config = PRESETS["improved"].replace(episodes=300, num_envs=8, hidden=(32, 32),
                                          learning_starts=128, batch_size=64, buffer_size=5000,
@@ -173,12 +173,11 @@ def test_train_command_evaluates_the_directory_it_wrote(setup, tmp_path, monkeyp
 def test_tables_two_three_put_the_exact_planner_beside_the_policy():
     from br2lab.control.policy import load_policy
     from br2lab.learning.evaluation import paper_waypoints_m, waypoint_tables
-    from br2lab.physics.model import BR2Model
     from br2lab.physics.workspace import load_workspaces
 
     policy = load_policy("improved", model=NOMINAL)
-    workspaces = load_workspaces(BR2Model(), [0.0, 12.0])
-    tables = waypoint_tables(policy, BR2Model(), workspaces, paper_waypoints_m(workspaces[0.0]))
+    workspaces = load_workspaces(br2_model(), [0.0, 12.0])
+    tables = waypoint_tables(policy, br2_model(), workspaces, paper_waypoints_m(workspaces[0.0]))
     for key in ("0", "12"):
         legs = tables[key]["waypoints"]
         assert len(legs) == 4
@@ -198,7 +197,7 @@ def test_evaluates_table_two_is_the_services_plan():
     from br2lab.physics.workspace import load_workspaces
     from br2lab.service.schemas import PAPER_WAYPOINTS
 
-    model = BR2Model()
+    model = br2_model()
     policy = load_policy("paper", model=NOMINAL)
     workspaces = load_workspaces(model, [0.0, 6.0, 12.0])
     assert np.allclose(paper_waypoints_m(workspaces[0.0]), PAPER_WAYPOINTS, atol=1e-6)

@@ -12,15 +12,15 @@ from br2lab.control.rollout import rollout
 from br2lab.learning.artifact import policy_from_result
 from br2lab.learning.dqn import PRESETS, DQNConfig, epsilon_at, train
 from br2lab.learning.evaluation import draw_pairs
-from br2lab.physics.model import BR2Model
 from br2lab.physics.workspace import Lattice, compute_workspace
+from tests.br2 import BR2, br2_model
 
-SMALL = Lattice(bend_count=11, rot_count=9, bend_max_kpa=70.0, rot_max_kpa=120.0)
+SMALL = Lattice.from_arm(BR2).resized({"bend": 11, "rot": 9}, {"bend": 70.0, "rot": 120.0})
 
 
 @pytest.fixture(scope="module")
 def ws():
-    return compute_workspace(BR2Model(), 0.0, SMALL)
+    return compute_workspace(br2_model(), 0.0, SMALL)
 
 
 def small_config(**changes) -> DQNConfig:

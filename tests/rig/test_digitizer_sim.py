@@ -7,13 +7,14 @@ import time
 import numpy as np
 import pytest
 
-from br2lab.physics.model import BR2Model, RodParams
+from br2lab.physics.model import RodModel
 from br2lab.rig import Digitizer, ManualDigitizer, SimDigitizer, SimRegulator, fit_rigid
+from tests.br2 import br2_arm, br2_model, kpa
 
 
 @pytest.fixture(scope="module")
 def model():
-    return BR2Model()
+    return br2_model()
 
 
 @pytest.fixture
@@ -34,7 +35,7 @@ def test_tip_follows_the_reached_pressure(sim, model):
     time.sleep(1.0)
     late = dig.read()
     assert late.pressures_kpa["bend"] == pytest.approx(120.0, abs=0.5)
-    expected = model.tip_positions(120.0, 60.0, 0.0, 0.0)[0]
+    expected = model.tip_positions(kpa(120.0, 60.0, 0.0), 0.0)[0]
     assert np.allclose(late.tip_m, expected, atol=1e-3)
     assert np.linalg.norm(np.subtract(early.tip_m, expected)) > \
         np.linalg.norm(np.subtract(late.tip_m, expected))
@@ -102,29 +103,29 @@ def test_tabulated_tip_matches_a_direct_solve_of_the_rod_model(sim, model, true_
     dig = SimDigitizer(sim, model, noise_m=0.0, true_load_g=true_load_g)
     rng = np.random.default_rng(3)
     for bend, rot in zip(rng.uniform(0, 172.36, 20).round(2), rng.uniform(0, 193.05, 20).round(2)):
-        direct = model.tip_positions(bend, rot, 0.0, true_load_g)[0]
+        direct = model.tip_positions(kpa(bend, rot, 0.0), true_load_g)[0]
         assert dig.tip_at({"bend": bend, "rot1": rot}) == pytest.approx(direct, abs=1e-6)
-        mirrored = model.tip_positions(bend, 0.0, rot, true_load_g)[0]
+        mirrored = model.tip_positions(kpa(bend, 0.0, rot), true_load_g)[0]
         assert dig.tip_at({"bend": bend, "rot2": rot}) == pytest.approx(mirrored, abs=1e-6)
 
 
-ARM = RodParams(bend_offset_kpa=9.0, rot1_offset_kpa=4.0, rot2_offset_kpa=6.0, rot1_gain=0.93,
-                rot2_gain=1.1, base_tilt_x_rad=0.02, tip_mass_g=2.0, bend_exponent=1.2,
-                bend_play_kpa=3.0, rot1_play_kpa=2.5, rot2_play_kpa=2.0)
+ARM = br2_arm(bend_offset_kpa=9.0, rot1_offset_kpa=4.0, rot2_offset_kpa=6.0, rot1_gain=0.93,
+              rot2_gain=1.1, base_tilt_x_rad=0.02, tip_mass_g=2.0, bend_exponent=1.2,
+              bend_play_kpa=3.0, rot1_play_kpa=2.5, rot2_play_kpa=2.0)
 """An arm that is not the model: offsets, unequal gains, a tilt, a stylus, play."""
 
 
 def test_a_true_arm_is_tabulated_with_its_offsets_and_gains(sim):
-    arm = BR2Model(ARM)
+    arm = RodModel(ARM)
     dig = SimDigitizer(sim, arm, noise_m=0.0, true_load_g=6.0)
     rng = np.random.default_rng(4)
     for bend, rot in zip(rng.uniform(0, 172.36, 12).round(2), rng.uniform(0, 193.05, 12).round(2)):
         for half in ("rot1", "rot2"):
-            kpa = {"bend": bend, "rot1": rot if half == "rot1" else 0.0,
-                   "rot2": rot if half == "rot2" else 0.0}
-            direct = arm.tip_positions(kpa["bend"], kpa["rot1"], kpa["rot2"], 6.0)[0]
+            setpoint = {"bend": bend, "rot1": rot if half == "rot1" else 0.0,
+                        "rot2": rot if half == "rot2" else 0.0}
+            direct = arm.tip_positions(arm.arm.vector(setpoint), 6.0)[0]
             # a bending law P^1.2 is not smooth at 0: the spline is within microns, not 1e-6
-            assert dig.tip_at(kpa) == pytest.approx(direct, abs=2e-5)
+            assert dig.tip_at(setpoint) == pytest.approx(direct, abs=2e-5)
 
 
 def test_the_simulated_tip_follows_the_path_of_pressures(model):
@@ -132,7 +133,7 @@ def test_the_simulated_tip_follows_the_path_of_pressures(model):
     reg.connect()
     reg.arm()
     try:
-        arm = BR2Model(ARM)
+        arm = RodModel(ARM)
         dig = SimDigitizer(reg, arm, noise_m=0.0, true_load_g=0.0)
         tips = {}
         for label, path in (("below", (60.0, 100.0)), ("above", (150.0, 100.0))):
@@ -142,8 +143,9 @@ def test_the_simulated_tip_follows_the_path_of_pressures(model):
                 sample = dig.read()
             tips[label] = np.array(sample.tip_m)
         # from below the FREE holds 100 - r, from above 100 + r: the arm's own hysteresis
-        assert tips["below"] == pytest.approx(arm.tip_positions(97.0, 50.0 - 2.5)[0], abs=2e-5)
-        assert tips["above"] == pytest.approx(arm.tip_positions(103.0, 50.0 - 2.5)[0], abs=2e-5)
+        below, above = arm.tip_positions(kpa([97.0, 103.0], 50.0 - 2.5))
+        assert tips["below"] == pytest.approx(below, abs=2e-5)
+        assert tips["above"] == pytest.approx(above, abs=2e-5)
         assert np.linalg.norm(tips["above"] - tips["below"]) > 0.003
     finally:
         reg.shutdown()
@@ -153,7 +155,7 @@ def test_the_arm_carries_the_planned_load_unless_the_rig_file_pins_one(sim, mode
     free = SimDigitizer(sim, model, noise_m=0.0)
     assert free.true_load_g == 0.0 and free.carry(12.0) == 12.0
     assert free.tip_at({"bend": 120.0, "rot1": 40.0}) == pytest.approx(
-        model.tip_positions(120.0, 40.0, 0.0, 12.0)[0], abs=1e-6)
+        model.tip_positions(kpa(120.0, 40.0, 0.0), 12.0)[0], abs=1e-6)
     pinned = SimDigitizer(sim, model, noise_m=0.0, true_load_g=6.0)
     assert pinned.carry(12.0) == 6.0 and pinned.true_load_g == 6.0
     with pytest.raises(ValueError, match="load_g"):

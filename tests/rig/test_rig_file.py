@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import tomllib
 from pathlib import Path
@@ -11,7 +10,6 @@ from pathlib import Path
 import pytest
 
 from br2lab.cli import main
-from br2lab.physics.model import BR2Model
 from br2lab.rig import (
     ManualDigitizer,
     MicroScribeDigitizer,
@@ -25,6 +23,7 @@ from br2lab.rig import (
 )
 from br2lab.rig.harness import BridgeProcess
 from br2lab.units import MAX_KPA
+from tests.br2 import br2_arm, br2_model
 
 RIGS = Path(__file__).resolve().parents[2] / "rigs"
 
@@ -52,7 +51,7 @@ def test_default_rig_builds_sim_drivers():
     reg = rig.make_regulator()
     try:
         assert isinstance(reg, SimRegulator)
-        assert isinstance(rig.make_digitizer(reg, BR2Model()), SimDigitizer)
+        assert isinstance(rig.make_digitizer(reg, br2_model()), SimDigitizer)
         with pytest.raises(ValueError, match="needs the regulator"):
             rig.make_digitizer()
     finally:
@@ -222,16 +221,17 @@ def test_a_calibration_table_of_non_numbers_names_the_field(tmp_path, table):
 
 
 def test_an_arm_table_gives_the_simulated_arm_its_own_truth(tmp_path):
-    from br2lab.physics.arms import random_arm
-
     rig = load_rig(write(tmp_path, "[arm]\nrandom = 3\nbend_play_kpa = 2.0\n"))
     reg = rig.make_regulator()
     try:
-        dig = rig.make_digitizer(reg, BR2Model())
-        expected = dataclasses.replace(random_arm(3), bend_play_kpa=2.0)
-        assert dig.model.params == expected and dig.model.params != BR2Model().params
-        plain = load_rig(None).make_digitizer(reg, BR2Model())   # no [arm]: the model in use
-        assert plain.model.params == BR2Model().params
+        dig = rig.make_digitizer(reg, br2_model())
+        expected = br2_arm(3, bend_play_kpa=2.0)
+        assert dig.model.arm == expected and dig.model.arm != br2_arm()
+        # around the arm's own description, whatever model is in use
+        fitted = br2_model(bend_stiffness_nm2=0.02)
+        assert rig.make_digitizer(reg, fitted).model.arm == expected
+        plain = load_rig(None).make_digitizer(reg, fitted)   # no [arm]: the model in use
+        assert plain.model.arm == fitted.arm
     finally:
         reg.shutdown()
 

@@ -7,12 +7,11 @@ import pytest
 
 from br2lab.cli import main
 from br2lab.control.calibration import Calibration
-from br2lab.physics.arms import random_arm
-from br2lab.physics.model import BR2Model
 from br2lab.physics.modelfile import load_model
 from br2lab.rig import SimDigitizer, SimRegulator
 from br2lab.runs.executor import Executor
 from br2lab.runs.store import RunStore
+from tests.br2 import br2_model
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +21,7 @@ def recorded(tmp_path_factory):
     regulator = SimRegulator(tau_s=0.01, noise_kpa=0.0, hysteresis_kpa=0.0, accuracy_fs=0.0)
     regulator.connect()
     store = RunStore(folder / "runs.sqlite3", synchronous="NORMAL")
-    digitizer = SimDigitizer(regulator, BR2Model(random_arm(6)), noise_m=0.0)
+    digitizer = SimDigitizer(regulator, br2_model(6), noise_m=0.0)
     digitizer.connect()
     executor = Executor(regulator, digitizer, store, settle_s=0.06, samples_per_step=2,
                         sample_rate_hz=100.0)
@@ -52,7 +51,7 @@ def test_calibrate_writes_a_model_file_from_a_recorded_session(recorded, tmp_pat
 
 @pytest.mark.parametrize("args, message", [
     (["--runs", "99"], "runs: no run 99"),
-    (["--runs", "1", "--fit", "length_m"], "'length_m' is not a parameter"),
+    (["--runs", "1", "--fit", "gravity_m_s2"], "'gravity_m_s2' is not a parameter"),
     (["--runs", "1", "--folds", "1"], "folds"),
 ])
 def test_calibrate_refusals_exit_2_naming_the_field(recorded, tmp_path, capsys, args, message):

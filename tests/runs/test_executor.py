@@ -87,7 +87,7 @@ def test_a_controller_gets_every_measurement_and_decides_the_next_setpoint(rig, 
     # it stopped at the first measurement past the reach, and not before
     radii = [np.hypot(*m.tip_m[:2]) for m in controller.seen]
     assert radii[-1] >= 0.05 and all(r < 0.05 for r in radii[:-1])
-    expected = model.tip_positions(bends[-1], 0.0)[0]
+    expected = model.tip_positions([bends[-1], 0.0, 0.0])[0]
     assert np.allclose(controller.seen[-1].tip_m, expected, atol=1e-3)
 
 

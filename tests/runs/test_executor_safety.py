@@ -9,16 +9,16 @@ import pytest
 
 from br2lab.control.controllers import OpenLoop
 from br2lab.control.planner import Planner
-from br2lab.physics.model import BR2Model
 from br2lab.rig.regulator import SimRegulator
 from br2lab.runs.executor import Executor, RigBusy
 from br2lab.runs.store import RunStore
 from br2lab.service.schemas import PAPER_WAYPOINTS
+from tests.br2 import br2_model
 
 
 @pytest.fixture(scope="module")
 def plan():
-    return Planner(BR2Model()).plan(PAPER_WAYPOINTS[:2], method="exact")
+    return Planner(br2_model()).plan(PAPER_WAYPOINTS[:2], method="exact")
 
 
 @pytest.fixture

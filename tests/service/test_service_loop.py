@@ -9,9 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from br2lab.physics.arms import random_arm
-from br2lab.physics.model import BR2Model
+from br2lab.physics.model import RodModel
 from br2lab.service.schemas import PAPER_WAYPOINTS
+from tests.br2 import br2_model, kpa
 from tests.service.svc import AUTH, fast_rig, make_client, wait_state
 
 ARM_SEED = 5
@@ -118,9 +118,9 @@ def test_bad_fits_are_refused_naming_the_field_and_nothing_is_kept(sim, fitted):
 
 
 def test_closed_loop_on_the_fitted_model_reaches_the_arm(sim, fitted):
-    arm = BR2Model(random_arm(ARM_SEED))
+    arm = br2_model(ARM_SEED)
     rng = np.random.default_rng(1)
-    targets = arm.tip_positions(rng.uniform(60, 160, 3), rng.uniform(30, 170, 3), 0.0, 0.0)
+    targets = arm.tip_positions(kpa(rng.uniform(60, 160, 3), rng.uniform(30, 170, 3)), 0.0)
     run = post(sim, "/runs", {"waypoints": targets.tolist(), "load_g": 0, "model": "arm5",
                               "method": "exact", "feedback": {"tolerance_m": 0.001}})
     assert wait_state(sim, run["id"], ("done", "failed"), timeout_s=120)["state"] == "done"
@@ -159,7 +159,7 @@ def test_a_load_estimate_reports_the_load_the_arm_carries(tmp_path):
 
 # -- an operator typing readings in -------------------------------------------------------------
 
-def operate(client, run_id: int, truth: BR2Model, until: str | None = None,
+def operate(client, run_id: int, truth: RodModel, until: str | None = None,
             timeout_s: float = 120.0) -> dict:
     """Answer every reading the run asks for with the truth's tip at the pressures applied
     (as a person with a ruler would), until the run ends, or it asks at a setpoint of kind
@@ -176,8 +176,8 @@ def operate(client, run_id: int, truth: BR2Model, until: str | None = None,
                             if s["step"] == awaiting["step"])
             if until and setpoint["kind"] == until:
                 return awaiting
-            tip = truth.tip_positions(setpoint["bend_kpa"], setpoint["rot1_kpa"],
-                                      setpoint["rot2_kpa"], run["load_g"])[0]
+            tip = truth.tip_positions(kpa(setpoint["bend_kpa"], setpoint["rot1_kpa"],
+                                          setpoint["rot2_kpa"]), run["load_g"])[0]
             reply = client.post(f"/runs/{run_id}/samples",
                                 json={"tip": tip.tolist(), "step": awaiting["step"]},
                                 headers=AUTH)
@@ -193,7 +193,7 @@ def manual(tmp_path_factory):
         yield client
 
 
-TRUTH = BR2Model(random_arm(ARM_SEED))
+TRUTH = br2_model(ARM_SEED)
 """What the operator's ruler reads: an arm that is not the model in use."""
 
 
