@@ -105,7 +105,8 @@ def test_backbones_are_computed_where_plans_are(client):
     points = reply.json()["points_m"]
     assert points[0] == [0.0, 0.0, 0.0] and len(points) > 10
     reply = client.get("/backbone?rot1_kpa=1&rot2_kpa=1")
-    assert reply.status_code == 422 and "both rotating" in reply.json()["detail"][0]["msg"]
+    assert reply.status_code == 422 and "rot1_kpa and rot2_kpa: both pressurised" in \
+        reply.json()["detail"][0]["msg"]
 
 
 def test_two_fits_of_one_name_at_once_keep_the_first_and_refuse_the_second(client, tmp_path):
