@@ -335,7 +335,8 @@ def test_with_params_sets_ties_together_and_keeps_the_file_as_nominal():
     assert moved.leaves["rot1.strain_at_ref"] == moved.leaves["rot2.strain_at_ref"] == 6.0
     assert moved.leaves["bend.gain"] == 1.1 and BR2.leaves["bend.gain"] == 1.0
     assert moved.nominal == BR2 and moved != BR2
-    for bad, words in (({"kappa_max_per_m": float("nan")}, "must be a finite number"),
+    for bad, words in (({"youngs_modulus": 1.0}, "youngs_modulus is not a parameter of arm br2"),
+                       ({"kappa_max_per_m": float("nan")}, "must be a finite number"),
                        ({"kappa_max_per_m": True}, "must be a finite number"),
                        ({"length_m": 9.0}, "length_m = 9.0 is outside [0.005, 5.0] m")):
         with pytest.raises(ArmError) as error:

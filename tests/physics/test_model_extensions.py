@@ -125,6 +125,8 @@ def test_many_arms_in_one_batch_match_one_solve_each_whatever_their_length():
     assert np.allclose(RodModel(sets[3]).tip_positions(kpa(0.0)), [[0, 0, -0.27]], atol=1e-12)
     with pytest.raises(ValueError, match="structure"):
         RodModel(BR2).tips_for_arms([BR2, load_arm("bend-twist")], points, 0.0)
+    with pytest.raises(ValueError, match=r"kpa: \(N, 3\) or \(2, N, 3\) pressures"):
+        RodModel(BR2).tips_for_arms([BR2, ARM], np.stack([points] * 3), 0.0)
 
 
 @pytest.mark.parametrize("field, value", [("rot2_gain", 3.0), ("bend_play_kpa", -1.0),

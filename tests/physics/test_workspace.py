@@ -161,6 +161,16 @@ def test_cache_hit_miss_and_invalidation(tmp_path):
                 cache_key(model, 9.0, lattice)}) == 3
 
 
+def test_a_cache_file_under_another_key_is_not_taken(tmp_path):
+    model = RodModel(BR2)
+    load_workspace(model, 0.0, small(6, 5), cache_dir=tmp_path)
+    (written,) = tmp_path.glob("workspace-*.npz")
+    for lattice in (small(6, 5), small(4, 4)):          # another load; another shape too
+        wanted = tmp_path / f"workspace-{cache_key(model, 9.0, lattice)}.npz"
+        wanted.write_bytes(written.read_bytes())
+        assert not load_workspace(model, 9.0, lattice, cache_dir=tmp_path).cached
+
+
 def test_cache_keys_are_the_ones_the_tip_tables_always_had():
     model = RodModel(BR2)
     assert cache_key(model, 0.0, PAPER) == "da1a8ab7193edc7faeb6"
