@@ -759,6 +759,12 @@ class Arm:
     def __repr__(self) -> str:
         return f"Arm({self.name!r}, channels={self.channel_names})"
 
+    def __reduce__(self):
+        """Pickled as its file's tables and its values (planning workers receive arms): the
+        structure is resolved again on the other side, once per process."""
+        return _unpickle_arm, (self._s.spec.model_dump_json(), self._s.source,
+                               dict(self._leaves))
+
     def _check_factors(self, name_of: Callable[[str], str]) -> None:
         """Every segment's stiffness factor and stretch stay > 0 within the channels' limits
         (exclusive channels one at a time): the rod would have no stiffness, or no length."""
@@ -789,6 +795,15 @@ class Arm:
                           if name in members), name)
             terms[group] = min(terms.get(group, 0.0), value)
         return sum(min(0.0, v) for v in terms.values())
+
+
+@functools.lru_cache(maxsize=32)
+def _structure_of(spec_json: str, source: str) -> _Structure:
+    return _resolve(ArmSpec.model_validate_json(spec_json), source)._s
+
+
+def _unpickle_arm(spec_json: str, source: str, leaves: dict) -> Arm:
+    return Arm(_structure_of(spec_json, source), leaves)
 
 
 def _check_values(field: str, values: np.ndarray, low: float, high: float, unit: str) -> None:

@@ -353,3 +353,13 @@ def test_get_arm_shows_the_arms_shape():
                                     "segment": "distal", "limit_kpa": 193.05}
     assert shown["exclusive"] == [["prox_rot1", "prox_rot2"], ["dist_rot1", "dist_rot2"]]
     assert BR2.to_dict()["lattice"]["mirror"] == {"axis": "rot", "plane": "xz"}
+
+
+def test_an_arm_crosses_to_a_worker_process_whole():
+    import pickle
+
+    arm = load_arm("br2-two-segment").with_params({"dist_kappa_max_per_m": 7.0})
+    again = pickle.loads(pickle.dumps(arm))
+    assert again == arm and again.structure_hash == arm.structure_hash
+    assert again.parameter_info == arm.parameter_info and again.source == arm.source
+    assert pickle.loads(pickle.dumps(BR2)).is_legacy
