@@ -28,8 +28,9 @@ def version_of(name: str) -> str:
 
 
 def test_the_page_tables_every_format_and_the_code_writes_those_versions():
-    assert set(TABLE) == {"release", "run store", "model file", "rig file", "run export",
-                          "policy card", "bridge configuration", "bridge wire protocol"}
+    assert set(TABLE) == {"release", "run store", "model file", "arm file", "rig file",
+                          "run export", "policy card", "bridge configuration",
+                          "bridge wire protocol"}
     for name, (version, where) in TABLE.items():
         module, _, attribute = where.rpartition(".")
         assert str(getattr(importlib.import_module(module), attribute)) == version, name
@@ -56,7 +57,7 @@ def test_a_model_file_written_says_its_format_and_release(tmp_path):
     written = json.loads(path.read_text())
     assert written["format"] == version_of("model file")
     assert written["br2lab"] == br2lab.__version__
-    assert load_model(path).params == nominal_model_file().params      # still reads back
+    assert load_model(path).arm == nominal_model_file().arm            # still reads back
 
 
 def test_rig_files_of_the_page_s_format_load_and_others_are_refused(tmp_path):

@@ -104,7 +104,7 @@ def test_bad_fits_are_refused_naming_the_field_and_nothing_is_kept(sim, fitted):
              ({"name": "arm5", "runs": [run_id]}, 409, None),
              ({"name": "../up", "runs": [run_id]}, 422, "name"),
              ({"name": "x", "runs": [999]}, 404, None),
-             ({"name": "x", "runs": [run_id], "fit": ["length_m"]}, 422, "fit"),
+             ({"name": "x", "runs": [run_id], "fit": ["gravity_m_s2"]}, 422, "fit"),
              ({"name": "x", "runs": [run_id], "folds": 1}, 422, "folds"),
              ({"name": "x", "runs": [True]}, 422, 0),         # not run 1
              ({"name": "x", "runs": [str(run_id)]}, 422, 0)]

@@ -195,12 +195,13 @@ def test_a_base_model_the_service_does_not_have_is_refused_at_base(client):
 
 
 def test_a_model_file_the_rod_solver_cannot_solve_is_a_422_naming_the_model(tmp_path):
-    """A hand-edited model within every bound of a model file (a bundle 10⁵ times softer,
-    500 times heavier) that the rod solver cannot solve: GET /backbone, GET /workspace and
-    POST /plan on it were 500s (after up to minutes of continuation stages for a plan)."""
+    """A hand-edited model within every bound of a model file (a bundle 15 000 times softer,
+    100 times heavier: the ends of the arm file's plausible ranges) that the rod solver cannot
+    solve: GET /backbone, GET /workspace and POST /plan on it were 500s (after up to minutes
+    of continuation stages for a plan)."""
     params = nominal_model_file().to_dict()["params"]
-    params["bend_stiffness_nm2"]["value"] = 1e-7
-    params["mass_per_length_kg_m"]["value"] = 100.0
+    params["bend_stiffness_nm2"]["value"] = 1e-6
+    params["mass_per_length_kg_m"]["value"] = 20.0
     data = _model_file("limp", params=params)
     del data["hash"]
     (tmp_path / "models").mkdir()
