@@ -1196,7 +1196,7 @@ def resolve_arm(name_or_path: str | os.PathLike) -> tuple[Path, str, bool]:
     raise ArmError(f"arm {text!r} is not known; known arms: {', '.join(arm_names()) or '(none)'}")
 
 
-def load_arm(name_or_path: str | os.PathLike | Arm = LEGACY_ARM) -> Arm:
+def load_arm(name_or_path: str | os.PathLike | Arm) -> Arm:
     """The arm of a name (``$BR2LAB_ARM_DIR``, then the shipped ``arms/``) or of a file; an Arm
     is returned as it is. ``ArmError`` names the file, the field and the limit."""
     if isinstance(name_or_path, Arm):
