@@ -1,7 +1,7 @@
 """Schemathesis over every operation of a real ``br2lab serve``: server errors, undocumented
 status codes and every other check it has.
 
-    python bench/api_fuzz.py [--examples 200] [--seed 1] [--checks all] [--json]
+    python bench/api_fuzz.py [--examples 200] [--seed 1] [--checks all] [--quick] [--json]
 
 Starts ``br2lab serve`` on the simulated rig (``ServiceProcess``, its own run store and token)
 and runs ``schemathesis run <url>/openapi.json --checks all`` with the token, all four phases
@@ -9,6 +9,8 @@ and runs ``schemathesis run <url>/openapi.json --checks all`` with the token, al
 cases generated and the failures by check; with ``--json`` the last line is one JSON object
 with ``test_cases``, ``server_errors``, ``undocumented_status_codes`` and ``failures``.
 Target (issue 9): a few thousand cases, 0 server errors, 0 undocumented status codes.
+``--quick`` (what CI runs, ``tests/service/test_service_schema.py``) takes 20 cases per
+operation.
 
 ``ST202 Schema-valid request rejected`` (``positive_data_acceptance``) counts 422s the schema
 cannot foresee: a target farther from the base than the arm reaches, a policy name the service
@@ -64,15 +66,18 @@ def main() -> int:
     parser.add_argument("--examples", type=int, default=200, help="cases per operation, at most")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--checks", default="all")
+    parser.add_argument("--quick", action="store_true", help="20 cases per operation")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.examples = 20
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp, \
             ServiceProcess(Path(tmp) / "data", token=TOKEN) as server:
         result = fuzz(server.url, examples=args.examples, seed=args.seed, checks=args.checks,
                       report_dir=Path(tmp) / "report")
     output = result.pop("output")
-    result.update({"examples_per_operation": args.examples, "seed": args.seed,
+    result.update({"quick": args.quick, "examples_per_operation": args.examples, "seed": args.seed,
                    "checks": args.checks,
                    "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)]})
     print(output.split("=== SUMMARY ===")[-1].strip() if "SUMMARY" in output else output)

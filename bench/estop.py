@@ -1,7 +1,8 @@
 """E-stop benchmark: from ``POST /estop`` to the bridge's own record of the vent, on an idle
 service, under planning clients, and with thousands of idle connections held open.
 
-    python bench/estop.py [--trials 40] [--clients 60] [--idle-connections 5000] [--json]
+    python bench/estop.py [--trials 40] [--clients 60] [--idle-connections 5000] [--quick]
+                          [--json]
 
 A real ``br2lab serve`` (``ServiceProcess``) drives a sim bridge in a process of its own
 (``BridgeProcess``, ZeroMQ on loopback) that logs every DAC write with its CLOCK_MONOTONIC time,
@@ -16,9 +17,12 @@ process's GIL is not theirs) posting ``POST /plan`` back to back, retrying at on
 ``--export-waypoints`` waypoints back to back; ``--idle-connections`` sockets held open, half of
 them silent, half with a request line sent and nothing more (slowloris). With ``--json`` the
 last line is one JSON object with ``estop_p99_ms_idle``, ``estop_p99_ms_loaded``,
-``estop_ok_under_idle_connections`` and the rest. Targets (issue 9): p99 <= 20 ms idle, with
-the planning clients, and with the idle connections held (closed ones are opened again before
-each trial, as an attacker would).
+``estop_ok_under_idle_connections`` and the rest. Targets (issues 9 and 18): p99 <= 20 ms idle,
+with the planning clients, with the export clients, and with the idle connections held (closed
+ones are opened again before each trial, as an attacker would). ``--quick`` (what CI runs: every
+phase, the same code, in seconds) takes 5 trials a phase, 12 planning clients, 2 export clients
+of a 30-waypoint run and 500 idle connections; its figures say the benchmark works, not what the
+service does.
 
 The clients share the machine's cores with the service: on 2 cores the figures include the
 scheduler's share; the 1-minute load average before and after is in the figures.
@@ -177,12 +181,12 @@ def under_load(port: int, log: BridgeLog, args, label: str, n: int, requests: li
     out = ctx.Queue()
     k = min(args.client_processes, n)
     per = [n // k + (i < n % k) for i in range(k)]
-    seconds = 8.0 + args.trials * 0.6
+    seconds = (3.0 if args.quick else 8.0) + args.trials * 0.6
     procs = [ctx.Process(target=load_clients, args=(port, m, requests, seconds, out))
              for m in per]
     for p in procs:
         p.start()
-    time.sleep(3.0)                                  # let the load build up
+    time.sleep(1.0 if args.quick else 3.0)           # let the load build up
     trials = estop_trials(port, log, args.trials, args.timeout, label)
     counts: dict = {}
     for _ in procs:
@@ -203,8 +207,8 @@ def big_run(port: int, waypoints: int) -> int:
     tips = np.asarray(ws["rot1"]).reshape(-1, 3)
     rng = np.random.default_rng(1)
     picks = tips[rng.integers(0, len(tips), waypoints)].round(5).tolist()
-    status, run = call(port, "POST", "/runs", {"waypoints": picks, "method": "exact",
-                                               "settle_s": 0.0}, token=True)
+    status, run = call(port, "POST", "/runs", {"waypoints": picks, "load_g": 0,
+                                               "method": "exact", "settle_s": 0.0}, token=True)
     assert status == 202, run
     while call(port, "GET", f"/runs/{run['id']}")[1]["state"] not in ("done", "failed"):
         time.sleep(0.2)
@@ -294,12 +298,17 @@ def main() -> int:
                         help="the service's RLIMIT_NOFILE (e.g. 1024, a common default)")
     parser.add_argument("--serve-arg", action="append", default=[],
                         help="extra argument for br2lab serve (repeatable)")
+    parser.add_argument("--quick", action="store_true",
+                        help="every phase, small: 5 trials, 12 + 2 clients, 500 connections")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.trials, args.clients, args.export_clients = 5, 12, min(args.export_clients, 2)
+        args.export_waypoints, args.idle_connections = 30, 500
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))   # the held sockets are ours too
     load_before = os.getloadavg()[0]
-    figures: dict = {"cpus": os.cpu_count(), "clients": args.clients,
+    figures: dict = {"cpus": os.cpu_count(), "quick": args.quick, "clients": args.clients,
                      "idle_connections": args.idle_connections,
                      "service_fd_limit": args.service_fd_limit}
 
@@ -369,6 +378,8 @@ def main() -> int:
     met = {"idle_p99_le_20ms": idle["p99_ms"] <= 20, "loaded_p99_le_20ms":
            loaded["p99_ms"] <= 20, "idle_connections_p99_le_20ms": crowded["p99_ms"] <= 20
            and not crowded["failures"]}
+    if exports:
+        met["exports_p99_le_20ms"] = exports["p99_ms"] <= 20 and not exports["failures"]
     figures["targets_met"] = met
     print("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in met.items()))
     if args.json:

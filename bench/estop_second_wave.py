@@ -2,7 +2,8 @@
 while clients hammer ``GET /backbone``, ``GET /reports`` of 20 runs, HDF5 exports, ``GET
 /models`` and ``POST /models`` fits, and while a feedback run corrects.
 
-    python bench/estop_second_wave.py [--trials 20] [--clients 24] [--phases a,b] [--json]
+    python bench/estop_second_wave.py [--trials 20] [--clients 24] [--phases a,b] [--quick]
+                                      [--json]
 
 The set-up of ``bench/estop.py`` (whose helpers it uses): a real ``br2lab serve`` driving a sim
 bridge process over loopback ZeroMQ, the bridge logging every DAC write with its
@@ -31,7 +32,9 @@ once when refused):
   lock is looked at: 409 for all but one).
 
 With ``--json`` the last line is one JSON object: per phase the p50/p99/max request-to-vented
-in ms, the failures, and the load clients' replies by status.
+in ms, the failures, and the load clients' replies by status. ``--quick`` (what CI runs: every
+phase, the same code, in seconds) takes 4 trials a phase, 6 clients, a history of 6 runs and
+a 30-waypoint run to export: its figures say the benchmark works, not what the service does.
 """
 
 from __future__ import annotations
@@ -92,12 +95,12 @@ def under_load(port: int, log: BridgeLog, args, label: str, make_requests) -> di
     out = ctx.Queue()
     k = max(1, min(args.client_processes, args.clients))
     per = [args.clients // k + (i < args.clients % k) for i in range(k)]
-    seconds = 6.0 + args.trials * 0.8
+    seconds = (2.0 if args.quick else 6.0) + args.trials * 0.8
     procs = [ctx.Process(target=_clients, args=(port, m, make_requests(i), seconds, out))
              for i, m in enumerate(per)]
     for p in procs:
         p.start()
-    time.sleep(3.0)
+    time.sleep(1.0 if args.quick else 3.0)
     trials = estop_trials(port, log, args.trials, args.timeout, label)
     counts: dict = {}
     for _ in procs:
@@ -162,14 +165,21 @@ def main() -> int:
                         help="waypoints of the run the HDF5 clients download (about 8 steps "
                              "each)")
     parser.add_argument("--timeout", type=float, default=30.0, help="per e-stop, seconds")
+    parser.add_argument("--history", type=int, default=20,
+                        help="runs the reports show (two of them calibrations)")
+    parser.add_argument("--quick", action="store_true",
+                        help="every phase, small: 4 trials, 6 clients, 6 runs (seconds)")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.trials, args.clients, args.big_run_waypoints, args.history = 4, 6, 30, 6
     phases = [p for p in args.phases.split(",") if p]
     unknown = set(phases) - set(PHASES)
     if unknown:
         parser.error(f"unknown phases {sorted(unknown)}")
     load_before = os.getloadavg()[0]
-    figures: dict = {"cpus": os.cpu_count(), "clients": args.clients, "trials": args.trials}
+    figures: dict = {"cpus": os.cpu_count(), "quick": args.quick, "clients": args.clients,
+                     "trials": args.trials}
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -200,7 +210,7 @@ def main() -> int:
                 rng = np.random.default_rng(2)
                 targets = tips[rng.integers(0, len(tips), 4)].round(5).tolist()
                 history = list(cals)
-                while len(history) < 20:
+                while len(history) < args.history:
                     history.append(start(port, "/runs", {
                         "waypoints": tips[rng.integers(0, len(tips), 8)].round(5).tolist(),
                         "load_g": 0, "method": "exact", "settle_s": 0.0}))
@@ -249,6 +259,10 @@ def main() -> int:
                 figures["models_kept"] = len(models) if status == 200 else status
 
     figures["load_average_1min"] = [round(load_before, 2), round(os.getloadavg()[0], 2)]
+    met = {f"{phase}_p99_le_20ms": figures[phase]["p99_ms"] <= 20
+           and not figures[phase]["failures"] for phase in ["idle", *phases]}
+    figures["targets_met"] = met
+    print("targets: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in met.items()))
     if args.json:
         print(json.dumps(figures))
     return 0

@@ -2,7 +2,7 @@
 exact planner, the greedy baseline and the paper, and Tables II/III, in one run.
 
     python bench/policy.py [--policies paper,improved] [--trajectories 10000] [--seed 0]
-                           [--no-train] [--json]
+                           [--no-train] [--quick] [--json]
 
 Per policy: its preset retrained from scratch with the card's seed (timed: wall and CPU
 seconds, with the load average, since the machine is shared; the target for ``improved`` is
@@ -11,7 +11,9 @@ at the five loads (timed: the budget is 60 s for 10 000 trajectories at five loa
 load the success rate (the plan's error, its closest point to the target, <= 1.5 cm) with its
 95 % interval, mean transitions and their ratio to the fair optimum (fewest actions to any
 lattice point within 1 cm of the target). ``--no-train`` quotes the card's training time
-instead. With ``--json`` the last line is one JSON object of the figures.
+instead. With ``--json`` the last line is one JSON object of the figures. ``--quick`` (what CI
+runs, seconds): the improved policy only, its training stopped after 256 episodes (so
+``same_weights`` is null), 200 trajectories.
 """
 
 from __future__ import annotations
@@ -55,12 +57,17 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-train", action="store_true",
                         help="quote the cards' training times instead of retraining")
+    parser.add_argument("--quick", action="store_true",
+                        help="improved only, 256 training episodes, 200 trajectories")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.policies, args.trajectories = "improved", 200
 
     model = load_model().model
     workspaces = load_workspaces(model, LOADS_G)
-    figures: dict = {"trajectories": args.trajectories, "seed": args.seed, "policies": {}}
+    figures: dict = {"quick": args.quick, "trajectories": args.trajectories, "seed": args.seed,
+                     "policies": {}}
     for name in [p for p in args.policies.split(",") if p]:
         policy = load_policy(name, model=model)
         training = policy.card.get("training", {})
@@ -68,7 +75,8 @@ def main() -> int:
                          "train_cpu_seconds": training.get("cpu_seconds"),
                          "train_source": "card"}
         if not args.no_train:
-            train_figures = _retrain(policy.card, workspaces[0.0])
+            train_figures = _retrain(policy.card, workspaces[0.0],
+                                     stop_after_episodes=256 if args.quick else None)
             print(f"{name}: trained in {train_figures['train_seconds']} s wall, "
                   f"{train_figures['train_cpu_seconds']} s CPU (load average "
                   f"{train_figures['loadavg']}), same weights as shipped: "
@@ -96,12 +104,12 @@ def main() -> int:
     return 0
 
 
-def _retrain(card: dict, workspace) -> dict:
+def _retrain(card: dict, workspace, stop_after_episodes: int | None = None) -> dict:
     """Train the card's config from scratch (its own seed and thread count): the seconds, and
-    whether the weights are the shipped ones bit for bit."""
+    whether the weights are the shipped ones bit for bit (None when stopped early)."""
     config = DQNConfig.from_dict(card["config"])
     before = _loadavg()
-    result = train(config, workspace)
+    result = train(config, workspace, stop_after_episodes=stop_after_episodes)
     with tempfile.TemporaryDirectory() as tmp:
         weights = Path(tmp) / WEIGHTS_FILE  # the archive's name is part of the file's bytes
         torch.save(result.q_network.state_dict(), weights)
@@ -109,7 +117,7 @@ def _retrain(card: dict, workspace) -> dict:
     return {"train_seconds": round(result.seconds, 1),
             "train_cpu_seconds": round(result.cpu_seconds, 1), "train_source": "measured",
             "loadavg": f"{before} to {_loadavg()}",
-            "same_weights": digest == card["weights_sha256"]}
+            "same_weights": None if result.stopped_early else digest == card["weights_sha256"]}
 
 
 def _loadavg() -> str:

@@ -2,12 +2,13 @@
 evaluate it like the shipped policies.
 
     python bench/policy_ablation.py [--variants base,no_double,...] [--seeds 0] [--loads 0,18]
-                                    [--trajectories 10000] [--json]
+                                    [--trajectories 10000] [--quick] [--json]
 
 Each variant trains from scratch with torch on one thread (about two minutes for the improved
 preset on this machine), then is rolled out greedily on the same seeded test pairs as
 ``br2lab evaluate``. Prints a Markdown table (the one in ``docs/policy.md``); with ``--json``
-the last line is one JSON object.
+the last line is one JSON object. ``--quick`` (what CI runs, seconds): two variants, 128
+episodes each, 200 trajectories.
 """
 
 from __future__ import annotations
@@ -50,8 +51,13 @@ def main() -> int:
     parser.add_argument("--loads", default="0,18")
     parser.add_argument("--trajectories", type=int, default=10_000)
     parser.add_argument("--episodes", type=int, help="override the preset's episode count")
+    parser.add_argument("--quick", action="store_true",
+                        help="base and raw_inputs, 128 episodes, 200 trajectories")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.variants, args.seeds, args.trajectories = "base,raw_inputs", "0", 200
+        args.episodes = args.episodes or 128
 
     model = BR2Model()
     loads = [float(v) for v in args.loads.split(",")]
@@ -81,7 +87,8 @@ def main() -> int:
                                for r in row["loads"].values())
             print(f"| {name} | {seed} | {seconds:.0f} | {cells} |", flush=True)
     if args.json:
-        print(json.dumps({"trajectories": args.trajectories, "rows": rows},
+        print(json.dumps({"quick": args.quick, "trajectories": args.trajectories,
+                          "episodes": args.episodes, "rows": rows},
                          separators=(",", ":")))
     return 0
 

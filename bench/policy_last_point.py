@@ -1,7 +1,7 @@
 """Table I read the paper's way: the error at the point a fixed-length greedy episode ends on.
 
     python bench/policy_last_point.py [--policies paper,improved] [--loads 0,18]
-                                      [--trajectories 10000] [--seed 0]
+                                      [--trajectories 10000] [--seed 0] [--quick] [--json]
 
 ``br2lab evaluate`` counts the error of the *plan*: the path up to the closest point the rollout
 visited (the stop rule of ``br2lab.control.rollout``). The paper's episodes end at the 1 cm
@@ -9,12 +9,15 @@ threshold, at iter_max or at a pressure limit, on whatever point they are. This 
 on the same pairs (``draw_pairs``, same seed): greedy actions (masked for a policy trained with
 masking), stop at 1 cm, at a pressure limit (the policy stays) or after ``--max-steps`` transitions
 (default: the preset's training ``max_episode_steps``, the paper's iter_max), and bins the error of
-the last point beside the plan's.
+the last point beside the plan's. With ``--json`` the last line is one JSON object (per policy and
+load: both success rates and the trajectories); ``--quick`` (what CI runs) takes 200
+trajectories.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -63,7 +66,12 @@ def main() -> int:
     parser.add_argument("--trajectories", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-steps", type=int, help="default: the preset's max_episode_steps")
+    parser.add_argument("--quick", action="store_true", help="200 trajectories")
+    parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.trajectories = 200
+    figures: dict = {"quick": args.quick, "trajectories": args.trajectories, "policies": {}}
     model = BR2Model()
     loads = [float(x) for x in args.loads.split(",")]
     print("policy    load  max_steps | last point: <=1.5 1.5-3 >=3 success | "
@@ -77,6 +85,12 @@ def main() -> int:
             last = last_point_errors(policy, ws, sources, targets, max_steps)
             plan = rollout(policy, ws, sources, targets).final_error_m
             print(f"{name:<9} {load:4g}  {max_steps:9d} | {_bins(last)} | {_bins(plan)}")
+            figures["policies"].setdefault(name, {})[f"{load:g}"] = {
+                "max_steps": max_steps,
+                "last_point_success_rate": round(float(np.mean(last <= 0.015)), 5),
+                "plan_success_rate": round(float(np.mean(plan <= 0.015)), 5)}
+    if args.json:
+        print(json.dumps(figures))
     return 0
 
 

@@ -1,12 +1,13 @@
 """Rod-model benchmark: the batched solver on the whole lattice against the per-point reference.
 
-    python bench/rod.py [--sample 40] [--repeat 3] [--elastica] [--json]
+    python bench/rod.py [--sample 40] [--repeat 3] [--elastica] [--quick] [--json]
 
 In one run: times the full lattice (five loads, both halves, no cache) with the batched solver,
 times the independent per-point scipy reference (``tests/rod_reference.py``) on a seeded sample of
 lattice points, and prints the speed ratio per point and the largest tip difference. With
 ``--elastica`` it also relaxes two or three points with PyElastica (``pip install pyelastica``).
-With ``--json`` the last line is one JSON object of the figures.
+With ``--json`` the last line is one JSON object of the figures. ``--quick`` (what CI runs) times
+the lattice once and solves 3 reference points.
 """
 
 from __future__ import annotations
@@ -77,8 +78,11 @@ def main() -> int:
     parser.add_argument("--sample", type=int, default=40, help="reference points to solve")
     parser.add_argument("--repeat", type=int, default=3, help="lattice timings, best taken")
     parser.add_argument("--elastica", action="store_true", help="PyElastica cross-check")
+    parser.add_argument("--quick", action="store_true", help="one lattice timing, 3 points")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.sample, args.repeat = 3, 1
 
     model, lattice = BR2Model(), Lattice()
     lattice_s, workspaces = time_lattice(model, lattice, args.repeat)
@@ -102,7 +106,8 @@ def main() -> int:
     print(f"speed-up per point: {reference_s / batched_s:.0f}x; "
           f"largest tip difference {max_diff_mm * 1e3:.3f} um")
 
-    figures = {"lattice_seconds": round(lattice_s, 4), "lattice_points": n_points,
+    figures = {"quick": args.quick, "lattice_seconds": round(lattice_s, 4),
+               "lattice_points": n_points,
                "batched_us_per_point": round(batched_s * 1e6, 2),
                "reference_ms_per_point": round(reference_s * 1e3, 2),
                "speedup_per_point": round(reference_s / batched_s, 1),

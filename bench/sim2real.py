@@ -1,7 +1,7 @@
 """Sim-to-real benchmark: from centimetres to a millimetre on arms that are not the model.
 
     python bench/sim2real.py [--arms 20] [--targets 5] [--points 36] [--known-load 12]
-                             [--settle 0.12] [--address ADDR] [--store DIR] [--json]
+                             [--settle 0.12] [--address ADDR] [--store DIR] [--quick] [--json]
 
 Each arm is a seeded random BR² arm (``br2lab.physics.arms``: softer or stiffer, bending late
 and not linearly, unequal rotating FREEs, stiffening, a tilted base, play in every FREE, a
@@ -24,7 +24,8 @@ executor, store and controllers as the service:
 
 Arms run as tasks on ``br2lab.learning.runner`` (Ray: embedded on this machine, or a cluster by
 ``--address``), so a cluster rehearses more arms in the same time. With ``--json`` the last line
-is one JSON object of the figures.
+is one JSON object of the figures. ``--quick`` (what CI runs) rehearses one arm at 0 g on two
+waypoints, with 18 calibration points (12 unloaded, 6 loaded) and a 0.05 s settle time.
 """
 
 from __future__ import annotations
@@ -194,8 +195,12 @@ def main() -> int:
     parser.add_argument("--settle", type=float, default=0.12, help="settle time per setpoint")
     parser.add_argument("--address", default=None, help="Ray cluster (default: embedded)")
     parser.add_argument("--store", default=None, help="task store (resumable); default: temp")
+    parser.add_argument("--quick", action="store_true",
+                        help="one arm, 2 waypoints, 18 calibration points, settle 0.05 s")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.arms, args.targets, args.points, args.settle = 1, 2, 18, 0.05
 
     from br2lab.learning.runner import run_tasks
 
@@ -205,7 +210,8 @@ def main() -> int:
     start = time.perf_counter()
     results = run_tasks(rehearse, configs, address=args.address,
                         store=args.store or tempfile.mkdtemp(prefix="sim2real-"))
-    figures = summarise(results) | {"seconds": round(time.perf_counter() - start, 1)}
+    figures = summarise(results) | {"quick": args.quick,
+                                    "seconds": round(time.perf_counter() - start, 1)}
     width = max(len(k) for k in figures)
     for key, value in figures.items():
         print(f"{key:<{width}}  {value}")

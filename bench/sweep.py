@@ -1,11 +1,12 @@
 """What a sweep pays for Ray: import, start-up of embedded Ray, a first task's round trip, the
 resident memory of Ray's processes, and the overhead per trivial task.
 
-    python bench/sweep.py [--tasks 20] [--json]
+    python bench/sweep.py [--tasks 20] [--quick] [--json]
 
 Embedded Ray as ``br2lab sweep`` starts it (``runner.connect(None)``: this machine's cores).
 Memory is the sum of the resident set of every process Ray started under this one (its GCS,
-raylet, agents and workers), read from /proc. With ``--json`` the last line is one JSON object.
+raylet, agents and workers), read from /proc. With ``--json`` the last line is one JSON object;
+``--quick`` (what CI runs) times 4 tasks.
 """
 
 from __future__ import annotations
@@ -57,8 +58,11 @@ def _rss_mb(pids: list[int]) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", type=int, default=20)
+    parser.add_argument("--quick", action="store_true", help="4 tasks")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.tasks = 4
 
     from br2lab.learning.runner import connect, run_tasks
 
@@ -74,7 +78,8 @@ def main() -> int:
     run_tasks(identity, list(range(args.tasks)), progress=False)
     many = time.perf_counter()
     pids = _descendants(os.getpid())
-    figures = {"import_seconds": round(imported - start, 2),
+    figures = {"quick": args.quick, "tasks": args.tasks,
+               "import_seconds": round(imported - start, 2),
                "init_seconds": round(started - imported, 2),
                "first_task_seconds": round(first - started, 2),
                "per_task_ms": round(1000 * (many - first) / args.tasks, 1),
