@@ -31,8 +31,16 @@ from br2lab.control.calibration import FIT_PARAMS, Calibration, FitRun
 from br2lab.control.controllers import OpenLoop
 from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.load import LoadEstimate
-from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
-from br2lab.control.policy import list_policies, policy_dir
+from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, PressurePlan
+from br2lab.control.policy import (
+    DEFAULT_POLICY,
+    PolicyMismatchError,
+    QPolicy,
+    UnknownPolicyError,
+    list_policies,
+    load_policy,
+    policy_dir,
+)
 from br2lab.errors import FieldError
 from br2lab.physics.model import ModelInputError
 from br2lab.physics.modelfile import (
@@ -43,6 +51,7 @@ from br2lab.physics.modelfile import (
     load_model,
     save_model,
 )
+from br2lab.physics.workspace import Lattice
 from br2lab.rig.digitizer import SimDigitizer
 from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
@@ -122,14 +131,16 @@ class Lab:
         """The e-stop's own socket to a ZeroMQ bridge (``POST /estop`` sends on it first)."""
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
-        self._local_planners: dict[str, Planner] = {}
+        self._feedback_policies: dict[tuple[str, str], QPolicy] = {}
+        """Policies a policy-feedback run drives, by (model hash, name): loaded once, here."""
         self._fitting: set[str] = set()
         self._fitting_lock = threading.Lock()
         """Names of the models being fitted now (a second fit of one is a 409)."""
-        self.planning = Planning(model=settings.model, policy=settings.policy,
+        self.planning = Planning(model=self.model_file, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
-        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``)."""
+        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``),
+        on the model file loaded here (the workers do not read it again)."""
         self.try_connect()
 
     # -- the rig -----------------------------------------------------------------------------
@@ -353,26 +364,43 @@ class Lab:
         raise PlanError("plan", f"was made on rod model {model_hash}, which this service does "
                                 "not have: plan it again")
 
-    def local_planner(self, model_file: ModelFile) -> Planner:
-        """A planner in this process (for the Q-network driving a feedback run)."""
+    def feedback_policy(self, model_file: ModelFile, name: str | None) -> QPolicy:
+        """The Q-network a policy-feedback run drives, loaded in this process once (its tip
+        table comes from the planning workers, where the plan's was made)."""
+        name = name or self.settings.policy or DEFAULT_POLICY
+        key = (model_file.hash, name)
         with self._connect_lock:
-            planner = self._local_planners.get(model_file.hash)
-            if planner is None:
-                planner = Planner(model_file.model, default_policy=self.settings.policy,
-                                  force_policy=self.settings.force_policy)
-                self._local_planners = {model_file.hash: planner}
-            return planner
+            policy = self._feedback_policies.get(key)
+            if policy is None:
+                try:
+                    policy = load_policy(name, model=model_file.model, lattice=Lattice(),
+                                         force=self.settings.force_policy)
+                except (UnknownPolicyError, PolicyMismatchError) as exc:
+                    raise PlanError("policy", str(exc)) from exc
+                self._feedback_policies = {key: policy}
+            return policy
 
     # -- plans and runs ----------------------------------------------------------------------
 
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
+        self._check_policy_name(policy)
+        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
+                                  continuous, tolerance_m)
+
+    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+                  model: str | None = None, continuous: bool = False,
+                  tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
+        """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
+        self._check_policy_name(policy)
+        return self.planning.plan_json(waypoints, load_g, method, policy,
+                                       self._model_name(model), continuous, tolerance_m)
+
+    def _check_policy_name(self, policy: str | None) -> None:
         if policy is not None and policy not in self.policy_names:
             raise PlanError("policy", f"unknown policy {policy!r}; this service knows "
                                       f"{', '.join(self.policy_names) or '(none)'}")
-        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
-                                  continuous, tolerance_m)
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
         steps = data.get("steps")
@@ -404,9 +432,8 @@ class Lab:
             if feedback.method == "policy":
                 self._refuse_if_latched()     # before a tip table is built here for nothing
                 self._refuse_if_busy(self.require_rig())
-                planner = self.local_planner(model)
-                policy, workspace = planner.policy(plan.policy or None), \
-                    planner.workspace(plan.load_g)
+                policy = self.feedback_policy(model, plan.policy or None)
+                workspace = self.planning.tip_table(plan.load_g, self._model_name(model.name))
             controller = Feedback(plan, model.model, feedback, limits_kpa=limits.limits_kpa,
                                   policy=policy, workspace=workspace)
         return self._start(controller, plan=plan.to_dict(), load_g=plan.load_g,
@@ -637,8 +664,6 @@ class Lab:
                 else "mm", "settle_s": self.settle_s}
 
     def policy_cards(self) -> list[dict[str, Any]]:
-        from br2lab.control.policy import DEFAULT_POLICY
-
         default = self.settings.policy or DEFAULT_POLICY
         return [card | {"default": card.get("name") == default} for card in list_policies()]
 

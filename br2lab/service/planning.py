@@ -22,10 +22,9 @@ import dataclasses
 import logging
 import multiprocessing
 import os
+import queue
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -41,18 +40,21 @@ class PlanningUnavailable(RuntimeError):
     """The planning workers died (they are restarted): HTTP 503, retry."""
 
 
-def make_planner(model: str | None, policy: str | None, force_policy: bool,
+def make_planner(model, policy: str | None, force_policy: bool,
                  directories: list[str] | None = None) -> Planner:
+    """A planner on ``model`` (a ModelFile already loaded, or a name or path to load), its
+    tip table at 0 g and its default policy loaded."""
     import torch
 
-    from br2lab.physics.modelfile import load_model
+    from br2lab.physics.modelfile import ModelFile, load_model
 
     # One state at a time through the Q-network: one thread is an order of magnitude faster
     # than torch's intra-op threads fighting over the cores.
     torch.set_num_threads(1)
-    dirs = [Path(d) for d in directories] if directories else None
-    planner = Planner(load_model(model, directories=dirs).model, default_policy=policy,
-                      force_policy=force_policy)
+    if not isinstance(model, ModelFile):
+        dirs = [Path(d) for d in directories] if directories else None
+        model = load_model(model, directories=dirs)
+    planner = Planner(model.model, default_policy=policy, force_policy=force_policy)
     planner.workspace(0.0)                 # the first plan is fast
     try:
         planner.policy()
@@ -66,8 +68,8 @@ class Planners:
 
     KEEP = 4
 
-    def __init__(self, model: str | None, policy: str | None, force_policy: bool,
-                 directories: list[str]):
+    def __init__(self, model, policy: str | None, force_policy: bool, directories: list[str]):
+        """``model``: the model in use (a ModelFile, or a name or path to load)."""
         self.spec = (policy, force_policy, directories)
         self.default = make_planner(model, policy, force_policy, directories)
         self._others: dict[str, Planner] = {}
@@ -100,8 +102,21 @@ def _plan(planners: Planners, waypoints, load_g, method, policy, model=None,
                                     continuous=continuous, tolerance_m=tolerance_m)
 
 
+def _plan_json(planners: Planners, *args) -> bytes:
+    """The plan as ``POST /plan`` answers it: ``PressurePlanOut``'s JSON, encoded by the same
+    pydantic serializer FastAPI would use on the reply (so the bytes are those it sent)."""
+    from br2lab.service.schemas import PressurePlanOut
+
+    return PressurePlanOut.model_validate(_plan(planners, *args).to_dict()).model_dump_json()\
+        .encode()
+
+
 def _adopt(planners: Planners, data: dict, model=None) -> PressurePlan:
     return planners.get(model).adopt(data)
+
+
+def _tip_table(planners: Planners, load_g: float, model=None):
+    return planners.get(model).workspace(load_g)
 
 
 def _workspace(planners: Planners, load_g: float, model=None) -> dict:
@@ -141,18 +156,25 @@ def _warm(planners: Planners) -> int:
 _worker_planners: Planners | None = None
 
 
-def _start_worker(service_pid: int, model, policy, force_policy, directories) -> None:
+def _serve(conn, service_pid: int, model, policy, force_policy, directories) -> None:
+    """A planning worker: load the planners, then answer what comes down the pipe, one call at
+    a time, until the pipe closes."""
     global _worker_planners
     threading.Thread(target=_exit_with, args=(service_pid,), daemon=True,
                      name="br2lab-planning-parent").start()
     _worker_planners = Planners(model, policy, force_policy, directories)
     os.nice(WORKER_NICE)              # after loading: a busy machine does not slow the start
+    while True:
+        try:
+            fn, args, model_name = conn.recv()
+        except (EOFError, OSError):
+            return
+        conn.send(_in_worker(fn, args, model_name))
 
 
 def _exit_with(service_pid: int) -> None:
-    """End this worker once the service is gone (killed, it never says so; a sibling holds
-    the task pipe open, so no end-of-file would ever come). The service's pid comes from the
-    service: it may have died while this worker was still importing."""
+    """End this worker once the service is gone (killed, it never says so). The service's pid
+    comes from the service: it may have died while this worker was still importing."""
     while os.getppid() == service_pid:
         time.sleep(0.5)
     os._exit(0)
@@ -183,45 +205,81 @@ def _in_worker(fn, args, model_name="the model"):
         return "calibration_error", (exc.field, exc.message)
 
 
+class _Worker:
+    """One planning process and the pipe to it. The calling thread writes the call and reads
+    the answer itself: no thread of the service's stands in between (a process pool's manager
+    and feeder threads each took the interpreter lock once more per plan, and on a busy
+    machine each hand-over waited its turn)."""
+
+    def __init__(self, spec: tuple):
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(child, os.getpid(), *spec),
+                                   name="br2lab-planning", daemon=True)
+        self.process.start()           # it loads while the service starts
+        child.close()
+
+    def call(self, fn, args, model_name):
+        self.conn.send((fn, args, model_name))
+        return self.conn.recv()
+
+    def stop(self) -> None:
+        if self.process.is_alive():
+            self.process.terminate()
+        self.process.join(10)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(10)
+        self.conn.close()
+
+
 class Planning:
     def __init__(self, *, model: str | None, policy: str | None, force_policy: bool,
                  workers: int, directories: list[Path]):
         self._spec = (model, policy, force_policy, [str(d) for d in directories])
         self.workers = workers
         self._planners = Planners(*self._spec) if workers == 0 else None
-        self._pool: ProcessPoolExecutor | None = None
-        self._pool_lock = threading.Lock()
-        if workers:
-            self._start_pool()
+        self._idle: queue.SimpleQueue[_Worker] = queue.SimpleQueue()
+        """Workers free for a call; a caller waits here for one (``guard.Admission`` bounds
+        how many ask at once)."""
+        self._all: list[_Worker] = []
+        self._lock = threading.Lock()
+        self._closed = False
+        for _ in range(workers):
+            self._add_worker()
 
-    def _start_pool(self) -> None:
-        """Spawn the workers now; they load while the service starts (a plan asked for before
-        they are ready waits for them, within ``Limits.queue_wait_s``)."""
-        self._pool = ProcessPoolExecutor(self.workers, initializer=_start_worker,
-                                         initargs=(os.getpid(), *self._spec),
-                                         mp_context=multiprocessing.get_context("spawn"))
-        for _ in range(self.workers):    # one task each spawns them all
-            self._pool.submit(_in_worker, _warm, ())
+    def _add_worker(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            worker = _Worker(self._spec)
+            self._all.append(worker)
+        self._idle.put(worker)
 
     def _name(self, model) -> str:
         """A model's name for messages (the model in use: its name, never its path)."""
-        if model is not None and not isinstance(model, str):
-            return model.name                    # a ModelFile
-        return model or Path(self._spec[0] or "nominal").stem
+        if model is None:                        # the model in use: a ModelFile or a path
+            model = self._spec[0]
+            if model is None or isinstance(model, str):
+                return Path(model or "nominal").stem
+        return model if isinstance(model, str) else model.name
 
     def _call(self, fn, *args, model=None):
-        if self._pool is None:
+        if self._planners is not None:
             return _solving(fn, self._planners, args, self._name(model))
-        pool = self._pool
+        worker = self._idle.get()
         try:
-            kind, value = pool.submit(_in_worker, fn, args, self._name(model)).result()
-        except BrokenProcessPool:
-            with self._pool_lock:
-                if self._pool is pool:       # the first to notice restarts them
-                    log.error("a planning worker died; starting new ones")
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    self._start_pool()
-            raise PlanningUnavailable("a planning worker died and was restarted; retry")
+            kind, value = worker.call(fn, args, self._name(model))
+        except (EOFError, OSError):          # it died (killed, out of memory): a new one
+            log.error("a planning worker died; starting a new one")
+            with self._lock:
+                if worker in self._all:
+                    self._all.remove(worker)
+            worker.stop()
+            self._add_worker()
+            raise PlanningUnavailable("a planning worker died and was restarted; retry") \
+                from None
+        self._idle.put(worker)
         if kind == "plan_error":
             raise PlanError(*value)
         if kind == "calibration_error":
@@ -236,11 +294,24 @@ class Planning:
         return self._call(_plan, waypoints, load_g, method, policy, model, continuous,
                           tolerance_m, model=model)
 
+    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+                  model: str | None = None, continuous: bool = False,
+                  tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
+        """``plan``'s reply to ``POST /plan``, encoded where it is computed: the service's
+        interpreter only passes the bytes on."""
+        return self._call(_plan_json, waypoints, load_g, method, policy, model, continuous,
+                          tolerance_m, model=model)
+
     def adopt(self, data: dict, model: str | None = None) -> PressurePlan:
         return self._call(_adopt, data, model, model=model)
 
     def workspace(self, load_g: float, model: str | None = None) -> dict:
         return self._call(_workspace, load_g, model, model=model)
+
+    def tip_table(self, load_g: float, model: str | None = None):
+        """The Workspace (tip table) at a load, as the planners hold it: made there, where
+        the plan at that load was made, never in the service's interpreter."""
+        return self._call(_tip_table, load_g, model, model=model)
 
     def fit(self, base, runs, **kwargs):
         """``br2lab.control.calibration.fit`` on a worker (seconds of CPU)."""
@@ -258,5 +329,8 @@ class Planning:
     def close(self) -> None:
         """Stop the workers and wait for them (without waiting, the interpreter's exit can
         come first and leave them running)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+        with self._lock:
+            self._closed = True
+            workers, self._all = self._all, []
+        for worker in workers:
+            worker.stop()

@@ -444,6 +444,6 @@ def test_a_policy_feedback_run_refused_as_busy_builds_nothing_first(client):
                                       "feedback": {"method": "policy"}}, headers=AUTH)
     assert busy.status_code == 409, busy.text
     lab = client.app.state.lab
-    assert all(7.3 not in p._workspaces for p in lab._local_planners.values())
+    assert lab._feedback_policies == {}         # nothing loaded for a run refused
     client.post(f"/runs/{first.json()['id']}/abort", headers=AUTH)
     wait_state(client, first.json()["id"], ("aborted",))

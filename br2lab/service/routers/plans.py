@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 from br2lab.physics.model import LOAD_MAX_G
 from br2lab.service.deps import GET, POST, LabDep
@@ -44,5 +44,7 @@ def backbone(lab: LabDep,
 def plan(body: PlanRequest, lab: LabDep):
     """A dry run: the pressure plan for the waypoints, computed from the model alone.
     ``warnings`` says in words which waypoints it misses (``on_target`` per waypoint)."""
-    return lab.plan(body.waypoints, body.load_g, body.method, body.policy, body.model,
-                    body.continuous, body.tolerance_m).to_dict()
+    # encoded (as PressurePlanOut) where it is computed, in a planning worker
+    return Response(lab.plan_json(body.waypoints, body.load_g, body.method, body.policy,
+                                  body.model, body.continuous, body.tolerance_m),
+                    media_type="application/json")
