@@ -15,6 +15,10 @@ TOKEN = "test-token-br2lab"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 FAST = 0.02
 """settle_s of test runs: long enough to sample, short enough for a quick suite."""
+CEILING_S = 300.0
+"""How long a test waits for a state (a run's end, a server's start, a reply) before it calls it
+failed: a ceiling for a machine loaded by others, never a speed check (speed is the
+benchmarks')."""
 
 
 def make_client(tmp_path: Path, **settings) -> TestClient:
@@ -32,7 +36,8 @@ def clear(client: TestClient, **headers) -> dict:
     return reply.json()
 
 
-def wait_state(client: TestClient, run_id: int, states, timeout_s: float = 60.0) -> dict:
+def wait_state(client: TestClient, run_id: int, states,
+               timeout_s: float = CEILING_S) -> dict:
     """Poll a run until its state is one of ``states`` (generous timeout, not a speed check)."""
     states = (states,) if isinstance(states, str) else tuple(states)
     end = time.monotonic() + timeout_s

@@ -17,7 +17,7 @@ import pytest
 
 from br2lab.service.process import ServiceProcess
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.service.svc import AUTH, TOKEN
+from tests.service.svc import AUTH, CEILING_S, TOKEN
 
 pytestmark = pytest.mark.slow
 
@@ -61,9 +61,9 @@ def estop(url: str, reason: str, timeout_s: float = 30.0) -> httpx.Response:
 
 
 def clear(url: str) -> None:
-    latch = httpx.get(url + "/rig", timeout=30).json()["latch"]
+    latch = httpx.get(url + "/rig", timeout=CEILING_S).json()["latch"]
     assert httpx.post(url + "/rig/clear", json={"latch": latch}, headers=AUTH,
-                      timeout=30).status_code == 200
+                      timeout=CEILING_S).status_code == 200
 
 
 def test_a_silent_connection_is_closed(server):
@@ -101,7 +101,7 @@ def test_a_huge_declared_body_is_refused_unread(server):
 
 
 def test_a_keep_alive_connection_still_serves_request_after_request(server):
-    with httpx.Client(base_url=server.url, timeout=20) as http:
+    with httpx.Client(base_url=server.url, timeout=CEILING_S) as http:
         for _ in range(5):
             assert http.get("/health").status_code == 200
             time.sleep(0.3)                            # idle, under the 1 s deadline
@@ -115,8 +115,8 @@ def test_the_estop_gets_in_past_thousands_of_idle_connections_at_a_small_fd_limi
     event stream opened before them), so the e-stop's new connection is accepted."""
     with ServiceProcess(tmp_path, token=TOKEN, fd_limit=1024) as small:
         run = httpx.post(small.url + "/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
-                         "method": "exact", "settle_s": 60}, headers=AUTH, timeout=60).json()
-        with httpx.Client(timeout=30) as http, http.stream(
+                         "method": "exact", "settle_s": 60}, headers=AUTH, timeout=CEILING_S).json()
+        with httpx.Client(timeout=CEILING_S) as http, http.stream(
                 "GET", f"{small.url}/runs/{run['id']}/events") as stream:
             lines = stream.iter_lines()
             while "running" not in next(lines):
@@ -133,7 +133,8 @@ def test_the_estop_gets_in_past_thousands_of_idle_connections_at_a_small_fd_limi
                     reply = estop(small.url, f"crowded {k}")
                     assert reply.status_code == 200, reply.text
                     assert reply.json()["vented"]
-                    assert httpx.get(small.url + "/rig", timeout=30).json()["state"] == "FAULT"
+                    rig = httpx.get(small.url + "/rig", timeout=CEILING_S).json()
+                    assert rig["state"] == "FAULT"
                     if k == 0:              # the stream opened first still follows its run
                         rest = [line for line in lines]
                         assert "event: end" in rest and any("e-stop" in x for x in rest)
@@ -183,7 +184,7 @@ def test_the_estop_answers_and_vents_under_sixty_planning_clients(tmp_path):
         rig.write_text(f'name = "zmq"\n[transport]\nkind = "zmq"\nendpoint = "{bridge.endpoint}"'
                        '\n[digitizer]\nkind = "none"\n')
         with ServiceProcess(tmp_path / "data", rig=rig, token=TOKEN) as srv:
-            ws = httpx.get(srv.url + "/workspace", timeout=60).json()
+            ws = httpx.get(srv.url + "/workspace", timeout=CEILING_S).json()
             tips = [p for row in ws["rot1"] for p in row][::7][:200]
             body = json.dumps({"waypoints": tips}).encode()
             stop, counts = threading.Event(), {}

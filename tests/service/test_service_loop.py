@@ -50,7 +50,7 @@ def sim(tmp_path_factory):
 def fitted(sim):
     """A calibration session and the model fitted to it."""
     run = post(sim, "/calibrations", {"load_g": 0, "points": 16, "label": "cal"})
-    assert wait_state(sim, run["id"], ("done", "failed"), timeout_s=120)["state"] == "done"
+    assert wait_state(sim, run["id"], ("done", "failed"))["state"] == "done"
     card = post(sim, "/models", {"name": "arm5", "runs": [run["id"]], "fit": FIT, "folds": 0},
                 status=201)
     return run["id"], card
@@ -123,7 +123,7 @@ def test_closed_loop_on_the_fitted_model_reaches_the_arm(sim, fitted):
     targets = arm.tip_positions(rng.uniform(60, 160, 3), rng.uniform(30, 170, 3), 0.0, 0.0)
     run = post(sim, "/runs", {"waypoints": targets.tolist(), "load_g": 0, "model": "arm5",
                               "method": "exact", "feedback": {"tolerance_m": 0.001}})
-    assert wait_state(sim, run["id"], ("done", "failed"), timeout_s=120)["state"] == "done"
+    assert wait_state(sim, run["id"], ("done", "failed"))["state"] == "done"
     report = sim.get(f"/runs/{run['id']}/report").json()
     assert report["kind"] == "feedback" and report["controller"]["tolerance_m"] == 0.001
     for row in report["waypoints"]:
@@ -147,7 +147,7 @@ def test_a_load_estimate_reports_the_load_the_arm_carries(tmp_path):
     """On a simulated arm that is the model in use, carrying 9 g."""
     with make_client(tmp_path, rig_path=rig_file(tmp_path, "sim", arm=False)) as client:
         run = post(client, "/load-estimates", {"points": 5, "load_g": 9.0})
-        assert wait_state(client, run["id"], ("done",), timeout_s=60)
+        assert wait_state(client, run["id"], ("done",))
         report = client.get(f"/runs/{run['id']}/report").json()
         assert report["kind"] == "load_estimate" and report["model"] == "nominal"
         assert report["load_estimate_g"] == pytest.approx(9.0, abs=0.5)

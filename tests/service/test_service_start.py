@@ -20,7 +20,7 @@ from br2bridge import protocol as wire
 from br2lab.rig.harness import BridgeProcess
 from br2lab.service.process import ServiceProcess, free_port
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.service.svc import AUTH, TOKEN
+from tests.service.svc import AUTH, CEILING_S, TOKEN
 
 pytestmark = pytest.mark.slow
 
@@ -53,7 +53,7 @@ def serve(data_dir, *args, token: str | None = None, env_extra=None) -> subproce
 
 
 def printed_token(proc: subprocess.Popen, port: int) -> str:
-    printed, end = "", time.monotonic() + 60
+    printed, end = "", time.monotonic() + CEILING_S
     while "#token=" not in printed:
         assert time.monotonic() < end and proc.poll() is None, printed
         printed += proc.stderr.readline()
@@ -62,7 +62,7 @@ def printed_token(proc: subprocess.Popen, port: int) -> str:
 
 
 def wait_up(url: str) -> None:
-    end = time.monotonic() + 60
+    end = time.monotonic() + CEILING_S
     while True:
         try:
             if httpx.get(url + "/health", timeout=1).status_code == 200:
@@ -75,12 +75,12 @@ def wait_up(url: str) -> None:
 
 def stop(proc: subprocess.Popen) -> None:
     proc.terminate()
-    proc.wait(20)
+    proc.wait(CEILING_S)
 
 
 def clear_ok(url: str, token: str) -> int:
     return httpx.post(url + "/rig/clear", json={"latch": None},
-                      headers={"Authorization": f"Bearer {token}"}, timeout=30).status_code
+                      headers={"Authorization": f"Bearer {token}"}, timeout=CEILING_S).status_code
 
 
 def test_the_token_is_kept_in_the_data_folder_and_rotated_on_demand(tmp_path):
@@ -146,18 +146,21 @@ def test_the_token_never_reaches_the_access_log(tmp_path):
 
 def test_a_second_service_on_the_same_data_folder_exits_at_once_and_touches_nothing(tmp_path):
     with ServiceProcess(tmp_path, token=TOKEN) as first:
+        # a run that is still live however long the second services take to start and exit
         run = httpx.post(first.url + "/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
-                         "method": "exact", "settle_s": 2.0}, headers=AUTH, timeout=60).json()
+                         "method": "exact", "settle_s": 60.0}, headers=AUTH,
+                         timeout=CEILING_S).json()
         for port in (free_port(), first.port):              # a free port, and the same one
             second = serve(tmp_path, "--port", str(port), token=TOKEN)
-            out = second.communicate(timeout=60)[1]
+            out = second.communicate(timeout=CEILING_S)[1]
             assert second.returncode == 2, out
             assert "in use by another br2lab service" in out and str(first.proc.pid) in out
-        live = httpx.get(f"{first.url}/runs/{run['id']}", timeout=30).json()
+        live = httpx.get(f"{first.url}/runs/{run['id']}", timeout=CEILING_S).json()
         assert live["state"] == "running", live
-        events = httpx.get(f"{first.url}/runs/{run['id']}/export", timeout=30).json()["events"]
+        events = httpx.get(f"{first.url}/runs/{run['id']}/export",
+                           timeout=CEILING_S).json()["events"]
         assert not [e for e in events if e["data"].get("state") == "interrupted"]
-        assert httpx.get(first.url + "/health", timeout=30).status_code == 200
+        assert httpx.get(first.url + "/health", timeout=CEILING_S).status_code == 200
 
 
 def test_the_port_is_bound_before_the_store_is_opened(tmp_path):
@@ -165,7 +168,7 @@ def test_the_port_is_bound_before_the_store_is_opened(tmp_path):
     without marking it (only a start that serves may), and say why."""
     server = ServiceProcess(tmp_path, token=TOKEN)
     run = httpx.post(server.url + "/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
-                     "method": "exact", "settle_s": 2.0}, headers=AUTH, timeout=60).json()
+                     "method": "exact", "settle_s": 2.0}, headers=AUTH, timeout=CEILING_S).json()
     server.kill()
     server.stop()
     with socket.socket() as taken:
@@ -173,7 +176,7 @@ def test_the_port_is_bound_before_the_store_is_opened(tmp_path):
         taken.listen()
         port = taken.getsockname()[1]
         proc = serve(tmp_path, "--port", str(port), token=TOKEN)
-        out = proc.communicate(timeout=60)[1]
+        out = proc.communicate(timeout=CEILING_S)[1]
     assert proc.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in out, out
     from br2lab.runs.store import RunStore
 
@@ -211,7 +214,7 @@ def test_a_restart_with_link_lost_latched_refuses_runs_naming_it(tmp_path):
         first = ServiceProcess(tmp_path / "data", rig=rig, token=TOKEN)
         httpx.post(first.url + "/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
                                               "method": "exact",
-                   "settle_s": 1.0}, headers=AUTH, timeout=60).raise_for_status()
+                   "settle_s": 1.0}, headers=AUTH, timeout=CEILING_S).raise_for_status()
         time.sleep(0.5)
         first.kill()
         first.stop()
@@ -222,15 +225,15 @@ def test_a_restart_with_link_lost_latched_refuses_runs_naming_it(tmp_path):
         with ServiceProcess(tmp_path / "data", rig=rig, token=TOKEN) as second:
             body = {"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
                     "method": "exact", "settle_s": 0.0}
-            refused = httpx.post(second.url + "/runs", json=body, headers=AUTH, timeout=60)
+            refused = httpx.post(second.url + "/runs", json=body, headers=AUTH, timeout=CEILING_S)
             assert refused.status_code == 409 and "LINK_LOST" in refused.json()["detail"]
             assert [r["state"] for r in httpx.get(second.url + "/runs").json()] == [
                 "interrupted"]                              # only the killed one's run
-            rig_state = httpx.get(second.url + "/rig", timeout=30).json()
+            rig_state = httpx.get(second.url + "/rig", timeout=CEILING_S).json()
             assert rig_state["state"] == "FAULT" and rig_state["latch"]
             assert httpx.post(second.url + "/rig/clear", json={"latch": rig_state["latch"]},
-                              headers=AUTH, timeout=30).status_code == 200
-            started = httpx.post(second.url + "/runs", json=body, headers=AUTH, timeout=60)
+                              headers=AUTH, timeout=CEILING_S).status_code == 200
+            started = httpx.post(second.url + "/runs", json=body, headers=AUTH, timeout=CEILING_S)
             assert started.status_code == 202, started.text
 
 
@@ -245,7 +248,7 @@ def test_the_planning_workers_end_with_the_service(tmp_path, end):
     stays behind, holding a core and the policy in memory."""
     server = ServiceProcess(tmp_path, token=TOKEN)
     assert httpx.post(server.url + "/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0},
-                      timeout=60).status_code == 200
+                      timeout=CEILING_S).status_code == 200
     children = children_of(server.proc.pid)
     assert len(children) >= 2, children
     if end == "kill":
@@ -265,7 +268,7 @@ def test_a_planning_worker_that_dies_is_replaced(tmp_path):
 
     with ServiceProcess(tmp_path, token=TOKEN) as server:
         body = {"waypoints": PAPER_WAYPOINTS, "load_g": 0, "method": "exact"}
-        assert httpx.post(server.url + "/plan", json=body, timeout=60).status_code == 200
+        assert httpx.post(server.url + "/plan", json=body, timeout=CEILING_S).status_code == 200
         children = children_of(server.proc.pid)
         workers = [pid for pid in children if b"spawn_main" in
                    Path(f"/proc/{pid}/cmdline").read_bytes()]
@@ -277,6 +280,7 @@ def test_a_planning_worker_that_dies_is_replaced(tmp_path):
         end = time.monotonic() + 60
         while not statuses or statuses[-1] != 200:
             assert time.monotonic() < end, statuses
-            statuses.append(httpx.post(server.url + "/plan", json=body, timeout=60).status_code)
+            statuses.append(httpx.post(server.url + "/plan", json=body,
+                                       timeout=CEILING_S).status_code)
         assert set(statuses) <= {200, 503} and statuses[-1] == 200, statuses
-        assert httpx.get(server.url + "/rig", timeout=30).json()["connected"]
+        assert httpx.get(server.url + "/rig", timeout=CEILING_S).json()["connected"]

@@ -13,7 +13,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.web.webui import CHROMIUM, CHROMIUM_ARGS, VIEWPORT, Browser, Server, unavailable
+from tests.web.webui import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    UI_CEILING_MS,
+    VIEWPORT,
+    Browser,
+    Server,
+    unavailable,
+)
 
 
 @pytest.fixture(scope="session")
@@ -24,7 +32,7 @@ def playwright_browser():
         from playwright.sync_api import expect, sync_playwright
     except ImportError:
         unavailable("Playwright for Python is not installed (pip install -e '.[test]')")
-    expect.set_options(timeout=20_000)
+    expect.set_options(timeout=UI_CEILING_MS)
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         yield browser
@@ -49,7 +57,7 @@ def artifacts() -> Path:
 def ui(playwright_browser, server, artifacts):
     server.make_idle()
     context = playwright_browser.new_context(viewport=VIEWPORT, accept_downloads=True)
-    context.set_default_timeout(20_000)
+    context.set_default_timeout(UI_CEILING_MS)
     page = context.new_page()
     b = Browser(page, server, artifacts)
     yield b

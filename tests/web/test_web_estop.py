@@ -59,7 +59,7 @@ def test_estop_during_run_then_clear_with_confirmation(ui):
     dialog = page.locator("#confirm-dialog")
     expect(dialog).to_be_visible()
     expect(dialog).to_contain_text("Clear the fault?")
-    estop.click(trial=True, timeout=5_000)        # the e-stop still takes clicks under a dialog
+    estop.click(trial=True)        # the e-stop still takes clicks under a dialog
     dialog.get_by_role("button", name="Cancel").click()
     expect(dialog).to_be_hidden()
     expect(rig_state).to_have_text("FAULT")
@@ -95,7 +95,7 @@ def test_a_clear_confirmed_before_a_newer_estop_does_not_release_it(ui):
     expect(page.locator("#rig-state")).to_have_text("FAULT")
     page.click("#clear-fault")
     expect(page.locator("#confirm-dialog")).to_be_visible()
-    with page.expect_response(lambda r: r.url.endswith("/rig") and r.ok, timeout=20_000):
+    with page.expect_response(lambda r: r.url.endswith("/rig") and r.ok):
         ui.server.api("POST", "/estop", {"reason": "a second e-stop, from elsewhere"})
     # the page has polled the rig since: it knows the newer latch, the operator has not seen it
     page.locator("#confirm-dialog").get_by_role("button", name="Clear fault").click()

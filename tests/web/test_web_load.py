@@ -48,7 +48,7 @@ def test_the_true_load_beside_the_planned_and_an_estimate_fills_the_load(ui, pin
     expect(page).to_have_url(re.compile(r"#run/\d+$"))
     assert ui.posted("/load-estimates")[-1]["points"] == 3
     expect(page.locator("#run-kind")).to_have_text("load estimate")
-    expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
+    expect(page.locator("#run-state")).to_have_text("done")
     estimate = page.locator("#load-estimate")
     expect(estimate).to_contain_text("±")
     grams = float(estimate.get_attribute("data-g"))

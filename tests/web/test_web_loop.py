@@ -45,7 +45,7 @@ def session(page, load: str, points: int) -> int:
     expect(page).to_have_url(re.compile(r"#run/\d+$"))
     run_id = int(page.url.rsplit("/", 1)[1])
     expect(page.locator("#run-kind")).to_have_text("calibration session")
-    expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
+    expect(page.locator("#run-state")).to_have_text("done")
     expect(page.locator("#run-result")).to_contain_text(f"{float(load):.1f} g on the tip")
     return run_id
 
@@ -83,7 +83,7 @@ def test_calibrate_fit_choose_and_plan_on_the_fitted_model(ui, loop_server):
     page.click("#fit-button")
     expect(status).to_have_attribute("data-state", "working")
     expect(status).to_contain_text("Fitting")
-    expect(page).to_have_url(re.compile(r"#calibrate/arm5$"), timeout=60_000)
+    expect(page).to_have_url(re.compile(r"#calibrate/arm5$"))
     (body,) = [b for b in ui.posted("/models") if sorted(b["runs"]) == [unloaded, loaded]]
     assert body["fit"] == [p.strip() for p in FIT.split(",")] and body["folds"] == 2
     card = loop_server.api("GET", "/models/arm5")
@@ -152,7 +152,7 @@ def test_a_closed_loop_run_shows_its_corrections(ui, loop_server):
     assert ui.posted("/runs")[-1]["feedback"] == {"tolerance_m": 0.0005, "max_corrections": 2,
                                                   "method": "newton"}
     expect(page.locator("#run-kind")).to_have_text("closed loop")
-    expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
+    expect(page.locator("#run-state")).to_have_text("done")
     report = loop_server.api("GET", f"/runs/{run_id}/report")
     rows = page.locator("#corrections tbody tr")
     expect(rows).to_have_count(2)

@@ -101,7 +101,7 @@ def test_a_reading_far_from_the_prediction_asks_before_it_is_sent(ui, manual_ser
     dialog = page.locator("#confirm-dialog")
     expect(dialog).to_contain_text("far from the prediction")
     expect(dialog).to_contain_text("5.00 cm from the predicted tip")
-    page.locator("#estop").click(trial=True, timeout=5_000)      # the e-stop still takes clicks
+    page.locator("#estop").click(trial=True)      # the e-stop still takes clicks
     ui.screenshot("manual-far")
     dialog.get_by_role("button", name="Cancel").click()
     expect(page.locator("#err-tip")).to_contain_text("Not sent")

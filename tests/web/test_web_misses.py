@@ -11,7 +11,7 @@ import re
 
 import pytest
 
-from tests.web.webui import colour_pixels, expect
+from tests.web.webui import expect, wait_for_colour
 
 pytestmark = pytest.mark.browser
 
@@ -75,7 +75,7 @@ def test_a_miss_is_red_with_its_size_and_running_it_asks_first(ui):
     dialog = page.locator("#confirm-dialog")
     expect(dialog).to_contain_text("Run a plan that misses?")
     expect(dialog).to_contain_text(f"waypoint 2 misses by {size} cm")
-    page.locator("#estop").click(trial=True, timeout=5_000)
+    page.locator("#estop").click(trial=True)
     ui.screenshot("plan-miss-confirm")
     dialog.get_by_role("button", name="Cancel").click()
     expect(dialog).to_be_hidden()
@@ -115,8 +115,7 @@ def test_the_run_shows_step_k_of_n_time_gauges_and_the_arm(ui):
     # the arm at the selected waypoint (the last by default) on the plan's 3D view
     expect(page.locator("#plan-canvas")).to_have_attribute("data-backbone", re.compile(r"^[1-9]"))
     page.wait_for_function("() => window.br2lab.planView().layers.backbone !== null")
-    page.wait_for_timeout(100)
-    assert colour_pixels(page, "#plan-canvas", BACKBONE_RGB) > 100
+    wait_for_colour(page, "#plan-canvas", BACKBONE_RGB, 100)
     page.click('#plan-waypoints tr[data-wp="0"]')                 # another waypoint: redrawn
     expect(page.locator("#plan-canvas")).to_have_attribute("data-backbone", re.compile(r"^[1-9]"))
 
@@ -136,7 +135,7 @@ def test_the_run_shows_step_k_of_n_time_gauges_and_the_arm(ui):
     expect(page.locator("#run-gauges")).to_contain_text("→")
     ui.screenshot("run-live")
 
-    expect(page.locator("#run-state")).to_have_text("done", timeout=60_000)
+    expect(page.locator("#run-state")).to_have_text("done")
     expect(progress).to_contain_text(f"step {n} of {n}, waypoint 4 of 4")
     expect(time_line).to_contain_text("took")
     assert float(time_line.get_attribute("data-elapsed")) > 0.2 * n * 0.5
@@ -153,8 +152,7 @@ def test_the_run_shows_step_k_of_n_time_gauges_and_the_arm(ui):
     expect(page.locator("#run-canvas")).to_have_attribute("data-backbone", re.compile(r"^[1-9]"))
     label = page.evaluate("() => window.br2lab.runView().layers.backbone.label")
     assert label.startswith(f"the arm at step {n} "), label
-    page.wait_for_timeout(200)
-    assert colour_pixels(page, "#run-canvas", BACKBONE_RGB) > 100
+    wait_for_colour(page, "#run-canvas", BACKBONE_RGB, 100)
     ui.at_widths("run-done")
 
 

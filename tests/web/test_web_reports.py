@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from tests.web.webui import expect, fits_inside
+from tests.web.webui import CEILING_S, expect, fits_inside
 
 pytestmark = pytest.mark.browser
 
@@ -21,7 +21,7 @@ pytestmark = pytest.mark.browser
 def started(server, settle_s: float) -> int:
     """A run of the paper's waypoints that is still going (for an abort or an e-stop)."""
     run_id = server.run(PAPER_WAYPOINTS, settle_s=settle_s, wait=False)
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + CEILING_S
     while server.api("GET", f"/runs/{run_id}")["n_setpoints"] < 2:
         assert time.monotonic() < deadline
         time.sleep(0.05)

@@ -17,7 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from tests.service.svc import fast_rig  # noqa: F401 - the browser tests take it from here
+from tests.service.svc import (
+    CEILING_S,
+    fast_rig,  # noqa: F401 - the browser tests take it from here
+)
 
 # A missing Playwright is a skip (or, with BR2LAB_REQUIRE_BROWSER=1, a failure; see the
 # playwright_browser fixture), not an import error at collection.
@@ -33,6 +36,9 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--no-first-run"]
 TOKEN = "web-test-token-0123456789"
+UI_CEILING_MS = 120_000
+"""How long the page may take to show what a test expects (Playwright's expect and actions): a
+ceiling for a loaded machine, never a speed check."""
 VIEWPORT = {"width": 1400, "height": 1000}
 VIEWPORTS = {"1024": {"width": 1024, "height": 768}, "1440": {"width": 1440, "height": 900}}
 """The widths a lab's screens have: every view is looked at (and screenshotted) at both."""
@@ -68,7 +74,7 @@ class Server:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - open while the server runs
         self.proc = subprocess.Popen(cmd, env=env, stdout=self._log, stderr=subprocess.STDOUT,
                                      cwd=ROOT)
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + CEILING_S
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"br2lab serve exited: {self.log()}")
@@ -79,7 +85,8 @@ class Server:
             except (urllib.error.URLError, OSError):
                 time.sleep(0.1)
         self.stop()
-        raise RuntimeError(f"br2lab serve did not answer /health within 60 s: {self.log()}")
+        raise RuntimeError(f"br2lab serve did not answer /health within {CEILING_S} s: "
+                           f"{self.log()}")
 
     def log(self) -> str:
         self._log.flush()
@@ -91,11 +98,11 @@ class Server:
         req.add_header("Content-Type", "application/json")
         if auth:
             req.add_header("Authorization", f"Bearer {self.token}")
-        with urllib.request.urlopen(req, timeout=10) as r:
+        with urllib.request.urlopen(req, timeout=CEILING_S) as r:
             return json.loads(r.read() or b"null")
 
     def wait_run(self, run_id: int, states=("done", "aborted", "estopped", "failed"),
-                 timeout_s: float = 60) -> dict:
+                 timeout_s: float = CEILING_S) -> dict:
         """Wait for a run to reach one of ``states``; its GET /runs/{id}."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -117,7 +124,7 @@ class Server:
 
     def make_idle(self) -> None:
         """Leave the rig as a fresh test wants it: no live run, no latched fault."""
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + CEILING_S
         while time.monotonic() < deadline:
             rig = self.api("GET", "/rig")
             ex = rig.get("executor") or {}
@@ -201,9 +208,7 @@ class Browser:
         self.page.set_viewport_size(VIEWPORT)
 
 
-def colour_pixels(page, selector: str, rgb: tuple[int, int, int], tol: int = 12) -> int:
-    """How many opaque pixels of a canvas are (about) this colour."""
-    return page.evaluate("""([sel, rgb, tol]) => {
+_COLOUR_PIXELS = """([sel, rgb, tol]) => {    // opaque pixels of a canvas about this colour
         const c = document.querySelector(sel);
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
         let n = 0;
@@ -212,7 +217,15 @@ def colour_pixels(page, selector: str, rgb: tuple[int, int, int], tol: int = 12)
             if (d[i + 3] > 200 && near(0) && near(1) && near(2)) n++;
         }
         return n;
-    }""", [selector, list(rgb), tol])
+    }"""
+
+
+def wait_for_colour(page, selector: str, rgb: tuple[int, int, int], at_least: int,
+                    tol: int = 12) -> None:
+    """Until more than ``at_least`` pixels of a canvas are this colour (it is drawn in the
+    next frames, later on a loaded machine; the ceiling is the page's default)."""
+    page.wait_for_function(f"(args) => ({_COLOUR_PIXELS})(args) > {int(at_least)}",
+                           arg=[selector, list(rgb), tol])
 
 
 def fits_inside(page, table: str, panel: str) -> dict:
