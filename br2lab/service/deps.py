@@ -1,5 +1,4 @@
-"""What the routes share: the Lab, the token, the query-parameter check, the documented replies,
-and JSON encoded in small pieces (``json_reply``).
+"""What the routes share: the Lab, the token, the query-parameter check, the documented replies.
 
 Everything here is async or cheap: FastAPI runs a synchronous dependency in the request pool,
 which under load is exactly where the e-stop must never wait (``estop.py``).
@@ -9,12 +8,10 @@ from __future__ import annotations
 
 import json
 import secrets
-from collections.abc import Iterator
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import StreamingResponse
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
 from br2lab.service.lab import Lab
@@ -33,42 +30,6 @@ def detail(field: str, message: str) -> list[dict]:
 def sse(e) -> str:
     data = json.dumps(e.data | {"run_id": e.run_id, "t_wall": e.t_wall})
     return f"id: {e.id}\nevent: {e.kind}\ndata: {data}\n\n"
-
-
-def json_chunks(value: Any, rows: int = 200, flush: int = 1 << 16) -> Iterator[bytes]:
-    """``value`` as JSON in pieces of about ``flush`` bytes, long lists ``rows`` items at a
-    time: a big export is encoded in many short steps (each in the request pool), never in
-    one long hold of the interpreter lock that would keep the e-stop's thread waiting."""
-    dumps = json.JSONEncoder(ensure_ascii=False, allow_nan=False, separators=(",", ":")).encode
-
-    def parts(v):
-        if isinstance(v, dict):
-            yield "{"
-            for i, (k, item) in enumerate(v.items()):
-                yield ("," if i else "") + dumps(str(k)) + ":"
-                yield from parts(item)
-            yield "}"
-        elif isinstance(v, (list, tuple)) and len(v) > rows:
-            yield "["
-            for i in range(0, len(v), rows):
-                yield ("," if i else "") + dumps(list(v[i:i + rows]))[1:-1]
-            yield "]"
-        else:
-            yield dumps(v)
-
-    buffer: list[str] = []
-    size = 0
-    for part in parts(value):
-        buffer.append(part)
-        size += len(part)
-        if size >= flush:
-            yield "".join(buffer).encode()
-            buffer, size = [], 0
-    yield "".join(buffer).encode()
-
-
-def json_reply(value: Any) -> StreamingResponse:
-    return StreamingResponse(json_chunks(value), media_type="application/json")
 
 
 async def get_lab(request: Request) -> Lab:     # async: no request-pool thread for this

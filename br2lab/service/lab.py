@@ -57,10 +57,11 @@ from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
 from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
-from br2lab.runs.report import build_report, compare_reports
+from br2lab.runs.report import compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
 from br2lab.service.estop import EStopLine
 from br2lab.service.planning import Planning
+from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
 
 log = logging.getLogger("br2lab.service")
@@ -107,6 +108,10 @@ class Lab:
             raise ValueError(f"policy: unknown policy {settings.policy!r}; known: "
                              f"{', '.join(self.policy_names) or '(none)'}")
         self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+        self.reading = Reading(self.store, settings.limits.reading if settings.plan_workers
+                               else 0)
+        """Exports and reports, made in worker processes under ``br2lab serve`` (those that
+        plan, ``plan_workers``, say that it is one) from the store read only."""
         self.settle_s = self.rig.run.settle_s
         self.regulator = None
         self.digitizer = None
@@ -550,9 +555,12 @@ class Lab:
     def report(self, run_id: int) -> dict[str, Any]:
         """Table II of a run; a calibration run's with the fits made from it (residuals per
         point before and after), a load estimate's with the load fitted from its tips."""
-        run = self.store.get_run(run_id)
-        setpoints, samples = self.store.setpoints(run_id), self.store.samples(run_id)
-        report = build_report(run, setpoints, samples)
+        return self._completed(*self.reading.reports([run_id])[0])
+
+    def _completed(self, run: dict, report: dict, records) -> dict[str, Any]:
+        """A run's report (built in a reading worker) with what comes from elsewhere: the fits
+        of a calibration (model files), the load of a load estimate (a planning worker)."""
+        run_id = run["id"]
         if run.get("kind") == "calibration":
             report["fits"] = [self._fit_summary(mf, run_id) for mf in self.models()
                               if run_id in (mf.provenance.get("runs") or [])
@@ -560,8 +568,7 @@ class Lab:
         elif run.get("kind") == "load_estimate" and run["state"] == "done":
             try:
                 model = self.model_for_hash(run["controller"].get("model_hash", ""))
-                report |= self.planning.estimate_load(
-                    model, FitRun.from_records(run, setpoints, samples))
+                report |= self.planning.estimate_load(model, FitRun.from_records(run, *records))
                 report["model"] = model.name
             except (ValueError, PlanError) as exc:   # too few tips; a model no longer here
                 message = exc.message if isinstance(exc, PlanError) else str(exc)
@@ -714,25 +721,24 @@ class Lab:
     def events(self, run_id: int, after: int):
         return self.store.events(run_id, after)
 
-    def export_json(self, run_id: int) -> dict[str, Any]:
-        from br2lab.runs.export import export_json
+    def run_json(self, run_id: int) -> bytes:
+        """GET /runs/{id}'s JSON (a long run's plan is thousands of steps): from a worker."""
+        return self.reading.run_json(run_id)
 
-        return export_json(self.store.export_json(run_id))
+    def export_json(self, run_id: int) -> bytes:
+        """Everything stored for the run, as JSON, made in a reading worker."""
+        return self.reading.export_json(run_id)
 
     def export_csv(self, run_id: int) -> str:
-        from br2lab.runs.export import export_csv
-
-        return export_csv(self.store.export_csv(run_id))
+        return self.reading.export_csv(run_id)
 
     def export_hdf5(self, run_id: int) -> bytes:
-        from br2lab.runs.export import export_hdf5
-
-        return export_hdf5(self.store.export_json(run_id))
+        return self.reading.export_hdf5(run_id)
 
     def compare(self, run_ids: list[int]) -> dict[str, Any]:
         """Table II of several runs side by side (each run's report, and the summary rows)."""
-        reports = [self.report(run_id) for run_id in dict.fromkeys(run_ids)]
-        return compare_reports(reports)
+        parts = self.reading.reports(list(dict.fromkeys(run_ids)))
+        return compare_reports([self._completed(*p) for p in parts])
 
     def run_ended(self, run_id: int) -> bool:
         return self.store.get_run(run_id)["state"] in END_STATES
@@ -743,6 +749,7 @@ class Lab:
         if self.estop_line is not None:
             self.estop_line.close()
         self.planning.close()
+        self.reading.close()
         if self.executor is not None and self.executor.busy:
             try:
                 self.executor.abort(self.executor.run_id, "the service is stopping")

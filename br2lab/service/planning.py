@@ -2,9 +2,10 @@
 
 A plan is CPU work in Python; in the service's own interpreter it holds the GIL that the event
 loop and the e-stop's thread need, so under many planning clients they wait their turn with it.
-``br2lab serve`` therefore plans in ``workers`` processes of their own (spawned, each with its
-own Planner), run at a lower priority (nice +5) than the service: planning can neither hold
-the service's GIL nor take a core from the e-stop's path. ``workers=0`` plans in the calling
+``br2lab serve`` therefore plans in ``workers`` processes of their own (``workers.WorkerPool``:
+spawned, each with its own Planners, at a lower priority, nice +5, than the service): planning
+can neither hold the service's GIL nor take a core from the e-stop's path. ``POST /plan``'s
+reply is encoded there too (``plan_json``). ``workers=0`` plans in the calling
 thread (in-process test clients, scripts). ``guard.Admission`` bounds how many plans are asked
 for at once either way.
 
@@ -20,24 +21,18 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing
-import os
-import queue
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
+from br2lab.service.workers import WorkerDied, WorkerPool
 
 log = logging.getLogger("br2lab.service")
 
-WORKER_NICE = 5
-
-
-class PlanningUnavailable(RuntimeError):
-    """The planning workers died (they are restarted): HTTP 503, retry."""
+PlanningUnavailable = WorkerDied
+"""A planning worker died during the call (it is restarted): HTTP 503, retry."""
 
 
 def make_planner(model, policy: str | None, force_policy: bool,
@@ -147,38 +142,7 @@ def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
     return np.round(path, 5).tolist()
 
 
-def _warm(planners: Planners) -> int:
-    return os.getpid()
-
-
-# -- the worker processes -----------------------------------------------------------------
-
-_worker_planners: Planners | None = None
-
-
-def _serve(conn, service_pid: int, model, policy, force_policy, directories) -> None:
-    """A planning worker: load the planners, then answer what comes down the pipe, one call at
-    a time, until the pipe closes."""
-    global _worker_planners
-    threading.Thread(target=_exit_with, args=(service_pid,), daemon=True,
-                     name="br2lab-planning-parent").start()
-    _worker_planners = Planners(model, policy, force_policy, directories)
-    os.nice(WORKER_NICE)              # after loading: a busy machine does not slow the start
-    while True:
-        try:
-            fn, args, model_name = conn.recv()
-        except (EOFError, OSError):
-            return
-        conn.send(_in_worker(fn, args, model_name))
-
-
-def _exit_with(service_pid: int) -> None:
-    """End this worker once the service is gone (killed, it never says so). The service's pid
-    comes from the service: it may have died while this worker was still importing."""
-    while os.getppid() == service_pid:
-        time.sleep(0.5)
-    os._exit(0)
-
+# -- on the workers -----------------------------------------------------------------------
 
 def _solving(fn, planners, args, model_name):
     """``fn`` on ``planners``; a model the rod solver cannot solve is the request's ``model``
@@ -192,69 +156,26 @@ def _solving(fn, planners, args, model_name):
                                  "check its model file's parameters") from None
 
 
-def _in_worker(fn, args, model_name="the model"):
-    """Run ``fn`` on the worker's planners; a PlanError or CalibrationError comes back as a
-    value (they do not pickle: their constructors take two arguments)."""
+def _answered(planners: Planners, fn, args, model_name="the model"):
+    """Run ``fn`` on the planners; a PlanError or CalibrationError comes back as a value (they
+    do not pickle: their constructors take two arguments)."""
     from br2lab.control.calibration import CalibrationError
 
     try:
-        return "ok", _solving(fn, _worker_planners, args, model_name)
+        return "ok", _solving(fn, planners, args, model_name)
     except PlanError as exc:
         return "plan_error", (exc.field, exc.message)
     except CalibrationError as exc:
         return "calibration_error", (exc.field, exc.message)
 
 
-class _Worker:
-    """One planning process and the pipe to it. The calling thread writes the call and reads
-    the answer itself: no thread of the service's stands in between (a process pool's manager
-    and feeder threads each took the interpreter lock once more per plan, and on a busy
-    machine each hand-over waited its turn)."""
-
-    def __init__(self, spec: tuple):
-        ctx = multiprocessing.get_context("spawn")
-        self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_serve, args=(child, os.getpid(), *spec),
-                                   name="br2lab-planning", daemon=True)
-        self.process.start()           # it loads while the service starts
-        child.close()
-
-    def call(self, fn, args, model_name):
-        self.conn.send((fn, args, model_name))
-        return self.conn.recv()
-
-    def stop(self) -> None:
-        if self.process.is_alive():
-            self.process.terminate()
-        self.process.join(10)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join(10)
-        self.conn.close()
-
-
 class Planning:
-    def __init__(self, *, model: str | None, policy: str | None, force_policy: bool,
-                 workers: int, directories: list[Path]):
+    def __init__(self, *, model, policy: str | None, force_policy: bool, workers: int,
+                 directories: list[Path]):
+        """``model``: the model in use (the ModelFile the service loaded, or a name)."""
         self._spec = (model, policy, force_policy, [str(d) for d in directories])
         self.workers = workers
-        self._planners = Planners(*self._spec) if workers == 0 else None
-        self._idle: queue.SimpleQueue[_Worker] = queue.SimpleQueue()
-        """Workers free for a call; a caller waits here for one (``guard.Admission`` bounds
-        how many ask at once)."""
-        self._all: list[_Worker] = []
-        self._lock = threading.Lock()
-        self._closed = False
-        for _ in range(workers):
-            self._add_worker()
-
-    def _add_worker(self) -> None:
-        with self._lock:
-            if self._closed:
-                return
-            worker = _Worker(self._spec)
-            self._all.append(worker)
-        self._idle.put(worker)
+        self._pool = WorkerPool("planning", Planners, self._spec, workers)
 
     def _name(self, model) -> str:
         """A model's name for messages (the model in use: its name, never its path)."""
@@ -265,21 +186,7 @@ class Planning:
         return model if isinstance(model, str) else model.name
 
     def _call(self, fn, *args, model=None):
-        if self._planners is not None:
-            return _solving(fn, self._planners, args, self._name(model))
-        worker = self._idle.get()
-        try:
-            kind, value = worker.call(fn, args, self._name(model))
-        except (EOFError, OSError):          # it died (killed, out of memory): a new one
-            log.error("a planning worker died; starting a new one")
-            with self._lock:
-                if worker in self._all:
-                    self._all.remove(worker)
-            worker.stop()
-            self._add_worker()
-            raise PlanningUnavailable("a planning worker died and was restarted; retry") \
-                from None
-        self._idle.put(worker)
+        kind, value = self._pool.call(_answered, fn, args, self._name(model))
         if kind == "plan_error":
             raise PlanError(*value)
         if kind == "calibration_error":
@@ -327,10 +234,4 @@ class Planning:
         return self._call(_estimate_load, model, data, model=model)
 
     def close(self) -> None:
-        """Stop the workers and wait for them (without waiting, the interpreter's exit can
-        come first and leave them running)."""
-        with self._lock:
-            self._closed = True
-            workers, self._all = self._all, []
-        for worker in workers:
-            worker.stop()
+        self._pool.close()

@@ -13,7 +13,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response, Streami
 
 from br2lab.errors import FieldError
 from br2lab.runs.report import render_comparison, render_csv, render_markdown
-from br2lab.service.deps import AUTH, GET, LabDep, RunId, json_reply, replies, sse, text_200
+from br2lab.service.deps import AUTH, GET, LabDep, RunId, replies, sse, text_200
 from br2lab.service.schemas import (
     PLAN_CARRIES,
     CalibrationRequest,
@@ -97,7 +97,7 @@ def list_runs(lab: LabDep, limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 @router.get("/runs/{run_id}", response_model=RunOut, responses=replies(404, 503))
 def get_run(run_id: RunId, lab: LabDep):
     """A run with its plan and counts."""
-    return json_reply(lab.get_run(run_id))
+    return Response(lab.run_json(run_id), media_type="application/json")   # made in a worker
 
 
 @router.get("/runs/{run_id}/events",
@@ -217,4 +217,4 @@ def export(run_id: RunId, lab: LabDep, format: Literal["json", "csv", "hdf5"] = 
     if format == "hdf5":
         return Response(lab.export_hdf5(run_id), media_type="application/x-hdf5", headers={
             "Content-Disposition": f'attachment; filename="run-{run_id}.h5"'})
-    return json_reply(lab.export_json(run_id))
+    return Response(lab.export_json(run_id), media_type="application/json")
