@@ -1,8 +1,22 @@
-"""Shared fixtures: a private workspace cache per test session, so no test reads the user's."""
+"""Shared fixtures: a private workspace cache per test session, so no test reads the user's; and
+the rule of the two tiers (README, Tests).
+
+A test is marked ``slow`` when it takes more than about two seconds on a quiet 2-core machine: it
+starts a real ``br2lab serve`` or bridge process, drives a browser, starts Ray, trains, runs a
+benchmark, or searches many cases (hypothesis) or a fine reference solve. ``pytest -m "not
+slow"`` is the fast tier a developer runs while working (at most 3 minutes on 2 cores);
+``pytest`` runs everything, as CI does. Browser tests are slow by this rule without saying so.
+"""
 
 from __future__ import annotations
 
 import pytest
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.get_closest_marker("browser") is not None:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -8,9 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_table2_example_prints_ours_beside_the_papers(tmp_path):
     out = tmp_path / "table2.json"
     proc = subprocess.run([sys.executable, str(ROOT / "examples" / "table2.py"), "--method",

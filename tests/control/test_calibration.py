@@ -112,6 +112,7 @@ def test_the_fitted_model_predicts_poses_it_never_saw(twin_fit):
         assert np.linalg.norm(arm - ours, axis=1).max() < 1e-3, half
 
 
+@pytest.mark.slow
 def test_a_fit_on_noisy_data_reports_its_scatter(twin_fit):
     noisy = synthesize(TWIN, design(36), noise_m=3e-4, seed=2)
     fitted = fit(load_model(), [noisy], name="noisy", folds=4)

@@ -97,6 +97,7 @@ def test_every_measured_correction_holds_its_frees_from_below(nominal, planner):
             assert any(before[k] < now[k] - 1.0 for k in ACTUATORS)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), load=st.sampled_from([0.0, 6.0, 18.0]),
        far=st.booleans())
@@ -200,6 +201,7 @@ def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_i
     assert all(np.isfinite(s.kpa[k]) for s in issued for k in ACTUATORS)
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 10_000), method=st.sampled_from(["newton", "policy"]),
        lie=st.sampled_from(["truth", "far", "constant", "random"]),

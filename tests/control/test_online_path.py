@@ -7,6 +7,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 PROBE = """
 import json, sys
 import br2lab.service.app
@@ -21,6 +23,7 @@ print(json.dumps(sorted(sys.modules)))
 FORBIDDEN = ("br2lab.learning", "matplotlib", "gymnasium")
 
 
+@pytest.mark.slow
 def test_service_and_planning_import_no_training_reporting_or_plotting():
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
                          timeout=300, check=True)

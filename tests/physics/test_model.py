@@ -37,6 +37,7 @@ def test_gravity_off_pure_bending_is_a_circular_arc(bend_kpa):
     np.testing.assert_allclose(radius, 1 / kappa, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bend_kpa, rot1_kpa, rot2_kpa",
                          [(80.0, 40.0, 0.0), (BEND_MAX_KPA, ROT_MAX_KPA, 0.0), (30.0, 0.0, 150.0)])
 def test_gravity_off_general_rest_strain_is_an_exact_helix(bend_kpa, rot1_kpa, rot2_kpa):
@@ -106,6 +107,7 @@ def test_forced_continuation_finds_the_same_equilibria():
     np.testing.assert_allclose(direct, continued, atol=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("load_g", LOADS)
 def test_agrees_with_an_independent_adaptive_solver(model, load_g):
     points = [(0.0, 0.0), (40.0, 150.0), (90.0, 60.0), (130.0, 190.0), (BEND_MAX_KPA, 0.0),

@@ -97,6 +97,7 @@ def test_manual_digitizer_applies_the_registration():
     assert sample.frame == "base" and sample.tip_m == pytest.approx((1.5, 1.5, 1.0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("true_load_g", [0.0, 7.5])
 def test_tabulated_tip_matches_a_direct_solve_of_the_rod_model(sim, model, true_load_g):
     dig = SimDigitizer(sim, model, noise_m=0.0, true_load_g=true_load_g)

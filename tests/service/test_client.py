@@ -16,6 +16,8 @@ from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import TOKEN
 from tests.service.test_service_loop import FIT, rig_file
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -70,6 +71,7 @@ def test_fuzzed_gets_never_get_a_500(tmp_path):
         check()
 
 
+@pytest.mark.slow
 def test_mutated_real_plans_never_get_a_500_and_never_run_past_a_limit(tmp_path):
     from br2lab.service.schemas import PAPER_WAYPOINTS
     from br2lab.units import MAX_KPA

@@ -16,6 +16,8 @@ from br2lab.service.process import ServiceProcess
 from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import TOKEN
 
+pytestmark = pytest.mark.slow
+
 
 def Server(rig: Path, data_dir: Path) -> ServiceProcess:
     return ServiceProcess(data_dir, rig=rig, token=TOKEN)
