@@ -262,8 +262,9 @@ def test_the_planning_workers_end_with_the_service(tmp_path, end):
 
 
 def test_a_planning_worker_that_dies_is_replaced(tmp_path):
-    """SIGKILL the planning workers: a plan asked for then is a 503 (retry), and the service
-    plans again with new workers; nothing else is disturbed."""
+    """SIGKILL the workers (two planning, two reading): a plan or a read asked for then is a
+    503 (retry), and the service plans and reads again with new workers; nothing else is
+    disturbed."""
     import signal
 
     with ServiceProcess(tmp_path, token=TOKEN) as server:
@@ -272,15 +273,18 @@ def test_a_planning_worker_that_dies_is_replaced(tmp_path):
         children = children_of(server.proc.pid)
         workers = [pid for pid in children if b"spawn_main" in
                    Path(f"/proc/{pid}/cmdline").read_bytes()]
-        assert len(workers) == 2, children
+        assert len(workers) == 4, children
         for pid in workers:
             os.kill(pid, signal.SIGKILL)
         time.sleep(0.5)
-        statuses = []
-        end = time.monotonic() + 60
-        while not statuses or statuses[-1] != 200:
-            assert time.monotonic() < end, statuses
-            statuses.append(httpx.post(server.url + "/plan", json=body,
-                                       timeout=CEILING_S).status_code)
-        assert set(statuses) <= {200, 503} and statuses[-1] == 200, statuses
+        for ask, answer in ((lambda: httpx.post(server.url + "/plan", json=body,
+                                                 timeout=CEILING_S), 200),
+                            (lambda: httpx.get(server.url + "/runs/1", timeout=CEILING_S),
+                             404)):                 # read by a reading worker: no such run
+            statuses = []
+            end = time.monotonic() + CEILING_S
+            while not statuses or statuses[-1] != answer:
+                assert time.monotonic() < end, statuses
+                statuses.append(ask().status_code)
+            assert set(statuses) <= {answer, 503}, statuses
         assert httpx.get(server.url + "/rig", timeout=CEILING_S).json()["connected"]
