@@ -13,7 +13,9 @@ figure). The service's ``workers`` compute ``workers`` times that at most (on th
 concurrent clients (each on a connection of its own, kept alive). Every plan over HTTP is
 checked to be the in-process plan, number for number (``plans_identical``). Where the CPU goes
 under the concurrent clients is in ``cpu_ms_per_plan`` (from /proc): the service's interpreter
-(less its background while idle: the simulated bridge's loop), its workers, the clients.
+(less its background while idle: the simulated bridge's loop), its workers, the clients; and
+``plan_share_of_cpu``, the in-process plan's CPU over all of it: the share a CPU-bound machine
+would deliver, robust where the wall-clock ratio is not (a machine shared with other jobs).
 
 With ``--json`` the last line is one JSON object with ``plan_p50_ms``, ``plan_p99_ms``,
 ``plans_per_second``, ``inprocess_plan_p50_ms``, ``inprocess_plans_per_second``,
@@ -235,6 +237,8 @@ def main() -> int:
         "cpu_ms_per_plan": {k: round(1000 * (b - a) / plans, 2) for k, a, b in zip(
             ("service", "workers", "clients"), cpu0, cpu1)},
         "service_background_cpu_percent": round(100 * background, 1),
+        "plan_share_of_cpu": round((cpu_before + cpu_after) / (2 * plans) / max(
+            1e-9, sum(b - a for a, b in zip(cpu0, cpu1)) / plans), 3),
         "run_overhead_ms_per_setpoint": round(overhead * 1000.0, 2),
         "run_setpoints": n_setpoints, "cpus": os.cpu_count(),
         "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)],

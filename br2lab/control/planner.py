@@ -27,9 +27,10 @@ Rules the plan follows, and why:
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import threading
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -136,7 +137,13 @@ class PressurePlan:
     """In words, for the operator: waypoints the plan misses, or that are out of reach."""
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """``dataclasses.asdict(self)``, built directly (asdict's generic recursion was a tenth
+        of a plan's time: its steps and waypoints hold only numbers, text and tuples)."""
+        out = dict(self.__dict__)
+        out["waypoints"] = tuple(dict(w.__dict__) for w in self.waypoints)
+        out["steps"] = tuple(dict(s.__dict__) for s in self.steps)
+        out["meta"] = copy.deepcopy(self.meta)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PressurePlan:

@@ -5,6 +5,7 @@ the service's planning and reading workers send back, errors included, is what t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -34,6 +35,7 @@ def test_the_reply_is_the_planners_plan_number_for_number(client, planner, body)
                         continuous=body.get("continuous", False),
                         tolerance_m=body.get("tolerance_m", 0.015))
     assert reply.json() == json.loads(json.dumps(plan.to_dict()))       # floats exactly
+    assert plan.to_dict() == dataclasses.asdict(plan)                   # tuples stay tuples
     assert list(reply.json()) == list(PressurePlanOut.model_fields)     # the documented shape
 
 
