@@ -38,13 +38,19 @@ def clear(client: TestClient, **headers) -> dict:
 
 def wait_state(client: TestClient, run_id: int, states,
                timeout_s: float = CEILING_S) -> dict:
-    """Poll a run until its state is one of ``states`` (generous timeout, not a speed check)."""
+    """Poll a run until its state is one of ``states`` (generous timeout, not a speed check);
+    fails at once when the run has ended otherwise (that state can never come)."""
+    from br2lab.runs.store import END_STATES
+
     states = (states,) if isinstance(states, str) else tuple(states)
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         run = client.get(f"/runs/{run_id}").json()
         if run["state"] in states:
             return run
+        if run["state"] in END_STATES:
+            raise AssertionError(f"run {run_id} ended {run['state']!r} ({run['reason']}), "
+                                 f"wanted {states}")
         time.sleep(0.02)
     raise AssertionError(f"run {run_id} still {run['state']!r}, wanted {states}")
 

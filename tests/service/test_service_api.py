@@ -126,7 +126,7 @@ def test_event_stream_carries_states_setpoints_samples_and_resumes(client):
 
 
 def test_second_run_is_refused_while_the_first_holds_the_rig(client):
-    first = start_run(client, settle_s=0.2)
+    first = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     reply = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
                                        "method": "exact"},
                         headers=AUTH)
@@ -150,7 +150,7 @@ def test_pause_and_resume(client):
 
 
 def test_estop_during_a_run_vents_latches_and_ends_the_run_estopped(client):
-    run_id = start_run(client, settle_s=0.1)
+    run_id = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     wait_state(client, run_id, ("running",))
     reply = client.post("/estop", json={"reason": "tip hit the table"})
     assert reply.status_code == 200 and reply.json()["vented"]

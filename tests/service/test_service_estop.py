@@ -136,7 +136,7 @@ def test_the_fault_event_is_stored_before_the_run_is_woken(client):
                              if e.kind == "fault"])
         original(reason)
     lab.executor.estop = estop_spy
-    run_id = start_run(client, settle_s=0.1)
+    run_id = start_run(client, settle_s=5.0)       # live until the e-stop, however slow we are
     wait_state(client, run_id, ("running",))
     assert client.post("/estop", json={"reason": "stored first"}).json()["vented"]
     assert seen_at_wake == [["stored first"]]
@@ -149,7 +149,7 @@ def test_the_fault_event_is_stored_before_the_run_is_woken(client):
 
 
 def test_an_estop_mid_run_leaves_the_executor_faulted_until_cleared(client):
-    run_id = start_run(client, settle_s=0.1)
+    run_id = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     wait_state(client, run_id, ("running",))
     client.post("/estop", json={"reason": "mid-run"})
     wait_state(client, run_id, ("estopped",))
