@@ -139,6 +139,7 @@ def test_bad_fits_are_refused_naming_the_field():
         fit(load_model(), [], name="none")
 
 
+@pytest.mark.slow
 def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
     """``pressures = "measured"`` put the regulators' readings into the rod model as they
     came: a rotating FREE commanded to 0 still reads a kPa or two while it vents (or a little

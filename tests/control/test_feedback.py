@@ -64,6 +64,7 @@ def reachable_targets(arm: BR2Model, n: int, load_g: float, seed: int) -> np.nda
     return arm.tip_positions(bend, rot * (half == 0), rot * (half == 1), load_g)
 
 
+@pytest.mark.slow
 def test_closed_loop_reaches_tolerance_on_a_calibrated_model_of_an_arm_with_hysteresis():
     truth = BR2Model(random_arm(11))
     plan = Planner(truth).plan(reachable_targets(truth, 6, 6.0, 1), 6.0, method="exact")
@@ -115,6 +116,7 @@ def test_no_correction_ever_leaves_the_limits(nominal, planner, seed, load, far)
         assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0), s
 
 
+@pytest.mark.slow
 def test_lower_rig_limits_bound_the_corrections_too(nominal, planner):
     truth = BR2Model(dataclasses.replace(random_arm(7), kappa_max_per_m=5.0))  # needs more bend
     plan = planner.plan(reachable_targets(BR2Model(random_arm(7)), 3, 0.0, 4), 0.0,
@@ -149,6 +151,7 @@ def test_bad_feedback_settings_are_refused_naming_the_field():
             FeedbackSpec(**kwargs)
 
 
+@pytest.mark.slow
 def test_closed_loop_runs_a_continuous_plan_with_its_approach_steps():
     truth = BR2Model(random_arm(12))
     plan = Planner(truth).plan(reachable_targets(truth, 4, 6.0, 6), 6.0, method="exact",

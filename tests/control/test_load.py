@@ -42,6 +42,7 @@ def test_the_load_is_recovered_from_the_sag(load_g):
     assert result["rms_m"] < 2e-4 and result["n_points"] == 7     # 0.05 g is ~0.1 mm here
 
 
+@pytest.mark.slow
 def test_the_estimate_says_how_sure_it_is():
     arm = random_arm(10)
     estimates = [estimate_load(BR2Model(arm), synthesize(arm, design(), load_g=9.0,

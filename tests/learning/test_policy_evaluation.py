@@ -102,6 +102,7 @@ def test_summary_bins_and_interval():
     assert lo < 0.973 < hi and hi - lo == pytest.approx(0.0064, abs=0.0005)
 
 
+@pytest.mark.slow
 def test_evaluate_command_writes_the_json_schema(setup, tmp_path, monkeypatch, capsys):
     model, ws, result, _ = setup
     save_policy(tmp_path / "pol" / "small", result, ws, model)

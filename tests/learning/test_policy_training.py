@@ -55,6 +55,7 @@ def _states_equal(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_short_training_beats_random_and_reaches_targets(ws):
     result = train(small_config(seed=3), ws)
     assert result.episodes >= 1000 and result.updates > 1000
@@ -70,6 +71,7 @@ def test_short_training_beats_random_and_reaches_targets(ws):
     assert result.history[-1]["success_rate"] > result.history[0]["success_rate"]
 
 
+@pytest.mark.slow
 def test_same_seed_same_network_other_seed_differs(ws):
     config = small_config(episodes=150, hidden=(32,), learning_starts=64, batch_size=32)
     a, b = train(config, ws), train(config, ws)

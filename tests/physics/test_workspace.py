@@ -123,6 +123,7 @@ def test_progress_is_reported_per_load(tmp_path):
     assert seen == [(0.0, 0.0), (12.0, 12.0)]
 
 
+@pytest.mark.slow
 def test_workspace_command_prints_each_load_and_draws_the_figures(tmp_path, capsys):
     plot = tmp_path / "fig.png"
     assert main(["workspace", "--loads", "0,18", "--cache-dir", str(tmp_path),

@@ -288,6 +288,7 @@ def _check_invariants(core, backend, reply):
         assert all(v == 0.0 for v in backend.volts().values())
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(request_like, min_size=1, max_size=8))

@@ -370,7 +370,7 @@ def test_wrong_device_is_named(null_modem):
     other = serial.serial_for_url(null_modem.port_b, baudrate=9600, timeout=0.05)
 
     def impostor():
-        end = time.monotonic() + 3.0
+        end = time.monotonic() + 60.0                  # a ceiling: it answers at once
         buf = b""
         while time.monotonic() < end:
             buf += other.read(64)
@@ -383,7 +383,8 @@ def test_wrong_device_is_named(null_modem):
 
     thread = threading.Thread(target=impostor, daemon=True)
     thread.start()
-    dig = MicroScribeDigitizer(null_modem.port_a, baud=9600, timeout_s=0.5)
+    # a reply timeout generous enough for a loaded machine (at 0.5 s it once came too late)
+    dig = MicroScribeDigitizer(null_modem.port_a, baud=9600, timeout_s=10.0)
     try:
         with pytest.raises(DigitizerError, match="not MSCR"):
             dig.connect()
