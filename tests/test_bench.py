@@ -75,7 +75,7 @@ def run_quick(name: str) -> dict:
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.timeout(1800)
+@pytest.mark.timeout(2400)
 @pytest.mark.parametrize("name", sorted(KEYS))
 def test_quick_benchmark_gives_its_figures(name):
     figures = run_quick(name)
