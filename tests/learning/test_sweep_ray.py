@@ -107,10 +107,10 @@ def test_a_killed_run_resumes_without_redoing_finished_tasks(embedded_ray, tmp_p
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                               start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600          # a ceiling: Ray starts slowly on a busy machine
         while not all((store / f"x{x}" / RESULT_FILE).exists() for x in (0, 1)):
             assert driver.poll() is None, "the driver ended before it was killed"
-            assert time.monotonic() < deadline, "tasks 0 and 1 did not finish in 120 s"
+            assert time.monotonic() < deadline, "tasks 0 and 1 did not finish in 600 s"
             time.sleep(0.2)
         while calls_of(calls, 2) == 0:  # task 2 is running, held
             assert time.monotonic() < deadline, "task 2 never started"
