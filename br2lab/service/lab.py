@@ -31,8 +31,16 @@ from br2lab.control.calibration import FIT_PARAMS, Calibration, FitRun
 from br2lab.control.controllers import OpenLoop
 from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.load import LoadEstimate
-from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
-from br2lab.control.policy import list_policies, policy_dir
+from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, PressurePlan
+from br2lab.control.policy import (
+    DEFAULT_POLICY,
+    PolicyMismatchError,
+    QPolicy,
+    UnknownPolicyError,
+    list_policies,
+    load_policy,
+    policy_dir,
+)
 from br2lab.errors import FieldError
 from br2lab.physics.model import ModelInputError
 from br2lab.physics.modelfile import (
@@ -43,15 +51,17 @@ from br2lab.physics.modelfile import (
     load_model,
     save_model,
 )
+from br2lab.physics.workspace import Lattice
 from br2lab.rig.digitizer import SimDigitizer
 from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
 from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
-from br2lab.runs.report import build_report, compare_reports
+from br2lab.runs.report import compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
 from br2lab.service.estop import EStopLine
 from br2lab.service.planning import Planning
+from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
 
 log = logging.getLogger("br2lab.service")
@@ -98,6 +108,10 @@ class Lab:
             raise ValueError(f"policy: unknown policy {settings.policy!r}; known: "
                              f"{', '.join(self.policy_names) or '(none)'}")
         self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+        self.reading = Reading(self.store, settings.limits.reading if settings.plan_workers
+                               else 0)
+        """Exports and reports, made in worker processes under ``br2lab serve`` (those that
+        plan, ``plan_workers``, say that it is one) from the store read only."""
         self.settle_s = self.rig.run.settle_s
         self.regulator = None
         self.digitizer = None
@@ -122,14 +136,16 @@ class Lab:
         """The e-stop's own socket to a ZeroMQ bridge (``POST /estop`` sends on it first)."""
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
-        self._local_planners: dict[str, Planner] = {}
+        self._feedback_policies: dict[tuple[str, str], QPolicy] = {}
+        """Policies a policy-feedback run drives, by (model hash, name): loaded once, here."""
         self._fitting: set[str] = set()
         self._fitting_lock = threading.Lock()
         """Names of the models being fitted now (a second fit of one is a 409)."""
-        self.planning = Planning(model=settings.model, policy=settings.policy,
+        self.planning = Planning(model=self.model_file, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
-        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``)."""
+        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``),
+        on the model file loaded here (the workers do not read it again)."""
         self.try_connect()
 
     # -- the rig -----------------------------------------------------------------------------
@@ -353,26 +369,43 @@ class Lab:
         raise PlanError("plan", f"was made on rod model {model_hash}, which this service does "
                                 "not have: plan it again")
 
-    def local_planner(self, model_file: ModelFile) -> Planner:
-        """A planner in this process (for the Q-network driving a feedback run)."""
+    def feedback_policy(self, model_file: ModelFile, name: str | None) -> QPolicy:
+        """The Q-network a policy-feedback run drives, loaded in this process once (its tip
+        table comes from the planning workers, where the plan's was made)."""
+        name = name or self.settings.policy or DEFAULT_POLICY
+        key = (model_file.hash, name)
         with self._connect_lock:
-            planner = self._local_planners.get(model_file.hash)
-            if planner is None:
-                planner = Planner(model_file.model, default_policy=self.settings.policy,
-                                  force_policy=self.settings.force_policy)
-                self._local_planners = {model_file.hash: planner}
-            return planner
+            policy = self._feedback_policies.get(key)
+            if policy is None:
+                try:
+                    policy = load_policy(name, model=model_file.model, lattice=Lattice(),
+                                         force=self.settings.force_policy)
+                except (UnknownPolicyError, PolicyMismatchError) as exc:
+                    raise PlanError("policy", str(exc)) from exc
+                self._feedback_policies = {key: policy}
+            return policy
 
     # -- plans and runs ----------------------------------------------------------------------
 
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
+        self._check_policy_name(policy)
+        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
+                                  continuous, tolerance_m)
+
+    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+                  model: str | None = None, continuous: bool = False,
+                  tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
+        """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
+        self._check_policy_name(policy)
+        return self.planning.plan_json(waypoints, load_g, method, policy,
+                                       self._model_name(model), continuous, tolerance_m)
+
+    def _check_policy_name(self, policy: str | None) -> None:
         if policy is not None and policy not in self.policy_names:
             raise PlanError("policy", f"unknown policy {policy!r}; this service knows "
                                       f"{', '.join(self.policy_names) or '(none)'}")
-        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
-                                  continuous, tolerance_m)
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
         steps = data.get("steps")
@@ -404,9 +437,8 @@ class Lab:
             if feedback.method == "policy":
                 self._refuse_if_latched()     # before a tip table is built here for nothing
                 self._refuse_if_busy(self.require_rig())
-                planner = self.local_planner(model)
-                policy, workspace = planner.policy(plan.policy or None), \
-                    planner.workspace(plan.load_g)
+                policy = self.feedback_policy(model, plan.policy or None)
+                workspace = self.planning.tip_table(plan.load_g, self._model_name(model.name))
             controller = Feedback(plan, model.model, feedback, limits_kpa=limits.limits_kpa,
                                   policy=policy, workspace=workspace)
         return self._start(controller, plan=plan.to_dict(), load_g=plan.load_g,
@@ -523,9 +555,12 @@ class Lab:
     def report(self, run_id: int) -> dict[str, Any]:
         """Table II of a run; a calibration run's with the fits made from it (residuals per
         point before and after), a load estimate's with the load fitted from its tips."""
-        run = self.store.get_run(run_id)
-        setpoints, samples = self.store.setpoints(run_id), self.store.samples(run_id)
-        report = build_report(run, setpoints, samples)
+        return self._completed(*self.reading.reports([run_id])[0])
+
+    def _completed(self, run: dict, report: dict, records) -> dict[str, Any]:
+        """A run's report (built in a reading worker) with what comes from elsewhere: the fits
+        of a calibration (model files), the load of a load estimate (a planning worker)."""
+        run_id = run["id"]
         if run.get("kind") == "calibration":
             report["fits"] = [self._fit_summary(mf, run_id) for mf in self.models()
                               if run_id in (mf.provenance.get("runs") or [])
@@ -533,8 +568,7 @@ class Lab:
         elif run.get("kind") == "load_estimate" and run["state"] == "done":
             try:
                 model = self.model_for_hash(run["controller"].get("model_hash", ""))
-                report |= self.planning.estimate_load(
-                    model, FitRun.from_records(run, setpoints, samples))
+                report |= self.planning.estimate_load(model, FitRun.from_records(run, *records))
                 report["model"] = model.name
             except (ValueError, PlanError) as exc:   # too few tips; a model no longer here
                 message = exc.message if isinstance(exc, PlanError) else str(exc)
@@ -637,8 +671,6 @@ class Lab:
                 else "mm", "settle_s": self.settle_s}
 
     def policy_cards(self) -> list[dict[str, Any]]:
-        from br2lab.control.policy import DEFAULT_POLICY
-
         default = self.settings.policy or DEFAULT_POLICY
         return [card | {"default": card.get("name") == default} for card in list_policies()]
 
@@ -689,25 +721,24 @@ class Lab:
     def events(self, run_id: int, after: int):
         return self.store.events(run_id, after)
 
-    def export_json(self, run_id: int) -> dict[str, Any]:
-        from br2lab.runs.export import export_json
+    def run_json(self, run_id: int) -> bytes:
+        """GET /runs/{id}'s JSON (a long run's plan is thousands of steps): from a worker."""
+        return self.reading.run_json(run_id)
 
-        return export_json(self.store.export_json(run_id))
+    def export_json(self, run_id: int) -> bytes:
+        """Everything stored for the run, as JSON, made in a reading worker."""
+        return self.reading.export_json(run_id)
 
     def export_csv(self, run_id: int) -> str:
-        from br2lab.runs.export import export_csv
-
-        return export_csv(self.store.export_csv(run_id))
+        return self.reading.export_csv(run_id)
 
     def export_hdf5(self, run_id: int) -> bytes:
-        from br2lab.runs.export import export_hdf5
-
-        return export_hdf5(self.store.export_json(run_id))
+        return self.reading.export_hdf5(run_id)
 
     def compare(self, run_ids: list[int]) -> dict[str, Any]:
         """Table II of several runs side by side (each run's report, and the summary rows)."""
-        reports = [self.report(run_id) for run_id in dict.fromkeys(run_ids)]
-        return compare_reports(reports)
+        parts = self.reading.reports(list(dict.fromkeys(run_ids)))
+        return compare_reports([self._completed(*p) for p in parts])
 
     def run_ended(self, run_id: int) -> bool:
         return self.store.get_run(run_id)["state"] in END_STATES
@@ -718,6 +749,7 @@ class Lab:
         if self.estop_line is not None:
             self.estop_line.close()
         self.planning.close()
+        self.reading.close()
         if self.executor is not None and self.executor.busy:
             try:
                 self.executor.abort(self.executor.run_id, "the service is stopping")

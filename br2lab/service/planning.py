@@ -2,9 +2,10 @@
 
 A plan is CPU work in Python; in the service's own interpreter it holds the GIL that the event
 loop and the e-stop's thread need, so under many planning clients they wait their turn with it.
-``br2lab serve`` therefore plans in ``workers`` processes of their own (spawned, each with its
-own Planner), run at a lower priority (nice +5) than the service: planning can neither hold
-the service's GIL nor take a core from the e-stop's path. ``workers=0`` plans in the calling
+``br2lab serve`` therefore plans in ``workers`` processes of their own (``workers.WorkerPool``:
+spawned, each with its own Planners, at a lower priority, nice +5, than the service): planning
+can neither hold the service's GIL nor take a core from the e-stop's path. ``POST /plan``'s
+reply is encoded there too (``plan_json``). ``workers=0`` plans in the calling
 thread (in-process test clients, scripts). ``guard.Admission`` bounds how many plans are asked
 for at once either way.
 
@@ -20,39 +21,35 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing
-import os
 import threading
-import time
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
 
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
+from br2lab.service.workers import WorkerDied, WorkerPool
 
 log = logging.getLogger("br2lab.service")
 
-WORKER_NICE = 5
+PlanningUnavailable = WorkerDied
+"""A planning worker died during the call (it is restarted): HTTP 503, retry."""
 
 
-class PlanningUnavailable(RuntimeError):
-    """The planning workers died (they are restarted): HTTP 503, retry."""
-
-
-def make_planner(model: str | None, policy: str | None, force_policy: bool,
+def make_planner(model, policy: str | None, force_policy: bool,
                  directories: list[str] | None = None) -> Planner:
+    """A planner on ``model`` (a ModelFile already loaded, or a name or path to load), its
+    tip table at 0 g and its default policy loaded."""
     import torch
 
-    from br2lab.physics.modelfile import load_model
+    from br2lab.physics.modelfile import ModelFile, load_model
 
     # One state at a time through the Q-network: one thread is an order of magnitude faster
     # than torch's intra-op threads fighting over the cores.
     torch.set_num_threads(1)
-    dirs = [Path(d) for d in directories] if directories else None
-    planner = Planner(load_model(model, directories=dirs).model, default_policy=policy,
-                      force_policy=force_policy)
+    if not isinstance(model, ModelFile):
+        dirs = [Path(d) for d in directories] if directories else None
+        model = load_model(model, directories=dirs)
+    planner = Planner(model.model, default_policy=policy, force_policy=force_policy)
     planner.workspace(0.0)                 # the first plan is fast
     try:
         planner.policy()
@@ -66,8 +63,8 @@ class Planners:
 
     KEEP = 4
 
-    def __init__(self, model: str | None, policy: str | None, force_policy: bool,
-                 directories: list[str]):
+    def __init__(self, model, policy: str | None, force_policy: bool, directories: list[str]):
+        """``model``: the model in use (a ModelFile, or a name or path to load)."""
         self.spec = (policy, force_policy, directories)
         self.default = make_planner(model, policy, force_policy, directories)
         self._others: dict[str, Planner] = {}
@@ -100,8 +97,21 @@ def _plan(planners: Planners, waypoints, load_g, method, policy, model=None,
                                     continuous=continuous, tolerance_m=tolerance_m)
 
 
+def _plan_json(planners: Planners, *args) -> bytes:
+    """The plan as ``POST /plan`` answers it: ``PressurePlanOut``'s JSON, encoded by the same
+    pydantic serializer FastAPI would use on the reply (so the bytes are those it sent)."""
+    from br2lab.service.schemas import PressurePlanOut
+
+    return PressurePlanOut.model_validate(_plan(planners, *args).to_dict()).model_dump_json()\
+        .encode()
+
+
 def _adopt(planners: Planners, data: dict, model=None) -> PressurePlan:
     return planners.get(model).adopt(data)
+
+
+def _tip_table(planners: Planners, load_g: float, model=None):
+    return planners.get(model).workspace(load_g)
 
 
 def _workspace(planners: Planners, load_g: float, model=None) -> dict:
@@ -132,31 +142,7 @@ def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
     return np.round(path, 5).tolist()
 
 
-def _warm(planners: Planners) -> int:
-    return os.getpid()
-
-
-# -- the worker processes -----------------------------------------------------------------
-
-_worker_planners: Planners | None = None
-
-
-def _start_worker(service_pid: int, model, policy, force_policy, directories) -> None:
-    global _worker_planners
-    threading.Thread(target=_exit_with, args=(service_pid,), daemon=True,
-                     name="br2lab-planning-parent").start()
-    _worker_planners = Planners(model, policy, force_policy, directories)
-    os.nice(WORKER_NICE)              # after loading: a busy machine does not slow the start
-
-
-def _exit_with(service_pid: int) -> None:
-    """End this worker once the service is gone (killed, it never says so; a sibling holds
-    the task pipe open, so no end-of-file would ever come). The service's pid comes from the
-    service: it may have died while this worker was still importing."""
-    while os.getppid() == service_pid:
-        time.sleep(0.5)
-    os._exit(0)
-
+# -- on the workers -----------------------------------------------------------------------
 
 def _solving(fn, planners, args, model_name):
     """``fn`` on ``planners``; a model the rod solver cannot solve is the request's ``model``
@@ -170,13 +156,13 @@ def _solving(fn, planners, args, model_name):
                                  "check its model file's parameters") from None
 
 
-def _in_worker(fn, args, model_name="the model"):
-    """Run ``fn`` on the worker's planners; a PlanError or CalibrationError comes back as a
-    value (they do not pickle: their constructors take two arguments)."""
+def _answered(planners: Planners, fn, args, model_name="the model"):
+    """Run ``fn`` on the planners; a PlanError or CalibrationError comes back as a value (they
+    do not pickle: their constructors take two arguments)."""
     from br2lab.control.calibration import CalibrationError
 
     try:
-        return "ok", _solving(fn, _worker_planners, args, model_name)
+        return "ok", _solving(fn, planners, args, model_name)
     except PlanError as exc:
         return "plan_error", (exc.field, exc.message)
     except CalibrationError as exc:
@@ -184,44 +170,23 @@ def _in_worker(fn, args, model_name="the model"):
 
 
 class Planning:
-    def __init__(self, *, model: str | None, policy: str | None, force_policy: bool,
-                 workers: int, directories: list[Path]):
+    def __init__(self, *, model, policy: str | None, force_policy: bool, workers: int,
+                 directories: list[Path]):
+        """``model``: the model in use (the ModelFile the service loaded, or a name)."""
         self._spec = (model, policy, force_policy, [str(d) for d in directories])
         self.workers = workers
-        self._planners = Planners(*self._spec) if workers == 0 else None
-        self._pool: ProcessPoolExecutor | None = None
-        self._pool_lock = threading.Lock()
-        if workers:
-            self._start_pool()
-
-    def _start_pool(self) -> None:
-        """Spawn the workers now; they load while the service starts (a plan asked for before
-        they are ready waits for them, within ``Limits.queue_wait_s``)."""
-        self._pool = ProcessPoolExecutor(self.workers, initializer=_start_worker,
-                                         initargs=(os.getpid(), *self._spec),
-                                         mp_context=multiprocessing.get_context("spawn"))
-        for _ in range(self.workers):    # one task each spawns them all
-            self._pool.submit(_in_worker, _warm, ())
+        self._pool = WorkerPool("planning", Planners, self._spec, workers)
 
     def _name(self, model) -> str:
         """A model's name for messages (the model in use: its name, never its path)."""
-        if model is not None and not isinstance(model, str):
-            return model.name                    # a ModelFile
-        return model or Path(self._spec[0] or "nominal").stem
+        if model is None:                        # the model in use: a ModelFile or a path
+            model = self._spec[0]
+            if model is None or isinstance(model, str):
+                return Path(model or "nominal").stem
+        return model if isinstance(model, str) else model.name
 
     def _call(self, fn, *args, model=None):
-        if self._pool is None:
-            return _solving(fn, self._planners, args, self._name(model))
-        pool = self._pool
-        try:
-            kind, value = pool.submit(_in_worker, fn, args, self._name(model)).result()
-        except BrokenProcessPool:
-            with self._pool_lock:
-                if self._pool is pool:       # the first to notice restarts them
-                    log.error("a planning worker died; starting new ones")
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    self._start_pool()
-            raise PlanningUnavailable("a planning worker died and was restarted; retry")
+        kind, value = self._pool.call(_answered, fn, args, self._name(model))
         if kind == "plan_error":
             raise PlanError(*value)
         if kind == "calibration_error":
@@ -236,11 +201,24 @@ class Planning:
         return self._call(_plan, waypoints, load_g, method, policy, model, continuous,
                           tolerance_m, model=model)
 
+    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+                  model: str | None = None, continuous: bool = False,
+                  tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
+        """``plan``'s reply to ``POST /plan``, encoded where it is computed: the service's
+        interpreter only passes the bytes on."""
+        return self._call(_plan_json, waypoints, load_g, method, policy, model, continuous,
+                          tolerance_m, model=model)
+
     def adopt(self, data: dict, model: str | None = None) -> PressurePlan:
         return self._call(_adopt, data, model, model=model)
 
     def workspace(self, load_g: float, model: str | None = None) -> dict:
         return self._call(_workspace, load_g, model, model=model)
+
+    def tip_table(self, load_g: float, model: str | None = None):
+        """The Workspace (tip table) at a load, as the planners hold it: made there, where
+        the plan at that load was made, never in the service's interpreter."""
+        return self._call(_tip_table, load_g, model, model=model)
 
     def fit(self, base, runs, **kwargs):
         """``br2lab.control.calibration.fit`` on a worker (seconds of CPU)."""
@@ -256,7 +234,4 @@ class Planning:
         return self._call(_estimate_load, model, data, model=model)
 
     def close(self) -> None:
-        """Stop the workers and wait for them (without waiting, the interpreter's exit can
-        come first and leave them running)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.close()

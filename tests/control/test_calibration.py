@@ -112,6 +112,7 @@ def test_the_fitted_model_predicts_poses_it_never_saw(twin_fit):
         assert np.linalg.norm(arm - ours, axis=1).max() < 1e-3, half
 
 
+@pytest.mark.slow
 def test_a_fit_on_noisy_data_reports_its_scatter(twin_fit):
     noisy = synthesize(TWIN, design(36), noise_m=3e-4, seed=2)
     fitted = fit(load_model(), [noisy], name="noisy", folds=4)
@@ -138,6 +139,7 @@ def test_bad_fits_are_refused_naming_the_field():
         fit(load_model(), [], name="none")
 
 
+@pytest.mark.slow
 def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
     """``pressures = "measured"`` put the regulators' readings into the rod model as they
     came: a rotating FREE commanded to 0 still reads a kPa or two while it vents (or a little
