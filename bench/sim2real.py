@@ -25,7 +25,8 @@ executor, store and controllers as the service:
 Arms run as tasks on ``br2lab.learning.runner`` (Ray: embedded on this machine, or a cluster by
 ``--address``), so a cluster rehearses more arms in the same time. With ``--json`` the last line
 is one JSON object of the figures. ``--quick`` (what CI runs) rehearses one arm at 0 g on two
-waypoints, with 18 calibration points (12 unloaded, 6 loaded) and a 0.05 s settle time.
+waypoints, with the full 36 calibration points (24 unloaded, 12 loaded: 18 could not always tell
+a FREE's play from its offset, and the fit then refuses, as it should) and a 0.05 s settle time.
 """
 
 from __future__ import annotations
@@ -196,11 +197,11 @@ def main() -> int:
     parser.add_argument("--address", default=None, help="Ray cluster (default: embedded)")
     parser.add_argument("--store", default=None, help="task store (resumable); default: temp")
     parser.add_argument("--quick", action="store_true",
-                        help="one arm, 2 waypoints, 18 calibration points, settle 0.05 s")
+                        help="one arm, 2 waypoints, 36 calibration points, settle 0.05 s")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
     if args.quick:
-        args.arms, args.targets, args.points, args.settle = 1, 2, 18, 0.05
+        args.arms, args.targets, args.points, args.settle = 1, 2, 36, 0.05
 
     from br2lab.learning.runner import run_tasks
 
