@@ -10,6 +10,7 @@ import pytest
 from br2lab.control.calibration import (
     APPROACH_KPA,
     MAX_FIT_POINTS,
+    MIN_POINTS,
     Calibration,
     CalibrationError,
     FitRun,
@@ -162,15 +163,51 @@ def test_a_fit_against_measured_pressures_takes_a_vented_free_as_vented():
     assert fitted.fit["rms_m"] < fitted.fit["rms_before_m"]
 
 
+def _refused_by_the_model(n_runs: int, per_run: int) -> list[FitRun]:
+    """Runs of ``n_runs * per_run`` measured tips at pressures the rod model refuses (both
+    rotating FREEs at once): any fitting work fails at its first model evaluation, in
+    milliseconds, so a test of a check made before the fit runs in milliseconds too, whether
+    or not the check is there (the tip cap's test, on tips the model takes, fitted for 212 s
+    when the cap was broken)."""
+    path = np.tile([[50.0, 20.0, 20.0]], (per_run, 1))
+    return [FitRun(run_id=i + 1, load_g=0.0, path_kpa=path, reached_kpa=path,
+                   index=np.arange(per_run), tips_m=np.zeros((per_run, 3)),
+                   steps=np.arange(per_run)) for i in range(n_runs)]
+
+
 def test_a_fit_of_more_points_than_a_worker_can_fit_in_minutes_is_refused_first():
     """Nothing bounded the points of a fit: ``runs`` naming every run of a long history
     (50 runs of 1 000 measured waypoints) held a planning worker for the better part of an
     hour (1 000 points: 22 s and 360 MB without folds, four times that with five) and could
-    run it out of memory, with no way to stop it. Now refused before any solving."""
+    run it out of memory, with no way to stop it. Now refused before any solving: these tips
+    would fail the first model evaluation with another field (``fit``)."""
     n = MAX_FIT_POINTS // 4 + 1
-    runs = [FitRun(run_id=i + 1, load_g=0.0, path_kpa=np.zeros((n, 3)),
-                   reached_kpa=np.zeros((n, 3)), index=np.arange(n), tips_m=np.zeros((n, 3)),
-                   steps=np.arange(n)) for i in range(4)]
     with pytest.raises(CalibrationError, match=f"runs: have {4 * n} measured tips, more "
                                                f"than the {MAX_FIT_POINTS}"):
-        fit(load_model(), runs, name="all")
+        fit(load_model(), _refused_by_the_model(4, n), name="all")
+
+
+def test_a_fit_of_exactly_the_cap_is_not_refused_by_it():
+    """The cap is ``MAX_FIT_POINTS`` tips, included: exactly 2 000 go on to the fit (which
+    refuses these at its first model evaluation, naming ``fit``), and not one more."""
+    assert MAX_FIT_POINTS % 4 == 0
+    with pytest.raises(CalibrationError, match="both rotating FREEs") as info:
+        fit(load_model(), _refused_by_the_model(4, MAX_FIT_POINTS // 4), name="all", folds=0)
+    assert info.value.field == "fit"
+    with pytest.raises(CalibrationError, match=f"more than the {MAX_FIT_POINTS}"):
+        fit(load_model(), _refused_by_the_model(1, MAX_FIT_POINTS + 1), name="all", folds=0)
+
+
+def test_a_fit_needs_six_points_even_of_one_parameter():
+    """``MIN_POINTS`` (6) is a floor whatever the parameter count: one parameter and 5 tips
+    is refused (three coordinates a tip would allow 2), 6 tips fit."""
+    setpoints = design(6)
+    sixth = [i for i, sp in enumerate(setpoints) if sp.measure][5]
+    five, six = synthesize(TWIN, setpoints[:sixth]), synthesize(TWIN, setpoints)
+    assert (len(five.index), len(six.index)) == (MIN_POINTS - 1, MIN_POINTS)
+    one = ("bend_stiffness_nm2",)
+    with pytest.raises(CalibrationError, match=f"runs: have 5 measured tips; fitting 1 "
+                                               f"parameters needs at least {MIN_POINTS}"):
+        fit(load_model(), [five], name="five", params=one, folds=0)
+    fitted = fit(load_model(), [six], name="six", params=one, folds=0)
+    assert fitted.fit["n_points"] == MIN_POINTS and fitted.fit["params"] == list(one)
