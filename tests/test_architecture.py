@@ -23,6 +23,7 @@ ALLOWED = {
     "resources": set(),
     "paper": set(),
     "errors": set(),
+    "tomlfile": set(),
     "cliargs": {"physics"},
 }
 """Room -> the rooms it may import ("" is ``br2lab`` itself, for its version: the CLI, /health,
@@ -58,8 +59,9 @@ def _is_room(name: str) -> bool:
     return (PACKAGE / name).is_dir() or (PACKAGE / f"{name}.py").is_file()
 
 
-SHARED = {"units", "paper", "errors"}
-"""Constants, the paper's numbers and the field error: any room may use them."""
+SHARED = {"units", "paper", "errors", "tomlfile"}
+"""Constants, the paper's numbers, the field error and the TOML reader: any room may use
+them."""
 
 
 def test_every_room_imports_only_what_its_docstring_allows():

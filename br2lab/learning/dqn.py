@@ -33,6 +33,7 @@ import copy
 import dataclasses
 import io
 import json
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -46,11 +47,82 @@ from torch.nn import functional as F
 
 from br2lab.control.mdp import N_ACTIONS, OBS_DIM, MDPSpec, valid_actions
 from br2lab.control.policy import ACTIVATIONS, QNetwork, greedy
+from br2lab.errors import FieldError
 from br2lab.learning.env import BR2LatticeVectorEnv
-from br2lab.learning.seeding import rng_state, seed_everything, set_rng_state
+from br2lab.learning.seeding import SEED_MAX, rng_state, seed_everything, set_rng_state
 from br2lab.physics.workspace import Workspace
 
 CHECKPOINT_VERSION = 1
+
+MAX_LAYERS, MAX_WIDTH = 8, 2048
+"""The network: 8 layers of 2 048 are 29 M weights, 350 MB with Adam's moments (the presets:
+3 x 512 and 3 x 128)."""
+
+BOUNDS: dict[str, tuple[float | str, float | str]] = {
+    "seed": (0, SEED_MAX),
+    "episodes": (1, 10_000_000),            # the improved preset's 20 000 take a minute
+    "num_envs": (1, 1024),                  # rows of one batch; the improved's 64 fill a core
+    "max_episode_steps": (1, 10_000),       # a lattice path is at most about 80 actions
+    "delta_unit_m": (1e-4, 1.0),            # metres, down to a tenth of a millimetre
+    "boundary_penalty": (0.0, 1000.0),      # of the order of the rewards (100)
+    "shaping_gamma": (0.0, 1.0),
+    "learning_rate": (1e-7, 1.0),           # Adam diverges above 1; learns nothing below 1e-7
+    "max_grad_norm": (1e-6, 1e6),
+    "gamma": (1e-3, 1.0),
+    "reward_scale": (1e-6, 1e6),
+    "batch_size": (1, 65_536),
+    "buffer_size": ("batch_size", 2_000_000),   # 68 bytes a transition: 136 MB at most
+    "learning_starts": ("batch_size", "buffer_size"),   # more than it holds: never learns
+    "train_every": (1, 10_000),
+    "gradient_steps": (1, 1_000),
+    "target_update_every": (0, 10_000_000),
+    "n_step": (1, 100),
+    "epsilon_start": (0.0, 1.0),
+    "epsilon_end": (0.0, 1.0),
+    "epsilon_decay_fraction": (0.0, 1.0),
+    "threads": (1, 256),                    # more than the cores only slows torch
+    "checkpoint_every": (0, 10_000_000),
+}
+"""Each number's range, inclusive; a bound may be another field's value. Wide around what
+training can use: they refuse what would exhaust the machine or mean nothing."""
+
+
+def _shown(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _check_field(config, name: str, kind: str) -> None:
+    """``FieldError`` unless ``config.name`` is a ``kind`` (its annotation) within ``BOUNDS``."""
+    value = getattr(config, name)
+    if kind == "str":
+        if not isinstance(value, str):
+            raise FieldError(name, f"= {_shown(value)} must be a string")
+        return
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise FieldError(name, f"= {_shown(value)} must be true or false")
+        return
+    if kind == "tuple[int, ...]":                      # hidden: the network's widths
+        if not (isinstance(value, tuple) and 1 <= len(value) <= MAX_LAYERS and all(
+                isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= MAX_WIDTH
+                for h in value)):
+            raise FieldError(name, f"= {_shown(value)} must be 1 to {MAX_LAYERS} layers of "
+                                   f"integer widths in [1, {MAX_WIDTH}]")
+        return
+    if value is None and kind.endswith("| None"):
+        return
+    low, high = (getattr(config, b) if isinstance(b, str) else b for b in BOUNDS[name])
+    shown_range = "[" + ", ".join(f"{b} ({getattr(config, b)})" if isinstance(b, str)
+                                  else str(b) if isinstance(b, int) else f"{b:g}"
+                                  for b in BOUNDS[name]) + "]"
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+            raise FieldError(name, f"= {_shown(value)} must be an integer in {shown_range}")
+    elif isinstance(value, bool) or not isinstance(value, (int, float)) or \
+            not math.isfinite(value) or not low <= value <= high:
+        raise FieldError(name, f"= {_shown(value)} must be a finite number in {shown_range}")
+
 
 @dataclass(frozen=True)
 class DQNConfig:
@@ -124,32 +196,22 @@ class DQNConfig:
     """Episodes between checkpoints (0: only at the end)."""
 
     def __post_init__(self) -> None:
+        """Every field of its type (a bool is never a number) and within ``BOUNDS``: a config
+        is checked here, so ``br2lab train``, a sweep's variants and a trial read back from
+        JSON are held to the same ranges. A ``FieldError`` names the field."""
+        for f in dataclasses.fields(self):
+            _check_field(self, f.name, f.type)
         self.mdp_spec()  # validates observation and limit_rule
         checks = {
-            "episodes": self.episodes >= 1, "num_envs": self.num_envs >= 1,
-            "max_episode_steps": self.max_episode_steps >= 1,
-            "hidden": len(self.hidden) >= 1 and all(int(h) == h and h >= 1 for h in self.hidden),
             "activation": self.activation in ACTIVATIONS, "loss": self.loss in ("mse", "huber"),
-            "learning_rate": self.learning_rate > 0, "gamma": 0 < self.gamma <= 1,
-            "reward_scale": self.reward_scale > 0, "batch_size": self.batch_size >= 1,
-            "buffer_size": self.buffer_size >= self.batch_size,
-            "learning_starts": self.learning_starts >= self.batch_size,
-            "train_every": self.train_every >= 1, "gradient_steps": self.gradient_steps >= 1,
-            "target_update_every": self.target_update_every >= 0, "n_step": self.n_step >= 1,
-            "epsilon_start": 0 <= self.epsilon_start <= 1,
-            "epsilon_end": 0 <= self.epsilon_end <= 1,
-            "epsilon_decay_fraction": 0 <= self.epsilon_decay_fraction <= 1,
-            "threads": self.threads >= 1, "checkpoint_every": self.checkpoint_every >= 0,
-            "seed": int(self.seed) == self.seed and self.seed >= 0,
-            "max_grad_norm": self.max_grad_norm is None or self.max_grad_norm > 0,
         }
         for name, ok in checks.items():
             if not ok:
-                raise ValueError(f"DQNConfig.{name}: invalid value {getattr(self, name)!r}")
+                raise FieldError(name, f"invalid value {getattr(self, name)!r}")
         if self.double and self.target_update_every == 0:
-            raise ValueError("DQNConfig.double needs a target network (target_update_every > 0)")
+            raise FieldError("double", "needs a target network (target_update_every > 0)")
         if self.mask_invalid and self.limit_rule != "mask":
-            raise ValueError("DQNConfig.mask_invalid needs limit_rule='mask'")
+            raise FieldError("mask_invalid", "needs limit_rule='mask'")
 
     def mdp_spec(self) -> MDPSpec:
         return MDPSpec(observation=self.observation, delta_unit_m=self.delta_unit_m,
@@ -170,8 +232,8 @@ class DQNConfig:
         if unknown:
             raise ValueError(f"DQNConfig: unknown field(s) {sorted(unknown)}")
         data = dict(data)
-        if "hidden" in data:
-            data["hidden"] = tuple(int(h) for h in data["hidden"])
+        if isinstance(data.get("hidden"), list):     # JSON has no tuples; no int() either
+            data["hidden"] = tuple(data["hidden"])
         return cls(**data)
 
     def replace(self, **changes) -> DQNConfig:

@@ -12,6 +12,8 @@ import random
 
 import numpy as np
 
+SEED_MAX = 2**31 - 1
+"""The largest seed a training run or a sweep takes (every generator seeded from it accepts it)."""
 DEFAULT_THREADS = 2
 """This project's CI and lab machines have two cores; more threads than cores only slows torch."""
 

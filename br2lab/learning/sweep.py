@@ -31,17 +31,20 @@ import json
 import re
 import tempfile
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from br2lab.errors import FieldError
 from br2lab.learning.cli import LOADS_G, PRESET_NAMES, run_evaluation
+from br2lab.learning.seeding import SEED_MAX
+from br2lab.tomlfile import TomlFileError, load_toml
 
-SEED_MAX = 2**31 - 1
+MAX_SWEEP_FILE_BYTES = 64 * 1024
+"""A sweep file is a few lines (a thousand seeds in a list are 6 KB): refused past this before
+it is parsed."""
 MAX_SEEDS = 1000
 MAX_TRIALS = 10_000
-MAX_EPISODES = 10_000_000
 MAX_TRAJECTORIES = 1_000_000
 LOAD_MAX_G = 50.0
 """The rod model's largest tip load (``br2lab.physics.model.LOAD_MAX_G``)."""
@@ -82,9 +85,11 @@ class Sweep:
 
 
 def parse_seeds(value: Any, key: str = "seeds") -> tuple[int, ...]:
-    """``"0-9"``, ``"0,3,5-7"`` or a list of integers: the seeds, in order, each once."""
+    """``"0-9"``, ``"0,3,5-7"`` or a list of integers: the seeds, in order, each once. A range
+    is counted before it is listed, so a text of many ranges is refused at the range that
+    takes the count past ``MAX_SEEDS``, not after listing millions of seeds."""
     if isinstance(value, str):
-        seeds: list[int] = []
+        ranges, count = [], 0
         for part in (p.strip() for p in value.split(",")):
             start, sep, end = part.partition("-")
             try:
@@ -93,22 +98,24 @@ def parse_seeds(value: Any, key: str = "seeds") -> tuple[int, ...]:
                 raise SweepError(f"{key}: {part!r} is not a seed or a range like 0-9") from None
             if last < first:
                 raise SweepError(f"{key}: {part!r} is an empty range (start > end)")
-            if last - first >= MAX_SEEDS:
-                raise SweepError(f"{key}: {part!r} has {last - first + 1} seeds; at most "
+            count += last - first + 1
+            if count > MAX_SEEDS:
+                raise SweepError(f"{key}: the ranges up to {part!r} hold {count} seeds; at most "
                                  f"{MAX_SEEDS}")
-            seeds.extend(range(first, last + 1))
+            ranges.append((first, last))
+        seeds = [seed for first, last in ranges for seed in range(first, last + 1)]
     elif isinstance(value, list) and value:
         seeds = value
     else:
         raise SweepError(f"{key}: expected a range like \"0-9\" or a non-empty list of "
                          f"integers, got {value!r}")
+    if len(seeds) > MAX_SEEDS:
+        raise SweepError(f"{key}: {len(seeds)} seeds; at most {MAX_SEEDS}")
     for seed in seeds:
         if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= SEED_MAX:
             raise SweepError(f"{key}: seed {seed!r} must be an integer in [0, {SEED_MAX}]")
     if len(set(seeds)) != len(seeds):
         raise SweepError(f"{key}: a seed is given twice")
-    if len(seeds) > MAX_SEEDS:
-        raise SweepError(f"{key}: {len(seeds)} seeds; at most {MAX_SEEDS}")
     return tuple(seeds)
 
 
@@ -156,8 +163,11 @@ def parse_sweep(data: dict, source: str = "sweep", names: dict[str, str] | None 
     if len(set(model_names)) != len(model_names):
         raise bad("models", f"two model files have the same name ({', '.join(model_names)})")
     episodes = data.get("episodes")
-    if episodes is not None and not _is_int_in(episodes, 1, MAX_EPISODES):
-        raise bad("episodes", f"{episodes!r} must be an integer in [1, {MAX_EPISODES}]")
+    if episodes is not None:              # the config's own range (DQNConfig.BOUNDS)
+        try:
+            PRESETS[presets[0]].replace(episodes=episodes)
+        except FieldError as error:
+            raise bad("episodes", error.message) from None
     loads = data.get("loads", list(LOADS_G))
     if (not isinstance(loads, list) or not loads
             or not all(_is_number_in(v, 0.0, LOAD_MAX_G) for v in loads)):
@@ -184,26 +194,20 @@ def parse_sweep(data: dict, source: str = "sweep", names: dict[str, str] | None 
 
 
 def load_sweep_file(path: str | Path) -> Sweep:
-    """Read and validate a sweep file (TOML)."""
-    path = Path(path)
+    """Read (at most ``MAX_SWEEP_FILE_BYTES``) and validate a sweep file (TOML)."""
     try:
-        data = tomllib.loads(path.read_text())
-    except OSError as error:
-        raise SweepError(f"sweep file {path}: not readable ({error.strerror})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise SweepError(f"sweep file {path}: not valid TOML ({error})") from None
+        data = load_toml(path, MAX_SWEEP_FILE_BYTES)
+    except TomlFileError as error:
+        raise SweepError(f"sweep file {error}") from None
     return parse_sweep(data, source=f"sweep file {path}")
 
 
 VARIANT_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$")
 """A variant's name is part of its trials' directory names."""
 
-_FIELD_TYPES = {"bool": (bool,), "int": (int,), "float": (int, float),
-                "float | None": (int, float), "str": (str,), "tuple[int, ...]": (list,)}
-"""What a TOML value may be for each DQNConfig field annotation."""
-
-
 def _check_variant(name, overrides, presets, bad) -> None:
+    """A variant's name, and its fields over every preset: the types and ranges are
+    ``DQNConfig``'s own (``br2lab.learning.dqn.BOUNDS``), named as the file spells them."""
     from br2lab.learning.dqn import PRESETS, DQNConfig
 
     key = f"variants.{name}"
@@ -211,20 +215,19 @@ def _check_variant(name, overrides, presets, bad) -> None:
         raise bad(key, "a variant's name is 1-32 letters, digits, '.', '_' or '-'")
     if not isinstance(overrides, dict):
         raise bad(key, f"expected a table of DQNConfig fields, got {overrides!r}")
-    fields = {f.name: f for f in dataclasses.fields(DQNConfig)}
-    for field_name, value in overrides.items():
+    fields = {f.name for f in dataclasses.fields(DQNConfig)}
+    for field_name in overrides:
         where = f"{key}.{field_name}"
         if field_name in FIXED_FIELDS:
             raise bad(where, "is set by the sweep's presets and seeds, not by a variant")
         if field_name not in fields:
             raise bad(where, f"unknown DQNConfig field; known: "
                              f"{', '.join(n for n in fields if n not in FIXED_FIELDS)}")
-        allowed = _FIELD_TYPES[fields[field_name].type]
-        if (isinstance(value, bool) and bool not in allowed) or not isinstance(value, allowed):
-            raise bad(where, f"{value!r} has the wrong type (expected {fields[field_name].type})")
     for preset in presets:
         try:
             variant_config(PRESETS[preset], overrides)
+        except FieldError as error:
+            raise bad(f"{key}.{error.field}", error.message) from None
         except (TypeError, ValueError) as error:
             raise bad(key, f"with preset {preset!r}: {error}") from None
 

@@ -9,6 +9,7 @@ import torch
 
 from br2lab.control.oracle import min_actions_within
 from br2lab.control.rollout import rollout
+from br2lab.errors import FieldError
 from br2lab.learning.artifact import policy_from_result
 from br2lab.learning.dqn import PRESETS, DQNConfig, epsilon_at, train
 from br2lab.learning.evaluation import draw_pairs
@@ -112,6 +113,39 @@ def test_config_is_validated_and_round_trips():
     improved = PRESETS["improved"]
     assert epsilon_at(improved, 0) == improved.epsilon_start
     assert epsilon_at(improved, improved.episodes) == pytest.approx(improved.epsilon_end)
+
+
+@pytest.mark.parametrize("changes, expected", [
+    ({"num_envs": 10**9}, "num_envs: = 1000000000 must be an integer in [1, 1024]"),
+    ({"buffer_size": 10**15}, "buffer_size: = 1000000000000000 must be an integer in "
+                              "[batch_size (32), 2000000]"),
+    ({"threads": 100_000}, "threads: = 100000 must be an integer in [1, 256]"),
+    ({"learning_rate": float("inf")}, "learning_rate: = inf must be a finite number"),
+    ({"hidden": (10**9, 10**9)}, "hidden: = (1000000000, 1000000000) must be 1 to 8 layers"),
+    ({"hidden": (True, 64)}, "hidden: = (True, 64) must be 1 to 8 layers"),
+    ({"hidden": ()}, "hidden: = () must be 1 to 8 layers"),
+    ({"episodes": True}, "episodes: = True must be an integer"),
+    ({"seed": 2**40}, "seed: = 1099511627776 must be an integer in [0, 2147483647]"),
+    ({"normalise_inputs": 1}, "normalise_inputs: = 1 must be true or false"),
+    ({"shaping_gamma": float("nan")}, "shaping_gamma: = nan must be a finite number"),
+])
+def test_every_hyperparameter_is_typed_and_bounded(changes, expected):
+    """The config's own validation, so ``br2lab train``, a sweep's variants and a trial read
+    back from JSON are held to the same ranges (a bool is never a number)."""
+    with pytest.raises(FieldError) as info:
+        PRESETS["paper"].replace(**changes)
+    assert expected in str(info.value) and info.value.field == next(iter(changes))
+    with pytest.raises(FieldError, match="hidden"):         # no silent int(1.5) any more
+        DQNConfig.from_dict(PRESETS["paper"].to_dict() | {"hidden": [64.5, 64]})
+
+
+def test_train_refuses_an_episode_count_past_the_bound_naming_it(capsys):
+    from br2lab.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["train", "--preset", "paper", "--episodes", "100000000", "--no-evaluate"])
+    assert info.value.code == 2
+    assert "episodes: = 100000000 must be an integer in [1, 10000000]" in capsys.readouterr().err
 
 
 def test_paper_preset_is_the_paper():

@@ -3,12 +3,15 @@ message naming the key and the limit; good ones expand into the trials they say.
 
 from __future__ import annotations
 
+import tracemalloc
+
 import pytest
 
 from br2lab.cli import main
 from br2lab.learning.dqn import PRESETS
 from br2lab.learning.sweep import (
     MAX_SEEDS,
+    MAX_SWEEP_FILE_BYTES,
     SEED_MAX,
     SweepError,
     interval,
@@ -35,15 +38,15 @@ def _refused(capsys, argv) -> str:
     ('presets = ["paper"]\nseeds = [-1]', f"in [0, {SEED_MAX}]"),
     ('presets = ["paper"]\nseeds = [1, 1]', "seeds: a seed is given twice"),
     ('presets = ["paper"]\nseeds = "0"\nloads = [0, 60]', "loads: [0, 60] must be"),
-    ('presets = ["paper"]\nseeds = "0"\nepisodes = 0', "episodes: 0 must be an integer in [1,"),
+    ('presets = ["paper"]\nseeds = "0"\nepisodes = 0', "episodes: = 0 must be an integer in [1,"),
     ('presets = ["paper"]\nseeds = "0"\ntrajectories = 2.5', "trajectories: 2.5 must be"),
     ('presets = ["paper"]\nseeds = "0"\nmodels = ["no-such-arm"]', "no-such-arm"),
     ('presets = ["paper"]\nseeds = "0"\n[variants.fast]\nlearnin_rate = 1e-3',
      "variants.fast.learnin_rate: unknown DQNConfig field"),
     ('presets = ["paper"]\nseeds = "0"\n[variants.fast]\nlearning_rate = "high"',
-     "variants.fast.learning_rate: 'high' has the wrong type"),
+     "variants.fast.learning_rate: = 'high' must be a finite number"),
     ('presets = ["paper"]\nseeds = "0"\n[variants.far]\ngamma = 1.5',
-     "variants.far: with preset 'paper': DQNConfig.gamma"),
+     "variants.far.gamma: = 1.5 must be a finite number in [0.001, 1]"),
     ('presets = ["paper"]\nseeds = "0"\n[variants.s]\nseed = 3',
      "variants.s.seed: is set by the sweep"),
     ('presets = ["paper"]\nseeds = "0"\n[variants."a/b"]\ngamma = 0.9', "variants.a/b: a variant"),
@@ -96,6 +99,77 @@ def test_a_sweep_file_expands_into_its_trials(tmp_path):
     assert task["dqn"] == expected.to_dict()
     assert task["loads"] == [0.0, 18.0] and task["trajectories"] == 50
     assert task["model"]["name"] == "nominal" and task["model"]["hash"]
+
+
+@pytest.mark.parametrize("line, expected", [
+    # each of these was accepted, and trained (or tried to allocate) what it said
+    ("learning_rate = inf", "variants.v.learning_rate: = inf must be a finite number in "
+                            "[1e-07, 1]"),
+    ("learning_rate = nan", "variants.v.learning_rate: = nan must be a finite number"),
+    ("hidden = [1e9, 1e9]", "variants.v.hidden: = (1000000000.0, 1000000000.0) must be 1 to 8 "
+                            "layers of integer widths in [1, 2048]"),
+    ("hidden = [1000000000, 1000000000]", "variants.v.hidden: = (1000000000, 1000000000) must "
+                                          "be 1 to 8 layers"),
+    ("hidden = [true, 64]", "variants.v.hidden: = (True, 64) must be 1 to 8 layers"),
+    ("num_envs = 1000000000", "variants.v.num_envs: = 1000000000 must be an integer in [1, "
+                              "1024]"),
+    ("num_envs = 1e9", "variants.v.num_envs: = 1000000000.0 must be an integer"),
+    ("buffer_size = 1000000000000000", "variants.v.buffer_size: = 1000000000000000 must be an "
+                                       "integer in [batch_size (32), 2000000]"),
+    ("threads = 100000", "variants.v.threads: = 100000 must be an integer in [1, 256]"),
+    ("batch_size = true", "variants.v.batch_size: = True must be an integer"),
+    ("double = 1", "variants.v.double: = 1 must be true or false"),
+    ("learning_starts = 60000", "variants.v.learning_starts: = 60000 must be an integer in "
+                                "[batch_size (32), buffer_size (50000)]"),
+    ("max_episode_steps = 1000000", "variants.v.max_episode_steps: = 1000000 must be"),
+    ("max_grad_norm = -inf", "variants.v.max_grad_norm: = -inf must be a finite number"),
+])
+def test_every_number_of_a_variant_is_bounded(tmp_path, capsys, line, expected):
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'presets = ["paper"]\nseeds = "0"\n[variants.v]\n{line}\n')
+    err = _refused(capsys, ["sweep", str(path), "--json", str(tmp_path / "out.json")])
+    assert expected in err and str(path) in err and "Traceback" not in err
+
+
+def test_a_sweep_file_nested_deeper_than_the_parser_goes_is_refused(tmp_path, capsys):
+    """1 000 nested arrays (2 KB) were a RecursionError traceback out of tomllib."""
+    path = tmp_path / "sweep.toml"
+    path.write_text('presets = ["paper"]\nseeds = "0"\n[variants.v]\nhidden = '
+                    + "[" * 1000 + "]" * 1000 + "\n")
+    err = _refused(capsys, ["sweep", str(path), "--json", str(tmp_path / "out.json")])
+    assert f"sweep file {path}: nested too deeply" in err and "Traceback" not in err
+
+
+def test_a_sweep_file_larger_than_the_cap_is_refused_before_it_is_parsed(tmp_path, capsys):
+    """The cap is on the bytes, read no further than one past it: /dev/zero is refused too
+    (it was read until memory ran out)."""
+    path = tmp_path / "sweep.toml"
+    path.write_text('presets = ["paper"]\nseeds = "0"\n' + "# padding\n" * 7000)
+    err = _refused(capsys, ["sweep", str(path), "--json", str(tmp_path / "out.json")])
+    assert f"sweep file {path}: larger than {MAX_SWEEP_FILE_BYTES} bytes" in err
+    with pytest.raises(SweepError, match="not a regular file"):
+        load_sweep_file("/dev/zero")
+    with pytest.raises(SweepError, match="not a regular file"):
+        load_sweep_file(tmp_path)
+
+
+def test_a_seed_count_is_refused_from_its_ranges_before_any_seed_is_listed():
+    """``seeds = "0-999,1000-1999,…"`` (each range under the cap, 117 KiB of them) was
+    expanded into millions of seeds before the count was checked: 42 s and 625 MiB. The
+    count is the sum of the ranges' lengths, checked as each range is read."""
+    text = ",".join(f"{1000 * i}-{1000 * i + 999}" for i in range(1000))   # a million seeds
+    tracemalloc.start()
+    try:
+        with pytest.raises(SweepError, match=f"seeds: the ranges up to '1000-1999' hold 2000 "
+                                             f"seeds; at most {MAX_SEEDS}"):
+            parse_seeds(text)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 2_000_000, f"{peak} bytes: the seeds were listed before they were counted"
+    assert len(parse_seeds(f"0-{MAX_SEEDS - 2},{MAX_SEEDS + 5}")) == MAX_SEEDS
+    with pytest.raises(SweepError, match=f"at most {MAX_SEEDS}"):
+        parse_seeds(f"0-{MAX_SEEDS - 1},{MAX_SEEDS + 5}")
 
 
 def test_seed_ranges():

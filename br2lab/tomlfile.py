@@ -1,0 +1,51 @@
+"""Reading a TOML file a person wrote (a rig file, a sweep file): one way, with its limits.
+
+Why here and not in each reader: ``Path.read_text`` then ``tomllib.loads`` read a FIFO or
+``/dev/zero`` until memory ran out, read a file of any size before a word of it was checked, and
+let 1 000 nested arrays (2 KB) out as a ``RecursionError`` traceback. ``load_toml`` opens without
+blocking, takes regular files only, reads at most one byte past the cap, and turns every problem
+into a ``TomlFileError`` whose message starts with the path; each reader wraps it in its own
+error (``RigFileError``, ``SweepError``). Any room may use it.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tomllib
+from pathlib import Path
+from typing import Any
+
+
+class TomlFileError(ValueError):
+    """A file that is not readable TOML within the cap; the message starts with its path."""
+
+
+def load_toml(path: str | os.PathLike, max_bytes: int) -> dict[str, Any]:
+    """The decoded table of the TOML file at ``path``, refused past ``max_bytes``."""
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)   # a FIFO must not block the open
+    except FileNotFoundError:
+        raise TomlFileError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise TomlFileError(f"{path}: not readable ({exc.strerror})") from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):        # a folder, a FIFO, a device
+        os.close(fd)
+        raise TomlFileError(f"{path}: not a regular file")
+    with os.fdopen(fd, "rb") as f:
+        try:
+            data = f.read(max_bytes + 1)
+        except OSError as exc:
+            raise TomlFileError(f"{path}: not readable ({exc.strerror})") from None
+    if len(data) > max_bytes:
+        raise TomlFileError(f"{path}: larger than {max_bytes} bytes, the most such a file "
+                            "may be")
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise TomlFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TomlFileError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise TomlFileError(f"{path}: nested too deeply to read") from None
