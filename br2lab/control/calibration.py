@@ -29,7 +29,7 @@ from scipy.stats import qmc
 
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
-from br2lab.physics.model import EXTENSION_RANGES, RodParams
+from br2lab.physics.model import PLAUSIBLE, RodParams
 from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
 from br2lab.units import ACTUATORS, MAX_KPA
 
@@ -53,13 +53,13 @@ FIT_PARAMS = ("bend_stiffness_nm2", "twist_stiffness_nm2", "kappa_max_per_m",
 adds (``docs/model.md``). The length and the mass per length are weighed, not fitted; the first
 rotating FREE's gain is ``tau_max_rad_per_m``."""
 
-BOUNDS = {"bend_stiffness_nm2": (0.003, 0.1), "twist_stiffness_nm2": (0.002, 0.1),
-          "kappa_max_per_m": (1.0, 20.0), "tau_max_rad_per_m": (0.5, 15.0),
-          "bend_exponent": (0.7, 2.0), "twist_saturation_per_kpa": (0.0, 0.05),
-          "stiffening_bend_per_kpa": (-0.002, 0.01), "stiffening_rot_per_kpa": (-0.002, 0.01),
-          "coupling": (-1.0, 1.0), "mass_per_length_kg_m": (0.05, 0.6),
-          **EXTENSION_RANGES}
-"""Where a fitted parameter may go: physical, and wide around the plausible ranges."""
+FIXED_PARAMS = ("length_m", "bend_ref_kpa", "rot_ref_kpa", "gravity_m_s2")
+"""Measured or defined, never fitted (a reference pressure trades off exactly against
+``kappa_max_per_m`` or ``tau_max_rad_per_m``)."""
+BOUNDS = {name: (low, high) for name, (low, high, _) in PLAUSIBLE.items()
+          if name not in FIXED_PARAMS}
+"""Where a fitted parameter may go: the plausible ranges of a real BR² arm
+(``br2lab.physics.model.PLAUSIBLE``, which says why each bound is where it is)."""
 
 SCALES = {"bend_stiffness_nm2": 0.015, "twist_stiffness_nm2": 0.012, "kappa_max_per_m": 7.7,
           "tau_max_rad_per_m": 5.2, "bend_exponent": 1.0, "twist_saturation_per_kpa": 0.01,

@@ -21,6 +21,7 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,6 +77,87 @@ EXTENSION_RANGES = {
 }
 """What a fit or a rig file may set them to: a dead zone of a few tens of kPa, FREEs within a
 factor of two of each other, a base within about 11 degrees of level."""
+
+
+class Plausible(NamedTuple):
+    low: float
+    high: float
+    why: str
+
+
+PLAUSIBLE: dict[str, Plausible] = {
+    "length_m": Plausible(0.2, 0.45, "the BR² is 0.31 m; an arm of another length is another "
+                                     "design, and past 0.45 m a 50 g load folds it over"),
+    "bend_stiffness_nm2": Plausible(0.006, 0.06, "0.01-0.04 N m² for a bundle of three FREEs "
+                                                 "(docs/model.md); below 0.006 a 50 g load folds "
+                                                 "the arm over and the solver finds no "
+                                                 "equilibrium"),
+    "twist_stiffness_nm2": Plausible(0.004, 0.06, "0.008-0.03 N m² for the bundle, with a "
+                                                  "factor of two of margin"),
+    "mass_per_length_kg_m": Plausible(0.08, 0.45, "weighed: 0.15-0.30 kg/m for a 0.31 m arm of "
+                                                  "40-90 g, with margin"),
+    "kappa_max_per_m": Plausible(2.0, 15.0, "a FREE that bends 35° to 270° over the arm at its "
+                                            "reference pressure (the nominal 137°)"),
+    "tau_max_rad_per_m": Plausible(1.0, 12.0, "a tip twist of 18° to 210° at the reference "
+                                              "pressure (the nominal 92°)"),
+    "bend_ref_kpa": Plausible(85.0, 345.0, "within a factor of two of the bending FREE's limit "
+                                           "(25 psi), where kappa_max is measured"),
+    "rot_ref_kpa": Plausible(95.0, 390.0, "within a factor of two of the rotating FREEs' limit "
+                                          "(28 psi)"),
+    "bend_exponent": Plausible(0.7, 2.0, "FREE bending is linear to slightly super-linear "
+                                         "(1-1.3)"),
+    "twist_saturation_per_kpa": Plausible(0.0, 0.05, "0 is linear; 0.05 /kPa saturates within "
+                                                     "the first 40 kPa"),
+    "stiffening_bend_per_kpa": Plausible(-0.002, 0.01, "at most 2.7 times as stiff at the limit; "
+                                                       "softening by a third at most"),
+    "stiffening_rot_per_kpa": Plausible(-0.002, 0.01, "the same for the rotating FREEs"),
+    "coupling": Plausible(-1.0, 1.0, "twist bends the arm about d2 no more than it twists it"),
+    "gravity_m_s2": Plausible(9.76, 9.84, "Earth's surface, from the equator to the poles "
+                                          "(9.78-9.83 m/s²)"),
+    **{name: Plausible(low, high, "a dead zone of a few tens of kPa, FREEs within a factor of "
+                                  "two of each other, a base within about 11° of level, a tip "
+                                  "mass within the model's loads")
+       for name, (low, high) in EXTENSION_RANGES.items()},
+}
+"""Where each rod parameter of a real BR² arm lies, and why: what a rig file's ``[arm]`` may
+set (``check_plausible``) and where a fit may go (``br2lab.control.calibration.BOUNDS``). Wide
+around what an arm is measured to be, narrow enough that the model solves what a lab would do
+(``RodParams`` itself only refuses what is not physical: the analytical checks turn gravity
+off)."""
+
+MAX_SAG = 20.0
+"""The largest weight an arm may hold up against its bending stiffness, (mu L + 50 g) g L² / EI
+(the nominal arm: 7): past 20 a long or soft arm bent under a 50 g load needs thousands of
+solver iterations a point (seconds for a plan or a simulated reading), past about 30 the solver
+finds no equilibrium (the arm folds over), though each parameter alone is plausible."""
+MAX_BEND_RAD = 1.5 * math.pi
+"""The largest bend of the whole arm at the bending FREE's limit, kappa L (the nominal 137°):
+past 270° the tip curls back into the base."""
+
+
+def check_plausible(params: RodParams) -> None:
+    """``ValueError`` naming the first parameter of ``params`` outside ``PLAUSIBLE`` (or the
+    parameters of a combination past ``MAX_SAG`` or ``MAX_BEND_RAD``)."""
+    for name, (low, high, why) in PLAUSIBLE.items():
+        value = getattr(params, name)
+        if not low <= value <= high:
+            raise ValueError(f"{name} = {value:g} is outside the plausible range [{low:g}, "
+                             f"{high:g}] {PARAM_UNITS[name]}: {why}")
+    p = params
+    sag = ((p.mass_per_length_kg_m * p.length_m + LOAD_MAX_G * 1e-3) * p.gravity_m_s2
+           * p.length_m ** 2 / p.bend_stiffness_nm2)
+    if sag > MAX_SAG:
+        raise ValueError(f"length_m, mass_per_length_kg_m and bend_stiffness_nm2: the weight "
+                         f"the arm holds against its stiffness, (mu L + {LOAD_MAX_G:g} g) g L² "
+                         f"/ EI = {sag:.0f}, is more than {MAX_SAG:g} (the nominal arm: 7): a "
+                         f"{LOAD_MAX_G:g} g load folds it over")
+    bend_eff = float(p.effective_kpa(np.array([BEND_MAX_KPA]), np.zeros(1), np.zeros(1))[0][0])
+    bend = float(p.rest_curvature(np.array([bend_eff]))[0]) * p.length_m
+    if bend > MAX_BEND_RAD:
+        raise ValueError(f"kappa_max_per_m, bend_ref_kpa, bend_exponent and length_m: the arm "
+                         f"bends {math.degrees(bend):.0f}° at the bending limit, more than "
+                         f"{math.degrees(MAX_BEND_RAD):.0f}° (the nominal 137°): its tip would "
+                         "curl back into the base")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ these models). Every problem is a ``RigFileError`` naming the file and the dotte
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -30,10 +29,11 @@ from pydantic import (
     model_validator,
 )
 
-from br2lab.physics.model import RodParams
+from br2lab.physics.model import RodParams, check_plausible
 from br2lab.resources import RIGS_DIR
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
+from br2lab.tomlfile import TomlFileError, load_toml
 from br2lab.units import ACTUATORS, MAX_KPA
 
 RIG_FORMAT = "br2lab-rig/1"
@@ -252,8 +252,10 @@ class RunSpec(_Table):
 
 class ArmSpec(BaseModel):
     """The simulated arm's truth (the sim digitizer only): ``random = SEED`` draws an arm
-    (``br2lab.physics.arms``), and any ``RodParams`` field set here overrides it. Without an
-    ``[arm]`` table the simulated arm is the model in use."""
+    (``br2lab.physics.arms``), and any ``RodParams`` field set here overrides it, within a real
+    arm's plausible ranges (``br2lab.physics.model.PLAUSIBLE``: an arm outside them loaded,
+    then failed every simulated reading). Without an ``[arm]`` table the simulated arm is the
+    model in use."""
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
@@ -284,9 +286,14 @@ class ArmSpec(BaseModel):
                 raise ValueError(f"arm.{key} = {value!r} must be a finite number")
         base = random_arm(self.random) if self.random is not None else RodParams()
         try:
-            return dataclasses.replace(base, **{k: float(v) for k, v in self.overrides.items()})
+            arm = dataclasses.replace(base, **{k: float(v) for k, v in self.overrides.items()})
         except ValueError as exc:
             raise ValueError(f"arm: {str(exc).removeprefix('RodParams.')}") from None
+        try:
+            check_plausible(arm)
+        except ValueError as exc:
+            raise ValueError(f"arm.{exc}") from None
+        return arm
 
 
 class CalibrationSpec(_Table):
@@ -355,6 +362,14 @@ class RigConfig(_Table):
                              "release (docs/formats.md says how to bring it to this one)")
         return value
 
+    @model_validator(mode="after")
+    def _arm_needs_the_sim_digitizer(self) -> RigConfig:
+        if self.arm is not None and self.digitizer.kind != "sim":
+            raise ValueError(f"arm: the simulated arm is what the sim digitizer measures; with "
+                             f"digitizer.kind = \"{self.digitizer.kind}\" nothing would wear "
+                             "it (remove [arm], or set digitizer.kind = \"sim\")")
+        return self
+
     @property
     def registration(self) -> RigidTransform | None:
         return self.calibration.registration
@@ -418,6 +433,11 @@ class RigConfig(_Table):
 
 # -- loading -------------------------------------------------------------------------------------
 
+MAX_RIG_FILE_BYTES = 256 * 1024
+"""A rig file is a page; inline calibration tables of a few hundred [volts, kPa] pairs per
+channel are a few KB: refused past this before it is parsed."""
+
+
 def default_rig() -> RigConfig:
     """The simulated rig (what ``rigs/sim.toml`` spells out)."""
     return RigConfig()
@@ -438,12 +458,13 @@ def load_rig(path: str | Path | None = None) -> RigConfig:
     if not path.exists() and str(path) in shipped_rigs():
         path, source = RIGS_DIR / f"{path}.toml", f"rigs/{path}.toml"
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigFileError(f"{source}: no such rig file (shipped rig files, by name: "
-                           f"{', '.join(shipped_rigs())})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigFileError(f"{source}: not valid TOML: {exc}") from None
+        data = load_toml(path, MAX_RIG_FILE_BYTES)
+    except TomlFileError as exc:
+        message = source + str(exc).removeprefix(str(path))
+        if message == f"{source}: no such file":
+            message = (f"{source}: no such rig file (shipped rig files, by name: "
+                       f"{', '.join(shipped_rigs())})")
+        raise RigFileError(message) from None
     return parse_rig(data, source=source, base_dir=path.parent)
 
 

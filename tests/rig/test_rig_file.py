@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import tomllib
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from br2lab.cli import main
@@ -241,9 +243,68 @@ def test_an_arm_table_gives_the_simulated_arm_its_own_truth(tmp_path):
     ("[arm]\nbend_stifness = 0.02\n", "arm.bend_stifness is not a rod parameter"),
     ("[arm]\nrot2_gain = 3.0\n", "rot2_gain = 3.0 is outside [0.5, 2.0]"),
     ("[arm]\ntip_mass_g = \"heavy\"\n", "arm.tip_mass_g = 'heavy' must be a finite number"),
+    # each of these loaded, then failed every simulated reading (or curled into the base)
+    ("[arm]\nbend_stiffness_nm2 = 1e-9\n", "arm.bend_stiffness_nm2 = 1e-09 is outside the "
+                                            "plausible range [0.006, 0.06] N m^2: "),
+    ("[arm]\nlength_m = 10\n", "arm.length_m = 10 is outside the plausible range [0.2, 0.45] m"),
+    ("[arm]\nrandom = 2\ngravity_m_s2 = 0.0\n", "arm.gravity_m_s2 = 0 is outside the plausible"),
+    ("[arm]\nbend_stiffness_nm2 = 0.006\nlength_m = 0.45\n",
+     "arm.length_m, mass_per_length_kg_m and bend_stiffness_nm2: the weight the arm holds"),
+    ("[arm]\nkappa_max_per_m = 15\nbend_ref_kpa = 90\n",
+     "arm.kappa_max_per_m, bend_ref_kpa, bend_exponent and length_m: the arm bends 510°"),
+    # an [arm] nothing wears was silently ignored
+    ("[digitizer]\nkind = \"manual\"\n[arm]\nrandom = 1\n",
+     "arm: the simulated arm is what the sim digitizer measures; with digitizer.kind = "
+     "\"manual\" nothing would wear it"),
+    ("[digitizer]\nkind = \"none\"\n[arm]\nrandom = 1\n", "with digitizer.kind = \"none\""),
+    ("[digitizer]\nkind = \"microscribe\"\nport = \"/dev/ttyUSB0\"\n[arm]\nlength_m = 0.3\n",
+     "with digitizer.kind = \"microscribe\""),
 ])
 def test_arm_errors_name_the_field(tmp_path, text, message):
     path = write(tmp_path, text)
     with pytest.raises(RigFileError) as err:
         load_rig(path)
     assert str(err.value).startswith(str(path)) and message in str(err.value), str(err.value)
+
+
+def test_a_rig_file_is_read_within_its_cap_and_nesting(tmp_path):
+    """The file's bytes are capped before it is parsed (read no further than one past the
+    cap, so /dev/zero and a FIFO are refused, not read until memory runs out), and nesting too
+    deep for the parser is an error naming the file, not a RecursionError traceback."""
+    from br2lab.rig.rigfile import MAX_RIG_FILE_BYTES
+
+    big = write(tmp_path, "name = \"big\"\n" + "# padding\n" * (MAX_RIG_FILE_BYTES // 10))
+    with pytest.raises(RigFileError, match=f"^{big}: larger than {MAX_RIG_FILE_BYTES} bytes"):
+        load_rig(big)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[channels.bend]\ncalibration = " + "[" * 1000 + "]" * 1000 + "\n")
+    with pytest.raises(RigFileError, match=f"^{deep}: nested too deeply"):
+        load_rig(deep)
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    for special in (fifo, Path("/dev/zero"), tmp_path):
+        with pytest.raises(RigFileError, match="not a regular file"):
+            load_rig(special)
+    with pytest.raises(RigFileError, match="no such rig file"):
+        load_rig(tmp_path / "absent.toml")
+
+
+def test_every_random_arm_is_plausible_and_the_hardest_plausible_arm_solves():
+    """The ranges take every arm the rehearsal draws, and an arm at the edge of them (the
+    longest, at the sag limit) still solves the lattice's corners at the heaviest load: what
+    the ranges let through, the simulated digitizer can measure."""
+    from br2lab.physics.arms import random_arm
+    from br2lab.physics.model import LOAD_MAX_G, MAX_SAG, PLAUSIBLE, RodParams, check_plausible
+    from br2lab.units import BEND_MAX_KPA, ROT_MAX_KPA
+
+    assert set(PLAUSIBLE) == {f.name for f in dataclasses.fields(RodParams)}
+    for seed in range(100):
+        check_plausible(random_arm(seed))
+    length = PLAUSIBLE["length_m"].high
+    mu = RodParams().mass_per_length_kg_m
+    stiffness = (mu * length + LOAD_MAX_G * 1e-3) * 9.81 * length ** 2 / MAX_SAG
+    edge = RodParams(length_m=length, bend_stiffness_nm2=stiffness * 1.001)
+    check_plausible(edge)
+    tips = BR2Model(edge).tip_positions([BEND_MAX_KPA, BEND_MAX_KPA], [0.0, ROT_MAX_KPA],
+                                        0.0, LOAD_MAX_G)        # the most bent poses
+    assert np.all(np.isfinite(tips)) and np.linalg.norm(tips, axis=1).max() <= length + 1e-9
