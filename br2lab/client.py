@@ -22,6 +22,7 @@ Errors from the service raise ``ApiError`` whose message names the field the ser
 from __future__ import annotations
 
 import json
+import numbers
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -223,9 +224,16 @@ class Client:
             if run["state"] in END_STATES:
                 return run
 
-    def add_sample(self, run_id: int, tip, *, unit: str = "m", step: int | None = None) -> dict:
+    def add_sample(self, run_id: int, tip, *, step: int, unit: str = "m",
+                   confirm: bool = False) -> dict:
+        """A reading typed in for ``step``, the step the run waits at (``rig()["executor"]
+        ["awaiting_sample"]["step"]``, or the ``awaiting_sample`` event's); another step is an
+        ApiError 409 naming it. A reading far from the tip the model predicts there (or at the
+        base) is an ApiError 422 whose ``detail[0]["type"]`` is ``implausible_reading`` and
+        whose message says how far: send it again with ``confirm=True`` if it is right."""
         return self._call("POST", f"/runs/{run_id}/samples",
-                          json={"tip": list(map(float, tip)), "unit": unit, "step": step})
+                          json={"tip": _numbers(tip), "unit": unit, "step": step,
+                                "confirm": confirm})
 
     def abort(self, run_id: int) -> dict:
         return self._call("POST", f"/runs/{run_id}/abort")
@@ -247,7 +255,18 @@ class Client:
 
 
 def _points(waypoints_m) -> list[list[float]]:
-    return [[float(v) for v in w] for w in waypoints_m]
+    return [_numbers(w) for w in waypoints_m]
+
+
+def _numbers(values) -> list[float]:
+    """Floats of ``values``, refusing what only float() would take for a number (``True`` is 1,
+    ``"12"`` is 12): the service would refuse them too, after a round trip."""
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise ValueError(f"{v!r} is not a number")
+        out.append(float(v))
+    return out
 
 
 def _given(**fields) -> dict[str, Any]:

@@ -208,6 +208,11 @@ class DigitizerSpec(_Table):
     seed: int = Field(0, ge=0)
     unit: Literal["m", "cm", "mm"] = "mm"
     """manual: the unit the operator types in"""
+    far_reading_m: float = Field(0.05, allow_inf_nan=False, ge=0.005, le=0.5)
+    """manual: a typed reading further than this from the tip the model predicts at the step's
+    pressures is refused unless the operator confirms it. 5 cm: the paper's prototype missed its
+    model by 3.05 ± 0.97 cm (two sd past the mean), the rehearsal's random arms by 5.7 cm at
+    worst; a unit slip (cm typed as mm) or a stylus off the tip misses by far more."""
     tip: Literal["point", "ball", "custom"] = "point"
     """microscribe: the stylus tip it wears"""
     tip_deltas_in: Annotated[MstipDeltas, AfterValidator(_mstip)] | None = Field(

@@ -42,7 +42,7 @@ from br2lab.control.policy import (
     policy_dir,
 )
 from br2lab.errors import FieldError
-from br2lab.physics.model import ModelInputError
+from br2lab.physics.model import LOAD_MAX_G, ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
@@ -63,6 +63,7 @@ from br2lab.service.estop import EStopLine
 from br2lab.service.planning import Planning
 from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
+from br2lab.units import ACTUATORS
 
 log = logging.getLogger("br2lab.service")
 
@@ -77,6 +78,19 @@ class ModelNotFound(KeyError):
 
 class LatchChanged(RigBusy):
     """A clear named another latch than the one held now (HTTP 409)."""
+
+
+class ImplausibleReading(FieldError):
+    """A typed reading far from the predicted tip or at the base (HTTP 422 at ``tip``, of type
+    ``implausible_reading``): recorded only if the request confirms it."""
+
+
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+"""The units a reading may be typed in (``SampleRequest.unit``)."""
+READING_BASE_RADIUS_M = 0.05
+"""No tip comes this near the base: the nominal arm's is never within 26 cm of it, and a
+plausible arm's bends less than 270° (``check_plausible``). A reading here is an empty form, or
+centimetres typed as metres' hundredths."""
 
 
 @dataclass(frozen=True)
@@ -141,6 +155,8 @@ class Lab:
         self._fitting: set[str] = set()
         self._fitting_lock = threading.Lock()
         """Names of the models being fitted now (a second fit of one is a 409)."""
+        self._reading_lock = threading.Lock()
+        """Typed readings one at a time: checked against the step awaited, then recorded."""
         self.planning = Planning(model=self.model_file, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
@@ -532,25 +548,113 @@ class Lab:
             raise RigBusy(str(exc)) from None
         return self.store.get_run(run_id) | {"executor": executor.snapshot()}
 
-    def submit_sample(self, run_id: int, tip_m, step: int | None, frame: str = "base"):
-        """A typed reading (metres) of ``step``; ``frame = "digitizer"`` is put through the rig
-        file's registration first."""
-        self.store.get_run(run_id)
+    def submit_sample(self, run_id: int, tip, unit: str, step: int, frame: str = "base",
+                      confirm: bool = False):
+        """A typed reading of ``step``, in ``unit`` (``frame = "digitizer"``: put through the
+        rig file's registration first); returns the stored event.
+
+        ``step`` must be the one the run waits at: an earlier one (measured already, or passed)
+        or a later one is a RigBusy (409) naming the step awaited, so a reading sent twice or
+        late is never averaged into another step's. Unless ``confirm``, a reading further than
+        the rig's ``digitizer.far_reading_m`` from the tip the run's model predicts at the
+        step's commanded pressures (``_predicted``), or within ``READING_BASE_RADIUS_M`` of the
+        base, is an ``ImplausibleReading`` (422 at ``tip``) saying how far, and which unit slip
+        it looks like. Readings are taken one at a time: the check and the record are one step.
+        """
+        run = self.store.get_run(run_id)
+        tip_m = self._reading_m(tip, unit, frame)
+        if np.linalg.norm(tip_m) > 1.0:
+            raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
+                                    "is 0.31 m long (wrong unit?)")
+        executor = self.require_rig()
+        with self._reading_lock:
+            snapshot = executor.snapshot()
+            if snapshot["run_id"] != run_id or not executor.busy:
+                raise RigBusy(f"run {run_id} is not live ({run['state']}): it takes no reading")
+            awaiting = snapshot["awaiting_sample"]
+            if awaiting is None:
+                raise RigBusy(f"run {run_id} is not waiting for a reading now (step "
+                              f"{(snapshot['step'] or 0) + 1} is being set or settled): send it "
+                              "when GET /rig's executor.awaiting_sample names its step")
+            if step != awaiting["step"]:
+                which = "an earlier step, the arm has moved on from it" if \
+                    step < awaiting["step"] else "a later step, not reached yet"
+                raise RigBusy(f"run {run_id} waits for the reading of step "
+                              f"{awaiting['step'] + 1} (\"step\": {awaiting['step']}, waypoint "
+                              f"{awaiting['waypoint'] + 1}); \"step\": {step} is {which}")
+            if not confirm:
+                self._check_reading(run, step, tip, unit, frame, tip_m)
+            try:
+                return executor.submit_sample(run_id, tip_m, step)
+            except ValueError as exc:                 # a step not applied (yet) in this run
+                raise FieldError("step", str(exc).removeprefix("step: ")) from None
+            except RuntimeError as exc:               # the run ended meanwhile
+                raise RigBusy(str(exc)) from None
+
+    def _reading_m(self, tip, unit: str, frame: str) -> np.ndarray:
+        """A typed tip in metres in the base frame."""
+        tip_m = np.asarray(tip, dtype=float) * UNITS_M[unit]
         if frame == "digitizer":
             if self.rig.registration is None:
                 raise FieldError("frame", "the rig has no registration to the base frame; give "
                                           "the tip in the base frame")
             tip_m = self.rig.registration.apply(tip_m)
-        if np.linalg.norm(tip_m) > 1.0:
-            raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
-                                    "is 0.31 m long (wrong unit?)")
-        executor = self.require_rig()
+        return tip_m
+
+    def _predicted(self, run: dict, step: int) -> tuple[np.ndarray, str]:
+        """Where a reading of ``step`` should be: the tip of the run's model (the model it was
+        planned on, for a calibration the model in use when it started) at the pressures
+        commanded at that step and the run's load, as (1, 3); for a load estimate, whose load is
+        what it measures, the tips at every load from 0 to ``LOAD_MAX_G`` (k, 3). And the words
+        for it. Solved where plans are (a model file may take seconds a point)."""
+        setpoint = next(s for s in self.store.setpoints(run["id"]) if s["step"] == step)
+        kpa = {k: float(setpoint[f"{k}_kpa"]) for k in ACTUATORS}
+        model_hash = (run.get("plan") or {}).get("model_hash") or \
+            (run.get("meta") or {}).get("model_hash", "")
         try:
-            return executor.submit_sample(run_id, tip_m, step)
-        except ValueError as exc:                 # a step not applied (yet) in this run
-            raise FieldError("step", str(exc).removeprefix("step: ")) from None
-        except RuntimeError as exc:
-            raise RigBusy(str(exc)) from None
+            model = self.model_for_hash(model_hash)
+        except PlanError:                   # its model is gone: the model in use stands in
+            model = self.model_file
+        estimate = run.get("kind") == "load_estimate"
+        loads = np.linspace(0.0, LOAD_MAX_G, 11) if estimate else [float(run["load_g"])]
+        tips = np.array([self.planning.backbone(model, kpa, float(load))[-1] for load in loads])
+        words = (f"the tip model {model.name!r} predicts at step {step + 1}'s pressures ("
+                 + ", ".join(f"{kpa[k]:.1f}" for k in ACTUATORS) + " kPa)"
+                 + (f" under any load from 0 to {LOAD_MAX_G:g} g" if estimate
+                    else f" at {float(run['load_g']):g} g"))
+        return tips, words
+
+    def _check_reading(self, run: dict, step: int, tip, unit: str, frame: str,
+                       tip_m: np.ndarray) -> None:
+        """``ImplausibleReading`` for a reading far from ``_predicted`` or at the base."""
+        far = self.rig.digitizer.far_reading_m
+        tips, words = self._predicted(run, step)
+
+        def gap(reading_m: np.ndarray) -> tuple[float, np.ndarray]:
+            d = np.linalg.norm(tips - reading_m, axis=1)
+            return float(d.min()), tips[int(np.argmin(d))]
+
+        distance, nearest = gap(tip_m)
+        from_base = float(np.linalg.norm(tip_m))
+        at_base = from_base < READING_BASE_RADIUS_M
+        if distance <= far and not at_base:
+            return
+        cm = ", ".join(f"{100 * v:.2f}" for v in nearest)
+        parts = [f"is {100 * from_base:.1f} cm from the base, where no tip of the arm can be "
+                 f"(within {100 * READING_BASE_RADIUS_M:g} cm of it)"] if at_base else []
+        parts.append(f"is {100 * distance:.1f} cm from {words}, [{cm}] cm"
+                     + ("" if distance <= far else
+                        f": more than the rig's {100 * far:g} cm (digitizer.far_reading_m)"))
+        for other in UNITS_M:
+            if other != unit and gap(self._reading_m(tip, other, frame))[0] <= far:
+                ratio = from_base / max(float(np.linalg.norm(nearest)), 1e-9)
+                parts.append(f"it reads {ratio:.2g}× as far from the base as that: typed in "
+                             f"{other} with the unit {unit}? (in {other} it is "
+                             f"{100 * gap(self._reading_m(tip, other, frame))[0]:.1f} cm from "
+                             "it)")
+                break
+        raise ImplausibleReading("tip", "; ".join(parts) + ". Check the unit and the stylus, "
+                                 "or send it again with confirm: true")
 
     def report(self, run_id: int) -> dict[str, Any]:
         """Table II of a run; a calibration run's with the fits made from it (residuals per

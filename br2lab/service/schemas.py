@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from br2lab.control.calibration import DEFAULT_POINTS, MIN_POINTS
 from br2lab.control.feedback import METHODS as FEEDBACK_METHODS
@@ -28,7 +28,11 @@ report and ``evaluate``'s Table II agree to the digit)."""
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown fields refused, and every value of its own JSON type: a
+    number is never ``true`` or ``"12"`` (pydantic's lax mode read ``"step": true`` as step 1),
+    a boolean never ``1``, an integer never ``2.0``."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 PolicyName = Annotated[str, Field(max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
@@ -75,10 +79,39 @@ PLAN_CARRIES = ("load_g", "method", "policy", "model", "continuous", "tolerance_
 """What a plan handed in carries itself: not to be given beside it."""
 
 
+def _plan_numbers(plan: dict[str, Any]) -> dict[str, Any]:
+    """The numbers ``Planner.adopt`` reads from a plan handed in, each a JSON number (an
+    integer where it counts): it reads them with float() and int(), which took ``true`` as 1
+    kPa, ``"12"`` as 12 and a step 1.7 as step 1. Everything else it checks itself."""
+    def number(where: str, value: Any, integer: bool = False) -> None:
+        ok = (isinstance(value, int) or (isinstance(value, float) and not integer)) and \
+            not isinstance(value, bool)
+        if not ok:
+            kind = "an integer" if integer else "a number"
+            raise ValueError(f"{where} = {value!r} must be {kind}")
+
+    for key in ("load_g", "tolerance_m"):
+        if key in plan:
+            number(key, plan[key])
+    for i, step in enumerate(plan.get("steps") or []):
+        if isinstance(step, dict):
+            for key in ("step", "waypoint"):
+                if key in step:
+                    number(f"steps.{i}.{key}", step[key], integer=True)
+            for key in ("bend_kpa", "rot1_kpa", "rot2_kpa"):
+                if key in step:
+                    number(f"steps.{i}.{key}", step[key])
+    for i, waypoint in enumerate(plan.get("waypoints") or []):
+        if isinstance(waypoint, dict) and isinstance(waypoint.get("target_m"), list):
+            for j, value in enumerate(waypoint["target_m"]):
+                number(f"waypoints.{i}.target_m.{j}", value)
+    return plan
+
+
 class RunRequest(_Strict):
     waypoints: list[Point] | None = Field(None, min_length=1, max_length=MAX_WAYPOINTS)
-    plan: dict[str, Any] | None = Field(None, description="a PressurePlan from POST /plan, run "
-                                                          "as it is (instead of waypoints)")
+    plan: Annotated[dict[str, Any], AfterValidator(_plan_numbers)] | None = Field(
+        None, description="a PressurePlan from POST /plan, run as it is (instead of waypoints)")
     load_g: Load | None = Field(None, description="the tip load planned for: required with "
                                                   "waypoints (the arm moves: no silent 0 g)")
     policy: PolicyName | None = None
@@ -188,15 +221,20 @@ class ModelCard(_Open):
 
 
 class SampleRequest(_Strict):
-    tip: Point = Field(description="the measured tip, in `unit`")
+    tip: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
+        description="the measured tip [x, y, z] in `unit`, base frame (Z up)")
     unit: Literal["m", "cm", "mm"] = "m"
-    step: int | None = Field(None, ge=0, description="the step it belongs to (default: the step "
-                                                      "the run waits at, else the current one)")
+    step: int = Field(ge=0, le=2**62, description="the step the reading is of: the one the run "
+                                                   "waits at (GET /rig: executor."
+                                                   "awaiting_sample.step); any other is a 409")
     frame: Literal["base", "digitizer"] = Field(
         "base", description="digitizer: apply the rig's registration to the base frame")
+    confirm: bool = Field(False, description="record it although it is far from the tip the "
+                                             "model predicts there, or at the base (otherwise "
+                                             "a 422 at `tip` says how far)")
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
-        {"tip": [5.83, -3.46, -29.74], "unit": "cm"}]})
+        {"tip": [5.83, -3.46, -29.74], "unit": "cm", "step": 0}]})
 
 
 class EStopRequest(_Strict):

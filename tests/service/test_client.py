@@ -112,3 +112,48 @@ def test_session_command_runs_a_calibration_and_a_load_estimate(lab, capsys, tmp
         main(["session", "calibration", "--load", "0", "--url", url,
               "--data-dir", str(tmp_path / "empty")])
     assert no_token.value.code == 2 and "--token" in capsys.readouterr().err
+
+
+def test_typed_readings_through_the_client(tmp_path):
+    """``add_sample`` names the step it is of, and a reading the service finds implausible
+    comes back as an ApiError saying how far (sent again with ``confirm=True`` it is kept); a
+    step other than the one awaited is a 409; a bool is never sent as a number."""
+    import time
+
+    server = ServiceProcess(tmp_path / "data", rig=rig_file(tmp_path, "manual", arm=False),
+                            token=TOKEN)
+    try:
+        with Client(server.url, token=TOKEN) as lab:
+            run_id = lab.run(PAPER_WAYPOINTS[:2], 0, method="exact", settle_s=0.0)
+
+            def awaited(after=-1):
+                end = time.monotonic() + 60
+                while time.monotonic() < end:
+                    waiting = (lab.rig()["executor"] or {}).get("awaiting_sample")
+                    if waiting and waiting["step"] > after:
+                        return waiting["step"]
+                    time.sleep(0.02)
+                raise AssertionError("the run never asked for a reading")
+
+            step = awaited()
+            plan = lab.get_run(run_id)["plan"]
+            tip_cm = [100 * v for v in plan["steps"][step]["predicted_tip_m"]]
+            with pytest.raises(ApiError) as slip:
+                lab.add_sample(run_id, tip_cm, step=step, unit="mm")
+            assert slip.value.status == 422
+            assert slip.value.detail[0]["type"] == "implausible_reading"
+            assert "typed in cm with the unit mm?" in str(slip.value)
+            with pytest.raises(ValueError, match="True is not a number"):
+                lab.add_sample(run_id, [True, 0.0, -0.3], step=step)
+            kept = lab.add_sample(run_id, [0.0, 0.0, -0.02], step=step, confirm=True)
+            assert kept["step"] == step and kept["tip_m"] == [0.0, 0.0, -0.02]
+            second = awaited(after=step)
+            with pytest.raises(ApiError) as earlier:
+                lab.add_sample(run_id, tip_cm, step=step, unit="cm")
+            assert earlier.value.status == 409
+            assert f"waits for the reading of step {second + 1}" in str(earlier.value)
+            lab.add_sample(run_id, plan["steps"][second]["predicted_tip_m"], step=second)
+            assert lab.wait(run_id)["state"] == "done"
+            assert [r["n_samples"] for r in lab.report(run_id)["waypoints"]] == [1, 1]
+    finally:
+        server.stop()

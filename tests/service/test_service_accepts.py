@@ -218,19 +218,21 @@ def test_a_typed_sample_that_is_not_finite_is_a_422_and_loses_nothing(tmp_path):
     with make_client(tmp_path, rig_path=str(rig)) as client:
         run_id = start_run(client, waypoints=PAPER_WAYPOINTS[:1], settle_s=0.0)
         end = time.monotonic() + 30
-        while client.get("/rig").json()["executor"]["awaiting_sample"] is None:
+        while (awaiting := client.get("/rig").json()["executor"]["awaiting_sample"]) is None:
             assert time.monotonic() < end
             time.sleep(0.02)
-        for text in ('{"tip": [NaN, 0, -0.2]}', '{"tip": [0.05, Infinity, -0.2]}',
-                     '{"tip": [0.05, 0, -Infinity], "unit": "cm"}'):
+        step = awaiting["step"]
+        for text in (f'{{"tip": [NaN, 0, -0.2], "step": {step}}}',
+                     f'{{"tip": [0.05, Infinity, -0.2], "step": {step}}}',
+                     f'{{"tip": [0.05, 0, -Infinity], "unit": "cm", "step": {step}}}'):
             reply = client.post(f"/runs/{run_id}/samples", content=text,
                                 headers=AUTH | {"Content-Type": "application/json"})
             assert reply.status_code == 422, reply.text
             assert reply.json()["detail"][0]["loc"][:2] == ["body", "tip"]
         assert client.get(f"/runs/{run_id}").json()["n_samples"] == 0
         assert client.get("/rig").json()["executor"]["awaiting_sample"] is not None
-        ok = client.post(f"/runs/{run_id}/samples", json={"tip": PAPER_WAYPOINTS[0]},
-                         headers=AUTH)
+        ok = client.post(f"/runs/{run_id}/samples", json={"tip": PAPER_WAYPOINTS[0],
+                                                          "step": step}, headers=AUTH)
         assert ok.status_code == 201
         assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
 

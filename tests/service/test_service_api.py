@@ -236,10 +236,13 @@ def test_manual_digitizer_waits_for_typed_readings(tmp_path):
                 assert __import__("time").monotonic() < end, "the run never asked for a reading"
             assert awaiting["waypoint"] == waypoint
             tip_cm = [100 * v + 0.5 for v in PAPER_WAYPOINTS[waypoint]]
-            bad = client.post(f"/runs/{run_id}/samples", json={"tip": [1e4, 0, 0], "unit": "m"},
+            bad = client.post(f"/runs/{run_id}/samples", json={"tip": [1e4, 0, 0], "unit": "m",
+                                                               "step": awaiting["step"],
+                                                               "confirm": True},
                               headers=AUTH)
             assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "tip"]
-            ok = client.post(f"/runs/{run_id}/samples", json={"tip": tip_cm, "unit": "cm"},
+            ok = client.post(f"/runs/{run_id}/samples", json={"tip": tip_cm, "unit": "cm",
+                                                              "step": awaiting["step"]},
                              headers=AUTH)
             assert ok.status_code == 201, ok.text
             assert ok.json()["step"] == awaiting["step"]

@@ -1,6 +1,7 @@
 """A rig with a manual digitizer: the run waits at each waypoint for a reading typed in the Run
-view, in the rig file's unit; a reading far from the prediction is asked about before it is
-sent; a reading the service refuses shows its error by the fields, a good one lets it go on."""
+view, in the rig file's unit; a reading the service finds far from the prediction is shown with
+its words and sent again only if the operator confirms it; a reading the service refuses shows
+its error by the fields, a good one lets it go on."""
 
 from __future__ import annotations
 
@@ -51,15 +52,15 @@ def test_manual_digitizer_readings(ui, manual_server):
     assert ui.server.api("GET", "/health")["digitizer_unit"] == "cm"
     expect(page.locator("#manual-unit")).to_have_value("cm")
 
-    # 5 m from the base: far from the prediction, so the UI asks first; sent anyway, the
-    # service refuses it (wrong unit?), shown by the reading
+    # 5 m from the base: no arm reaches there, the service refuses it (wrong unit?) with no
+    # question to confirm, shown by the reading
     page.fill("#manual-x", "500")
     page.fill("#manual-y", "0")
     page.fill("#manual-z", "0")
     page.select_option("#manual-unit", "cm")
     page.click("#manual-submit")
-    page.locator("#confirm-dialog").get_by_role("button", name="Send it").click()
     expect(page.locator("#err-tip")).to_contain_text("wrong unit")
+    expect(page.locator("#confirm-dialog")).to_be_hidden()
     ui.screenshot("manual")
 
     # a good reading in mm: the run goes on and ends
@@ -79,7 +80,8 @@ def test_manual_digitizer_readings(ui, manual_server):
     expect(measured).to_have_text("6.53, -0.41, -29.99")
 
 
-def test_a_reading_far_from_the_prediction_asks_before_it_is_sent(ui, manual_server):
+def test_a_reading_the_service_finds_far_is_shown_and_sent_again_only_if_confirmed(
+        ui, manual_server):
     ui.server = manual_server
     page = ui.open("/#plan")
     page.click("#wp-add")
@@ -92,27 +94,45 @@ def test_a_reading_far_from_the_prediction_asks_before_it_is_sent(ui, manual_ser
     expect(page.locator("#manual-panel")).to_be_visible()
     plan = manual_server.api("GET", f"/runs/{run_id}")["plan"]
     predicted = [100 * v for v in plan["waypoints"][0]["predicted_tip_m"]]
+    dialog = page.locator("#confirm-dialog")
+    samples = f"/runs/{run_id}/samples"
 
-    # 5 cm off in x (in the form's cm): the UI asks; a cancel sends nothing, the run still waits
-    far = [predicted[0] + 5.0, predicted[1], predicted[2]]
+    # 8 cm off in x (in the form's cm): the service refuses it saying how far; the UI shows
+    # that and asks; a cancel sends nothing more, the run still waits
+    far = [predicted[0] + 8.0, predicted[1], predicted[2]]
     for axis, v in zip("xyz", far):
         page.fill(f"#manual-{axis}", f"{v:.2f}")
     page.click("#manual-submit")
-    dialog = page.locator("#confirm-dialog")
     expect(dialog).to_contain_text("far from the prediction")
-    expect(dialog).to_contain_text("5.00 cm from the predicted tip")
+    expect(dialog).to_contain_text("is 8.0 cm from the tip model 'nominal' predicts")
     page.locator("#estop").click(trial=True)      # the e-stop still takes clicks
     ui.screenshot("manual-far")
     dialog.get_by_role("button", name="Cancel").click()
     expect(page.locator("#err-tip")).to_contain_text("Not sent")
-    assert ui.posted(f"/runs/{run_id}/samples") == []
+    assert [b.get("confirm") for b in ui.posted(samples)] == [None]
+    assert manual_server.api("GET", f"/runs/{run_id}")["n_samples"] == 0
     expect(page.locator("#manual-panel")).to_be_visible()
     expect(page.locator("#run-state")).to_have_text("running")
 
-    # 1 cm off is near enough: sent without a question, and the run ends
-    for axis, v in zip("xyz", [predicted[0] + 1.0, predicted[1], predicted[2]]):
+    # the prediction's centimetres with the unit mm: the dialog names the slip
+    for axis, v in zip("xyz", predicted):
+        page.fill(f"#manual-{axis}", f"{v:.2f}")
+    page.select_option("#manual-unit", "mm")
+    page.click("#manual-submit")
+    expect(dialog).to_contain_text("typed in cm with the unit mm?")
+    dialog.get_by_role("button", name="Cancel").click()
+    expect(page.locator("#err-tip")).to_contain_text("Not sent")
+
+    # the far reading again, confirmed: sent once more with confirm, recorded, the run ends
+    page.select_option("#manual-unit", "cm")
+    for axis, v in zip("xyz", far):
         page.fill(f"#manual-{axis}", f"{v:.2f}")
     page.click("#manual-submit")
+    dialog.get_by_role("button", name="Send it").click()
     expect(page.locator("#run-state")).to_have_text("done")
-    (body,) = ui.posted(f"/runs/{run_id}/samples")
-    assert body["unit"] == "cm" and body["tip"][0] == pytest.approx(predicted[0] + 1.0, abs=0.01)
+    *_, last = ui.posted(samples)
+    assert last["confirm"] is True and last["unit"] == "cm"
+    assert last["step"] == ui.posted(samples)[0]["step"] == plan["waypoints"][0]["first_step"] \
+        + plan["waypoints"][0]["n_steps"] - 1
+    assert last["tip"][0] == pytest.approx(predicted[0] + 8.0, abs=0.01)
+    assert manual_server.api("GET", f"/runs/{run_id}")["n_samples"] == 1

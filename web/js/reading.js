@@ -3,15 +3,16 @@
 //
 // Why it asks before some readings: a reading typed in the wrong unit, or with the stylus
 // off the tip, becomes a measurement the report and a fit believe. The form's unit starts as
-// the rig file's (GET /health's digitizer_unit), and a reading more than FAR_READING_M from
-// what the run expects there (the plan's prediction, a correction's target, or the model's
-// tip at a calibration pose) is confirmed before it is sent.
+// the rig file's (GET /health's digitizer_unit); the service refuses a reading far from the
+// tip its model predicts at the step's pressures, or at the base (a 422 of type
+// implausible_reading saying how far), and the form shows why and asks before sending it again
+// confirmed. The reading names the step it is of: a reading sent twice is refused, not
+// averaged into the next step's.
 
+import { ApiError } from "./api.js";
 import { authed, clearErrors, confirmDialog, showApiError } from "./forms.js";
-import { $, AXES, cmOf, dist, f2, parseNumber, state } from "./state.js";
+import { $, AXES, cmOf, parseNumber, state } from "./state.js";
 
-const FAR_READING_M = 0.03;
-const UNITS_M = { m: 1, cm: 0.01, mm: 0.001 };
 let hooks = { expectedAt: () => null, sent: () => {} };
 
 /** Show the form while the run waits for a reading, with what it should be near. */
@@ -40,20 +41,22 @@ async function submit() {
     return;
   }
   const unit = $("#manual-unit").value;
-  const body = { tip, unit };
-  if (run.awaiting) body.step = run.awaiting.step;
-  const exp = run.awaiting ? hooks.expectedAt(run, run.awaiting.step) : null;
-  if (exp) {
-    const off = dist(tip.map((v) => v * UNITS_M[unit]), exp.tip);
-    if (off > FAR_READING_M && !(await confirmDialog("Send a reading far from the prediction?",
-      [`The reading (${tip.join(", ")} ${unit}) is ${f2(100 * off)} cm from the ${exp.what === "target" ? "target" : "predicted tip"} `
-        + `(${cmOf(exp.tip)} cm).`, "Is the unit right, and the stylus on the tip?"], "Send it"))) {
-      $("#err-tip").textContent = "Not sent: check the reading.";
-      return;
-    }
-  }
+  if (!run.awaiting) return;
+  const body = { tip, unit, step: run.awaiting.step };
   try {
-    await authed("POST", `/runs/${run.id}/samples`, body);
+    try {
+      await authed("POST", `/runs/${run.id}/samples`, body);
+    } catch (err) {
+      const refusal = err instanceof ApiError && err.status === 422 && Array.isArray(err.detail)
+        && err.detail.find((d) => d.type === "implausible_reading");
+      if (!refusal) throw err;
+      if (!(await confirmDialog("Send a reading far from the prediction?",
+        [`The reading (${tip.join(", ")} ${unit}) ${refusal.msg}`, "Is the unit right, and the stylus on the tip?"], "Send it"))) {
+        $("#err-tip").textContent = "Not sent: check the reading.";
+        return;
+      }
+      await authed("POST", `/runs/${run.id}/samples`, { ...body, confirm: true });
+    }
     for (const s of ["#manual-x", "#manual-y", "#manual-z"]) $(s).value = "";
     run.awaiting = null;
     hooks.sent();

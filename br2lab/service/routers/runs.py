@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 from typing import Annotated, Literal
 
-import numpy as np
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, PlainTextResponse, Response, StreamingResponse
@@ -14,6 +13,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response, Streami
 from br2lab.errors import FieldError
 from br2lab.runs.report import render_comparison, render_csv, render_markdown
 from br2lab.service.deps import AUTH, GET, LabDep, RunId, replies, sse, text_200
+from br2lab.service.lab import ImplausibleReading
 from br2lab.service.schemas import (
     PLAN_CARRIES,
     CalibrationRequest,
@@ -29,7 +29,6 @@ router = APIRouter(tags=["runs"])
 
 SSE_POLL_S = 0.05
 SSE_KEEPALIVE_S = 15.0
-UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 STARTS = replies(401, 403, 409, 413, 503)
 
 
@@ -166,10 +165,17 @@ def resume_run(run_id: RunId, lab: LabDep):
 
 @router.post("/runs/{run_id}/samples", status_code=201, dependencies=AUTH,
              responses=replies(401, 403, 404, 409, 413, 503))
-def add_sample(run_id: RunId, body: SampleRequest, lab: LabDep) -> dict:
-    """A digitizer reading typed in by the operator, stored against a step of the run."""
-    tip = np.asarray(body.tip) * UNITS_M[body.unit]
-    event = lab.submit_sample(run_id, tip, body.step, body.frame)
+def add_sample(run_id: RunId, body: SampleRequest, lab: LabDep):
+    """A digitizer reading typed in by the operator for the step the run waits at (any other
+    step is a 409 naming it). A reading far from the tip the model predicts there, or at the
+    base, is a 422 at ``tip`` of type ``implausible_reading`` saying how far (and which unit slip
+    it looks like), unless ``confirm`` is true."""
+    try:
+        event = lab.submit_sample(run_id, body.tip, body.unit, body.step, body.frame,
+                                  confirm=body.confirm)
+    except ImplausibleReading as exc:
+        return JSONResponse({"detail": [{"loc": ["body", "tip"], "msg": lab.public(exc.message),
+                                         "type": "implausible_reading"}]}, status_code=422)
     return {"event_id": event.id, **event.data}
 
 
