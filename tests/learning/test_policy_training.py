@@ -140,10 +140,13 @@ def test_every_hyperparameter_is_typed_and_bounded(changes, expected):
 
 
 def test_train_refuses_an_episode_count_past_the_bound_naming_it(capsys):
+    """Refused from the config, before the model is read: with the bound broken, the unknown
+    model would be the refusal (not a hundred million episodes of training)."""
     from br2lab.cli import main
 
     with pytest.raises(SystemExit) as info:
-        main(["train", "--preset", "paper", "--episodes", "100000000", "--no-evaluate"])
+        main(["train", "--preset", "paper", "--episodes", "100000000", "--no-evaluate",
+              "--model", "no-such-model"])
     assert info.value.code == 2
     assert "episodes: = 100000000 must be an integer in [1, 10000000]" in capsys.readouterr().err
 

@@ -124,11 +124,14 @@ def test_a_sweep_file_expands_into_its_trials(tmp_path):
     ("max_episode_steps = 1000000", "variants.v.max_episode_steps: = 1000000 must be"),
     ("max_grad_norm = -inf", "variants.v.max_grad_norm: = -inf must be a finite number"),
 ])
-def test_every_number_of_a_variant_is_bounded(tmp_path, capsys, line, expected):
+def test_every_number_of_a_variant_is_bounded(tmp_path, line, expected):
+    """Read, not run: were a bound broken, ``br2lab sweep`` would start training what the file
+    says (the refusal's exit status 2 is the command line's for any SweepError, above)."""
     path = tmp_path / "sweep.toml"
     path.write_text(f'presets = ["paper"]\nseeds = "0"\n[variants.v]\n{line}\n')
-    err = _refused(capsys, ["sweep", str(path), "--json", str(tmp_path / "out.json")])
-    assert expected in err and str(path) in err and "Traceback" not in err
+    with pytest.raises(SweepError) as info:
+        load_sweep_file(path)
+    assert expected in str(info.value) and str(path) in str(info.value)
 
 
 def test_a_sweep_file_nested_deeper_than_the_parser_goes_is_refused(tmp_path, capsys):
@@ -140,13 +143,14 @@ def test_a_sweep_file_nested_deeper_than_the_parser_goes_is_refused(tmp_path, ca
     assert f"sweep file {path}: nested too deeply" in err and "Traceback" not in err
 
 
-def test_a_sweep_file_larger_than_the_cap_is_refused_before_it_is_parsed(tmp_path, capsys):
+def test_a_sweep_file_larger_than_the_cap_is_refused_before_it_is_parsed(tmp_path):
     """The cap is on the bytes, read no further than one past it: /dev/zero is refused too
     (it was read until memory ran out)."""
     path = tmp_path / "sweep.toml"
     path.write_text('presets = ["paper"]\nseeds = "0"\n' + "# padding\n" * 7000)
-    err = _refused(capsys, ["sweep", str(path), "--json", str(tmp_path / "out.json")])
-    assert f"sweep file {path}: larger than {MAX_SWEEP_FILE_BYTES} bytes" in err
+    with pytest.raises(SweepError, match=f"^sweep file {path}: larger than "
+                                         f"{MAX_SWEEP_FILE_BYTES} bytes"):
+        load_sweep_file(path)
     with pytest.raises(SweepError, match="not a regular file"):
         load_sweep_file("/dev/zero")
     with pytest.raises(SweepError, match="not a regular file"):
