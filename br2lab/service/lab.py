@@ -645,13 +645,14 @@ class Lab:
         parts.append(f"is {100 * distance:.1f} cm from {words}, [{cm}] cm"
                      + ("" if distance <= far else
                         f": more than the rig's {100 * far:g} cm (digitizer.far_reading_m)"))
-        for other in UNITS_M:
-            if other != unit and gap(self._reading_m(tip, other, frame))[0] <= far:
+        slips = [(other, gap(self._reading_m(tip, other, frame))[0])
+                 for other in UNITS_M if other != unit]
+        for other, near in slips:
+            if near <= far:                       # in another unit it would be near
                 ratio = from_base / max(float(np.linalg.norm(nearest)), 1e-9)
                 parts.append(f"it reads {ratio:.2g}× as far from the base as that: typed in "
                              f"{other} with the unit {unit}? (in {other} it is "
-                             f"{100 * gap(self._reading_m(tip, other, frame))[0]:.1f} cm from "
-                             "it)")
+                             f"{100 * near:.1f} cm from it)")
                 break
         raise ImplausibleReading("tip", "; ".join(parts) + ". Check the unit and the stylus, "
                                  "or send it again with confirm: true")
