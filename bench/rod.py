@@ -2,7 +2,7 @@
 lattice and on the two-segment arm.
 
     python bench/rod.py [--sample 40] [--repeat 3] [--two-segment-points 2000]
-                        [--two-segment-sample 6] [--elastica] [--json]
+                        [--two-segment-sample 6] [--elastica] [--quick] [--json]
 
 In one run: times the BR²'s full lattice (five loads, both halves, no cache) with the batched
 solver, times the independent per-point scipy reference (``tests/rod_reference.py``) on a
@@ -10,7 +10,8 @@ seeded sample of lattice points, and prints the speed ratio per point and the la
 difference; then the same for ``arms/br2-two-segment.toml`` (no lattice: a seeded sample of
 feasible pressures, cold, at loads 0-20 g). With ``--elastica`` it also relaxes two or three
 points of each arm with PyElastica (``pip install pyelastica``). With ``--json`` the last line
-is one JSON object of the figures.
+is one JSON object of the figures. ``--quick`` (what CI runs) times the lattice once, solves
+3 BR² reference points, and 200 two-segment points with 1 reference point.
 """
 
 from __future__ import annotations
@@ -121,8 +122,12 @@ def main() -> int:
     parser.add_argument("--two-segment-sample", type=int, default=6,
                         help="two-segment reference points to solve (seconds each)")
     parser.add_argument("--elastica", action="store_true", help="PyElastica cross-check")
+    parser.add_argument("--quick", action="store_true", help="one lattice timing, few points")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = parser.parse_args()
+    if args.quick:
+        args.sample, args.repeat = 3, 1
+        args.two_segment_points, args.two_segment_sample = 200, 1
 
     br2 = load_arm("br2")
     model, lattice = RodModel(br2), Lattice.from_arm(br2)
@@ -146,7 +151,8 @@ def main() -> int:
     print(f"speed-up per point: {reference_s / batched_s:.0f}x; "
           f"largest tip difference {max_diff_mm * 1e3:.3f} um")
 
-    figures = {"lattice_seconds": round(lattice_s, 4), "lattice_points": n_points,
+    figures = {"quick": args.quick, "lattice_seconds": round(lattice_s, 4),
+               "lattice_points": n_points,
                "batched_us_per_point": round(batched_s * 1e6, 2),
                "reference_ms_per_point": round(reference_s * 1e3, 2),
                "speedup_per_point": round(reference_s / batched_s, 1),

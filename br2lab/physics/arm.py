@@ -9,7 +9,7 @@ from. ``docs/arms.md`` specifies the format; ``arms/br2.toml`` is the paper's ar
 
 The file is read by pydantic models (the ``*Spec`` classes: unknown keys refused, numbers
 strict), then resolved by ``_resolve``, which checks what spans tables (names, groups, the
-lattice, aliases) and the plausible range of every number. Every refusal is an ``ArmError``
+lattice, aliases) and the physical range of every number. Every refusal is an ``ArmError``
 naming the file, the dotted field and the limit, e.g. ``arms/x.toml:
 segments[0].actuators[1].limit_kpa = 900 exceeds 500 kPa``.
 
@@ -17,8 +17,10 @@ Numbers the physics uses are **leaves**, addressed by dotted paths (``bundle.len
 ``rot1.strain_at_ref``, ``tip.mass_g``, ``mount.tilt_x_rad``, ``registration.rz_rad``,
 ``registration.x_m``, ``gravity_m_s2``); a **parameter** is an alias of ``[parameters]`` (one
 leaf, or several tied ones that are always equal) or an un-aliased leaf under its path. What a
-leaf is (its unit, identity, plausible range, fit bounds, typical size, random spread) follows
-from its kind (``LEAF_KINDS``), defined once here with the reason for each range. Actuator
+leaf is (its unit, identity, physical range, plausible range, typical size, random spread)
+follows from its kind (``LEAF_KINDS``), defined once here with the reason for each range; the
+file's ``[plausible]`` narrows a parameter's plausible range for its arm (the one source of
+what a real arm of the description is: rig files' ``[arm]`` and fits are held to it). Actuator
 kinds (``ACTUATOR_KINDS``) are a small registry: each names its law and how its strain enters
 the segment's rest strain and stretch, which is all the rod model needs of it.
 
@@ -89,24 +91,39 @@ class ModelInputError(ValueError):
 
 @dataclass(frozen=True)
 class LeafKind:
-    """What every leaf of one kind shares: unit, plausible range (and why), identity, fit
-    bounds and typical size, and how a random arm of this kind differs."""
+    """What every leaf of one kind shares: unit, physical range (and why), the plausible range of
+    a real arm by default (and why), identity, typical size, and how a random arm differs.
+
+    Two ranges, for two questions. The **physical** range is what any arm could have: outside
+    it, a unit mistake; ``Arm.with_params`` and the arm file refuse anything outside it (the
+    analytical checks turn gravity off and take massless arms, so it is wide). The
+    **plausible** range is where a real arm of this description lies: what a rig file's
+    ``[arm]`` may set (``Arm.check_plausible``) and where a fit may go. The arm file's
+    ``[plausible]`` table narrows it per parameter (the BR²'s, with their reasons); absent
+    there, it is this kind's default, absolute or relative to the file's value."""
 
     name: str
     unit: str
-    plausible: tuple[float, float]
+    physical: tuple[float, float]
     why: str
-    """The reason for the plausible range, in words (it is in every refusal)."""
+    """The reason for the physical range, in words (it is in every refusal)."""
     identity: float | None = None
     """The value that leaves the model as without the term (None: no such value)."""
     extension: bool = False
     """An extension term (offsets, gains, plays, tilts, tip mass, stretch, end caps,
     registration): left out of the model hash at its identity, so adding one never changes a
     model's hash."""
-    fit: tuple[float, float] | None = None
-    """Absolute fit bounds; None (and no ``fit_factor``): a fit does not free this kind."""
-    fit_factor: tuple[float, float] | None = None
-    """Fit bounds relative to the arm file's own value (``fit`` when that value is 0)."""
+    plausible: tuple[float, float] | None = None
+    """The default plausible range, absolute (None, and no ``plausible_factor``: the physical
+    range)."""
+    plausible_factor: tuple[float, float] | None = None
+    """The default plausible range relative to the arm file's own value (``plausible`` when
+    that value is 0)."""
+    plausible_why: str = ""
+    """The reason for the default plausible range."""
+    fittable: bool = True
+    """A fit may free it, within its plausible range (a reference pressure trades off exactly
+    against its strain, gravity is known)."""
     scale: float = 1.0
     """A typical size: a fit works in units of it."""
     scale_from_value: bool = False
@@ -117,72 +134,96 @@ class LeafKind:
     """Freed by a fit when the arm file has no ``[fit].free``."""
 
 
-def _kind(name, unit, plausible, why, **kw) -> LeafKind:
-    return LeafKind(name, unit, plausible, why, **kw)
+def _kind(name, unit, physical, why, **kw) -> LeafKind:
+    return LeafKind(name, unit, physical, why, **kw)
 
 
 _TILT = math.radians(1.5)
+_NEAR = "within a factor of {} of the description's value"
 LEAF_KINDS: dict[str, LeafKind] = {k.name: k for k in (
     _kind("length", "m", (0.005, 5.0), "a continuum arm's segment, half a centimetre to five "
-          "metres", fit_factor=(0.8, 1.25), scale=0.3, scale_from_value=True),
+          "metres", plausible_factor=(0.8, 1.25), plausible_why=_NEAR.format(1.25),
+          scale=0.3, scale_from_value=True),
     _kind("bend_stiffness", "N m^2", (1e-6, 100.0), "from a silicone finger to a stiff hose; "
-          "outside it, a unit mistake", fit_factor=(0.2, 5.0), scale=0.015,
-          scale_from_value=True, random=("scale", 0.8, 1.25), free=True),
+          "outside it, a unit mistake", plausible_factor=(0.2, 5.0),
+          plausible_why=_NEAR.format(5), scale=0.015, scale_from_value=True,
+          random=("scale", 0.8, 1.25), free=True),
     _kind("twist_stiffness", "N m^2", (1e-6, 100.0), "from a silicone finger to a stiff hose; "
-          "outside it, a unit mistake", fit_factor=(0.2, 5.0), scale=0.012,
-          scale_from_value=True, random=("scale", 0.8, 1.25), free=True),
+          "outside it, a unit mistake", plausible_factor=(0.2, 5.0),
+          plausible_why=_NEAR.format(5), scale=0.012, scale_from_value=True,
+          random=("scale", 0.8, 1.25), free=True),
     _kind("mass_per_length", "kg/m", (0.0, 20.0), "0 is massless (the analytical checks); 20 "
-          "kg/m is a water-filled hose", fit_factor=(0.25, 3.0), scale=0.2,
-          scale_from_value=True, random=("scale", 0.9, 1.1)),
+          "kg/m is a water-filled hose", plausible_factor=(0.25, 3.0),
+          plausible_why="weighed: within a factor of three of the description's value",
+          scale=0.2, scale_from_value=True, random=("scale", 0.9, 1.1)),
     _kind("coupling", "1", (-1.0, 1.0), "twist cannot bend the bundle more than it twists it",
-          identity=0.0, fit=(-1.0, 1.0), scale=0.1),
+          identity=0.0, scale=0.1),
     _kind("end_cap", "m", (0.0, 1.0), "a rigid piece after the bending length, up to a metre",
-          identity=0.0, extension=True, fit=(0.0, 0.2), scale=0.01),
+          identity=0.0, extension=True, plausible=(0.0, 0.2),
+          plausible_why="a connector or a tool of up to 20 cm", scale=0.01),
     _kind("end_cap_mass", "g", (0.0, 1000.0), "a connector, a valve block: up to a kilogram",
-          identity=0.0, extension=True, fit=(0.0, 200.0), scale=5.0),
+          identity=0.0, extension=True, plausible=(0.0, 200.0),
+          plausible_why="a connector or a tool of up to 200 g", scale=5.0),
     _kind("bending_strain", "1/m", (0.0, 100.0), "rest curvature at the reference pressure, "
-          "down to a 1 cm bend radius", fit_factor=(0.2, 5.0), fit=(0.0, 50.0), scale=5.0,
-          scale_from_value=True, random=("scale", 0.85, 1.15), free=True),
-    _kind("twisting_strain", "rad/m", (0.0, 100.0), "rest twist at the reference pressure, up to "
-          "16 turns a metre", fit_factor=(0.2, 5.0), fit=(0.0, 50.0), scale=5.0,
-          scale_from_value=True, random=("scale", 0.85, 1.15), free=True),
+          "down to a 1 cm bend radius", plausible_factor=(0.2, 5.0), plausible=(0.0, 50.0),
+          plausible_why=_NEAR.format(5), scale=5.0, scale_from_value=True,
+          random=("scale", 0.85, 1.15), free=True),
+    _kind("twisting_strain", "rad/m", (0.0, 100.0), "rest twist at the reference pressure, up "
+          "to 16 turns a metre", plausible_factor=(0.2, 5.0), plausible=(0.0, 50.0),
+          plausible_why=_NEAR.format(5), scale=5.0, scale_from_value=True,
+          random=("scale", 0.85, 1.15), free=True),
     _kind("extending_strain", "1", (-0.5, 1.0), "stretch at the reference pressure: a muscle "
-          "that contracts by half to a FREE that doubles", fit=(-0.5, 1.0), scale=0.1,
-          scale_from_value=True, random=("scale", 0.85, 1.15), free=True),
-    _kind("ref", "kPa", (1.0, LIMIT_MAX_KPA), "a pressure the regulators deliver"),
+          "that contracts by half to a FREE that doubles", scale=0.1, scale_from_value=True,
+          random=("scale", 0.85, 1.15), free=True),
+    _kind("ref", "kPa", (1.0, LIMIT_MAX_KPA), "a pressure the regulators deliver",
+          plausible_factor=(0.5, 2.0), plausible_why=_NEAR.format(2), fittable=False),
     _kind("exponent", "1", (0.2, 5.0), "a power law from strongly sub- to super-linear",
-          identity=1.0, fit=(0.7, 2.0), scale=1.0),
+          identity=1.0, plausible=(0.7, 2.0),
+          plausible_why="FREE strain is linear to slightly super-linear (1-1.3)", scale=1.0),
     _kind("saturation", "1/kPa", (0.0, 1.0), "tanh(k P): saturating within a kPa at most",
-          identity=0.0, fit=(0.0, 0.05), scale=0.01),
+          identity=0.0, plausible=(0.0, 0.05),
+          plausible_why="0 is linear; 0.05 /kPa saturates within the first 40 kPa", scale=0.01),
     _kind("stiffening", "1/kPa", (-0.05, 0.05), "a FREE that stiffens (or softens) the segment "
           "by at most 5 % per kPa (and the factor stays > 0 within the limits)", identity=0.0,
-          fit=(-0.002, 0.01), scale=1e-3, random=("value", 0.0, 0.002)),
+          plausible=(-0.002, 0.01), plausible_why="at most 2.7 times as stiff at a 172 kPa "
+          "limit; softening by a third at most", scale=1e-3, random=("value", 0.0, 0.002)),
     _kind("offset", "kPa", (-30.0, 40.0), "a dead zone of a few tens of kPa, or a regulator "
           "that delivers a little more than it is told", identity=0.0, extension=True,
-          fit=(-30.0, 40.0), scale=10.0, random=("value", 0.0, 8.0)),
+          scale=10.0, random=("value", 0.0, 8.0)),
     _kind("gain", "1", (0.5, 2.0), "FREEs within a factor of two of each other", identity=1.0,
-          extension=True, fit=(0.5, 2.0), scale=1.0, random=("value", 0.9, 1.1)),
+          extension=True, scale=1.0, random=("value", 0.9, 1.1)),
     _kind("play", "kPa", (0.0, 30.0), "hysteresis of a few kPa, tens at worst", identity=0.0,
-          extension=True, fit=(0.0, 30.0), scale=3.0, random=("value", 1.0, 4.0)),
+          extension=True, scale=3.0, random=("value", 1.0, 4.0)),
     _kind("extension", "1/kPa", (-0.005, 0.005), "a segment that stretches or shortens by at "
           "most half a percent per kPa (and stays longer than 0 within the limits)",
-          identity=0.0, extension=True, fit=(-0.005, 0.005), scale=1e-4),
+          identity=0.0, extension=True, scale=1e-4),
     _kind("tilt", "rad", (-0.2, 0.2), "a base mounted within about 11 degrees of level",
-          identity=0.0, extension=True, fit=(-0.2, 0.2), scale=0.02,
-          random=("value", -_TILT, _TILT)),
+          identity=0.0, extension=True, scale=0.02, random=("value", -_TILT, _TILT)),
     _kind("registration_angle", "rad", (-0.2, 0.2), "a digitizer registered within about 11 "
           "degrees (a residual error, not a registration)", identity=0.0, extension=True,
-          fit=(-0.2, 0.2), scale=0.02),
+          scale=0.02),
     _kind("registration_offset", "m", (-0.05, 0.05), "a digitizer registered within 5 cm (a "
-          "residual error, not a registration)", identity=0.0, extension=True,
-          fit=(-0.05, 0.05), scale=0.002),
+          "residual error, not a registration)", identity=0.0, extension=True, scale=0.002),
     _kind("tip_mass", "g", (0.0, LOAD_MAX_G), "what hangs on the tip always (a stylus), "
-          f"within the model's {LOAD_MAX_G:g} g", identity=0.0, extension=True,
-          fit=(0.0, LOAD_MAX_G), scale=2.0, random=("value", 0.5, 3.0)),
+          f"within the model's {LOAD_MAX_G:g} g", identity=0.0, extension=True, scale=2.0,
+          random=("value", 0.5, 3.0)),
     _kind("gravity", "m/s^2", (0.0, 30.0), "0 turns it off (the analytical checks); 9.81 on "
-          "Earth"),
+          "Earth", plausible=(9.76, 9.84), plausible_why="Earth's surface, from the equator "
+          "to the poles (9.78-9.83 m/s^2)", fittable=False),
 )}
-"""Every kind of leaf. Fit bounds are intersected with the plausible range."""
+"""Every kind of leaf. A default plausible range is intersected with the physical one; a kind
+without one is plausible over its whole physical range (its reason then the physical one)."""
+
+MAX_SAG = 20.0
+"""The largest weight a segment may hold up against its bending stiffness, (W + 50 g) g L² /
+EI with W the mass from its base to the tip (the nominal BR²: 7): past 20 a long or soft arm
+bent under a 50 g load needs thousands of solver iterations a point (seconds for a plan or a
+simulated reading), past about 30 the solver finds no equilibrium (the arm folds over), though
+each parameter alone is plausible (``Arm.check_plausible``)."""
+
+MAX_BEND_RAD = 1.5 * math.pi
+"""The largest bend of a segment at a bending actuator's limit, kappa L (the nominal BR²:
+137°): past 270° its end curls back into its base."""
 
 SEGMENT_LEAVES = {"length_m": "length", "bend_stiffness_nm2": "bend_stiffness",
                   "twist_stiffness_nm2": "twist_stiffness",
@@ -369,7 +410,14 @@ class LatticeSpec(_Table):
 
 class FitSpec(_Table):
     free: tuple[Name, ...] | None = None
-    bounds: dict[Name, tuple[Finite, Finite]] = Field(default_factory=dict)
+
+
+class PlausibleSpec(_Table):
+    """One entry of ``[plausible]``: where a real arm of this description has the parameter."""
+
+    low: Finite
+    high: Finite
+    why: Name = ""
 
 
 class ArmSpec(_Table):
@@ -387,6 +435,7 @@ class ArmSpec(_Table):
     lattice: LatticeSpec | None = None
     parameters: dict[Name, Name | tuple[Name, ...]] | None = None
     fit: FitSpec = Field(default_factory=FitSpec)
+    plausible: dict[Name, PlausibleSpec] = Field(default_factory=dict)
     random: dict[Name, tuple[Literal["scale", "value"], Finite, Finite]] | None = None
 
 
@@ -429,9 +478,15 @@ class Parameter:
     unit: str
     identity: float | None
     extension: bool
+    physical: tuple[float, float]
+    """What any arm could have (``with_params`` refuses the rest)."""
     plausible: tuple[float, float]
+    """Where a real arm of this description lies (the file's ``[plausible]``, or its kind's
+    default): what a rig file's ``[arm]`` may set, and a fit's bounds."""
+    why: str
+    """The reason for the plausible range."""
     fit_bounds: tuple[float, float] | None
-    """None: a fit cannot free it."""
+    """The plausible range, or None: a fit cannot free it."""
     scale: float
     named: bool
     """Named by the file's ``[parameters]`` (always in the hash), or a leaf under its path
@@ -440,6 +495,15 @@ class Parameter:
     @property
     def in_hash_at_identity(self) -> bool:
         return self.named and not self.extension
+
+    def check_plausible(self, value: float) -> None:
+        """``ArmError`` unless ``value`` is within the plausible range (naming it, the range,
+        the unit and the reason)."""
+        low, high = self.plausible
+        if not low <= value <= high:
+            unit = "" if self.unit == "1" else f" {self.unit}"
+            raise ArmError(f"{self.name} = {value:g} is outside the plausible range [{low:g}, "
+                           f"{high:g}]{unit}: {self.why}")
 
 
 @dataclass(frozen=True)
@@ -596,6 +660,62 @@ class Arm:
         arm = Arm(self._s, leaves)
         arm._check_factors(lambda leaf: self._s.leaf_parameter[leaf])
         return arm
+
+    def check_plausible(self) -> None:
+        """``ArmError`` naming the first parameter outside its plausible range (a real arm of
+        this description: ``Parameter.plausible``), or the parameters of a combination that
+        each alone is plausible but together no real arm is: a segment holding more weight
+        against its stiffness than ``MAX_SAG``, or bending further than ``MAX_BEND_RAD`` at a
+        bending actuator's limit. What a rig file's ``[arm]`` is held to (``with_params``
+        only refuses what is not physical: the analytical checks turn gravity off)."""
+        for name, info in self._s.parameters.items():
+            info.check_plausible(self._leaves[info.leaves[0]])
+        nominal = self.nominal
+        one = len(self._s.segments) == 1
+        for seg in self._s.segments:
+            what = "the arm" if one else f"segment {seg.name}"
+            sag, sag_nominal = self._sag(seg), nominal._sag(seg)
+            if sag > MAX_SAG:
+                names = self._names(f"{seg.name}.{k}" for k in (
+                    "length_m", "mass_per_length_kg_m", "bend_stiffness_nm2"))
+                beyond = "mu L" if one else "the mass beyond its base"
+                raise ArmError(f"{names}: the weight {what} holds against its stiffness, "
+                               f"({beyond} + {LOAD_MAX_G:g} g) g L² / EI = {sag:.0f}, is more "
+                               f"than {MAX_SAG:g} (the nominal arm: {sag_nominal:.0f}): a "
+                               f"{LOAD_MAX_G:g} g load folds it over")
+            for channel in seg.channels:
+                i = self.index(channel)
+                if self.channels[i].kind != "bending":
+                    continue
+                bend, bend_nominal = self._bend(seg, i), nominal._bend(seg, i)
+                if bend > MAX_BEND_RAD:
+                    names = self._names([f"{channel}.strain_at_ref", f"{channel}.ref_kpa",
+                                         f"{channel}.exponent", f"{seg.name}.length_m"])
+                    raise ArmError(f"{names}: {what} bends {math.degrees(bend):.0f}° at "
+                                   f"{channel}'s limit, more than "
+                                   f"{math.degrees(MAX_BEND_RAD):.0f}° (the nominal "
+                                   f"{math.degrees(bend_nominal):.0f}°): its tip would curl "
+                                   "back into the base")
+
+    def _names(self, leaves) -> str:
+        names = list(dict.fromkeys(self._s.leaf_parameter[leaf] for leaf in leaves))
+        return ", ".join(names[:-1]) + " and " + names[-1] if len(names) > 1 else names[0]
+
+    def _sag(self, seg: Segment) -> float:
+        """(W + LOAD_MAX_G) g L² / EI of a segment, W the mass from its base to the tip."""
+        leaves = self._leaves
+        carried = LOAD_MAX_G * 1e-3 + sum(
+            leaves[f"{s.name}.mass_per_length_kg_m"] * leaves[f"{s.name}.length_m"]
+            + leaves[f"{s.name}.end_cap_mass_g"] * 1e-3
+            for s in self._s.segments[seg.index:])
+        length = leaves[f"{seg.name}.length_m"]
+        return (carried * leaves["gravity_m_s2"] * length ** 2
+                / leaves[f"{seg.name}.bend_stiffness_nm2"])
+
+    def _bend(self, seg: Segment, channel: int) -> float:
+        """A segment's bend (rad) at a bending channel's limit, the others vented."""
+        felt = self.felt(channel, np.array([self.channels[channel].limit_kpa]))
+        return float(self.strain(channel, felt)[0]) * self._leaves[f"{seg.name}.length_m"]
 
     # -- pressures ---------------------------------------------------------------------------
 
@@ -825,7 +945,7 @@ def _number(value: Any, field: str) -> float:
 
 def _check_range(field: str, value: float, info: Parameter | LeafKind) -> None:
     kind = LEAF_KINDS[info.kind] if isinstance(info, Parameter) else info
-    low, high = kind.plausible
+    low, high = kind.physical
     if not low <= value <= high:
         unit = "" if kind.unit == "1" else f" {kind.unit}"
         raise ArmError(f"{field} = {value!r} is outside [{low}, {high}]{unit} ({kind.why})")
@@ -873,7 +993,7 @@ def _leaf_values(spec: ArmSpec) -> dict[str, tuple[str, float]]:
 
 
 def _resolve(spec: ArmSpec, source: str) -> Arm:
-    """Check every rule that spans tables and every plausible range; build the Arm."""
+    """Check every rule that spans tables and every physical range; build the Arm."""
     def bad(where: str, message: str) -> ArmError:
         return ArmError(f"{source}: {where} {message}" if where else f"{source}: {message}")
 
@@ -1001,27 +1121,29 @@ def _resolve(spec: ArmSpec, source: str) -> Arm:
             parameters[leaf] = (leaf,)
             leaf_parameter[leaf] = leaf
     info: dict[str, Parameter] = {}
-    bounds_override = dict(spec.fit.bounds)
+    plausible_override = dict(spec.plausible)
     for name, leaves in parameters.items():
         kind = LEAF_KINDS[kinds[leaves[0]]]
         value = float(values[leaves[0]][1])
-        fit_bounds = _fit_bounds(kind, value)
-        if name in bounds_override:
-            low, high = bounds_override.pop(name)
-            if not kind.plausible[0] <= low < high <= kind.plausible[1]:
-                raise bad(f"fit.bounds.{name}", f"= [{low:g}, {high:g}] must be an interval "
-                          f"within [{kind.plausible[0]:g}, {kind.plausible[1]:g}]")
+        plausible, why = _default_plausible(kind, value)
+        if name in plausible_override:
+            given = plausible_override.pop(name)
+            low, high = given.low, given.high
+            if not kind.physical[0] <= low < high <= kind.physical[1]:
+                raise bad(f"plausible.{name}", f"= [{low:g}, {high:g}] must be an interval "
+                          f"within [{kind.physical[0]:g}, {kind.physical[1]:g}]")
             if not low <= value <= high:
-                raise bad(f"fit.bounds.{name}", f"= [{low:g}, {high:g}] must hold its value "
-                                                f"{value:g}")
-            fit_bounds = (float(low), float(high))
+                raise bad(f"plausible.{name}", f"= [{low:g}, {high:g}] must hold its value "
+                                               f"{value:g}")
+            plausible, why = (float(low), float(high)), given.why or why
         scale = abs(value) if kind.scale_from_value and value else kind.scale
         info[name] = Parameter(name=name, leaves=leaves, kind=kind.name, unit=kind.unit,
                                identity=kind.identity, extension=kind.extension,
-                               plausible=kind.plausible, fit_bounds=fit_bounds, scale=scale,
+                               physical=kind.physical, plausible=plausible, why=why,
+                               fit_bounds=plausible if kind.fittable else None, scale=scale,
                                named=named and name in aliases)
-    if bounds_override:
-        raise bad(f"fit.bounds.{next(iter(bounds_override))}", "is not a parameter")
+    if plausible_override:
+        raise bad(f"plausible.{next(iter(plausible_override))}", "is not a parameter")
     # what a fit frees, how a random arm differs
     if spec.fit.free is None:
         fit_free = tuple(n for n, p in info.items() if LEAF_KINDS[p.kind].free)
@@ -1139,14 +1261,15 @@ def _check_lattice(lattice: LatticeSpec, channels: list[Channel], exclusive, bad
                       "other")
 
 
-def _fit_bounds(kind: LeafKind, value: float) -> tuple[float, float] | None:
-    if kind.fit_factor is not None and value:
-        lo, hi = sorted((value * kind.fit_factor[0], value * kind.fit_factor[1]))
-    elif kind.fit is not None:
-        lo, hi = kind.fit
+def _default_plausible(kind: LeafKind, value: float) -> tuple[tuple[float, float], str]:
+    """A kind's plausible range for a leaf of this value, and its reason."""
+    if kind.plausible_factor is not None and value:
+        lo, hi = sorted((value * kind.plausible_factor[0], value * kind.plausible_factor[1]))
+    elif kind.plausible is not None:
+        lo, hi = kind.plausible
     else:
-        return None
-    return max(lo, kind.plausible[0]), min(hi, kind.plausible[1])
+        return kind.physical, kind.why
+    return (max(lo, kind.physical[0]), min(hi, kind.physical[1])), kind.plausible_why
 
 
 def _digest(spec: ArmSpec, channels: list[Channel], exclusive, parameters) -> str:

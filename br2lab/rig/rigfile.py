@@ -14,7 +14,6 @@ these models). Every problem is a ``RigFileError`` naming the file and the dotte
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -33,6 +32,7 @@ from pydantic import (
 from br2lab.resources import RIGS_DIR
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
+from br2lab.tomlfile import TomlFileError, load_toml
 from br2lab.units import ACTUATORS, MAX_KPA
 
 RIG_FORMAT = "br2lab-rig/1"
@@ -207,6 +207,11 @@ class DigitizerSpec(_Table):
     seed: int = Field(0, ge=0)
     unit: Literal["m", "cm", "mm"] = "mm"
     """manual: the unit the operator types in"""
+    far_reading_m: float = Field(0.05, allow_inf_nan=False, ge=0.005, le=0.5)
+    """manual: a typed reading further than this from the tip the model predicts at the step's
+    pressures is refused unless the operator confirms it. 5 cm: the paper's prototype missed its
+    model by 3.05 ± 0.97 cm (two sd past the mean), the rehearsal's random arms by 5.7 cm at
+    worst; a unit slip (cm typed as mm) or a stylus off the tip misses by far more."""
     tip: Literal["point", "ball", "custom"] = "point"
     """microscribe: the stylus tip it wears"""
     tip_deltas_in: Annotated[MstipDeltas, AfterValidator(_mstip)] | None = Field(
@@ -252,9 +257,11 @@ class RunSpec(_Table):
 class ArmSpec(BaseModel):
     """The simulated arm's truth (the sim digitizer only): ``random = SEED`` draws an arm
     (``br2lab.physics.arms``) around the model's arm's own description, and any of its
-    parameters set here overrides it (checked against the BR²'s when the file is read, against
-    the model's arm when the digitizer is made). Without an ``[arm]`` table the simulated arm
-    is the model in use."""
+    parameters set here overrides it, within the arm's plausible ranges (its file's
+    ``[plausible]``, ``Arm.check_plausible``: an arm outside them loaded, then failed every
+    simulated reading); checked against the BR²'s when the file is read, against the model's
+    arm when the digitizer is made. Without an ``[arm]`` table the simulated arm is the model
+    in use."""
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
@@ -285,10 +292,14 @@ class ArmSpec(BaseModel):
                     not math.isfinite(value):
                 raise ValueError(f"arm.{key} = {value!r} must be a finite number")
         try:
+            for key, value in self.overrides.items():
+                fields[key].check_plausible(float(value))
             base = random_arm(self.random, base) if self.random is not None else base
-            return base.with_params({k: float(v) for k, v in self.overrides.items()})
+            arm = base.with_params({k: float(v) for k, v in self.overrides.items()})
+            arm.check_plausible()
         except ArmError as exc:
-            raise ValueError(f"arm: {exc}") from None
+            raise ValueError(f"arm.{exc}") from None
+        return arm
 
 
 class CalibrationSpec(_Table):
@@ -357,6 +368,14 @@ class RigConfig(_Table):
                              "release (docs/formats.md says how to bring it to this one)")
         return value
 
+    @model_validator(mode="after")
+    def _arm_needs_the_sim_digitizer(self) -> RigConfig:
+        if self.arm is not None and self.digitizer.kind != "sim":
+            raise ValueError(f"arm: the simulated arm is what the sim digitizer measures; with "
+                             f"digitizer.kind = \"{self.digitizer.kind}\" nothing would wear "
+                             "it (remove [arm], or set digitizer.kind = \"sim\")")
+        return self
+
     @property
     def registration(self) -> RigidTransform | None:
         return self.calibration.registration
@@ -419,6 +438,11 @@ class RigConfig(_Table):
 
 # -- loading -------------------------------------------------------------------------------------
 
+MAX_RIG_FILE_BYTES = 256 * 1024
+"""A rig file is a page; inline calibration tables of a few hundred [volts, kPa] pairs per
+channel are a few KB: refused past this before it is parsed."""
+
+
 def default_rig() -> RigConfig:
     """The simulated rig (what ``rigs/sim.toml`` spells out)."""
     return RigConfig()
@@ -439,12 +463,13 @@ def load_rig(path: str | Path | None = None) -> RigConfig:
     if not path.exists() and str(path) in shipped_rigs():
         path, source = RIGS_DIR / f"{path}.toml", f"rigs/{path}.toml"
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise RigFileError(f"{source}: no such rig file (shipped rig files, by name: "
-                           f"{', '.join(shipped_rigs())})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise RigFileError(f"{source}: not valid TOML: {exc}") from None
+        data = load_toml(path, MAX_RIG_FILE_BYTES)
+    except TomlFileError as exc:
+        message = source + str(exc).removeprefix(str(path))
+        if message == f"{source}: no such file":
+            message = (f"{source}: no such rig file (shipped rig files, by name: "
+                       f"{', '.join(shipped_rigs())})")
+        raise RigFileError(message) from None
     return parse_rig(data, source=source, base_dir=path.parent)
 
 

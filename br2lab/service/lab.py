@@ -31,10 +31,18 @@ from br2lab.control.calibration import Calibration, FitRun
 from br2lab.control.controllers import OpenLoop
 from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.load import LoadEstimate
-from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
-from br2lab.control.policy import list_policies, policy_dir
+from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, PressurePlan
+from br2lab.control.policy import (
+    DEFAULT_POLICY,
+    PolicyMismatchError,
+    QPolicy,
+    UnknownPolicyError,
+    list_policies,
+    load_policy,
+    policy_dir,
+)
 from br2lab.errors import FieldError
-from br2lab.physics.model import ModelInputError
+from br2lab.physics.model import LOAD_MAX_G, ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
@@ -43,16 +51,19 @@ from br2lab.physics.modelfile import (
     load_model,
     save_model,
 )
+from br2lab.physics.workspace import Lattice
 from br2lab.rig.digitizer import SimDigitizer
 from br2lab.rig.regulator import RigError
 from br2lab.rig.rigfile import load_rig
 from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
-from br2lab.runs.report import build_report, compare_reports
+from br2lab.runs.report import compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
 from br2lab.service.estop import EStopLine
 from br2lab.service.planning import Planning
+from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
+from br2lab.units import ACTUATORS
 
 log = logging.getLogger("br2lab.service")
 
@@ -67,6 +78,19 @@ class ModelNotFound(KeyError):
 
 class LatchChanged(RigBusy):
     """A clear named another latch than the one held now (HTTP 409)."""
+
+
+class ImplausibleReading(FieldError):
+    """A typed reading far from the predicted tip or at the base (HTTP 422 at ``tip``, of type
+    ``implausible_reading``): recorded only if the request confirms it."""
+
+
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+"""The units a reading may be typed in (``SampleRequest.unit``)."""
+READING_BASE_RADIUS_M = 0.05
+"""No tip comes this near the base: the nominal arm's is never within 26 cm of it, and a
+plausible arm's bends less than 270° (``Arm.check_plausible``). A reading here is an empty form, or
+centimetres typed as metres' hundredths."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +122,10 @@ class Lab:
             raise ValueError(f"policy: unknown policy {settings.policy!r}; known: "
                              f"{', '.join(self.policy_names) or '(none)'}")
         self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+        self.reading = Reading(self.store, settings.limits.reading if settings.plan_workers
+                               else 0)
+        """Exports and reports, made in worker processes under ``br2lab serve`` (those that
+        plan, ``plan_workers``, say that it is one) from the store read only."""
         self.settle_s = self.rig.run.settle_s
         self.regulator = None
         self.digitizer = None
@@ -122,14 +150,18 @@ class Lab:
         """The e-stop's own socket to a ZeroMQ bridge (``POST /estop`` sends on it first)."""
         self._connect_lock = threading.Lock()
         self._start_lock = threading.Lock()
-        self._local_planners: dict[str, Planner] = {}
+        self._feedback_policies: dict[tuple[str, str], QPolicy] = {}
+        """Policies a policy-feedback run drives, by (model hash, name): loaded once, here."""
         self._fitting: set[str] = set()
         self._fitting_lock = threading.Lock()
         """Names of the models being fitted now (a second fit of one is a 409)."""
-        self.planning = Planning(model=settings.model, policy=settings.policy,
+        self._reading_lock = threading.Lock()
+        """Typed readings one at a time: checked against the step awaited, then recorded."""
+        self.planning = Planning(model=self.model_file, policy=settings.policy,
                                  force_policy=settings.force_policy,
                                  workers=settings.plan_workers, directories=self.model_dirs())
-        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``)."""
+        """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``),
+        on the model file loaded here (the workers do not read it again)."""
         self.try_connect()
 
     # -- the rig -----------------------------------------------------------------------------
@@ -353,26 +385,43 @@ class Lab:
         raise PlanError("plan", f"was made on rod model {model_hash}, which this service does "
                                 "not have: plan it again")
 
-    def local_planner(self, model_file: ModelFile) -> Planner:
-        """A planner in this process (for the Q-network driving a feedback run)."""
+    def feedback_policy(self, model_file: ModelFile, name: str | None) -> QPolicy:
+        """The Q-network a policy-feedback run drives, loaded in this process once (its tip
+        table comes from the planning workers, where the plan's was made)."""
+        name = name or self.settings.policy or DEFAULT_POLICY
+        key = (model_file.hash, name)
         with self._connect_lock:
-            planner = self._local_planners.get(model_file.hash)
-            if planner is None:
-                planner = Planner(model_file.model, default_policy=self.settings.policy,
-                                  force_policy=self.settings.force_policy)
-                self._local_planners = {model_file.hash: planner}
-            return planner
+            policy = self._feedback_policies.get(key)
+            if policy is None:
+                try:
+                    policy = load_policy(name, model=model_file.model, lattice=Lattice(),
+                                         force=self.settings.force_policy)
+                except (UnknownPolicyError, PolicyMismatchError) as exc:
+                    raise PlanError("policy", str(exc)) from exc
+                self._feedback_policies = {key: policy}
+            return policy
 
     # -- plans and runs ----------------------------------------------------------------------
 
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
+        self._check_policy_name(policy)
+        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
+                                  continuous, tolerance_m)
+
+    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+                  model: str | None = None, continuous: bool = False,
+                  tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
+        """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
+        self._check_policy_name(policy)
+        return self.planning.plan_json(waypoints, load_g, method, policy,
+                                       self._model_name(model), continuous, tolerance_m)
+
+    def _check_policy_name(self, policy: str | None) -> None:
         if policy is not None and policy not in self.policy_names:
             raise PlanError("policy", f"unknown policy {policy!r}; this service knows "
                                       f"{', '.join(self.policy_names) or '(none)'}")
-        return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
-                                  continuous, tolerance_m)
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
         steps = data.get("steps")
@@ -404,9 +453,8 @@ class Lab:
             if feedback.method == "policy":
                 self._refuse_if_latched()     # before a tip table is built here for nothing
                 self._refuse_if_busy(self.require_rig())
-                planner = self.local_planner(model)
-                policy, workspace = planner.policy(plan.policy or None), \
-                    planner.workspace(plan.load_g)
+                policy = self.feedback_policy(model, plan.policy or None)
+                workspace = self.planning.tip_table(plan.load_g, self._model_name(model.name))
             controller = Feedback(plan, model.model, feedback, limits_kpa=limits.limits_kpa,
                                   policy=policy, workspace=workspace)
         return self._start(controller, plan=plan.to_dict(), load_g=plan.load_g,
@@ -500,32 +548,124 @@ class Lab:
             raise RigBusy(str(exc)) from None
         return self.store.get_run(run_id) | {"executor": executor.snapshot()}
 
-    def submit_sample(self, run_id: int, tip_m, step: int | None, frame: str = "base"):
-        """A typed reading (metres) of ``step``; ``frame = "digitizer"`` is put through the rig
-        file's registration first."""
-        self.store.get_run(run_id)
+    def submit_sample(self, run_id: int, tip, unit: str, step: int, frame: str = "base",
+                      confirm: bool = False):
+        """A typed reading of ``step``, in ``unit`` (``frame = "digitizer"``: put through the
+        rig file's registration first); returns the stored event.
+
+        ``step`` must be the one the run waits at: an earlier one (measured already, or passed)
+        or a later one is a RigBusy (409) naming the step awaited, so a reading sent twice or
+        late is never averaged into another step's. Unless ``confirm``, a reading further than
+        the rig's ``digitizer.far_reading_m`` from the tip the run's model predicts at the
+        step's commanded pressures (``_predicted``), or within ``READING_BASE_RADIUS_M`` of the
+        base, is an ``ImplausibleReading`` (422 at ``tip``) saying how far, and which unit slip
+        it looks like. Readings are taken one at a time: the check and the record are one step.
+        """
+        run = self.store.get_run(run_id)
+        tip_m = self._reading_m(tip, unit, frame)
+        if np.linalg.norm(tip_m) > 1.0:
+            raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
+                                    "is 0.31 m long (wrong unit?)")
+        executor = self.require_rig()
+        with self._reading_lock:
+            snapshot = executor.snapshot()
+            if snapshot["run_id"] != run_id or not executor.busy:
+                raise RigBusy(f"run {run_id} is not live ({run['state']}): it takes no reading")
+            awaiting = snapshot["awaiting_sample"]
+            if awaiting is None:
+                raise RigBusy(f"run {run_id} is not waiting for a reading now (step "
+                              f"{(snapshot['step'] or 0) + 1} is being set or settled): send it "
+                              "when GET /rig's executor.awaiting_sample names its step")
+            if step != awaiting["step"]:
+                which = "an earlier step, the arm has moved on from it" if \
+                    step < awaiting["step"] else "a later step, not reached yet"
+                raise RigBusy(f"run {run_id} waits for the reading of step "
+                              f"{awaiting['step'] + 1} (\"step\": {awaiting['step']}, waypoint "
+                              f"{awaiting['waypoint'] + 1}); \"step\": {step} is {which}")
+            if not confirm:
+                self._check_reading(run, step, tip, unit, frame, tip_m)
+            try:
+                return executor.submit_sample(run_id, tip_m, step)
+            except ValueError as exc:                 # a step not applied (yet) in this run
+                raise FieldError("step", str(exc).removeprefix("step: ")) from None
+            except RuntimeError as exc:               # the run ended meanwhile
+                raise RigBusy(str(exc)) from None
+
+    def _reading_m(self, tip, unit: str, frame: str) -> np.ndarray:
+        """A typed tip in metres in the base frame."""
+        tip_m = np.asarray(tip, dtype=float) * UNITS_M[unit]
         if frame == "digitizer":
             if self.rig.registration is None:
                 raise FieldError("frame", "the rig has no registration to the base frame; give "
                                           "the tip in the base frame")
             tip_m = self.rig.registration.apply(tip_m)
-        if np.linalg.norm(tip_m) > 1.0:
-            raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
-                                    "is 0.31 m long (wrong unit?)")
-        executor = self.require_rig()
+        return tip_m
+
+    def _predicted(self, run: dict, step: int) -> tuple[np.ndarray, str]:
+        """Where a reading of ``step`` should be: the tip of the run's model (the model it was
+        planned on, for a calibration the model in use when it started) at the pressures
+        commanded at that step and the run's load, as (1, 3); for a load estimate, whose load is
+        what it measures, the tips at every load from 0 to ``LOAD_MAX_G`` (k, 3). And the words
+        for it. Solved where plans are (a model file may take seconds a point)."""
+        setpoint = next(s for s in self.store.setpoints(run["id"]) if s["step"] == step)
+        kpa = {k: float(setpoint[f"{k}_kpa"]) for k in ACTUATORS}
+        model_hash = (run.get("plan") or {}).get("model_hash") or \
+            (run.get("meta") or {}).get("model_hash", "")
         try:
-            return executor.submit_sample(run_id, tip_m, step)
-        except ValueError as exc:                 # a step not applied (yet) in this run
-            raise FieldError("step", str(exc).removeprefix("step: ")) from None
-        except RuntimeError as exc:
-            raise RigBusy(str(exc)) from None
+            model = self.model_for_hash(model_hash)
+        except PlanError:                   # its model is gone: the model in use stands in
+            model = self.model_file
+        estimate = run.get("kind") == "load_estimate"
+        loads = np.linspace(0.0, LOAD_MAX_G, 11) if estimate else [float(run["load_g"])]
+        tips = np.array([self.planning.backbone(model, kpa, float(load))[-1] for load in loads])
+        words = (f"the tip model {model.name!r} predicts at step {step + 1}'s pressures ("
+                 + ", ".join(f"{kpa[k]:.1f}" for k in ACTUATORS) + " kPa)"
+                 + (f" under any load from 0 to {LOAD_MAX_G:g} g" if estimate
+                    else f" at {float(run['load_g']):g} g"))
+        return tips, words
+
+    def _check_reading(self, run: dict, step: int, tip, unit: str, frame: str,
+                       tip_m: np.ndarray) -> None:
+        """``ImplausibleReading`` for a reading far from ``_predicted`` or at the base."""
+        far = self.rig.digitizer.far_reading_m
+        tips, words = self._predicted(run, step)
+
+        def gap(reading_m: np.ndarray) -> tuple[float, np.ndarray]:
+            d = np.linalg.norm(tips - reading_m, axis=1)
+            return float(d.min()), tips[int(np.argmin(d))]
+
+        distance, nearest = gap(tip_m)
+        from_base = float(np.linalg.norm(tip_m))
+        at_base = from_base < READING_BASE_RADIUS_M
+        if distance <= far and not at_base:
+            return
+        cm = ", ".join(f"{100 * v:.2f}" for v in nearest)
+        parts = [f"is {100 * from_base:.1f} cm from the base, where no tip of the arm can be "
+                 f"(within {100 * READING_BASE_RADIUS_M:g} cm of it)"] if at_base else []
+        parts.append(f"is {100 * distance:.1f} cm from {words}, [{cm}] cm"
+                     + ("" if distance <= far else
+                        f": more than the rig's {100 * far:g} cm (digitizer.far_reading_m)"))
+        slips = [(other, gap(self._reading_m(tip, other, frame))[0])
+                 for other in UNITS_M if other != unit]
+        for other, near in slips:
+            if near <= far:                       # in another unit it would be near
+                ratio = from_base / max(float(np.linalg.norm(nearest)), 1e-9)
+                parts.append(f"it reads {ratio:.2g}× as far from the base as that: typed in "
+                             f"{other} with the unit {unit}? (in {other} it is "
+                             f"{100 * near:.1f} cm from it)")
+                break
+        raise ImplausibleReading("tip", "; ".join(parts) + ". Check the unit and the stylus, "
+                                 "or send it again with confirm: true")
 
     def report(self, run_id: int) -> dict[str, Any]:
         """Table II of a run; a calibration run's with the fits made from it (residuals per
         point before and after), a load estimate's with the load fitted from its tips."""
-        run = self.store.get_run(run_id)
-        setpoints, samples = self.store.setpoints(run_id), self.store.samples(run_id)
-        report = build_report(run, setpoints, samples)
+        return self._completed(*self.reading.reports([run_id])[0])
+
+    def _completed(self, run: dict, report: dict, records) -> dict[str, Any]:
+        """A run's report (built in a reading worker) with what comes from elsewhere: the fits
+        of a calibration (model files), the load of a load estimate (a planning worker)."""
+        run_id = run["id"]
         if run.get("kind") == "calibration":
             report["fits"] = [self._fit_summary(mf, run_id) for mf in self.models()
                               if run_id in (mf.provenance.get("runs") or [])
@@ -533,8 +673,7 @@ class Lab:
         elif run.get("kind") == "load_estimate" and run["state"] == "done":
             try:
                 model = self.model_for_hash(run["controller"].get("model_hash", ""))
-                report |= self.planning.estimate_load(
-                    model, FitRun.from_records(run, setpoints, samples))
+                report |= self.planning.estimate_load(model, FitRun.from_records(run, *records))
                 report["model"] = model.name
             except (ValueError, PlanError) as exc:   # too few tips; a model no longer here
                 message = exc.message if isinstance(exc, PlanError) else str(exc)
@@ -637,8 +776,6 @@ class Lab:
                 else "mm", "settle_s": self.settle_s}
 
     def policy_cards(self) -> list[dict[str, Any]]:
-        from br2lab.control.policy import DEFAULT_POLICY
-
         default = self.settings.policy or DEFAULT_POLICY
         return [card | {"default": card.get("name") == default} for card in list_policies()]
 
@@ -689,25 +826,24 @@ class Lab:
     def events(self, run_id: int, after: int):
         return self.store.events(run_id, after)
 
-    def export_json(self, run_id: int) -> dict[str, Any]:
-        from br2lab.runs.export import export_json
+    def run_json(self, run_id: int) -> bytes:
+        """GET /runs/{id}'s JSON (a long run's plan is thousands of steps): from a worker."""
+        return self.reading.run_json(run_id)
 
-        return export_json(self.store.export_json(run_id))
+    def export_json(self, run_id: int) -> bytes:
+        """Everything stored for the run, as JSON, made in a reading worker."""
+        return self.reading.export_json(run_id)
 
     def export_csv(self, run_id: int) -> str:
-        from br2lab.runs.export import export_csv
-
-        return export_csv(self.store.export_csv(run_id))
+        return self.reading.export_csv(run_id)
 
     def export_hdf5(self, run_id: int) -> bytes:
-        from br2lab.runs.export import export_hdf5
-
-        return export_hdf5(self.store.export_json(run_id))
+        return self.reading.export_hdf5(run_id)
 
     def compare(self, run_ids: list[int]) -> dict[str, Any]:
         """Table II of several runs side by side (each run's report, and the summary rows)."""
-        reports = [self.report(run_id) for run_id in dict.fromkeys(run_ids)]
-        return compare_reports(reports)
+        parts = self.reading.reports(list(dict.fromkeys(run_ids)))
+        return compare_reports([self._completed(*p) for p in parts])
 
     def run_ended(self, run_id: int) -> bool:
         return self.store.get_run(run_id)["state"] in END_STATES
@@ -718,6 +854,7 @@ class Lab:
         if self.estop_line is not None:
             self.estop_line.close()
         self.planning.close()
+        self.reading.close()
         if self.executor is not None and self.executor.busy:
             try:
                 self.executor.abort(self.executor.run_id, "the service is stopping")

@@ -62,6 +62,7 @@ def reachable_targets(arm: RodModel, n: int, load_g: float, seed: int) -> np.nda
     return arm.tip_positions(kpa(bend, rot * (half == 0), rot * (half == 1)), load_g)
 
 
+@pytest.mark.slow
 def test_closed_loop_reaches_tolerance_on_a_calibrated_model_of_an_arm_with_hysteresis():
     truth = br2_model(11)
     plan = Planner(truth).plan(reachable_targets(truth, 6, 6.0, 1), 6.0, method="exact")
@@ -95,6 +96,7 @@ def test_every_measured_correction_holds_its_frees_from_below(nominal, planner):
             assert any(before[k] < now[k] - 1.0 for k in ACTUATORS)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), load=st.sampled_from([0.0, 6.0, 18.0]),
        far=st.booleans())
@@ -112,6 +114,7 @@ def test_no_correction_ever_leaves_the_limits(nominal, planner, seed, load, far)
         assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0), s
 
 
+@pytest.mark.slow
 def test_lower_rig_limits_bound_the_corrections_too(nominal, planner):
     truth = br2_model(7, kappa_max_per_m=5.0)                 # needs more bend
     plan = planner.plan(reachable_targets(br2_model(7), 3, 0.0, 4), 0.0,
@@ -146,6 +149,7 @@ def test_bad_feedback_settings_are_refused_naming_the_field():
             FeedbackSpec(**kwargs)
 
 
+@pytest.mark.slow
 def test_closed_loop_runs_a_continuous_plan_with_its_approach_steps():
     truth = br2_model(12)
     plan = Planner(truth).plan(reachable_targets(truth, 4, 6.0, 6), 6.0, method="exact",
@@ -198,6 +202,7 @@ def test_a_tip_that_is_not_finite_stops_the_run_before_any_setpoint_is_made_of_i
     assert all(np.isfinite(s.kpa[k]) for s in issued for k in ACTUATORS)
 
 
+@pytest.mark.slow
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 10_000), method=st.sampled_from(["newton", "policy"]),
        lie=st.sampled_from(["truth", "far", "constant", "random"]),

@@ -162,11 +162,16 @@ def test_a_lattice_too_large_for_the_exact_planner_says_use_the_continuous_one()
      ["fit.free names 'youngs_modulus', not a parameter"]),
     ({"fit__free": ["gravity_m_s2"]}, ["fit.free names 'gravity_m_s2', a gravity a fit cannot"]),
     ({"fit__free": ["kappa_max_per_m", "kappa_max_per_m"]}, ["fit.free names a parameter twice"]),
-    ({"fit__bounds__kappa_max_per_m": [1.0, 500.0]},
-     ["fit.bounds.kappa_max_per_m = [1, 500] must be an interval within [0, 100]"]),
-    ({"fit__bounds__kappa_max_per_m": [8.0, 20.0]},
-     ["fit.bounds.kappa_max_per_m = [8, 20] must hold its value 7.7"]),
-    ({"fit__bounds__youngs": [1.0, 2.0]}, ["fit.bounds.youngs is not a parameter"]),
+    ({"plausible__kappa_max_per_m": {"low": 1.0, "high": 500.0}},
+     ["plausible.kappa_max_per_m = [1, 500] must be an interval within [0, 100]"]),
+    ({"plausible__kappa_max_per_m": {"low": 8.0, "high": 20.0}},
+     ["plausible.kappa_max_per_m = [8, 20] must hold its value 7.7"]),
+    ({"plausible__kappa_max_per_m": {"low": 20.0, "high": 8.0}},
+     ["plausible.kappa_max_per_m = [20, 8] must be an interval"]),
+    ({"plausible__youngs": {"low": 1.0, "high": 2.0}}, ["plausible.youngs is not a parameter"]),
+    ({"plausible__length_m": {"low": 0.2, "high": 0.4, "reason": "x"}},
+     ["plausible.length_m.reason is not a known field"]),
+    ({"fit__bounds": {"length_m": [0.2, 0.4]}}, ["fit.bounds is not a known field"]),
     ({"random__youngs": ["scale", 0.9, 1.1]}, ["random.youngs is not a parameter"]),
     ({"random__tip_mass_g": ["value", 3.0, 0.5]}, ["random.tip_mass_g", "low > high"]),
     ({"random__tip_mass_g": ["value", 0.5, 80.0]},
@@ -195,10 +200,11 @@ LEAF_OF_KIND = {
 
 
 @pytest.mark.parametrize("kind", sorted(LEAF_KINDS))
-def test_every_kind_of_leaf_has_a_plausible_range_with_its_reason(kind):
+def test_every_kind_of_leaf_has_a_physical_range_with_its_reason(kind):
     info = LEAF_KINDS[kind]
-    assert info.why and info.plausible[0] < info.plausible[1]
-    low, high = info.plausible
+    assert info.why and info.physical[0] < info.physical[1]
+    assert (info.plausible is None and info.plausible_factor is None) or info.plausible_why
+    low, high = info.physical
     if kind == "registration_offset":
         data = br2(registration__offset_m=[0.0, high * 2 + 1, 0.0])
         refused(data, "registration.offset_m[1] = ", f"is outside [{low}, {high}]", info.why)
@@ -264,14 +270,28 @@ def test_the_shipped_arms_resolve():
     assert set(ACTUATOR_KINDS) == {"bending", "twisting", "extending"}
 
 
-def test_the_br2_keeps_the_first_waves_fit_bounds_and_scales():
-    bounds = {"bend_stiffness_nm2": (0.003, 0.1), "twist_stiffness_nm2": (0.002, 0.1),
-              "kappa_max_per_m": (1.0, 20.0), "tau_max_rad_per_m": (0.5, 15.0),
-              "bend_exponent": (0.7, 2.0), "twist_saturation_per_kpa": (0.0, 0.05),
-              "stiffening_bend_per_kpa": (-0.002, 0.01), "stiffening_rot_per_kpa": (-0.002, 0.01),
-              "coupling": (-1.0, 1.0), "mass_per_length_kg_m": (0.05, 0.6),
-              "bend_offset_kpa": (-30.0, 40.0), "rot1_gain": (0.5, 2.0), "rot2_play_kpa": (0, 30),
-              "base_tilt_y_rad": (-0.2, 0.2), "tip_mass_g": (0.0, 50.0)}
+def test_the_br2_keeps_the_first_waves_plausible_ranges_fit_bounds_and_scales():
+    """The ranges i18 gave the BR² (``br2lab.physics.model.PLAUSIBLE`` then, each with its
+    reason): a rig file's ``[arm]`` is held to them and a fit stays within them."""
+    plausible = {"length_m": (0.2, 0.45), "bend_stiffness_nm2": (0.006, 0.06),
+                 "twist_stiffness_nm2": (0.004, 0.06), "mass_per_length_kg_m": (0.08, 0.45),
+                 "kappa_max_per_m": (2.0, 15.0), "tau_max_rad_per_m": (1.0, 12.0),
+                 "bend_ref_kpa": (85.0, 345.0), "rot_ref_kpa": (95.0, 390.0),
+                 "bend_exponent": (0.7, 2.0), "twist_saturation_per_kpa": (0.0, 0.05),
+                 "stiffening_bend_per_kpa": (-0.002, 0.01),
+                 "stiffening_rot_per_kpa": (-0.002, 0.01), "coupling": (-1.0, 1.0),
+                 "gravity_m_s2": (9.76, 9.84), "bend_offset_kpa": (-30.0, 40.0),
+                 "rot1_offset_kpa": (-30.0, 40.0), "rot2_offset_kpa": (-30.0, 40.0),
+                 "rot1_gain": (0.5, 2.0), "rot2_gain": (0.5, 2.0), "bend_play_kpa": (0, 30),
+                 "rot1_play_kpa": (0, 30), "rot2_play_kpa": (0, 30),
+                 "base_tilt_x_rad": (-0.2, 0.2), "base_tilt_y_rad": (-0.2, 0.2),
+                 "tip_mass_g": (0.0, 50.0)}
+    info = BR2.parameter_info
+    assert {k: info[k].plausible for k in plausible} == plausible
+    assert all(info[k].why for k in plausible)
+    bounds = {k: v for k, v in plausible.items()
+              if k not in ("bend_ref_kpa", "rot_ref_kpa", "gravity_m_s2")}
+    assert {k: info[k].fit_bounds for k in bounds} == bounds
     scales = {"bend_stiffness_nm2": 0.015, "twist_stiffness_nm2": 0.012, "kappa_max_per_m": 7.7,
               "tau_max_rad_per_m": 5.2, "bend_exponent": 1.0, "twist_saturation_per_kpa": 0.01,
               "stiffening_bend_per_kpa": 1e-3, "coupling": 0.1, "mass_per_length_kg_m": 0.2,
@@ -363,3 +383,29 @@ def test_an_arm_crosses_to_a_worker_process_whole():
     assert again == arm and again.structure_hash == arm.structure_hash
     assert again.parameter_info == arm.parameter_info and again.source == arm.source
     assert pickle.loads(pickle.dumps(BR2)).is_legacy
+
+
+def test_check_plausible_holds_an_arm_to_its_ranges_and_each_segments_combinations():
+    """Every shipped arm is plausible as described; a parameter outside its plausible range
+    (the file's ``[plausible]``, else its kind's default around the file's value) is named
+    with the range and the reason; the sag and the bend are per segment, so two BR² modules
+    in series (0.62 m, which as one segment would hold 44) are plausible."""
+    for name in ("br2", "br2-two-segment", "bend-twist"):
+        load_arm(name).check_plausible()
+    two = load_arm("br2-two-segment")
+    with pytest.raises(ArmError, match=r"prox_length_m = 0.4 is outside the plausible range "
+                                       r"\[0.248, 0.3875\] m: within a factor of 1.25"):
+        two.with_params({"prox_length_m": 0.4}).check_plausible()
+    soft = two.with_params({"prox_bend_stiffness_nm2": 0.005})     # plausible alone
+    soft.parameter_info["prox_bend_stiffness_nm2"].check_plausible(0.005)
+    with pytest.raises(ArmError, match=r"^prox_length_m, prox_mass_per_length_kg_m and "
+                                       r"prox_bend_stiffness_nm2: the weight segment proximal "
+                                       r"holds .* = 33, is more than 20 \(the nominal arm: 11\)"):
+        soft.check_plausible()
+    curled = load_arm("bend-twist").with_params({"bend.strain_at_ref": 19.0})
+    with pytest.raises(ArmError, match=r"^bend.strain_at_ref, bend.ref_kpa, bend.exponent and "
+                                       r"body.length_m: the arm bends 272° at bend's limit"):
+        curled.check_plausible()
+    assert BR2.with_params({"gravity_m_s2": 0.0}).parameters["gravity_m_s2"] == 0.0  # physical
+    with pytest.raises(ArmError, match="gravity_m_s2 = 0 is outside the plausible range"):
+        BR2.with_params({"gravity_m_s2": 0.0}).check_plausible()

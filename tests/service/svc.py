@@ -15,6 +15,10 @@ TOKEN = "test-token-br2lab"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 FAST = 0.02
 """settle_s of test runs: long enough to sample, short enough for a quick suite."""
+CEILING_S = 300.0
+"""How long a test waits for a state (a run's end, a server's start, a reply) before it calls it
+failed: a ceiling for a machine loaded by others, never a speed check (speed is the
+benchmarks')."""
 
 
 def make_client(tmp_path: Path, **settings) -> TestClient:
@@ -32,14 +36,21 @@ def clear(client: TestClient, **headers) -> dict:
     return reply.json()
 
 
-def wait_state(client: TestClient, run_id: int, states, timeout_s: float = 60.0) -> dict:
-    """Poll a run until its state is one of ``states`` (generous timeout, not a speed check)."""
+def wait_state(client: TestClient, run_id: int, states,
+               timeout_s: float = CEILING_S) -> dict:
+    """Poll a run until its state is one of ``states`` (generous timeout, not a speed check);
+    fails at once when the run has ended otherwise (that state can never come)."""
+    from br2lab.runs.store import END_STATES
+
     states = (states,) if isinstance(states, str) else tuple(states)
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         run = client.get(f"/runs/{run_id}").json()
         if run["state"] in states:
             return run
+        if run["state"] in END_STATES:
+            raise AssertionError(f"run {run_id} ended {run['state']!r} ({run['reason']}), "
+                                 f"wanted {states}")
         time.sleep(0.02)
     raise AssertionError(f"run {run_id} still {run['state']!r}, wanted {states}")
 

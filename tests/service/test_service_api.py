@@ -126,7 +126,7 @@ def test_event_stream_carries_states_setpoints_samples_and_resumes(client):
 
 
 def test_second_run_is_refused_while_the_first_holds_the_rig(client):
-    first = start_run(client, settle_s=0.2)
+    first = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     reply = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
                                        "method": "exact"},
                         headers=AUTH)
@@ -150,7 +150,7 @@ def test_pause_and_resume(client):
 
 
 def test_estop_during_a_run_vents_latches_and_ends_the_run_estopped(client):
-    run_id = start_run(client, settle_s=0.1)
+    run_id = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     wait_state(client, run_id, ("running",))
     reply = client.post("/estop", json={"reason": "tip hit the table"})
     assert reply.status_code == 200 and reply.json()["vented"]
@@ -236,10 +236,13 @@ def test_manual_digitizer_waits_for_typed_readings(tmp_path):
                 assert __import__("time").monotonic() < end, "the run never asked for a reading"
             assert awaiting["waypoint"] == waypoint
             tip_cm = [100 * v + 0.5 for v in PAPER_WAYPOINTS[waypoint]]
-            bad = client.post(f"/runs/{run_id}/samples", json={"tip": [1e4, 0, 0], "unit": "m"},
+            bad = client.post(f"/runs/{run_id}/samples", json={"tip": [1e4, 0, 0], "unit": "m",
+                                                               "step": awaiting["step"],
+                                                               "confirm": True},
                               headers=AUTH)
             assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "tip"]
-            ok = client.post(f"/runs/{run_id}/samples", json={"tip": tip_cm, "unit": "cm"},
+            ok = client.post(f"/runs/{run_id}/samples", json={"tip": tip_cm, "unit": "cm",
+                                                              "step": awaiting["step"]},
                              headers=AUTH)
             assert ok.status_code == 201, ok.text
             assert ok.json()["step"] == awaiting["step"]
@@ -444,6 +447,6 @@ def test_a_policy_feedback_run_refused_as_busy_builds_nothing_first(client):
                                       "feedback": {"method": "policy"}}, headers=AUTH)
     assert busy.status_code == 409, busy.text
     lab = client.app.state.lab
-    assert all(7.3 not in p._workspaces for p in lab._local_planners.values())
+    assert lab._feedback_policies == {}         # nothing loaded for a run refused
     client.post(f"/runs/{first.json()['id']}/abort", headers=AUTH)
     wait_state(client, first.json()["id"], ("aborted",))
