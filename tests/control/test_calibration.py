@@ -192,7 +192,7 @@ def test_a_fit_of_exactly_the_cap_is_not_refused_by_it():
     """The cap is ``MAX_FIT_POINTS`` tips, included: exactly 2 000 go on to the fit (which
     refuses these at its first model evaluation, naming ``fit``), and not one more."""
     assert MAX_FIT_POINTS % 4 == 0
-    with pytest.raises(CalibrationError, match="both rotating FREEs") as info:
+    with pytest.raises(CalibrationError, match="both pressurised at once") as info:
         fit(load_model(), _refused_by_the_model(4, MAX_FIT_POINTS // 4), name="all", folds=0)
     assert info.value.field == "fit"
     with pytest.raises(CalibrationError, match=f"more than the {MAX_FIT_POINTS}"):
