@@ -21,27 +21,38 @@ command."""
 def cmd_workspace(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from br2lab.physics.workspace import load_workspaces
+    from br2lab.physics.workspace import Lattice, load_workspaces, sampled_workspace
     from br2lab.units import PAPER_LOADS_G
 
     model_file = load_model_arg(args)
     model = model_file.model
-    print(f"model {model_file.name} {model.hash()}  cache {args.cache_dir or '(default)'}")
+    lattice = Lattice.from_arm(model.arm)
+    if lattice is None and args.plot:
+        print(f"br2lab workspace: error: --plot draws a lattice's figures (Fig. 2 and 5); arm "
+              f"{model.arm.name} has no [lattice]", file=sys.stderr)
+        return 2
+    print(f"model {model_file.name} {model.hash()}  arm {model.arm.name}  cache "
+          f"{args.cache_dir or '(default)'}"
+          + ("" if lattice else "  (no lattice: a sampled workspace)"))
     rows = []
     loads = args.loads or list(PAPER_LOADS_G)
     with tqdm(total=len(loads), desc="workspace", unit="load", file=sys.stderr) as bar:
         def progress(load, workspace):
             rows.append(workspace)
             bar.update(1)
-        workspaces = load_workspaces(model, loads, cache_dir=args.cache_dir,
-                                     progress=progress)
+        if lattice is None:
+            for load in loads:
+                progress(load, sampled_workspace(model, load, cache_dir=args.cache_dir))
+        else:
+            workspaces = load_workspaces(model, loads, cache_dir=args.cache_dir,
+                                         progress=progress)
     print(f"{'load (g)':>8}  {'points':>6}  {'x (cm)':>15}  {'y (cm)':>15}  {'z (cm)':>15}  "
           f"{'seconds':>8}")
     for ws in rows:
         low, high = ws.bounding_box()
         span = "  ".join(f"{lo * 100:6.2f} .. {hi * 100:5.2f}" for lo, hi in zip(low, high))
         source = "cached" if ws.cached else f"{ws.seconds:8.3f}"
-        print(f"{ws.load_g:8g}  {len(ws.points):6d}  {span}  {source:>8}")
+        print(f"{ws.load_g:8g}  {len(ws.tips_m.reshape(-1, 3)):6d}  {span}  {source:>8}")
     if args.plot:
         from br2lab.learning.plots import plot_workspace_figures
 

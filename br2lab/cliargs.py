@@ -6,6 +6,7 @@ Bad input is an ``argparse`` error: exit status 2 and a message naming the optio
 from __future__ import annotations
 
 import argparse
+import os
 
 
 def parse_loads(text: str) -> list[float]:
@@ -41,10 +42,20 @@ seed = bounded(int, "a non-negative integer", lambda v: v >= 0,
                "expected a non-negative integer")
 
 
-def add_model_option(parser: argparse.ArgumentParser) -> None:
+def add_model_option(parser: argparse.ArgumentParser, *, arm: bool = True) -> None:
+    """``--model`` and, for a command whose layers take any arm (``arm``), ``--arm``; both
+    read by ``load_model_arg``. The rig, the run store and the service are the BR²'s until
+    their layers read the arm (issue 20), so ``rig check``, ``calibrate``, ``serve`` and
+    ``doctor`` take ``--model`` only."""
     parser.add_argument("--model", metavar="NAME|FILE", default=None,
                         help="the rod model in use: a name under models/ (or $BR2LAB_MODEL_DIR) "
-                             "or a model file; default: nominal")
+                             "or a model file; default: the arm's nominal model")
+    if arm:
+        parser.add_argument("--arm", metavar="NAME|FILE", default=None,
+                            help="the arm: a name under arms/ (or $BR2LAB_ARM_DIR) or an arm "
+                                 "file; its nominal model unless --model names one, which must "
+                                 "be of this arm; default $BR2LAB_ARM, else the model's arm "
+                                 "(the BR² for the nominal model)")
 
 
 def add_cache_option(parser: argparse.ArgumentParser) -> None:
@@ -54,7 +65,12 @@ def add_cache_option(parser: argparse.ArgumentParser) -> None:
 
 
 def load_model_arg(args: argparse.Namespace):
-    """The ``ModelFile`` that ``--model`` names (a ``ModelFileError``, exit 2, when unknown)."""
+    """The ``ModelFile`` that ``--model`` and ``--arm`` (or ``$BR2LAB_ARM``) name: the model
+    file, checked to be of the arm when both are given, or the arm's nominal model (a
+    ``ModelFileError``, exit 2, when either is unknown or they disagree)."""
     from br2lab.physics.modelfile import load_model
 
-    return load_model(args.model)
+    arm = None
+    if hasattr(args, "arm"):                 # a command whose layers take any arm
+        arm = args.arm or os.environ.get("BR2LAB_ARM") or None
+    return load_model(args.model, arm=arm)

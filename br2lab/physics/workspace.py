@@ -406,6 +406,8 @@ class SampledWorkspace:
     tips_m: np.ndarray
     """(M, 3)"""
     cached: bool = False
+    seconds: float = 0.0
+    """Time to solve it (0 when read from the cache)."""
     _tree: cKDTree | None = field(default=None, repr=False)
 
     def nearest(self, target_m) -> tuple[np.ndarray, np.ndarray]:
@@ -455,10 +457,12 @@ def sampled_workspace(model: RodModel, load_g: float, points: int = 4096, seed: 
     tips = _read_cache(path, key, (len(kpa), 3))
     if tips is not None:
         return SampledWorkspace(float(load_g), model.hash(), kpa, tips, cached=True)
+    start = time.perf_counter()
     tips = model.tip_positions(kpa, load_g)
+    seconds = time.perf_counter() - start
     _write_cache(path, key, tips, model, {"load_g": float(load_g), "points": int(points),
-                                          "seed": int(seed)})
-    return SampledWorkspace(float(load_g), model.hash(), kpa, tips)
+                                          "seed": int(seed), "seconds": seconds})
+    return SampledWorkspace(float(load_g), model.hash(), kpa, tips, seconds=seconds)
 
 
 # -- the disk cache -----------------------------------------------------------------------------

@@ -31,7 +31,7 @@ def add_commands(subparsers) -> None:
                             "rig (rigs/sim.toml)")
     check.add_argument("--json", action="store_true", help="print one JSON object instead")
     check.add_argument("--no-digitizer", action="store_true", help="leave the digitizer alone")
-    add_model_option(check)
+    add_model_option(check, arm=False)
     check.set_defaults(func=cmd_rig_check)
 
     reg = sub.add_parser("register", help="fit digitizer -> base frame from reference points")

@@ -34,7 +34,7 @@ def add_commands(subparsers) -> None:
                    help="run ids, comma separated (calibration sessions, or any measured runs)")
     p.add_argument("--out", required=True, metavar="FILE",
                    help="the model file to write (models/NAME.json; NAME is the model's name)")
-    add_model_option(p)
+    add_model_option(p, arm=False)
     p.add_argument("--fit", metavar="PARAMS", default=None,
                    help="rod parameters to fit, comma separated (default: the arm's stiffness, "
                         "FREE laws and every term a real arm adds; docs/model.md)")

@@ -147,7 +147,7 @@ def add_commands(sub) -> None:
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="a Host name to accept besides 127.0.0.1, localhost and --host "
                         "(repeatable), e.g. the machine's name when serving the lab network")
-    add_model_option(p)
+    add_model_option(p, arm=False)
     p.add_argument("--policy", help="default policy (a name under policies/)")
     p.add_argument("--data-dir", metavar="DIR", help="folder of the run store and the token")
     p.add_argument("--new-token", action="store_true",

@@ -402,7 +402,7 @@ def add_commands(sub) -> None:
     p.add_argument("--data-dir", metavar="DIR", help="the data folder, as serve")
     p.add_argument("--host", default="127.0.0.1", help="the address serve binds (127.0.0.1)")
     p.add_argument("--port", type=port_number, default=8000, help="the port serve uses (8000)")
-    add_model_option(p)
+    add_model_option(p, arm=False)
     p.add_argument("--policy", help="the default policy, as serve (improved)")
     p.add_argument("--min-free-mb", type=float, default=MIN_FREE_MB, metavar="MB",
                    help=f"free space wanted on the data folder's disk ({MIN_FREE_MB} MB)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -220,3 +222,35 @@ def test_workspace_command_refuses_bad_loads_with_status_2(tmp_path, capsys, loa
         main(["workspace", "--loads", loads, "--cache-dir", str(tmp_path)])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_workspace_command_takes_the_arm_and_its_nominal_model(tmp_path, capsys, monkeypatch):
+    """``--arm NAME`` (or ``$BR2LAB_ARM``) picks the arm and its nominal model; a model file
+    of another arm is refused naming both (exit 2); an arm without a lattice gets its sampled
+    workspace, and no lattice figures."""
+    assert main(["workspace", "--arm", "bend-twist", "--loads", "0",
+                 "--cache-dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "model nominal e35edaf76bfe26ae  arm bend-twist" in out
+    assert [line.split()[1] for line in out.splitlines() if line.strip().startswith("0 ")] \
+        == ["589"]                                          # 31 x 19, one sheet
+    monkeypatch.setenv("BR2LAB_ARM", "bend-twist")
+    assert main(["workspace", "--loads", "0", "--cache-dir", str(tmp_path)]) == 0
+    assert "arm bend-twist" in capsys.readouterr().out
+    nominal_file = str(Path(__file__).resolve().parents[2] / "models" / "nominal.json")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["workspace", "--model", nominal_file, "--loads", "0", "--cache-dir",
+              str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "is a model of arm br2 (02656f7736d4dbc8), not of arm bend-twist" in \
+        capsys.readouterr().err
+    monkeypatch.delenv("BR2LAB_ARM")
+    assert main(["workspace", "--model", nominal_file, "--loads", "0", "--cache-dir",
+                 str(tmp_path)]) == 0
+    assert "d5ddb5809bef6460  arm br2 " in capsys.readouterr().out
+    assert main(["workspace", "--arm", "br2-two-segment", "--loads", "0", "--cache-dir",
+                 str(tmp_path), "--plot", str(tmp_path / "x.png")]) == 2
+    assert "arm br2-two-segment has no [lattice]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["workspace", "--arm", "nope", "--loads", "0", "--cache-dir", str(tmp_path)])
+    assert exit_info.value.code == 2 and "arm 'nope' is not known" in capsys.readouterr().err
