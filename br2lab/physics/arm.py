@@ -24,7 +24,8 @@ what a real arm of the description is: rig files' ``[arm]`` and fits are held to
 kinds (``ACTUATOR_KINDS``) are a small registry: each names its law and how its strain enters
 the segment's rest strain and stretch, which is all the rod model needs of it.
 
-May import: ``br2lab.units``, ``br2lab.resources`` (as the rest of ``physics``).
+May import: ``br2lab.units``, ``br2lab.resources``, ``br2lab.tomlfile`` (as the rest of
+``physics``).
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ import json
 import math
 import os
 import re
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +46,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, ValidationError
 
 from br2lab.resources import ARMS_DIR
+from br2lab.tomlfile import TomlFileError, load_toml
 
 ARM_FORMAT = "br2lab-arm/1"
 LEGACY_ARM = "br2"
@@ -58,6 +59,10 @@ folds over and one static branch no longer describes what a lab would see."""
 
 LIMIT_MAX_KPA = 500.0
 """No channel's limit above this: the ITV0050 regulators deliver at most 500 kPa (0.5 MPa)."""
+
+MAX_ARM_FILE_BYTES = 256 * 1024
+"""An arm file is a few pages (the two-segment arm's is 6 KB): refused past this before it is
+parsed, read as a regular file only (``br2lab.tomlfile``)."""
 
 LATTICE_MAX_POINTS = 2_000_000
 """A lattice larger than this (sheets x product of counts) is a tip table of more than 48 MB
@@ -1305,7 +1310,7 @@ def resolve_arm(name_or_path: str | os.PathLike) -> tuple[Path, str, bool]:
     text = os.fspath(name_or_path)
     if os.sep in text or text.endswith(".toml") or (os.altsep and os.altsep in text):
         path = Path(text)
-        if not path.is_file():
+        if not path.exists():
             raise ArmError(f"arm file {text}: no such file")
         return path, text, False
     if not NAME_PATTERN.match(text):
@@ -1313,7 +1318,7 @@ def resolve_arm(name_or_path: str | os.PathLike) -> tuple[Path, str, bool]:
                        "in the arm folders), or a path to a .toml file")
     for directory in arm_dirs():
         candidate = Path(directory) / f"{text}.toml"
-        if candidate.is_file():
+        if os.path.lexists(candidate):            # file or not: reading it says why not
             shipped = Path(directory) == ARMS_DIR
             return candidate, f"arms/{text}.toml" if shipped else str(candidate), True
     raise ArmError(f"arm {text!r} is not known; known arms: {', '.join(arm_names()) or '(none)'}")
@@ -1325,7 +1330,10 @@ def load_arm(name_or_path: str | os.PathLike | Arm) -> Arm:
     if isinstance(name_or_path, Arm):
         return name_or_path
     path, label, by_name = resolve_arm(name_or_path)
-    stat = path.stat()
+    try:
+        stat = path.stat()
+    except OSError as exc:                        # a dangling link in an arm folder
+        raise ArmError(f"{label}: not readable ({exc.strerror})") from None
     return _read(str(path.resolve()), stat.st_mtime_ns, stat.st_size, label, by_name)
 
 
@@ -1333,11 +1341,9 @@ def load_arm(name_or_path: str | os.PathLike | Arm) -> Arm:
 def _read(path: str, mtime_ns: int, size: int, label: str, by_name: bool) -> Arm:
     """One file, read and resolved once per version of it (an Arm is immutable)."""
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ArmError(f"{label}: not readable ({type(exc).__name__})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ArmError(f"{label}: not valid TOML: {exc}") from None
+        data = load_toml(path, MAX_ARM_FILE_BYTES)
+    except TomlFileError as exc:
+        raise ArmError(label + str(exc).removeprefix(path)) from None
     arm = parse_arm(data, source=label)
     if by_name and arm.name != Path(path).stem:
         raise ArmError(f"{label}: name = {arm.name!r} is not its file's name "

@@ -409,3 +409,30 @@ def test_check_plausible_holds_an_arm_to_its_ranges_and_each_segments_combinatio
     assert BR2.with_params({"gravity_m_s2": 0.0}).parameters["gravity_m_s2"] == 0.0  # physical
     with pytest.raises(ArmError, match="gravity_m_s2 = 0 is outside the plausible range"):
         BR2.with_params({"gravity_m_s2": 0.0}).check_plausible()
+
+
+def test_an_arm_file_is_read_as_a_bounded_regular_file(tmp_path, monkeypatch):
+    """Arm files are read by ``br2lab.tomlfile`` (no blocking open, regular files only, capped
+    before parsing): a FIFO, a folder or /dev/zero behind a name is refused naming the file,
+    not read for ever."""
+    import os
+
+    from br2lab.physics.arm import MAX_ARM_FILE_BYTES
+
+    monkeypatch.setenv("BR2LAB_ARM_DIR", str(tmp_path))
+    os.mkfifo(tmp_path / "fifo.toml")
+    (tmp_path / "folder.toml").mkdir()
+    (tmp_path / "zero.toml").symlink_to("/dev/zero")
+    for name in ("fifo", "folder", "zero"):
+        with pytest.raises(ArmError, match=f"^{tmp_path}/{name}.toml: not a regular file"):
+            load_arm(name)
+    big = tmp_path / "big.toml"
+    big.write_text("# padding\n" * (MAX_ARM_FILE_BYTES // 10 + 1))
+    with pytest.raises(ArmError, match=f"^{big}: larger than {MAX_ARM_FILE_BYTES} bytes"):
+        load_arm(str(big))
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 1000 + "]" * 1000 + "\n")
+    with pytest.raises(ArmError, match="nested too deeply"):
+        load_arm("deep")
+    with pytest.raises(ArmError, match="arm file /nowhere/x.toml: no such file"):
+        load_arm("/nowhere/x.toml")
