@@ -16,6 +16,7 @@ COPY policies policies
 COPY models models
 COPY rigs rigs
 COPY web web
+COPY arms arms
 RUN pip wheel --no-deps --wheel-dir /wheels .
 
 # -- runtime: the wheel and CPU-only torch, run by a user of its own ---------------------------

@@ -33,6 +33,7 @@ def test_the_dockerfile_builds_from_the_wheel_and_runs_unprivileged():
     build_stage, runtime = stages()
     copied = {c.value[0] for c in build_stage.all("COPY")}
     assert "models" in copied                    # the image that could not find 'nominal'
+    assert "arms" in copied                      # nor the arm its model names
     assert [c.value for c in runtime.all("COPY")] == []      # the runtime takes the wheel only
     assert runtime.last("USER").value[0] not in ("root", "0")
     assert runtime.env()["BR2LAB_DATA_DIR"] in runtime.last("VOLUME").value
@@ -64,6 +65,7 @@ def test_the_image_copies_the_sources_of_its_wheel(image):
     names = set(zipfile.ZipFile(image.wheel).namelist())
     assert "br2lab/models/nominal.json" in names and "br2lab/web/index.html" in names
     assert "br2lab/service/routers/__init__.py" in names
+    assert {"br2lab/arms/br2.toml", "br2lab/arms/br2-two-segment.toml"} <= names
     assert not [f for f in image.copied if f.startswith(("tests/", "bench/", "docs/"))]
 
 
