@@ -41,7 +41,8 @@ def fuzz(url: str, *, examples: int, seed: int, checks: str, report_dir: Path) -
     cmd = [str(schemathesis), "run", f"{url}/openapi.json", "--checks", checks,
            "-H", f"Authorization: Bearer {TOKEN}", "-n", str(examples), "--seed", str(seed),
            "--no-color", "--report", "json", "--report-dir", str(report_dir),
-           "--request-timeout", "60", "--generation-database", "none"]
+           "--request-timeout", "60", "--max-response-time", "60",   # ceilings, not targets
+           "--generation-database", "none"]
     run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ),
                          cwd=report_dir.parent)      # its cache goes there, not here
     reports = sorted(report_dir.glob("*.json"))
