@@ -19,7 +19,10 @@ transports, side by side:
    processes on the machine).
 
 Targets (issue 4): ZeroMQ p99 <= 5 ms; >= 200 setpoints/s, none lost; vent within
-timeout + 100 ms every time. With ``--json`` the last line is one JSON object of the figures.
+timeout + 100 ms every time. A set the bridge refuses as STALE (it arrived past its deadline,
+as on a starved machine) is the freshness guard at work: counted in ``stale_refused`` and
+missing the rate target, never a crash. With ``--json`` the last line is one JSON object of
+the figures.
 
 On a machine busy with other work the tails are the scheduler's, not the protocol's: run with
 ``--rt-priority N`` (the bridges under SCHED_FIFO, as ``br2bridge --rt-priority`` on the
@@ -48,6 +51,7 @@ sys.path.insert(0, str(ROOT))
 from br2bridge import protocol as wire  # noqa: E402
 from br2lab.rig import SerialRegulator, SimRegulator, ZmqRegulator  # noqa: E402
 from br2lab.rig.harness import BridgeProcess, NullModem  # noqa: E402
+from br2lab.rig.regulator import BridgeError  # noqa: E402
 
 HEARTBEAT_TIMEOUT_S = 1.0
 PACE_HZ = 200.0
@@ -58,11 +62,22 @@ def pattern(i: int) -> dict:
     return {"bend": float(i % 170), "rot1": float((7 * i) % 190), "rot2": 0.0}
 
 
+def set_or_stale(reg, i: int):
+    """One set; None when the bridge refused it as STALE (it arrived after its deadline: the
+    freshness guard doing its job on a starved machine, counted as a figure, not a crash)."""
+    try:
+        return reg.set(pattern(i))
+    except BridgeError as e:
+        if e.code != wire.ErrorCode.STALE:
+            raise
+        return None
+
+
 def paced_round_trips(reg, seconds: float, rate_hz: float = PACE_HZ) -> dict:
     """Sets at rate_hz for seconds; the round trip of each (host send -> applied reply)."""
     reg.arm()
     period = 1.0 / rate_hz
-    rtts, late = [], 0
+    rtts, late, stale = [], 0, 0
     start = time.monotonic()
     n = int(seconds * rate_hz)
     for i in range(n):
@@ -72,25 +87,32 @@ def paced_round_trips(reg, seconds: float, rate_hz: float = PACE_HZ) -> dict:
             time.sleep(delay)
         elif delay < -period:
             late += 1
-        rtts.append(reg.set(pattern(i)).rtt_s)
+        applied = set_or_stale(reg, i)
+        if applied is None:
+            stale += 1
+        else:
+            rtts.append(applied.rtt_s)
     reg.vent()
     ms = np.array(rtts) * 1e3
     return {"n": n, "p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)),
-            "max_ms": float(ms.max()), "late": late}
+            "max_ms": float(ms.max()), "late": late, "stale": stale}
 
 
 def sustained_rate(reg, seconds: float, log_path: Path) -> dict:
     """Back-to-back sets; how many per second, and how many the bridge did not log."""
     reg.arm()
     first = None
-    sent = []
+    sent, stale = [], 0
     start = time.monotonic()
     i = 0
     while time.monotonic() - start < seconds:
-        applied = reg.set(pattern(i))
+        applied = set_or_stale(reg, i)
+        i += 1
+        if applied is None:
+            stale += 1
+            continue
         sent.append(applied.seq)
         first = first or applied.seq
-        i += 1
     elapsed = time.monotonic() - start
     reg.vent()
     logged = set()
@@ -100,7 +122,7 @@ def sustained_rate(reg, seconds: float, log_path: Path) -> dict:
             if rec["cause"] == "set":
                 logged.add(rec["seq"])
     lost = sum(1 for seq in sent if seq not in logged)
-    return {"n": len(sent), "per_second": len(sent) / elapsed, "lost": lost}
+    return {"n": len(sent), "per_second": len(sent) / elapsed, "lost": lost, "stale": stale}
 
 
 def raw_status(endpoint: str):
@@ -259,6 +281,7 @@ def main() -> int:
         "setpoints_per_second": round(rate["per_second"], 1),
         "setpoints_sent": rate["n"],
         "lost_setpoints": rate["lost"],
+        "stale_refused": zmq_rt["stale"] + rate["stale"],
         "vent_delay_max_s": round(vent_max, 4),
         "vent_delay_min_s": round(min(every), 4),
         "vent_trials": len(every),
@@ -271,7 +294,8 @@ def main() -> int:
         "inprocess_roundtrip_p99_ms": round(inproc_rt["p99_ms"], 3),
         "targets_met": {
             "roundtrip_p99_le_5ms": zmq_rt["p99_ms"] <= 5.0,
-            "rate_ge_200_none_lost": rate["per_second"] >= 200 and rate["lost"] == 0,
+            "rate_ge_200_none_lost": (rate["per_second"] >= 200 and rate["lost"] == 0
+                                      and rate["stale"] == 0),
             "vent_within_timeout_plus_100ms": vent_max <= HEARTBEAT_TIMEOUT_S + 0.1,
         },
     }
