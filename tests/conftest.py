@@ -6,6 +6,11 @@ starts a real ``br2lab serve`` or bridge process, drives a browser, starts Ray, 
 benchmark, or searches many cases (hypothesis) or a fine reference solve. ``pytest -m "not
 slow"`` is the fast tier a developer runs while working (at most 3 minutes on 2 cores);
 ``pytest`` runs everything, as CI does. Browser tests are slow by this rule without saying so.
+
+CI runs the suite on two pytest-xdist workers (``-n 2 --dist loadgroup``; most slow tests wait on
+a server, a bridge or a browser rather than compute). Each test file is one group, so a module's
+fixtures (a server started once for its tests) are never made twice; the deployment tests that
+share the session's installation (``image``, ``installed``) are one group, so it is made once.
 """
 
 from __future__ import annotations
@@ -13,10 +18,17 @@ from __future__ import annotations
 import pytest
 
 
+SHARED_INSTALL = {"image", "installed"}
+"""Session fixtures of tests/deploy that install br2lab into a fresh venv (minutes of pip)."""
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if item.get_closest_marker("browser") is not None:
             item.add_marker(pytest.mark.slow)
+        shares_install = SHARED_INSTALL & set(getattr(item, "fixturenames", ()))
+        item.add_marker(pytest.mark.xdist_group(
+            "deploy-install" if shares_install else item.nodeid.split("::")[0]))
 
 
 @pytest.fixture(autouse=True, scope="session")
