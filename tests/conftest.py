@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import pytest
 
-
 SHARED_INSTALL = {"image", "installed"}
 """Session fixtures of tests/deploy that install br2lab into a fresh venv (minutes of pip)."""
 
