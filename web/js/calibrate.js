@@ -13,8 +13,9 @@ import { get } from "./api.js";
 import { renderResiduals } from "./chart.js";
 import { authed, clearErrors, numberField, showApiError, showFieldError } from "./forms.js";
 import { pollRig } from "./rig.js";
+import { fill, h, table } from "./dom.js";
 import {
-  $, $$, LIVE, emit, esc, f1, field, fieldDefault, fmt, loadModels, on, parseNumber, setModel, state, when,
+  $, $$, LIVE, emit, f1, field, fieldDefault, fmt, loadModels, on, parseNumber, setModel, state, when,
 } from "./state.js";
 
 const cal = { card: null, fitting: false, live: false };
@@ -53,18 +54,21 @@ async function loadSessions() {
   try {
     runs = (await get("/runs?limit=200")).filter((r) => r.kind === "calibration");
   } catch (err) {
-    host.innerHTML = `<p class="field-error">${esc(err.message)}</p>`;
+    fill(host, h("p", { className: "field-error" }, err.message));
     return;
   }
   cal.live = runs.some((r) => LIVE.has(r.state));
   const checked = new Set($$("#cal-runs input[data-run]:checked").map((c) => Number(c.dataset.run)));
-  host.innerHTML = runs.length ? `<table class="data" id="cal-runs-table"><thead><tr><th>fit</th><th>run</th><th>load (g)</th>
-    <th>points</th><th>outcome</th><th>label</th><th>started</th></tr></thead><tbody>${runs.map((r) => `<tr data-session="${r.id}">
-    <td><input type="checkbox" name="runs" data-run="${r.id}" aria-label="fit to run ${r.id}"${checked.has(r.id) ? " checked" : ""}${LIVE.has(r.state) ? " disabled" : ""}></td>
-    <td class="num"><a href="#run/${r.id}">${r.id}</a></td><td class="num">${f1(r.load_g)}</td><td class="num">${esc((r.controller || {}).points ?? "")}</td>
-    <td><span class="badge state-${esc(r.state)}" title="${esc(r.reason)}">${esc(r.state)}</span></td><td>${esc(r.label)}</td>
-    <td>${esc(when(r.started_at || r.created_at))}</td></tr>`).join("")}</tbody></table>`
-    : '<p class="muted">No calibration sessions yet: start one above.</p>';
+  const row = (r) => h("tr", { dataset: { session: r.id } },
+    h("td", {}, h("input", { type: "checkbox", name: "runs", checked: checked.has(r.id), disabled: LIVE.has(r.state),
+      dataset: { run: r.id }, attrs: { "aria-label": `fit to run ${r.id}` } })),
+    h("td", { className: "num" }, h("a", { href: `#run/${Number(r.id)}` }, r.id)), h("td", { className: "num" }, f1(r.load_g)),
+    h("td", { className: "num" }, (r.controller || {}).points ?? ""),
+    h("td", {}, h("span", { className: `badge state-${r.state}`, title: r.reason || "" }, r.state)), h("td", {}, r.label),
+    h("td", {}, when(r.started_at || r.created_at)));
+  fill(host, runs.length ? table({ className: "data", id: "cal-runs-table" },
+    ["fit", "run", "load (g)", "points", "outcome", "label", "started"], runs.map(row))
+    : h("p", { className: "muted" }, "No calibration sessions yet: start one above."));
 }
 
 // -- fitting ----------------------------------------------------------------------------------
@@ -119,35 +123,40 @@ async function fit() {
 function renderModels() {
   const chosen = state.model || (state.health ? state.health.model : "");
   const host = $("#models-list");
-  $("#fit-base").innerHTML = '<option value="">the model in use</option>'
-    + state.models.map((m) => `<option value="${esc(m.name)}">${esc(m.name)}</option>`).join("");
-  host.innerHTML = state.models.length ? `<table class="data clickable" id="models-table"><thead><tr><th>plans use</th><th>name</th><th>kind</th>
-    <th>hash</th><th class="num">rms (mm)</th><th class="num">held out (mm)</th><th class="num">points</th><th>runs</th></tr></thead>
-    <tbody>${state.models.map((m) => {
-      const f = m.fit || {};
-      const p = m.provenance || {};
-      return `<tr data-model="${esc(m.name)}" class="${m.name === chosen ? "selected" : ""}${cal.card && cal.card.name === m.name ? " shown" : ""}" tabindex="0">
-      <td><input type="radio" name="model-choice" value="${esc(m.name)}" aria-label="plan and run with ${esc(m.name)}"${m.name === chosen ? " checked" : ""}>
-        ${m.in_use ? '<span class="chip ok small" title="the service\'s model in use">in use</span>' : ""}</td>
-      <td><a href="#calibrate/${encodeURIComponent(m.name)}">${esc(m.name)}</a></td><td>${esc(p.kind || "")}</td><td class="mono">${esc(m.hash)}</td>
-      <td class="num">${mm(f.rms_m)}</td><td class="num">${mm(f.kfold_rms_m)}</td><td class="num">${esc(f.n_points ?? "")}</td>
-      <td>${esc((p.runs || []).join(", "))}</td></tr>`;
-    }).join("")}</tbody></table>` : '<p class="muted">No models.</p>';
+  fill($("#fit-base"), h("option", { value: "" }, "the model in use"), state.models.map((m) => h("option", { value: m.name }, m.name)));
+  const row = (m) => {
+    const f = m.fit || {};
+    const p = m.provenance || {};
+    return h("tr", { dataset: { model: m.name }, tabIndex: 0,
+      className: `${m.name === chosen ? "selected" : ""}${cal.card && cal.card.name === m.name ? " shown" : ""}` },
+    h("td", {}, h("input", { type: "radio", name: "model-choice", value: m.name, checked: m.name === chosen,
+      attrs: { "aria-label": `plan and run with ${m.name}` } }), " ",
+    m.in_use ? h("span", { className: "chip ok small", title: "the service's model in use" }, "in use") : null),
+    h("td", {}, h("a", { href: `#calibrate/${encodeURIComponent(m.name)}` }, m.name)), h("td", {}, p.kind || ""),
+    h("td", { className: "mono" }, m.hash),
+    h("td", { className: "num" }, mm(f.rms_m)), h("td", { className: "num" }, mm(f.kfold_rms_m)), h("td", { className: "num" }, f.n_points ?? ""),
+    h("td", {}, (p.runs || []).join(", ")));
+  };
+  fill(host, state.models.length ? table({ className: "data clickable", id: "models-table" },
+    ["plans use", "name", "kind", "hash", ["rms (mm)", { className: "num" }], ["held out (mm)", { className: "num" }],
+      ["points", { className: "num" }], "runs"], state.models.map(row))
+    : h("p", { className: "muted" }, "No models."));
   const inUse = state.health ? state.health.model : "";
-  $("#model-choice-note").innerHTML = `Plans, runs and load estimates use <b id="chosen-model">${esc(chosen)}</b>`
-    + (chosen !== inUse ? ` (chosen here; the service's own is ${esc(inUse)}). A policy is bound to the model it was trained on:
-      on this model plan with the exact method, or retrain one (<code>br2lab train --model ${esc(chosen)}</code>).` : " (the service's model in use).");
+  fill($("#model-choice-note"), "Plans, runs and load estimates use ", h("b", { id: "chosen-model" }, chosen),
+    chosen !== inUse ? [` (chosen here; the service's own is ${inUse}). A policy is bound to the model it was trained on: `
+      + "on this model plan with the exact method, or retrain one (", h("code", {}, `br2lab train --model ${chosen}`), ")."]
+      : " (the service's model in use).");
 }
 
 export async function showCard(name) {
   const host = $("#model-card");
   host.hidden = false;
-  host.innerHTML = '<p class="muted">Loading the model…</p>';
+  fill(host, h("p", { className: "muted" }, "Loading the model…"));
   let m;
   try {
     m = await get(`/models/${encodeURIComponent(name)}`);
   } catch (err) {
-    host.innerHTML = `<p class="field-error">Model ${esc(name)}: ${esc(err.message)}</p>`;
+    fill(host, h("p", { className: "field-error" }, `Model ${name}: ${err.message}`));
     return;
   }
   cal.card = m;
@@ -155,37 +164,41 @@ export async function showCard(name) {
   const f = m.fit || {};
   const fitted = new Set(f.params || []);
   const p = m.provenance || {};
-  const params = Object.entries(m.params).map(([k, v]) => `<tr class="${fitted.has(k) ? "fitted" : ""}"><td class="mono">${esc(k)}</td>
-    <td class="num">${fmtValue(v.value)}</td><td class="num">${v.sd !== undefined ? `± ${fmtValue(v.sd)}` : ""}</td><td>${esc(v.unit)}</td></tr>`).join("");
+  const params = Object.entries(m.params).map(([k, v]) => h("tr", { className: fitted.has(k) ? "fitted" : "" },
+    h("td", { className: "mono" }, k), h("td", { className: "num" }, fmtValue(v.value)),
+    h("td", { className: "num" }, v.sd !== undefined && v.sd !== null ? `± ${fmtValue(v.sd)}` : ""), h("td", {}, v.unit)));
   const res = f.residuals || [];
-  const resRows = res.map((r, i) => `<tr><td class="num">${i + 1}</td><td class="num">${r.run}</td><td class="num">${r.step + 1}</td>
-    <td class="num">${mm(r.before_m)}</td><td class="num">${mm(r.after_m)}</td><td class="num">${mm(r.held_out_m)}</td></tr>`).join("");
+  const resRows = res.map((r, i) => h("tr", {}, [i + 1, r.run, r.step + 1, mm(r.before_m), mm(r.after_m), mm(r.held_out_m)]
+    .map((v) => h("td", { className: "num" }, v))));
   const chosen = (state.model || (state.health ? state.health.model : "")) === m.name;
-  host.innerHTML = `<div class="toolbar"><h2 id="card-title">Model ${esc(m.name)}</h2><span class="muted mono">${esc(m.hash)}</span>
-      <span class="spacer"></span>
-      <button id="card-use" class="primary small"${chosen ? " disabled" : ""}>${chosen ? "Plans and runs use it" : "Use it for plans and runs"}</button></div>
-    <p>${esc(m.description)}</p>
-    <p class="muted small">${esc(p.kind || "")}${p.base_model ? ` from ${esc(p.base_model)} (${esc(p.base_hash || "")})` : ""}
-      ${p.runs ? ` · runs ${esc(p.runs.join(", "))}` : ""}${p.created_utc ? ` · ${esc(p.created_utc)}` : ""}</p>
-    ${m.fit ? `<div class="fit-figures" id="card-fit">
-      <div><b>${mm(f.rms_before_m)} → ${mm(f.rms_m)} mm</b><span>rms over the ${esc(f.n_points)} points, before → after the fit</span></div>
-      <div><b>${f.kfold_rms_m === null || f.kfold_rms_m === undefined ? "–" : `${mm(f.kfold_rms_m)} mm`}</b><span>held out (${f.folds ? `${f.folds}-fold` : "no"} cross-validation)</span></div>
-      <div><b>${mm(f.max_m)} mm</b><span>largest residual after</span></div>
-      <div><b>${esc(f.iterations ?? "–")} · ${fmt(f.seconds, 1)} s</b><span>solver evaluations · fit time (${esc(f.pressures || "")} pressures)</span></div></div>` : ""}
-    <div class="card-grid">
-      <div><h3>Parameters <span class="muted">(fitted ones in bold, ± one sd)</span></h3>
-        <div class="table-wrap"><table class="data" id="card-params"><thead><tr><th>parameter</th><th class="num">value</th><th class="num">sd</th><th>unit</th></tr></thead>
-        <tbody>${params}</tbody></table></div></div>
-      <div>${res.length ? `<h3>Residuals per point (mm)</h3><div id="card-residuals" class="chart"></div>
-        <details><summary>as a table (${res.length} points)</summary><div class="table-wrap scroll"><table class="data" id="card-residual-table"><thead><tr><th class="num">#</th>
-        <th class="num">run</th><th class="num">step</th><th class="num">before</th><th class="num">after</th><th class="num">held out</th></tr></thead>
-        <tbody>${resRows}</tbody></table></div></details>` : '<p class="muted">A model of its own (not fitted): no residuals.</p>'}</div>
-    </div>`;
+  const figure = (value, words) => h("div", {}, h("b", {}, value), h("span", {}, words));
+  const use = h("button", { id: "card-use", className: "primary small", disabled: chosen }, chosen ? "Plans and runs use it" : "Use it for plans and runs");
+  fill(host,
+    h("div", { className: "toolbar" }, h("h2", { id: "card-title" }, `Model ${m.name}`), h("span", { className: "muted mono" }, m.hash),
+      h("span", { className: "spacer" }), use),
+    h("p", {}, m.description),
+    h("p", { className: "muted small" }, p.kind || "", p.base_model ? ` from ${p.base_model} (${p.base_hash || ""})` : "",
+      p.runs ? ` · runs ${p.runs.join(", ")}` : "", p.created_utc ? ` · ${p.created_utc}` : ""),
+    m.fit ? h("div", { className: "fit-figures", id: "card-fit" },
+      figure(`${mm(f.rms_before_m)} → ${mm(f.rms_m)} mm`, `rms over the ${f.n_points} points, before → after the fit`),
+      figure(f.kfold_rms_m === null || f.kfold_rms_m === undefined ? "–" : `${mm(f.kfold_rms_m)} mm`,
+        `held out (${f.folds ? `${f.folds}-fold` : "no"} cross-validation)`),
+      figure(`${mm(f.max_m)} mm`, "largest residual after"),
+      figure(`${f.iterations ?? "–"} · ${fmt(f.seconds, 1)} s`, `solver evaluations · fit time (${f.pressures || ""} pressures)`)) : null,
+    h("div", { className: "card-grid" },
+      h("div", {}, h("h3", {}, "Parameters ", h("span", { className: "muted" }, "(fitted ones in bold, ± one sd)")),
+        h("div", { className: "table-wrap" }, table({ className: "data", id: "card-params" },
+          ["parameter", ["value", { className: "num" }], ["sd", { className: "num" }], "unit"], params))),
+      h("div", {}, res.length ? [h("h3", {}, "Residuals per point (mm)"), h("div", { id: "card-residuals", className: "chart" }),
+        h("details", {}, h("summary", {}, `as a table (${res.length} points)`), h("div", { className: "table-wrap scroll" },
+          table({ className: "data", id: "card-residual-table" }, ["#", "run", "step", "before", "after", "held out"]
+            .map((c) => [c, { className: "num" }]), resRows)))]
+        : h("p", { className: "muted" }, "A model of its own (not fitted): no residuals."))));
   if (res.length) renderResiduals($("#card-residuals"), res);
-  $("#card-use").addEventListener("click", () => choose(m.name));
+  use.addEventListener("click", () => choose(m.name));
 }
 
-const fmtValue = (v) => (typeof v !== "number" ? esc(v) : Math.abs(v) >= 100 || v === 0 ? String(+v.toFixed(3)) : String(+v.toPrecision(4)));
+const fmtValue = (v) => (typeof v !== "number" ? String(v) : Math.abs(v) >= 100 || v === 0 ? String(+v.toFixed(3)) : String(+v.toPrecision(4)));
 
 function choose(name) {
   setModel(state.health && name === state.health.model ? null : name);
@@ -220,7 +233,7 @@ export function calibrateReady() {
   const folds = fieldDefault("ModelRequest", "folds");
   if (folds !== undefined) $("#fit-folds").value = String(folds);
   const pressures = field("ModelRequest", "pressures");
-  $("#fit-pressures").innerHTML = (pressures.enum || ["commanded"]).map((v) => `<option${v === pressures.default ? " selected" : ""}>${esc(v)}</option>`).join("");
+  fill($("#fit-pressures"), (pressures.enum || ["commanded"]).map((v) => h("option", { selected: v === pressures.default }, v)));
 }
 
 export function showCalibrate(arg) {

@@ -7,19 +7,18 @@
 // numbers (and classes the tests read). Steps and waypoints are numbered from 1, as people
 // count them; the scales come from the data and the limits the caller passes (the service's).
 
-const NS = "http://www.w3.org/2000/svg";
+import { fill, h, svg as svgElement } from "./dom.js";
+
 export const CHANNELS = [
   { key: "bend_kpa", name: "bend", colour: "#9f1239" },
   { key: "rot1_kpa", name: "rot1", colour: "#2563eb" },
   { key: "rot2_kpa", name: "rot2", colour: "#ea820c" },
 ];
 
-function el(tag, attrs = {}, parent = null) {
-  const e = document.createElementNS(NS, tag);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, String(v));
-  if (parent) parent.appendChild(e);
-  return e;
-}
+const el = svgElement;
+
+/** A legend entry: its swatch (an <i> coloured `colour`, or of class `swatch`) and its name. */
+const key = (name, colour, swatch = "", style = {}) => h("span", {}, h("i", { className: swatch, style: colour ? { background: colour, ...style } : style }), name);
 
 /**
  * @param {HTMLElement} host
@@ -30,7 +29,7 @@ export function renderPressureChart(host, plan, opts = {}) {
   host.replaceChildren();
   const steps = plan.steps || [];
   if (!steps.length) {
-    host.innerHTML = '<p class="muted">The plan has no steps.</p>';
+    fill(host, h("p", { className: "muted" }, "The plan has no steps."));
     return;
   }
   const limits = opts.limits || {};
@@ -110,8 +109,7 @@ export function renderPressureChart(host, plan, opts = {}) {
   // legend
   const legend = document.createElement("div");
   legend.className = "chart-legend";
-  legend.innerHTML = CHANNELS.map((c) => `<span><i style="background:${c.colour}"></i>${c.name}</span>`).join("")
-    + '<span><i class="vent"></i>vent steps</span><span><i class="dash"></i>limits</span>';
+  legend.append(...CHANNELS.map((c) => key(c.name, c.colour)), key("vent steps", null, "vent"), key("limits", null, "dash"));
   host.appendChild(legend);
 }
 
@@ -124,7 +122,7 @@ export function renderPressureChart(host, plan, opts = {}) {
 export function renderErrorChart(host, n, points) {
   host.replaceChildren();
   if (!n || !points.length) {
-    host.innerHTML = '<p class="muted small">No samples yet.</p>';
+    fill(host, h("p", { className: "muted small" }, "No samples yet."));
     return;
   }
   const W = Math.max(300, host.clientWidth || 500), H = 130;
@@ -166,7 +164,7 @@ export function renderWaypointErrors(host, rows) {
   host.replaceChildren();
   const keys = Object.keys(SERIES).filter((k) => rows.some((r) => r[k] !== null && r[k] !== undefined));
   if (!rows.length || !keys.length) {
-    host.innerHTML = '<p class="muted small">Nothing measured to plot.</p>';
+    fill(host, h("p", { className: "muted small" }, "Nothing measured to plot."));
     return;
   }
   const W = Math.max(320, host.clientWidth || 600), H = 190;
@@ -207,7 +205,7 @@ export function renderWaypointErrors(host, rows) {
 export function renderResiduals(host, points) {
   host.replaceChildren();
   if (!points.length) {
-    host.innerHTML = '<p class="muted small">No residuals.</p>';
+    fill(host, h("p", { className: "muted small" }, "No residuals."));
     return;
   }
   const series = [["before_m", "#9ca3af", "before the fit"], ["after_m", "#0f766e", "after"],
@@ -247,6 +245,6 @@ function niceTop(v) {
 function legend(host, entries) {
   const div = document.createElement("div");
   div.className = "chart-legend";
-  div.innerHTML = entries.map((e) => `<span><i style="background:${e.colour};height:10px"></i>${e.name}</span>`).join("");
+  div.append(...entries.map((e) => key(e.name, e.colour, "", { height: "10px" })));
   host.appendChild(div);
 }

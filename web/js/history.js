@@ -9,37 +9,42 @@
 
 import { get } from "./api.js";
 import { renderWaypointErrors } from "./chart.js";
+import { fill, h, table } from "./dom.js";
 import {
-  $, $$, LIVE, cmList, emit, esc, f1, f2, fmt, meanSd, on, plural, state, when,
+  $, $$, LIVE, cmList, emit, f1, f2, fmt, meanSd, on, plural, when,
 } from "./state.js";
 
 const POLL_MS = 3000;
 const hist = { reportId: null, compare: null, live: false, selected: new Set() };
 
-const outcome = (r) => `<span class="badge state-${esc(r.state)}">${esc(r.state)}</span>`;
-const loadText = (load, trueLoad) => `${f1(load)}${trueLoad !== null && trueLoad !== undefined && Math.abs(trueLoad - load) > 1e-6
-  ? ` <span class="true-load" title="the simulated arm carried">(arm ${f1(trueLoad)})</span>` : ""}`;
+const outcome = (r) => h("span", { className: `badge state-${r.state}` }, r.state);
+const loadText = (load, trueLoad) => [f1(load), trueLoad !== null && trueLoad !== undefined && Math.abs(trueLoad - load) > 1e-6
+  ? [" ", h("span", { className: "true-load", title: "the simulated arm carried" }, `(arm ${f1(trueLoad)})`)] : null];
 const KIND = { open_loop: "open loop", feedback: "closed loop", calibration: "calibration", load_estimate: "load estimate" };
+const muted = (text, small = false) => h("p", { className: small ? "muted small" : "muted" }, text);
+const cell = (content, className = "") => h("td", { className }, content);
 
 export async function loadRuns() {
   const host = $("#runs-list");
   try {
     const runs = await get("/runs?limit=200");
     hist.live = runs.some((r) => LIVE.has(r.state));
-    if (!runs.length) { host.innerHTML = '<p class="muted">No runs yet.</p>'; return; }
+    if (!runs.length) { fill(host, muted("No runs yet.")); return; }
     const current = hist.compare || [];
-    host.innerHTML = `<div class="scroll tall"><table class="data clickable" id="runs-table"><thead><tr>
-      <th title="choose runs to compare side by side">cmp</th><th>run</th><th>started</th><th>label</th><th>kind</th><th>outcome</th><th>reason</th>
-      <th class="num">load (g)</th><th>method</th></tr></thead><tbody>${runs.map((r) => `<tr data-run="${r.id}" tabindex="0"
-      class="${r.id === hist.reportId || current.includes(r.id) ? "selected" : ""}">
-      <td><input type="checkbox" class="cmp" data-cmp="${r.id}" aria-label="compare run ${r.id}"${hist.selected.has(r.id) ? " checked" : ""}></td>
-      <td class="num">${r.id}</td><td>${esc(when(r.started_at || r.created_at))}</td><td>${esc(r.label)}</td>
-      <td>${esc(KIND[r.kind] || r.kind)}</td><td>${outcome(r)}</td><td class="reason-cell" title="${esc(r.reason)}">${esc(r.reason) || '<span class="muted">–</span>'}</td>
-      <td class="num">${loadText(r.load_g, (r.meta || {}).true_load_g)}</td>
-      <td>${esc(r.method)}${r.policy ? ` (${esc(r.policy)})` : ""}</td></tr>`).join("")}</tbody></table></div>`;
+    const row = (r) => h("tr", { dataset: { run: r.id }, tabIndex: 0,
+      className: r.id === hist.reportId || current.includes(r.id) ? "selected" : "" },
+    h("td", {}, h("input", { type: "checkbox", className: "cmp", checked: hist.selected.has(r.id), dataset: { cmp: r.id },
+      attrs: { "aria-label": `compare run ${r.id}` } })),
+    cell(r.id, "num"), cell(when(r.started_at || r.created_at)), cell(r.label), cell(KIND[r.kind] || r.kind), cell(outcome(r)),
+    h("td", { className: "reason-cell", title: r.reason || "" }, r.reason || h("span", { className: "muted" }, "–")),
+    cell(loadText(r.load_g, (r.meta || {}).true_load_g), "num"),
+    cell([r.method, r.policy ? ` (${r.policy})` : ""]));
+    fill(host, h("div", { className: "scroll tall" }, table({ className: "data clickable", id: "runs-table" },
+      [["cmp", { title: "choose runs to compare side by side" }], "run", "started", "label", "kind", "outcome", "reason",
+        ["load (g)", { className: "num" }], "method"], runs.map(row))));
     renderCompareButton();
   } catch (err) {
-    host.innerHTML = `<p class="field-error">${esc(err.message)}</p>`;
+    fill(host, h("p", { className: "field-error" }, err.message));
   }
 }
 
@@ -51,46 +56,48 @@ function renderCompareButton() {
 
 // -- one run's report --------------------------------------------------------------------------
 
+const download = (href, name, text, id) => h("a", { href, download: name, id }, text);
+
 export async function showReport(id, quiet = false) {
   hist.reportId = id;
   hist.compare = null;
   hist.plot = null;
   for (const tr of $$("#runs-table tr[data-run]")) tr.classList.toggle("selected", Number(tr.dataset.run) === id);
   const host = $("#report-panel");
-  if (!quiet) host.innerHTML = '<p class="muted">Loading the report…</p>';
+  if (!quiet) fill(host, muted("Loading the report…"));
   let rep;
   try {
     rep = await get(`/runs/${id}/report`);
   } catch (err) {
-    host.innerHTML = `<p class="field-error">Run ${esc(id)}: ${esc(err.message)}</p>`;
+    fill(host, h("p", { className: "field-error" }, `Run ${id}: ${err.message}`));
     return;
   }
   if (hist.reportId !== id) return;
-  const body = rep.waypoints.length ? tableII(rep) : pointsReport(rep);
-  host.innerHTML = `<div class="toolbar"><h2 id="report-title">Run ${rep.run_id}${rep.label ? ` — ${esc(rep.label)}` : ""}</h2>
-      ${outcome(rep)}<span class="spacer"></span>
-      <a class="button small" href="#run/${rep.run_id}">Live view</a>
-      ${rep.waypoints.length ? '<button class="small" id="report-reuse">Waypoints to Plan</button>' : ""}</div>
-    <p id="report-meta">${esc(KIND[rep.kind] || rep.kind)} · load ${f1(rep.load_g)} g planned`
-    + (rep.true_load_g !== null && rep.true_load_g !== undefined && Math.abs(rep.true_load_g - rep.load_g) > 1e-6
-      ? ` · <b class="true-load">the simulated arm carried ${f1(rep.true_load_g)} g</b>` : "")
-    + `${rep.method ? ` · ${esc(rep.method)}` : ""}${rep.policy ? ` (${esc(rep.policy)})` : ""} · model ${esc(rep.model_hash)}`
-    + `${rep.rig ? ` · rig ${esc(rep.rig)}` : ""} · settle ${fmt(rep.settle_s, 2)} s`
-    + `${rep.kind === "feedback" ? ` · loop closed to ${f2(1000 * rep.controller.tolerance_m)} mm, at most ${rep.controller.max_corrections} corrections` : ""}</p>
-    ${rep.reason ? `<p class="reason">Reason: ${esc(rep.reason)}</p>` : ""}
-    ${body}
-    <p class="downloads">Download:
-      <a href="/runs/${rep.run_id}/report?format=csv" download="run-${rep.run_id}-report.csv" id="dl-report-csv">report CSV</a> ·
-      <a href="/runs/${rep.run_id}/report?format=md" download="run-${rep.run_id}-report.md" id="dl-report-md">report Markdown</a> ·
-      <a href="/runs/${rep.run_id}/export?format=csv" download="run-${rep.run_id}.csv" id="dl-export-csv">all steps CSV</a> ·
-      <a href="/runs/${rep.run_id}/export?format=json" download="run-${rep.run_id}.json">everything JSON</a> ·
-      <a href="/runs/${rep.run_id}/export?format=hdf5" download="run-${rep.run_id}.h5">HDF5</a></p>`;
+  const run = Number(rep.run_id);
+  const reuse = rep.waypoints.length ? h("button", { className: "small", id: "report-reuse" }, "Waypoints to Plan") : null;
+  const carried = rep.true_load_g !== null && rep.true_load_g !== undefined && Math.abs(rep.true_load_g - rep.load_g) > 1e-6;
+  fill(host,
+    h("div", { className: "toolbar" }, h("h2", { id: "report-title" }, `Run ${run}${rep.label ? ` — ${rep.label}` : ""}`),
+      outcome(rep), h("span", { className: "spacer" }), h("a", { className: "button small", href: `#run/${run}` }, "Live view"), reuse),
+    h("p", { id: "report-meta" }, `${KIND[rep.kind] || rep.kind} · load ${f1(rep.load_g)} g planned`,
+      carried ? [" · ", h("b", { className: "true-load" }, `the simulated arm carried ${f1(rep.true_load_g)} g`)] : null,
+      `${rep.method ? ` · ${rep.method}` : ""}${rep.policy ? ` (${rep.policy})` : ""} · model ${rep.model_hash}`
+      + `${rep.rig ? ` · rig ${rep.rig}` : ""} · settle ${fmt(rep.settle_s, 2)} s`
+      + `${rep.kind === "feedback" ? ` · loop closed to ${f2(1000 * rep.controller.tolerance_m)} mm, at most ${rep.controller.max_corrections} corrections` : ""}`),
+    rep.reason ? h("p", { className: "reason" }, `Reason: ${rep.reason}`) : null,
+    rep.waypoints.length ? tableII(rep) : pointsReport(rep),
+    h("p", { className: "downloads" }, "Download: ",
+      download(`/runs/${run}/report?format=csv`, `run-${run}-report.csv`, "report CSV", "dl-report-csv"), " · ",
+      download(`/runs/${run}/report?format=md`, `run-${run}-report.md`, "report Markdown", "dl-report-md"), " · ",
+      download(`/runs/${run}/export?format=csv`, `run-${run}.csv`, "all steps CSV", "dl-export-csv"), " · ",
+      download(`/runs/${run}/export?format=json`, `run-${run}.json`, "everything JSON"), " · ",
+      download(`/runs/${run}/export?format=hdf5`, `run-${run}.h5`, "HDF5")));
   if (rep.waypoints.length) {
     hist.plot = rep.waypoints.map((r) => ({ number: r.number, reachable: r.reachable,
       predicted: r.predicted_error_cm, measured: r.measured_error_cm,
       open_loop: rep.kind === "feedback" ? r.open_loop_error_cm : null }));
     renderWaypointErrors($("#report-plot"), hist.plot);
-    $("#report-reuse").addEventListener("click", () => emit("use-plan-input",
+    reuse.addEventListener("click", () => emit("use-plan-input",
       { waypoints_cm: rep.waypoints.map((r) => r.target_cm), load_g: rep.load_g }));
   }
   const useLoad = $("#report-use-load");
@@ -100,42 +107,41 @@ export async function showReport(id, quiet = false) {
 function tableII(rep) {
   const s = rep.summary;
   const fb = rep.kind === "feedback";
-  const rows = rep.waypoints.map((r) => `<tr class="${r.reachable ? "" : "unreachable"}${r.on_target ? "" : " miss"}"><td class="num">${r.number}</td>
-    <td class="mono">${cmList(r.target_cm)}</td><td>${esc(r.half)}</td>
-    <td class="mono">${f2(r.bend_kpa)} / ${f2(r.rot1_kpa)} / ${f2(r.rot2_kpa)}</td><td class="num">${r.steps}</td>
-    <td class="num${r.on_target ? "" : " bad"}" title="${r.on_target ? "" : "beyond the plan's tolerance: a miss"}">${f2(r.predicted_error_cm)}</td>
-    <td class="mono">${cmList(r.measured_tip_cm)}</td>
-    <td class="num">${f2(r.measured_error_cm)}</td><td class="num">${f2(r.measured_vs_predicted_cm)}</td>`
-    + (fb ? `<td class="num">${f2(r.open_loop_error_cm)}</td><td class="num" title="${esc((r.errors_cm || []).map((e) => e.toFixed(2)).join(" → "))} cm">${r.corrections}</td>` : "")
-    + `<td class="num">${r.n_samples}</td>
-    <td>${r.reachable ? "yes" : `no (${f2(r.nearest_distance_cm)} cm away)`}</td></tr>`).join("");
-  return `<h3>Table II: measured against predicted</h3>
-    <div class="table-wrap" id="report-wrap"><table class="data report" id="report-table"><thead><tr><th class="num">#</th><th>target (cm)</th><th>half</th>
-      <th>bend / rot1 / rot2 (kPa)</th><th class="num">steps</th><th class="num">predicted error (cm)</th><th>measured tip (cm)</th>
-      <th class="num">measured error (cm)</th><th class="num">measured − predicted (cm)</th>`
-    + (fb ? '<th class="num">open-loop error (cm)</th><th class="num" title="corrections">corr.</th>' : "")
-    + `<th class="num" title="samples averaged">n</th><th>reachable</th></tr></thead>
-      <tbody>${rows}</tbody></table></div>
-    <p id="report-summary">Reachable waypoints: ${s.n_reachable} of ${s.n_waypoints} (${s.n_measured} measured).
-      Predicted error <b>${meanSd(s.predicted_error_mean_cm, s.predicted_error_std_cm)} cm</b>;
-      measured error <b>${meanSd(s.measured_error_mean_cm, s.measured_error_std_cm)} cm</b>
-      ${fb ? `(open loop ${meanSd(s.open_loop_error_mean_cm, s.open_loop_error_std_cm)} cm, ${plural(s.corrections, "correction")}) ` : ""}
-      (mean ± sample standard deviation over the reachable waypoints; the sd only where there are two or more).</p>
-    <h3>Predicted against measured error, per waypoint</h3><div id="report-plot" class="chart"></div>`;
+  const rows = rep.waypoints.map((r) => h("tr", { className: `${r.reachable ? "" : "unreachable"}${r.on_target ? "" : " miss"}` },
+    cell(r.number, "num"), cell(cmList(r.target_cm), "mono"), cell(r.half),
+    cell(`${f2(r.bend_kpa)} / ${f2(r.rot1_kpa)} / ${f2(r.rot2_kpa)}`, "mono"), cell(r.steps, "num"),
+    h("td", { className: `num${r.on_target ? "" : " bad"}`, title: r.on_target ? "" : "beyond the plan's tolerance: a miss" }, f2(r.predicted_error_cm)),
+    cell(cmList(r.measured_tip_cm), "mono"), cell(f2(r.measured_error_cm), "num"), cell(f2(r.measured_vs_predicted_cm), "num"),
+    fb ? [cell(f2(r.open_loop_error_cm), "num"),
+      h("td", { className: "num", title: `${(r.errors_cm || []).map((e) => Number(e).toFixed(2)).join(" → ")} cm` }, r.corrections)] : null,
+    cell(r.n_samples, "num"), cell(r.reachable ? "yes" : `no (${f2(r.nearest_distance_cm)} cm away)`)));
+  const n = (text, title) => [text, { className: "num", title }];
+  return [h("h3", {}, "Table II: measured against predicted"),
+    h("div", { className: "table-wrap", id: "report-wrap" }, table({ className: "data report", id: "report-table" },
+      [n("#"), "target (cm)", "half", "bend / rot1 / rot2 (kPa)", n("steps"), n("predicted error (cm)"), "measured tip (cm)",
+        n("measured error (cm)"), n("measured − predicted (cm)"), ...(fb ? [n("open-loop error (cm)"), n("corr.", "corrections")] : []),
+        n("n", "samples averaged"), "reachable"], rows)),
+    h("p", { id: "report-summary" }, `Reachable waypoints: ${s.n_reachable} of ${s.n_waypoints} (${s.n_measured} measured). Predicted error `,
+      h("b", {}, `${meanSd(s.predicted_error_mean_cm, s.predicted_error_std_cm)} cm`), "; measured error ",
+      h("b", {}, `${meanSd(s.measured_error_mean_cm, s.measured_error_std_cm)} cm`),
+      fb ? ` (open loop ${meanSd(s.open_loop_error_mean_cm, s.open_loop_error_std_cm)} cm, ${plural(s.corrections, "correction")})` : "",
+      " (mean ± sample standard deviation over the reachable waypoints; the sd only where there are two or more)."),
+    h("h3", {}, "Predicted against measured error, per waypoint"), h("div", { id: "report-plot", className: "chart" })];
 }
 
 /** A calibration session's or a load estimate's report: its measured points, what came of them. */
 function pointsReport(rep) {
-  const fits = (rep.fits || []).map((f) => `<li>model <a href="#calibrate/${esc(f.model)}">${esc(f.model)}</a>: rms ${fmt(1000 * f.rms_before_m, 2)} mm before,
-    ${fmt(1000 * f.rms_m, 2)} mm after, held out ${f.kfold_rms_m === null ? "–" : `${fmt(1000 * f.kfold_rms_m, 2)} mm`} (${f.n_points} points)</li>`).join("");
+  const fits = (rep.fits || []).map((f) => h("li", {}, "model ", h("a", { href: `#calibrate/${encodeURIComponent(f.model)}` }, f.model),
+    `: rms ${fmt(1000 * f.rms_before_m, 2)} mm before, ${fmt(1000 * f.rms_m, 2)} mm after, held out `
+    + `${f.kfold_rms_m === null ? "–" : `${fmt(1000 * f.kfold_rms_m, 2)} mm`} (${f.n_points} points)`));
   const estimate = Number.isFinite(rep.load_estimate_g)
-    ? `<p>Load estimate <b>${meanSd(rep.load_estimate_g, rep.load_estimate_sd_g)} g</b> on model ${esc(rep.model)}.
-      <button class="small" id="report-use-load" type="button">Use as the plan's load</button></p>` : "";
-  const rows = rep.points.map((p, i) => `<tr><td class="num">${i + 1}</td><td class="num">${p.step + 1}</td>
-    <td class="mono">${f2(p.bend_kpa)} / ${f2(p.rot1_kpa)} / ${f2(p.rot2_kpa)}</td><td class="mono">${cmList(p.measured_tip_cm)}</td></tr>`).join("");
-  return `${estimate}${fits ? `<h3>Models fitted to it</h3><ul>${fits}</ul>` : ""}
-    <h3>Measured points</h3><div class="table-wrap scroll"><table class="data" id="report-table"><thead><tr><th class="num">#</th><th class="num">step</th>
-    <th>bend / rot1 / rot2 (kPa)</th><th>measured tip (cm)</th></tr></thead><tbody>${rows}</tbody></table></div>`;
+    ? h("p", {}, "Load estimate ", h("b", {}, `${meanSd(rep.load_estimate_g, rep.load_estimate_sd_g)} g`), ` on model ${rep.model}. `,
+      h("button", { className: "small", id: "report-use-load", type: "button" }, "Use as the plan's load")) : null;
+  const rows = rep.points.map((p, i) => h("tr", {}, cell(i + 1, "num"), cell(p.step + 1, "num"),
+    cell(`${f2(p.bend_kpa)} / ${f2(p.rot1_kpa)} / ${f2(p.rot2_kpa)}`, "mono"), cell(cmList(p.measured_tip_cm), "mono")));
+  return [estimate, fits.length ? [h("h3", {}, "Models fitted to it"), h("ul", {}, fits)] : null,
+    h("h3", {}, "Measured points"), h("div", { className: "table-wrap scroll" }, table({ className: "data", id: "report-table" },
+      [["#", { className: "num" }], ["step", { className: "num" }], "bend / rot1 / rot2 (kPa)", "measured tip (cm)"], rows))];
 }
 
 // -- several runs side by side ----------------------------------------------------------------
@@ -149,35 +155,40 @@ export async function showComparison(ids) {
   for (const c of $$("#runs-table input[data-cmp]")) c.checked = hist.selected.has(Number(c.dataset.cmp));
   renderCompareButton();
   const host = $("#report-panel");
-  host.innerHTML = '<p class="muted">Loading the comparison…</p>';
+  fill(host, muted("Loading the comparison…"));
   const q = ids.join(",");
-  let table;
+  let table_;
   try {
-    table = await get(`/reports?runs=${q}`);
+    table_ = await get(`/reports?runs=${q}`);
   } catch (err) {
-    host.innerHTML = `<p class="field-error">Runs ${esc(q)}: ${esc(err.message)}</p>`;
+    fill(host, h("p", { className: "field-error" }, `Runs ${q}: ${err.message}`));
     return;
   }
   if (hist.compare !== ids) return;
-  const runs = table.runs;
-  const head1 = runs.map((r) => `<th colspan="3" class="group" data-run="${r.run_id}">run ${r.run_id}${r.label ? ` — ${esc(r.label)}` : ""}<br>
-    <span class="muted">${loadText(r.load_g, r.true_load_g)} g · ${esc(r.method || r.kind)}${r.policy ? ` (${esc(r.policy)})` : ""}</span></th>`).join("");
-  const head2 = runs.map(() => '<th class="group-start">bend / rot (kPa)</th><th class="num">predicted (cm)</th><th class="num">measured (cm)</th>').join("");
-  const rows = table.waypoints.map((w) => `<tr><td class="num">${w.number}</td>${w.runs.map((c) => (c === null
-    ? '<td class="group-start"></td><td></td><td></td>'
-    : `<td class="mono group-start">${f2(c.bend_kpa)} / ${f2(c.rot1_kpa || c.rot2_kpa)}</td>`
-      + `<td class="num${c.on_target ? "" : " bad"}">${f2(c.predicted_error_cm)}</td>`
-      + `<td class="num">${f2(c.measured_error_cm)}${c.reachable ? "" : " *"}</td>`)).join("")}</tr>`).join("");
-  const summary = `<tr class="summary"><td>mean ± sd</td>${runs.map((r) => `<td class="group-start muted">${r.n_reachable} reachable</td>`
-    + `<td class="num">${meanSd(r.predicted_error_mean_cm, r.predicted_error_std_cm)}</td>`
-    + `<td class="num">${meanSd(r.measured_error_mean_cm, r.measured_error_std_cm)}</td>`).join("")}</tr>`;
-  host.innerHTML = `<div class="toolbar"><h2 id="compare-title">Table II: runs ${esc(runs.map((r) => r.run_id).join(", "))} side by side</h2></div>
-    <div class="table-wrap" id="compare-wrap"><table class="data report" id="compare-table"><thead><tr><th rowspan="2" class="num">#</th>${head1}</tr>
-      <tr>${head2}</tr></thead><tbody>${rows}${summary}</tbody></table></div>
-    <p class="muted small">Per waypoint, each run's planned pressures (bend and the rotating FREE in use) and its predicted and measured
-      errors; * unreachable; red: beyond the plan's tolerance. Mean ± sample sd over the reachable waypoints (the sd only where there are two or more).</p>
-    <p class="downloads">Download: <a id="dl-compare-csv" href="/reports?runs=${q}&format=csv" download="runs-${q.replace(/,/g, "-")}.csv">CSV</a> ·
-      <a id="dl-compare-md" href="/reports?runs=${q}&format=md" download="runs-${q.replace(/,/g, "-")}.md">Markdown</a></p>`;
+  const runs = table_.runs;
+  const head1 = runs.map((r) => h("th", { colSpan: 3, className: "group", dataset: { run: r.run_id } },
+    `run ${r.run_id}${r.label ? ` — ${r.label}` : ""}`, h("br"),
+    h("span", { className: "muted" }, loadText(r.load_g, r.true_load_g), ` g · ${r.method || r.kind}${r.policy ? ` (${r.policy})` : ""}`)));
+  const head2 = runs.flatMap(() => [h("th", { className: "group-start" }, "bend / rot (kPa)"),
+    h("th", { className: "num" }, "predicted (cm)"), h("th", { className: "num" }, "measured (cm)")]);
+  const rows = table_.waypoints.map((w) => h("tr", {}, cell(w.number, "num"), w.runs.map((c) => (c === null
+    ? [cell("", "group-start"), cell(""), cell("")]
+    : [cell(`${f2(c.bend_kpa)} / ${f2(c.rot1_kpa || c.rot2_kpa)}`, "mono group-start"),
+      cell(f2(c.predicted_error_cm), `num${c.on_target ? "" : " bad"}`),
+      cell(`${f2(c.measured_error_cm)}${c.reachable ? "" : " *"}`, "num")]))));
+  const summary = h("tr", { className: "summary" }, cell("mean ± sd"), runs.map((r) => [cell(`${r.n_reachable} reachable`, "group-start muted"),
+    cell(meanSd(r.predicted_error_mean_cm, r.predicted_error_std_cm), "num"),
+    cell(meanSd(r.measured_error_mean_cm, r.measured_error_std_cm), "num")]));
+  const files = `runs-${q.replace(/,/g, "-")}`;
+  fill(host,
+    h("div", { className: "toolbar" }, h("h2", { id: "compare-title" }, `Table II: runs ${runs.map((r) => r.run_id).join(", ")} side by side`)),
+    h("div", { className: "table-wrap", id: "compare-wrap" }, h("table", { className: "data report", id: "compare-table" },
+      h("thead", {}, h("tr", {}, h("th", { rowSpan: 2, className: "num" }, "#"), head1), h("tr", {}, head2)),
+      h("tbody", {}, rows, summary))),
+    muted("Per waypoint, each run's planned pressures (bend and the rotating FREE in use) and its predicted and measured "
+      + "errors; * unreachable; red: beyond the plan's tolerance. Mean ± sample sd over the reachable waypoints (the sd only where there are two or more).", true),
+    h("p", { className: "downloads" }, "Download: ", download(`/reports?runs=${q}&format=csv`, `${files}.csv`, "CSV", "dl-compare-csv"), " · ",
+      download(`/reports?runs=${q}&format=md`, `${files}.md`, "Markdown", "dl-compare-md")));
 }
 
 // -- wiring ------------------------------------------------------------------------------------

@@ -12,10 +12,11 @@ import { get, post } from "./api.js";
 import { renderPressureChart } from "./chart.js";
 import { authed, clearErrors, confirmDialog, showApiError, showFieldError } from "./forms.js";
 import { pollRig } from "./rig.js";
+import { fill, h, table } from "./dom.js";
 import {
-  $, $$, backbone, cmOf, emit, esc, f1, f2, field, fieldDefault, fmt, modelName, on, parseNumber, plural, state,
+  $, $$, backbone, cmOf, emit, f1, f2, field, fieldDefault, fmt, modelName, on, parseNumber, plural, state,
 } from "./state.js";
-import { LEGEND, View3D, pathLayer, waypointLayer } from "./view3d.js";
+import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
 import { addWaypointM, initWaypoints, renderWaypointTable, setWaypoints, typedCm, waypointsM } from "./waypoints.js";
 
 /** The paper's Table II waypoints, cm (the model's tips at its 0 g pressures). Data, not limits. */
@@ -108,8 +109,8 @@ function renderPlanOutputs() {
   $("#view-plan").classList.remove("stale");
   renderPressureChart($("#plan-chart"), p, { limits: state.limits });
   $("#chart-caption").textContent = `(${plural(p.steps.length, "step")}, load ${f1(p.load_g)} g, ${p.method})`;
-  $("#plan-table").innerHTML = planTableHtml(p);
-  $("#plan-warnings").innerHTML = (p.warnings || []).map((w) => `<li>${esc(w)}</li>`).join("");
+  fill($("#plan-table"), planTable(p));
+  fill($("#plan-warnings"), (p.warnings || []).map((w) => h("li", {}, w)));
   $("#plan-warnings").hidden = !(p.warnings || []).length;
   renderPlanCells();
   render3d();
@@ -137,24 +138,24 @@ function renderPlanCells() {
   }
 }
 
-function planTableHtml(p) {
-  const rows = p.waypoints.map((w) => `<tr class="${w.on_target ? "" : "miss"}${w.index === plan.selected ? " selected" : ""}" data-wp="${w.index}" tabindex="0">
-    <td class="num">${w.index + 1}</td><td class="mono">${cmOf(w.target_m)}</td><td>${w.half}</td>
-    <td class="mono">${f1(w.bend_kpa)} / ${f1(w.rot1_kpa)} / ${f1(w.rot2_kpa)}</td>
-    <td class="num">${w.n_steps} <span class="muted">(${w.first_step + 1}–${w.first_step + w.n_steps})</span></td>
-    <td class="num">${w.optimal_steps ?? "–"}</td><td class="num">${w.exact_steps ?? "–"}</td>
-    <td class="mono">${cmOf(w.predicted_tip_m)}</td>
-    <td class="num predicted">${f2(100 * w.predicted_error_m)}</td>
-    <td class="${w.on_target ? "ok" : "bad"}">${w.on_target ? "yes" : `<b>misses by ${f2(100 * w.predicted_error_m)} cm</b>`}</td>
-    <td>${w.reachable ? "yes" : `<b>no</b>: nearest ${cmOf(w.nearest_reachable_m)}, ${f2(100 * w.nearest_distance_m)} cm away`}</td></tr>`).join("");
-  return `<div class="table-wrap"><table class="data report clickable" id="plan-waypoints"><thead><tr><th>#</th><th>target (cm)</th><th>half</th>
-    <th>bend / rot1 / rot2 (kPa)</th><th title="the steps this plan takes to the waypoint (venting included), and which">steps</th>
-    <th title="Table I's optimum: the fewest actions from where the leg starts to any lattice point within 1 cm of the target (venting excluded)">optimum (Table I)</th>
-    <th title="the exact planner's actions to the nearest lattice point (it goes all the way, not to 1 cm)">exact planner</th>
-    <th>predicted tip (cm)</th><th>predicted error (cm)</th><th>within ${f2(100 * p.tolerance_m)} cm</th>
-    <th>reachable</th></tr></thead><tbody>${rows}</tbody></table></div>
-    <p class="muted small">Optimum: as Table I, the fewest actions to any lattice point within 1 cm of the target; exact planner: its actions to the nearest lattice point.
-    Click a row to draw the arm at that waypoint. Model ${esc(p.model_hash)} · lattice ${esc(p.lattice_hash)}${p.policy_hash ? ` · policy ${esc(p.policy_hash.slice(0, 12))}` : ""}</p>`;
+function planTable(p) {
+  const cell = (content, className = "") => h("td", { className }, content);
+  const rows = p.waypoints.map((w) => h("tr", { className: `${w.on_target ? "" : "miss"}${w.index === plan.selected ? " selected" : ""}`,
+    dataset: { wp: w.index }, tabIndex: 0 },
+  cell(w.index + 1, "num"), cell(cmOf(w.target_m), "mono"), cell(w.half),
+  cell(`${f1(w.bend_kpa)} / ${f1(w.rot1_kpa)} / ${f1(w.rot2_kpa)}`, "mono"),
+  cell([`${w.n_steps} `, h("span", { className: "muted" }, `(${w.first_step + 1}–${w.first_step + w.n_steps})`)], "num"),
+  cell(w.optimal_steps ?? "–", "num"), cell(w.exact_steps ?? "–", "num"), cell(cmOf(w.predicted_tip_m), "mono"),
+  cell(f2(100 * w.predicted_error_m), "num predicted"),
+  cell(w.on_target ? "yes" : h("b", {}, `misses by ${f2(100 * w.predicted_error_m)} cm`), w.on_target ? "ok" : "bad"),
+  cell(w.reachable ? "yes" : [h("b", {}, "no"), `: nearest ${cmOf(w.nearest_reachable_m)}, ${f2(100 * w.nearest_distance_m)} cm away`])));
+  return [h("div", { className: "table-wrap" }, table({ className: "data report clickable", id: "plan-waypoints" }, ["#", "target (cm)", "half",
+    "bend / rot1 / rot2 (kPa)", ["steps", { title: "the steps this plan takes to the waypoint (venting included), and which" }],
+    ["optimum (Table I)", { title: "Table I's optimum: the fewest actions from where the leg starts to any lattice point within 1 cm of the target (venting excluded)" }],
+    ["exact planner", { title: "the exact planner's actions to the nearest lattice point (it goes all the way, not to 1 cm)" }],
+    "predicted tip (cm)", "predicted error (cm)", `within ${f2(100 * p.tolerance_m)} cm`, "reachable"], rows)),
+  h("p", { className: "muted small" }, "Optimum: as Table I, the fewest actions to any lattice point within 1 cm of the target; exact planner: its actions to the nearest lattice point. "
+    + `Click a row to draw the arm at that waypoint. Model ${p.model_hash} · lattice ${p.lattice_hash}${p.policy_hash ? ` · policy ${p.policy_hash.slice(0, 12)}` : ""}`)];
 }
 
 // -- the 3D view ------------------------------------------------------------------------------
@@ -245,10 +246,10 @@ function renderModelNote() {
   const name = modelName();
   const card = state.models.find((m) => m.name === name);
   const fitted = card && card.provenance && card.provenance.kind === "fitted";
-  $("#model-note").innerHTML = `<b id="plan-model">${esc(name)}</b>`
-    + (state.model && state.health && state.model !== state.health.model ? " (chosen in Calibrate)" : " (the service's model in use)")
-    + (fitted ? ` · fitted to runs ${esc((card.provenance.runs || []).join(", "))}` : "")
-    + ' · <a href="#calibrate">choose…</a>';
+  fill($("#model-note"), h("b", { id: "plan-model" }, name),
+    state.model && state.health && state.model !== state.health.model ? " (chosen in Calibrate)" : " (the service's model in use)",
+    fitted ? ` · fitted to runs ${(card.provenance.runs || []).join(", ")}` : "",
+    " · ", h("a", { href: "#calibrate" }, "choose…"));
 }
 
 /** Beside the load: what the simulated arm really carries when the rig file pins it. */
@@ -257,16 +258,18 @@ function renderSimArm() {
   const box = $("#sim-arm-note");
   const load = parseNumber($("#load").value);
   const notes = [];
+  let pinned = false;
   if (sim && sim.load_pinned) {
     const differs = !Number.isFinite(load) || Math.abs(sim.true_load_g - load) > 1e-6;
-    notes.push(differs ? `<span class="true-load">The simulated arm carries <b>${f1(sim.true_load_g)} g</b> whatever is planned `
-      + `(the rig file pins it); planned: ${Number.isFinite(load) ? `${f1(load)} g` : "–"}.</span>`
+    notes.push(differs ? h("span", { className: "true-load" }, "The simulated arm carries ", h("b", {}, `${f1(sim.true_load_g)} g`),
+      ` whatever is planned (the rig file pins it); planned: ${Number.isFinite(load) ? `${f1(load)} g` : "–"}.`)
       : `The simulated arm carries the planned ${f1(sim.true_load_g)} g (pinned by the rig file).`);
+    pinned = differs;
   }
   if (sim && !sim.is_model_in_use) notes.push("The simulated arm is an arm of its own (the rig file's [arm]), not the model in use.");
-  box.innerHTML = notes.join(" ");
+  fill(box, notes.map((n, i) => (i ? [" ", n] : n)));
   box.hidden = !notes.length;
-  box.classList.toggle("warn", Boolean(sim && sim.load_pinned && notes[0].includes("whatever")));
+  box.classList.toggle("warn", pinned);
 }
 
 // -- runs and load estimates ---------------------------------------------------------------------
@@ -353,10 +356,11 @@ async function startLoadEstimate() {
 /** A finished load estimate (run.js): offer it beside the load field. */
 function showEstimate(est) {
   plan.estimate = est;
-  $("#estimate-result").innerHTML = `Estimated <b>${f2(est.load_g)}${est.sd_g !== null && est.sd_g !== undefined ? ` ± ${f2(est.sd_g)}` : ""} g</b>`
-    + ` (run ${est.run_id}) <button class="small" id="estimate-use" type="button">Use it</button>`;
+  const use = h("button", { className: "small", id: "estimate-use", type: "button" }, "Use it");
+  fill($("#estimate-result"), "Estimated ", h("b", {}, `${f2(est.load_g)}${est.sd_g !== null && est.sd_g !== undefined ? ` ± ${f2(est.sd_g)}` : ""} g`),
+    ` (run ${est.run_id}) `, use);
   $("#estimate-result").hidden = false;
-  $("#estimate-use").addEventListener("click", () => setLoad(est.load_g));
+  use.addEventListener("click", () => setLoad(est.load_g));
 }
 
 function setLoad(g) {
@@ -375,8 +379,8 @@ export function initPlan() {
     },
   });
   initWaypoints({ changed: inputsChanged, rendered: renderPlanCells, enter: doPlan });
-  $("#plan-legend").innerHTML = LEGEND.lattice + LEGEND.marks
-    + '<span class="muted">axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom at the cursor · double-click: reset</span>';
+  fill($("#plan-legend"), legend("lattice", "marks"),
+    h("span", { className: "muted" }, "axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom at the cursor · double-click: reset"));
   for (const b of $$("#view-plan [data-preset]")) b.addEventListener("click", () => plan.view.preset(b.dataset.preset));
   $("#show-rot1").addEventListener("change", (e) => plan.view.setHalfVisible("rot1", e.target.checked));
   $("#show-rot2").addEventListener("change", (e) => plan.view.setHalfVisible("rot2", e.target.checked));
@@ -431,9 +435,9 @@ export function initPlan() {
 
 /** Once the service has said its limits and defaults (GET /health, /openapi.json). */
 export function planReady() {
-  const h = state.health;
-  $("#load-hint").textContent = `0–${h.load_max_g} g on the tip`;
-  $("#settle").placeholder = `rig default ${h.settle_s} s`;
+  const health = state.health;
+  $("#load-hint").textContent = `0–${health.load_max_g} g on the tip`;
+  $("#settle").placeholder = `rig default ${health.settle_s} s`;
   const tol = fieldDefault("PlanRequest", "tolerance_m");
   if (tol !== undefined && $("#tolerance").value === "") $("#tolerance").value = String(100 * tol);
   const tf = field("PlanRequest", "tolerance_m");
@@ -444,7 +448,7 @@ export function planReady() {
   if (fc !== undefined) $("#fb-corrections").value = String(fc);
   const methods = field("FeedbackRequest", "method").enum || [];
   if (methods.length) {
-    $("#fb-method").innerHTML = methods.map((m) => `<option value="${esc(m)}">${esc(m)}</option>`).join("");
+    fill($("#fb-method"), methods.map((m) => h("option", { value: m }, m)));
     const d = fieldDefault("FeedbackRequest", "method");
     if (d) $("#fb-method").value = d;
   }

@@ -9,7 +9,8 @@
 
 import { get, request } from "./api.js";
 import { authed, confirmDialog } from "./forms.js";
-import { $, LIVE, emit, esc, f1, showBanner, state } from "./state.js";
+import { fill, h } from "./dom.js";
+import { $, LIVE, emit, f1, showBanner, state } from "./state.js";
 
 const RIG_POLL_MS = 1000;
 const CHANNELS = ["bend", "rot1", "rot2"];
@@ -120,19 +121,22 @@ export function renderGauges(host, setpoint = null) {
   const limits = state.limits || {};
   const applied = rig && rig.connected ? rig.applied_kpa : null;
   const measured = rig && rig.connected ? rig.measured_kpa : null;
-  host.innerHTML = CHANNELS.map((c) => {
+  const gauges = CHANNELS.map((c) => {
     const v = applied ? applied[c] : null;
     const m = measured && Number.isFinite(measured[c]) ? measured[c] : null;
     const lim = limits[c];
     const pct = (x) => (lim ? Math.min(100, Math.max(0, (100 * x) / lim)) : 0);
-    return `<div class="gauge" data-channel="${c}" data-kpa="${v === null ? "" : f1(v)}"><span class="name">${c}</span>`
-      + `<span class="bar"><i class="${c}" style="width:${v === null ? 0 : pct(v)}%"></i>`
-      + (m === null ? "" : `<b class="measured" style="left:${pct(m)}%" title="measured ${f1(m)} kPa"></b>`)
-      + `</span><span class="mono val">${v === null ? "–" : `${f1(v)} kPa`}${m === null ? "" : ` <span class="muted">(${f1(m)})</span>`}`
-      + `${setpoint ? ` <span class="muted" title="the run's last setpoint">→ ${f1(setpoint[c])}</span>` : ""}</span></div>`;
-  }).join("") + `<p class="muted small">${rig && rig.connected ? (rig.vented ? "Vented: " : "") : "Rig not connected. "}`
+    return h("div", { className: "gauge", dataset: { channel: c, kpa: v === null ? "" : f1(v) } },
+      h("span", { className: "name" }, c),
+      h("span", { className: "bar" }, h("i", { className: c, style: { width: `${v === null ? 0 : pct(v)}%` } }),
+        m === null ? null : h("b", { className: "measured", style: { left: `${pct(m)}%` }, title: `measured ${f1(m)} kPa` })),
+      h("span", { className: "mono val" }, v === null ? "–" : `${f1(v)} kPa`,
+        m === null ? null : [" ", h("span", { className: "muted" }, `(${f1(m)})`)],
+        setpoint ? [" ", h("span", { className: "muted", title: "the run's last setpoint" }, `→ ${f1(setpoint[c])}`)] : null));
+  });
+  fill(host, gauges, h("p", { className: "muted small" }, `${rig && rig.connected ? (rig.vented ? "Vented: " : "") : "Rig not connected. "}`
     + `what the bridge applies now, in brackets and as a tick what the regulators measure${setpoint ? ", after the arrow the run's setpoint" : ""} `
-    + `(limits ${esc(CHANNELS.map((c) => f1(limits[c])).join(" / "))} kPa)</p>`;
+    + `(limits ${CHANNELS.map((c) => f1(limits[c])).join(" / ")} kPa)`));
 }
 
 export function initRig() {

@@ -14,10 +14,11 @@ import { renderErrorChart, renderPressureChart } from "./chart.js";
 import { authed, clearErrors, showApiError } from "./forms.js";
 import { initReading, renderReading } from "./reading.js";
 import { pollRig, renderGauges } from "./rig.js";
+import { fill, h, table } from "./dom.js";
 import {
-  $, LIVE, backbone, cmOf, dist, duration, emit, esc, f1, f2, modelOfHash, on, plural, showBanner, state,
+  $, LIVE, backbone, cmOf, dist, duration, emit, f1, f2, modelOfHash, on, plural, showBanner, state,
 } from "./state.js";
-import { LEGEND, View3D, pathLayer, waypointLayer } from "./view3d.js";
+import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
 
 const SAMPLE_ROWS = 300;
 const RENDER_MS = 120;          // events can come fast (a replay, a short settle): render at most this often
@@ -49,7 +50,7 @@ export async function openRun(id) {
   } catch (err) {
     $("#run-live").hidden = true;
     $("#run-empty").hidden = false;
-    $("#run-empty").innerHTML = `<p class="field-error">Run ${esc(id)}: ${esc(err.message)}</p>`;
+    fill($("#run-empty"), h("p", { className: "field-error" }, `Run ${id}: ${err.message}`));
     return;
   }
   if (state.run !== run) return;
@@ -212,8 +213,8 @@ function render() {
   for (const [, sp] of run.setpoints) if (sp.planStep !== null && sp.planStep !== undefined) applied.set(sp.planStep, sp.applied);
   const currentPlan = run.step !== null ? planStepOf(run, run.step) : null;
   renderPressureChart($("#run-chart"), plan, { limits: state.limits, applied, current: live ? currentPlan : null });
-  const events = run.events.slice(-80).reverse().map((e) => `<li><b>${esc(e.kind)}</b> ${esc(eventText(e))}</li>`).join("");
-  $("#run-events").innerHTML = events || '<li class="muted">waiting for events…</li>';
+  const events = run.events.slice(-80).reverse().map((e) => h("li", {}, h("b", {}, e.kind), ` ${eventText(e)}`));
+  fill($("#run-events"), events.length ? events : h("li", { className: "muted" }, "waiting for events…"));
   renderResult(run);
 }
 
@@ -222,11 +223,11 @@ function renderLoadNote(run) {
   const trueLoad = meta.true_load_g;
   const planned = run.info ? run.info.load_g : null;
   const differs = trueLoad !== null && trueLoad !== undefined && Math.abs(trueLoad - planned) > 1e-6;
-  $("#run-load").innerHTML = `load ${run.kind === "load_estimate" ? "unknown (estimated by this run)" : `${f1(planned)} g planned`}`
-    + (differs ? ` · <b class="true-load">the simulated arm carried ${f1(trueLoad)} g</b>` : "")
-    + (run.model ? ` · model ${esc(run.model)}` : "");
+  fill($("#run-load"), `load ${run.kind === "load_estimate" ? "unknown (estimated by this run)" : `${f1(planned)} g planned`}`,
+    differs ? [" · ", h("b", { className: "true-load" }, `the simulated arm carried ${f1(trueLoad)} g`)] : null,
+    run.model ? ` · model ${run.model}` : "");
   const warnings = meta.warnings || [];       // said when the run was made (a short settle)
-  $("#run-warnings").innerHTML = warnings.map((w) => `<li>${esc(w)}</li>`).join("");
+  fill($("#run-warnings"), warnings.map((w) => h("li", {}, w)));
   $("#run-warnings").hidden = warnings.length === 0;
 }
 
@@ -301,16 +302,16 @@ function renderCorrections(run) {
   const most = Math.max(c.max_corrections || 0, ...rows.map((r) => r.after.length));
   const tolCm = 100 * (c.tolerance_m || 0);
   $("#corrections-caption").textContent = `(tolerance ${f2(10 * tolCm)} mm, at most ${c.max_corrections} a waypoint, ${c.method || ""})`;
-  $("#corrections-table").innerHTML = `<table class="data" id="corrections"><thead><tr><th>#</th><th>open loop (cm)</th>`
-    + Array.from({ length: most }, (_, k) => `<th>after ${k + 1}</th>`).join("")
-    + "<th>corrections</th><th>final (cm)</th></tr></thead><tbody>"
-    + rows.map((r) => {
-      const final = r.after.length ? r.after[r.after.length - 1] : r.openLoop;
-      const ok = final !== null && final <= tolCm + 1e-9;
-      return `<tr data-wp="${r.w.index}"><td class="num">${r.w.index + 1}</td><td class="num">${f2(r.openLoop)}</td>`
-        + Array.from({ length: most }, (_, k) => `<td class="num">${k < r.after.length ? f2(r.after[k]) : ""}</td>`).join("")
-        + `<td class="num corrections-used">${r.after.length}</td><td class="num ${final === null ? "" : ok ? "ok" : "bad"}">${f2(final)}</td></tr>`;
-    }).join("") + "</tbody></table>";
+  const rows_ = rows.map((r) => {
+    const final = r.after.length ? r.after[r.after.length - 1] : r.openLoop;
+    const ok = final !== null && final <= tolCm + 1e-9;
+    return h("tr", { dataset: { wp: r.w.index } }, h("td", { className: "num" }, r.w.index + 1), h("td", { className: "num" }, f2(r.openLoop)),
+      Array.from({ length: most }, (_, k) => h("td", { className: "num" }, k < r.after.length ? f2(r.after[k]) : "")),
+      h("td", { className: "num corrections-used" }, r.after.length),
+      h("td", { className: `num ${final === null ? "" : ok ? "ok" : "bad"}` }, f2(final)));
+  });
+  fill($("#corrections-table"), table({ className: "data", id: "corrections" },
+    ["#", "open loop (cm)", ...Array.from({ length: most }, (_, k) => `after ${k + 1}`), "corrections", "final (cm)"], rows_));
 }
 
 function renderSamples(run) {
@@ -320,22 +321,25 @@ function renderSamples(run) {
   const rows = run.samples.slice(-SAMPLE_ROWS).map((s) => {
     const e = expected(run, s);
     const sp = run.setpoints.get(s.step) || {};
-    return `<tr class="${isLast(s) ? "at-waypoint" : ""}"><td class="num">${s.step + 1}</td><td class="num">${(plan.waypoints || []).length ? s.waypoint + 1 : "–"}</td>`
-      + `<td>${esc(sp.kind || "")}</td><td class="mono">${cmOf(s.tip)}</td><td class="mono"${e && e.what === "target" ? ' title="a correction: the target"' : ""}>${e ? cmOf(e.tip) : "–"}</td>`
-      + `<td class="num">${e ? f2(100 * dist(s.tip, e.tip)) : "–"}</td><td>${esc(s.source)}${s.n ? ` ×${s.n}` : ""}</td></tr>`;
-  }).reverse().join("");
-  $("#run-samples").innerHTML = run.samples.length
-    ? `<div class="scroll"><table class="data report" id="samples-table"><thead><tr><th>step</th><th>wp</th><th>kind</th><th>measured (cm)</th><th title="a correction's: the target">predicted (cm)</th><th class="num">|Δ| (cm)</th><th>source</th></tr></thead><tbody>${rows}</tbody></table></div>`
-      + `<p class="muted small">${run.samples.length > SAMPLE_ROWS ? `The last ${SAMPLE_ROWS} of ${run.samples.length} samples. ` : ""}`
-      + "Bold rows are the waypoints' last steps and corrections: those the report uses.</p>"
-    : '<p class="muted">No samples yet.</p>';
+    return h("tr", { className: isLast(s) ? "at-waypoint" : "" }, h("td", { className: "num" }, s.step + 1),
+      h("td", { className: "num" }, (plan.waypoints || []).length ? s.waypoint + 1 : "–"), h("td", {}, sp.kind || ""),
+      h("td", { className: "mono" }, cmOf(s.tip)),
+      h("td", { className: "mono", title: e && e.what === "target" ? "a correction: the target" : null }, e ? cmOf(e.tip) : "–"),
+      h("td", { className: "num" }, e ? f2(100 * dist(s.tip, e.tip)) : "–"), h("td", {}, `${s.source}${s.n ? ` ×${s.n}` : ""}`));
+  }).reverse();
+  fill($("#run-samples"), run.samples.length
+    ? [h("div", { className: "scroll" }, table({ className: "data report", id: "samples-table" }, ["step", "wp", "kind", "measured (cm)",
+      ["predicted (cm)", { title: "a correction's: the target" }], ["|Δ| (cm)", { className: "num" }], "source"], rows)),
+    h("p", { className: "muted small" }, `${run.samples.length > SAMPLE_ROWS ? `The last ${SAMPLE_ROWS} of ${run.samples.length} samples. ` : ""}`
+      + "Bold rows are the waypoints' last steps and corrections: those the report uses.")]
+    : h("p", { className: "muted" }, "No samples yet."));
   const points = run.samples.map((s) => {
     const e = expected(run, s);
     return e && { step: s.step, error_cm: 100 * dist(s.tip, e.tip), last: isLast(s), correction: e.what === "target" };
   }).filter(Boolean);
   const nCorr = [...run.setpoints.values()].filter((sp) => sp.kind === "correction").length;
   if (run.samples.length && !points.length) {
-    $("#run-error-chart").innerHTML = '<p class="muted small">Nothing to compare the samples with: this run\'s plan predicts no tips.</p>';
+    fill($("#run-error-chart"), h("p", { className: "muted small" }, "Nothing to compare the samples with: this run's plan predicts no tips."));
   } else {
     renderErrorChart($("#run-error-chart"), Math.max(plan.steps.length + nCorr, run.setpoints.size), points);
   }
@@ -379,28 +383,29 @@ async function loadEstimate(run) {
 
 function renderResult(run) {
   const box = $("#run-result");
+  const title = (text) => h("b", {}, text);
   if (run.kind === "calibration") {
     box.hidden = false;
-    box.innerHTML = `<b>A calibration session</b> (${f1(run.info.load_g)} g on the tip, ${plural(run.samples.length, "point")} measured). `
-      + `${run.ended ? 'Fit a model from it in <a href="#calibrate">Calibrate</a>.' : "Fit a model from it in Calibrate once it is done."}`;
+    fill(box, title("A calibration session"), ` (${f1(run.info.load_g)} g on the tip, ${plural(run.samples.length, "point")} measured). `,
+      run.ended ? ["Fit a model from it in ", h("a", { href: "#calibrate" }, "Calibrate"), "."] : "Fit a model from it in Calibrate once it is done.");
     return;
   }
   if (run.kind !== "load_estimate") { box.hidden = true; return; }
   box.hidden = false;
   const r = run.report;
   if (!run.ended || !r) {
-    box.innerHTML = "<b>Load estimate</b>: measuring the sag at the probe poses…";
+    fill(box, title("Load estimate"), ": measuring the sag at the probe poses…");
     return;
   }
   if (r.error || !Number.isFinite(r.load_estimate_g)) {
-    box.innerHTML = `<b>Load estimate</b>: ${esc(r.error || "none (the run did not finish)")}`;
+    fill(box, title("Load estimate"), `: ${r.error || "none (the run did not finish)"}`);
     return;
   }
   const sd = Number.isFinite(r.load_estimate_sd_g) ? ` ± ${f2(r.load_estimate_sd_g)}` : "";
-  box.innerHTML = `<b>Load estimate</b>: <span id="load-estimate" data-g="${r.load_estimate_g}">${f2(r.load_estimate_g)}${sd} g</span>`
-    + ` on model ${esc(r.model || "")}${Number.isFinite(r.rms_m) ? ` (rms of what remains ${f2(1000 * r.rms_m)} mm)` : ""}. `
-    + `<button id="use-estimate" class="primary small">Use ${f1(r.load_estimate_g)} g as the plan's load</button>`;
-  $("#use-estimate").addEventListener("click", () => emit("use-plan-input", { load_g: r.load_estimate_g }));
+  const use = h("button", { id: "use-estimate", className: "primary small" }, `Use ${f1(r.load_estimate_g)} g as the plan's load`);
+  fill(box, title("Load estimate"), ": ", h("span", { id: "load-estimate", dataset: { g: r.load_estimate_g } }, `${f2(r.load_estimate_g)}${sd} g`),
+    ` on model ${r.model || ""}${Number.isFinite(r.rms_m) ? ` (rms of what remains ${f2(1000 * r.rms_m)} mm)` : ""}. `, use);
+  use.addEventListener("click", () => emit("use-plan-input", { load_g: r.load_estimate_g }));
 }
 
 function eventText(e) {
@@ -436,7 +441,7 @@ async function runControl(action) {
 
 export function initRun() {
   view = new View3D($("#run-canvas"), $("#run-tip"));
-  $("#run-legend").innerHTML = LEGEND.lattice + LEGEND.marks + LEGEND.samples;
+  fill($("#run-legend"), legend("lattice", "marks", "samples"));
   for (const b of document.querySelectorAll("#view-run [data-preset]")) b.addEventListener("click", () => view.preset(b.dataset.preset));
   $("#run-pause").addEventListener("click", () => runControl("pause"));
   $("#run-resume").addEventListener("click", () => runControl("resume"));

@@ -83,7 +83,6 @@ export function emit(name, data) {
 
 // -- formatting (one way each: cm and kPa as the UI shows them) ------------------------------
 
-export const esc = (s) => String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" }[c]));
 const missing = (v) => v === null || v === undefined || Number.isNaN(v);
 /** A number to `d` decimals, "–" when there is none. */
 export const fmt = (v, d = 2) => (missing(v) ? "–" : Number(v).toFixed(d));

@@ -9,6 +9,7 @@
 // double-click resets; arrow keys rotate and +/- zoom when the canvas has focus. Everything is
 // given in metres and shown in centimetres, waypoints and steps numbered from 1.
 
+import { h } from "./dom.js";
 import { cmOf, dist, kpaOf } from "./state.js";
 
 const HALF_COLOUR = { rot1: "37, 99, 235", rot2: "234, 130, 12" };
@@ -24,19 +25,23 @@ export const PRESETS = {
 
 const fmtCm = (p) => `(${cmOf(p)}) cm`;
 
-/** The legend of the marks, for the views that draw them. */
-export const LEGEND = {
-  lattice: '<span><i style="background:rgba(37,99,235,.5)"></i>rot1 half</span>'
-    + '<span><i style="background:rgba(234,130,12,.55)"></i>rot2 half</span>',
-  marks: '<span><i style="border:2px solid #111;border-radius:50%;width:10px"></i>waypoint</span>'
-    + '<span><i style="background:#7c3aed;height:3px"></i>planned path (predicted tips)</span>'
-    + '<span><i style="border-top:2px dashed #666;height:0"></i>vent</span>'
-    + '<span><i style="background:#7c3aed;border-radius:50%;width:8px;height:8px"></i>predicted tip</span>'
-    + '<span><i style="background:#0f766e;height:5px"></i>the arm (model)</span>'
-    + '<span style="color:#dc2626">red: a miss · ✕ unreachable, ◆ its nearest reachable point</span>',
-  samples: '<span><i style="background:#059669;border-radius:50%;width:8px;height:8px"></i>measured tip</span>'
-    + '<span><i style="border:2px solid #db2777;border-radius:50%;width:10px"></i>current step</span>',
+/** The legend of the marks, for the views that draw them: each entry a swatch's style and
+ *  its words (`legend("lattice", "marks")` gives the spans). */
+const LEGEND = {
+  lattice: [[{ background: "rgba(37,99,235,.5)" }, "rot1 half"], [{ background: "rgba(234,130,12,.55)" }, "rot2 half"]],
+  marks: [[{ border: "2px solid #111", "border-radius": "50%", width: "10px" }, "waypoint"],
+    [{ background: "#7c3aed", height: "3px" }, "planned path (predicted tips)"],
+    [{ "border-top": "2px dashed #666", height: "0" }, "vent"],
+    [{ background: "#7c3aed", "border-radius": "50%", width: "8px", height: "8px" }, "predicted tip"],
+    [{ background: "#0f766e", height: "5px" }, "the arm (model)"],
+    [null, "red: a miss · ✕ unreachable, ◆ its nearest reachable point", { color: "#dc2626" }]],
+  samples: [[{ background: "#059669", "border-radius": "50%", width: "8px", height: "8px" }, "measured tip"],
+    [{ border: "2px solid #db2777", "border-radius": "50%", width: "10px" }, "current step"]],
 };
+
+export function legend(...groups) {
+  return groups.flatMap((g) => LEGEND[g]).map(([swatch, words, style]) => h("span", { style }, swatch && h("i", { style: swatch }), words));
+}
 
 /** A PressurePlan's waypoints and steps as layers (setLayers). */
 export function waypointLayer(p) {

@@ -7,7 +7,8 @@
 // named by its API path so a 422 lands on it.
 
 import { openDialog, showFieldError } from "./forms.js";
-import { $, AXES, esc, parseNumber } from "./state.js";
+import { h } from "./dom.js";
+import { $, AXES, parseNumber } from "./state.js";
 
 export const waypoints = [];      // [{x, y, z}] as typed (strings, cm)
 let hooks = { changed: () => {}, rendered: () => {}, enter: () => {} };
@@ -17,22 +18,20 @@ export function renderWaypointTable() {
   body.replaceChildren();
   waypoints.forEach((w, i) => {
     const n = i + 1;
-    const tr = document.createElement("tr");
-    tr.dataset.row = i;
-    tr.innerHTML = `<td class="idx">${n}</td>`
-      + AXES.map((a, k) => `<td><input type="text" inputmode="decimal" size="6" data-k="${k}" name="waypoints.${i}.${k}" `
-        + `value="${esc(w[a])}" aria-label="waypoint ${n} ${a} (cm)"></td>`).join("")
-      + `<td class="wp-plan" data-plan-cell="${i}"></td>`
-      + `<td class="row-actions"><button data-act="up" title="move up" aria-label="move waypoint ${n} up"${i === 0 ? " disabled" : ""}>↑</button>`
-      + `<button data-act="down" title="move down" aria-label="move waypoint ${n} down"${i === waypoints.length - 1 ? " disabled" : ""}>↓</button>`
-      + `<button data-act="del" title="delete" aria-label="delete waypoint ${n}">✕</button></td>`;
-    const err = document.createElement("tr");
-    err.className = "wp-err";
-    err.innerHTML = `<td></td><td colspan="5"><div class="field-error" data-field="waypoints.${i}" data-labels="x,y,z"></div></td>`;
+    const button = (act, title, label, text, disabled = false) => h("button", { disabled, title, dataset: { act }, attrs: { "aria-label": label } }, text);
+    const tr = h("tr", { dataset: { row: i } }, h("td", { className: "idx" }, n),
+      AXES.map((a, k) => h("td", {}, h("input", { type: "text", inputMode: "decimal", size: 6, name: `waypoints.${i}.${k}`, value: w[a],
+        dataset: { k }, attrs: { "aria-label": `waypoint ${n} ${a} (cm)` } }))),
+      h("td", { className: "wp-plan", dataset: { planCell: i } }),
+      h("td", { className: "row-actions" }, button("up", "move up", `move waypoint ${n} up`, "↑", i === 0),
+        button("down", "move down", `move waypoint ${n} down`, "↓", i === waypoints.length - 1),
+        button("del", "delete", `delete waypoint ${n}`, "✕")));
+    const err = h("tr", { className: "wp-err" }, h("td"), h("td", { colSpan: 5 },
+      h("div", { className: "field-error", dataset: { field: `waypoints.${i}`, labels: "x,y,z" } })));
     body.append(tr, err);
   });
   if (!waypoints.length) {
-    body.innerHTML = '<tr><td colspan="6" class="muted">No waypoints: add one, paste CSV or pick on the workspace.</td></tr>';
+    body.append(h("tr", {}, h("td", { colSpan: 6, className: "muted" }, "No waypoints: add one, paste CSV or pick on the workspace.")));
   }
   hooks.rendered();
 }
