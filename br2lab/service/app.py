@@ -5,7 +5,8 @@ shape, FastAPI's own validation body ``{"detail": [{"loc": [...], "msg": ..., "t
 so a client (and the web UI) can show each message next to the field it names; other errors are
 ``{"detail": "..."}``. Messages never show the server's folders (``Lab.public``).
 
-What a request meets before its route (outermost first): the Host check (Starlette's
+What a request meets before its route (outermost first): ``headers.SecurityHeaders`` (the
+Content-Security-Policy and ``nosniff`` on every reply), the Host check (Starlette's
 ``TrustedHostMiddleware``: only the names the service is bound to), ``guard.SameOrigin``,
 ``guard.Admission`` (the body limit, 413; bounded work, 503 past it: the e-stop passes), and on
 every route a refusal of query parameters it does not take.
@@ -34,12 +35,14 @@ from br2lab.runs.executor import RigBusy
 from br2lab.runs.store import RunNotFound
 from br2lab.service.deps import detail, known_query_only
 from br2lab.service.guard import Admission, SameOrigin
+from br2lab.service.headers import SecurityHeaders, add_docs_pages
 from br2lab.service.lab import Lab, ModelNotFound, RigUnavailable
 from br2lab.service.planning import PlanningUnavailable
 from br2lab.service.routers import models, plans, rig, runs
 from br2lab.service.settings import Settings
 
 ROUTERS = (rig.router, plans.router, runs.router, models.router)
+DOCS_STATIC = "/docs-static"
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -64,11 +67,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="br2lab", version=__version__, lifespan=lifespan,
         description="Plan and run pressure sequences on the BR² soft arm, open loop or closed "
                     "on the measured tip; calibrate its model from digitized runs.",
-        dependencies=[Depends(known_query_only)], static_url="/docs-static")
+        dependencies=[Depends(known_query_only)], static_url=DOCS_STATIC, docs_url=None,
+        redoc_url=None)                       # /docs and /redoc: add_docs_pages, below
     app.state.settings = settings
     app.add_middleware(Admission, limits=limits)                 # innermost of the three
     app.add_middleware(SameOrigin, trusted_hosts=settings.trusted_hosts())
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.trusted_hosts())
+    app.add_middleware(SecurityHeaders, pages=add_docs_pages(app, DOCS_STATIC))  # outermost
 
     def public(text: str) -> str:
         lab = getattr(app.state, "lab", None)
