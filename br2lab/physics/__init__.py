@@ -1,7 +1,7 @@
 """The physics: what a pressure does to the tip. The Cosserat rod model (``model``), the
 pressure lattice and its tip table per load (``workspace``), and model files, the one model in
-use with its units, provenance and hash (``modelfile``). Pure NumPy/SciPy; ``docs/model.md`` is
-its specification.
+use with its units, provenance and hash (``modelfile``, whose files are validated field by
+field with pydantic). NumPy/SciPy; ``docs/model.md`` is its specification.
 
 May import: ``br2lab.units``, ``br2lab.resources``, ``br2lab`` (its version, in model files).
 """

@@ -13,6 +13,13 @@ reaches the planner, the simulated digitizer, training and evaluation by the sam
 
 A file whose ``hash`` does not match its parameters is refused: it was edited by hand after it
 was written, and a policy or a cache keyed by that hash would describe another model.
+
+Model files are shared between labs and dropped into folders, so every field is checked with
+its type and bounds (``_ModelFileSchema``: a parameter in its own unit, an sd a finite number
+>= 0, a residual's step an integer, strings of bounded length, no boolean taken for a number,
+no field the format does not have), and a refusal names the file and the dotted field. A
+file in a model folder is read only if it is a regular file (not a link, FIFO, device or
+folder) within ``MAX_FILE_BYTES``, and once until it changes (``Shelf``).
 """
 
 from __future__ import annotations
@@ -20,17 +27,19 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import json
-import math
 import os
 import re
 import threading
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+from typing_extensions import NotRequired, TypedDict
 
 from br2lab.physics.model import PARAM_UNITS, BR2Model, RodParams
-from br2lab.resources import MODELS_DIR
+from br2lab.resources import MODELS_DIR, FileRefused, file_key, read_regular_file
 
 MODEL_FORMAT = "br2lab-model/1"
 NOMINAL = "nominal"
@@ -42,6 +51,10 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 class ModelFileError(ValueError):
     """A model file or name br2lab refuses; the message names the file and the field."""
+
+
+class ModelNameTaken(ModelFileError, FileExistsError):
+    """A model of that name, whatever its case, is in the folder already."""
 
 
 def model_dirs() -> list[Path]:
@@ -107,97 +120,188 @@ class ModelFile:
         return out
 
 
-def from_dict(data: Any, source: str = "<model>") -> ModelFile:
-    """Validate a decoded model file; ``ModelFileError`` names the source and the field."""
-    def bad(where: str, message: str) -> ModelFileError:
-        return ModelFileError(f"{source}: {where} {message}")
+# -- the file's schema: every field with its type and bounds ---------------------------------
 
-    if not isinstance(data, dict):
-        raise bad("", "must be a JSON object")
-    if data.get("format") != MODEL_FORMAT:
-        raise bad("format", f"= {data.get('format')!r} must be {MODEL_FORMAT!r}")
-    name = data.get("name")
-    try:
-        check_name(name)
-    except ModelFileError as exc:
-        raise bad("name", str(exc).removeprefix("name ")) from None
-    params_in = data.get("params")
-    if not isinstance(params_in, dict):
-        raise bad("params", "must be an object of {value, unit} entries")
-    known = {f.name for f in dataclasses.fields(RodParams)}
-    unknown = sorted(set(params_in) - known)
-    if unknown:
-        raise bad(f"params.{unknown[0]}",
-                  f"is not a rod parameter (known: {', '.join(sorted(known))})")
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A number that is finite (an integer is one; a boolean is not)."""
+NonNegative = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)]
+Count = Annotated[int, Field(strict=True, ge=0, le=10**9)]
+RunId = Annotated[int, Field(strict=True, ge=1, le=2**63 - 1)]
+Text = Annotated[str, Field(strict=True, max_length=200)]
+Hash = Annotated[str, Field(strict=True, pattern=r"^[0-9a-f]{16}$")]
+Name = Annotated[str, Field(strict=True, max_length=64, pattern=NAME_PATTERN.pattern)]
+ParamName = Literal[tuple(PARAM_UNITS)]
+MAX_RESIDUALS = 2000
+"""A fit's points at most (``br2lab.control.calibration.MAX_FIT_POINTS``)."""
+
+
+class _Schema(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+def _entry(unit: str) -> type[BaseModel]:
+    """A parameter's entry, its unit the one its parameter is in (``"mm"`` on a length is a
+    length in another unit: refused, never converted or taken as metres)."""
+    return create_model(f"Param_{len(unit)}", __base__=_Schema, value=(Finite, ...),
+                        unit=(Literal[unit], ...), sd=(NonNegative | None, None))
+
+
+_ENTRIES = {unit: _entry(unit) for unit in sorted(set(PARAM_UNITS.values()))}
+_Params = create_model("Params", __base__=_Schema, **{
+    name: (_ENTRIES[unit] | None, None) for name, unit in PARAM_UNITS.items()})
+
+
+class _Solver(_Schema):
+    n_steps: int = Field(20, strict=True, ge=2, le=1000)
+    tol: float = Field(1e-9, strict=True, gt=0.0, lt=1e-3, allow_inf_nan=False)
+
+
+class _Provenance(_Schema):
+    kind: Literal["nominal", "fitted", "edited"] | None = None
+    source: Text | None = None
+    created_utc: Text | None = None
+    base_model: Name | None = None
+    base_hash: Hash | None = None
+    runs: list[RunId] = Field(default_factory=list, max_length=50)
+    points: Count | None = None
+
+
+class _Residual(TypedDict):
+    """One fitted point (a typed dict, not a model: a fit has up to 2 000 of them)."""
+
+    __pydantic_config__ = ConfigDict(extra="forbid", strict=True)
+    run: RunId
+    step: Count
+    measured_m: NotRequired[Annotated[list[Finite], Field(min_length=3, max_length=3)] | None]
+    before_m: NotRequired[NonNegative | None]
+    after_m: NotRequired[NonNegative | None]
+    held_out_m: NotRequired[NonNegative | None]
+
+
+class _Fit(_Schema):
+    params: list[ParamName] = Field(default_factory=list, max_length=len(PARAM_UNITS))
+    pressures: Literal["commanded", "measured"] | None = None
+    n_points: Count | None = None
+    rms_before_m: NonNegative | None = None
+    rms_m: NonNegative | None = None
+    kfold_rms_m: NonNegative | None = None
+    folds: int | None = Field(None, strict=True, ge=0, le=20)
+    max_m: NonNegative | None = None
+    iterations: Count | None = None
+    seconds: NonNegative | None = None
+    residuals: list[_Residual] = Field(default_factory=list, max_length=MAX_RESIDUALS)
+
+
+class _ModelFileSchema(_Schema):
+    format: Literal[MODEL_FORMAT]
+    name: Name
+    description: str = Field("", strict=True, max_length=2000)
+    params: _Params
+    solver: _Solver = _Solver()
+    provenance: _Provenance | None = None
+    fit: _Fit | None = None
+    hash: Hash | None = None
+    br2lab: Annotated[str, Field(strict=True, pattern=r"^[0-9A-Za-z.+_-]{1,40}$")] | None = None
+    """The release that wrote the file (since 0.3.0)."""
+
+    @field_validator("name")
+    @classmethod
+    def _not_a_file_name(cls, name: str) -> str:
+        if name.endswith(".json"):
+            raise ValueError("is a file's name; the model's is without .json")
+        return name
+
+
+def _problem(error: dict) -> str:
+    """One pydantic error as this module says it: the dotted field, what is wrong, the value."""
+    where = ".".join(str(part) for part in error["loc"]) or "the file"
+    message = error["msg"]
+    if error["type"] == "extra_forbidden":
+        parent = error["loc"][:-1]
+        known = (sorted(PARAM_UNITS) if parent == ("params",) else None)
+        message = ("is not a rod parameter (known: " + ", ".join(known) + ")" if known
+                   else "is not a field of a model file here")
+        return f"{where} {message}"
+    value = error.get("input")
+    if isinstance(value, (str, int, float, bool)) and error["type"] != "missing":
+        shown = repr(value)
+        message += f", got {shown[:60]}{'…' if len(shown) > 60 else ''}"
+    return f"{where}: {message[0].lower()}{message[1:]}"
+
+
+def _refusal(exc: ValidationError, source: str) -> ModelFileError:
+    errors = exc.errors(include_url=False)
+    first = errors[0]
+    if first["type"] == "json_invalid":
+        return ModelFileError(f"{source}: not readable JSON ({first['msg']})")
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return ModelFileError(f"{source}: {_problem(first)}{more}")
+
+
+def _model_file(schema: _ModelFileSchema, source: str) -> ModelFile:
+    """The validated file as a ``ModelFile``: the rod model's own checks, then the hash."""
     values, sds = {}, {}
-    for key, entry in params_in.items():
-        if not isinstance(entry, dict) or "value" not in entry:
-            raise bad(f"params.{key}", "must be an object with a value and its unit")
-        if entry.get("unit") != PARAM_UNITS[key]:
-            raise bad(f"params.{key}.unit", f"= {entry.get('unit')!r} must be "
-                      f"{PARAM_UNITS[key]!r}")
-        values[key] = entry["value"]
-        if entry.get("sd") is not None:
-            sd = entry["sd"]
-            if isinstance(sd, bool) or not isinstance(sd, (int, float)) or \
-                    not math.isfinite(sd) or sd < 0:
-                raise bad(f"params.{key}.sd", f"= {sd!r} must be a finite number >= 0")
-            sds[key] = sd
+    for key, entry in schema.params:
+        if entry is not None:
+            values[key] = entry.value
+            if entry.sd is not None:
+                sds[key] = entry.sd
     try:
         params = RodParams(**values)
     except (TypeError, ValueError) as exc:
-        raise bad("params", str(exc)) from None
-    solver = data.get("solver", {})
-    if not isinstance(solver, dict):
-        raise bad("solver", "must be an object {n_steps, tol}")
-    n_steps, tol = solver.get("n_steps", 20), solver.get("tol", 1e-9)
-    if isinstance(n_steps, bool) or not isinstance(n_steps, int) or not 2 <= n_steps <= 1000:
-        raise bad("solver.n_steps", f"= {n_steps!r} must be an integer in [2, 1000]")
-    if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not 0 < tol < 1e-3:
-        raise bad("solver.tol", f"= {tol!r} must be a number in (0, 1e-3) N m")
-    provenance, fit = data.get("provenance") or {}, data.get("fit")
-    if not isinstance(provenance, dict):
-        raise bad("provenance", "must be an object")
-    if fit is not None and not isinstance(fit, dict):
-        raise bad("fit", "must be an object (a fit's report)")
-    runs = provenance.get("runs", [])
-    if not isinstance(runs, list) or not all(isinstance(r, int) and not isinstance(r, bool)
-                                             for r in runs):
-        raise bad("provenance.runs", "must be a list of run ids")
-    residuals = (fit or {}).get("residuals", [])
-    if not isinstance(residuals, list) or not all(
-            isinstance(r, dict) and isinstance(r.get("run"), int) for r in residuals):
-        raise bad("fit.residuals", "must be a list of points, each with the run it came from")
-    for where, value in (("provenance", provenance), ("fit", fit)):
-        try:                       # served as JSON: no NaN or infinity anywhere in it
-            json.dumps(value, allow_nan=False)
-        except ValueError:
-            raise bad(where, "holds a number that is not finite") from None
-    mf = ModelFile(name=name, params=params, n_steps=n_steps, tol=float(tol),
-                   description=str(data.get("description", "")),
-                   provenance=dict(provenance), uncertainty=sds, fit=fit)
-    if "hash" in data and data["hash"] != mf.hash:
-        raise bad("hash", f"= {data['hash']!r} does not match its parameters ({mf.hash}): the "
-                  "file was edited after it was written. Remove the hash line to accept the "
-                  "new parameters as another model.")
+        text = str(exc)
+        named = re.match(r"RodParams\.(\w+) (.*)", text)
+        where, text = (f"params.{named[1]}.value", named[2]) if named else ("params", text)
+        raise ModelFileError(f"{source}: {where}: {text}") from None
+    provenance = (schema.provenance.model_dump(exclude_unset=True)
+                  if schema.provenance is not None else {})
+    mf = ModelFile(name=schema.name, params=params, n_steps=schema.solver.n_steps,
+                   tol=float(schema.solver.tol), description=schema.description,
+                   provenance=provenance, uncertainty=sds,
+                   fit=None if schema.fit is None else schema.fit.model_dump(exclude_unset=True))
+    if schema.hash is not None and schema.hash != mf.hash:
+        raise ModelFileError(
+            f"{source}: hash = {schema.hash!r} does not match its parameters ({mf.hash}): the "
+            "file was edited after it was written. Remove the hash line to accept the new "
+            "parameters as another model.")
     return mf
+
+
+def from_dict(data: Any, source: str = "<model>") -> ModelFile:
+    """Validate a decoded model file; ``ModelFileError`` names the source and the field."""
+    try:
+        schema = _ModelFileSchema.model_validate(data)
+    except ValidationError as exc:
+        raise _refusal(exc, source) from None
+    return _model_file(schema, source)
+
+
+def from_json(text: bytes | str, source: str = "<model>") -> ModelFile:
+    """Parse and validate a model file's text in one pass (pydantic's own parser: no depth
+    or number it cannot take gets past it as an exception of another kind)."""
+    try:
+        schema = _ModelFileSchema.model_validate_json(text)
+    except ValidationError as exc:
+        raise _refusal(exc, source) from None
+    return _model_file(schema, source)
 
 
 def resolve(name_or_path: str | os.PathLike | None = None,
             directories: list[Path] | None = None) -> Path:
     """The file behind a model name (looked up in ``directories``, default ``model_dirs()``) or
-    a path (anything with a separator or ending in .json)."""
+    a path (anything with a separator or ending in .json). In a folder, whatever has the
+    name is returned, file or not, so that loading it says why it cannot be used."""
     text = NOMINAL if name_or_path is None else os.fspath(name_or_path)
     if os.sep in text or text.endswith(".json") or (os.altsep and os.altsep in text):
         path = Path(text)
-        if not path.is_file():
+        if not path.exists():
             raise ModelFileError(f"model file {text}: no such file")
         return path
     check_name(text, "model")
     dirs = model_dirs() if directories is None else directories
     for directory in dirs:
         candidate = Path(directory) / f"{text}.json"
-        if candidate.is_file():
+        if os.path.lexists(candidate):
             return candidate
     known = sorted({p.stem for d in dirs for p in Path(d).glob("*.json")})
     raise ModelFileError(f"model {text!r} is not known; known models: "
@@ -205,27 +309,92 @@ def resolve(name_or_path: str | os.PathLike | None = None,
 
 
 def load_model(name_or_path: str | os.PathLike | None = None, *,
-               directories: list[Path] | None = None) -> ModelFile:
+               directories: list[Path] | None = None, shelf: Shelf | None = None) -> ModelFile:
     """Load and validate a model file by name or path; the nominal model by default."""
     path = resolve(name_or_path, directories)
-    return _load(path, by_name=path != Path(os.fspath(name_or_path or NOMINAL)))
+    by_name = path != Path(os.fspath(name_or_path or NOMINAL))
+    return (shelf or _shelf).load(path, by_name=by_name)
 
 
-def _load(path: Path, *, by_name: bool) -> ModelFile:
-    """The model file at ``path``; ``by_name``: found in a model folder, where a file is its
-    model's name (``<name>.json``), so one named otherwise is refused."""
+MAX_FILE_BYTES = 2 << 20
+"""A model file's size at most: a fit of the most points a fit takes is about 0.5 MB."""
+
+
+def read_model_files(requests: list[tuple[str, bool]]
+                     ) -> list[tuple[tuple, ModelFile | ModelFileError]]:
+    """For each (path, by_name): the key of what was read (``file_key``) and the model, or
+    why it was refused. ``by_name``: found in a model folder, where a file is its model's name
+    (``<name>.json``), so one named otherwise is refused, and so is anything but a regular
+    file (a link, a FIFO, a device, a folder); a path an operator named may be a link.
+
+    Pure work on bytes from the disk: the service runs it in a planning worker (``Shelf``'s
+    ``read``), so a file of junk is never parsed where the e-stop waits for the interpreter."""
+    return [_read(Path(path), by_name=by_name) for path, by_name in requests]
+
+
+def _read(path: Path, *, by_name: bool) -> tuple[tuple, ModelFile | ModelFileError]:
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ModelFileError(f"model file {path}: not readable JSON ({exc})") from None
-    except RecursionError:
-        raise ModelFileError(f"model file {path}: not readable JSON (nested too deep)") \
-            from None
-    mf = from_dict(data, source=str(path))
-    if by_name and mf.name != path.stem:
-        raise ModelFileError(f"{path}: name = {mf.name!r} is not its file's name "
-                             f"{path.stem!r} (a model in a model folder is <name>.json)")
-    return dataclasses.replace(mf, path=path)
+        text, info = read_regular_file(path, limit=MAX_FILE_BYTES, follow_symlinks=not by_name)
+    except FileRefused as exc:
+        return _key(path, by_name), ModelFileError(f"model file {path}: {exc}")
+    except OSError as exc:
+        return (), ModelFileError(f"model file {path}: not readable ({exc.strerror})")
+    try:
+        mf = from_json(text, source=str(path))
+        if by_name and mf.name != path.stem:
+            raise ModelFileError(f"{path}: name = {mf.name!r} is not its file's name "
+                                 f"{path.stem!r} (a model in a model folder is <name>.json)")
+    except ModelFileError as exc:
+        return file_key(info), exc
+    return file_key(info), dataclasses.replace(mf, path=path)
+
+
+def _key(path: Path, by_name: bool) -> tuple:
+    try:
+        return file_key(os.stat(path, follow_symlinks=not by_name))
+    except OSError:
+        return ()
+
+
+class Shelf:
+    """Model files read once each: what was read from a file (or why it was refused) is kept
+    until the file changes (its device, inode, size or modification time), so listing the
+    models opens nothing that has not changed. ``read`` is ``read_model_files`` or where the
+    caller has it run (the service: a planning worker)."""
+
+    SIZE = 256
+
+    def __init__(self, read=read_model_files):
+        self.read = read
+        """Where files are read from now on (what is kept stays kept)."""
+        self._kept: dict[Path, tuple[tuple, ModelFile | ModelFileError]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, paths: list[Path], *, by_name: bool = True
+            ) -> dict[Path, ModelFile | ModelFileError]:
+        """Each path's model, or the ModelFileError saying why not."""
+        keys = {path: _key(path, by_name) for path in paths}
+        with self._lock:
+            stale = [p for p in paths if p not in self._kept or self._kept[p][0] != keys[p]
+                     or not keys[p]]
+        if stale:
+            fresh = self.read([(str(p), by_name) for p in stale])
+            with self._lock:
+                self._kept.update(zip(stale, fresh))
+                while len(self._kept) > self.SIZE:
+                    self._kept.pop(next(iter(self._kept)))
+        with self._lock:
+            return {p: self._kept[p][1] for p in paths if p in self._kept}
+
+    def load(self, path: Path, *, by_name: bool) -> ModelFile:
+        found = self.get([path], by_name=by_name).get(path)
+        if isinstance(found, ModelFile):
+            return found
+        raise ModelFileError(str(found) if found is not None else f"model file {path}: gone")
+
+
+_shelf = Shelf()
+"""The process's own (commands, and the service's workers)."""
 
 
 def save_model(model_file: ModelFile, path: str | os.PathLike, *,
@@ -233,11 +402,16 @@ def save_model(model_file: ModelFile, path: str | os.PathLike, *,
     """Write atomically (a crash leaves the old file or the new one, never half of one), through
     a temporary file of this writer's own (two writers at once never share one). ``exclusive``:
     never replace a file, FileExistsError if ``path`` exists (even one written a moment ago by
-    another writer)."""
+    another writer). A model of the same name in another case (``ARM-A`` beside ``arm-a``) is
+    the same model on a file system that ignores case, and is a ``ModelNameTaken`` either way."""
     from br2lab import __version__
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    same = same_name(path.stem, [path.parent])
+    if same and same != path.stem:
+        raise ModelNameTaken(f"a model named {same!r} is in that folder already "
+                             f"({same}.json): model names are unique whatever their case")
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     document = {**model_file.to_dict(), "br2lab": __version__}     # the release that wrote it
     try:
@@ -251,18 +425,24 @@ def save_model(model_file: ModelFile, path: str | os.PathLike, *,
     return path
 
 
-def list_models(directories: list[Path] | None = None) -> list[ModelFile]:
+def same_name(name: str, directories: list[Path]) -> str | None:
+    """The name of a model file in ``directories`` that is ``name`` whatever its case (its
+    exact spelling first), or None."""
+    key, found = name.casefold(), []
+    for directory in directories:
+        found += [p.stem for p in Path(directory).glob("*.json") if p.stem.casefold() == key]
+    return name if name in found else (found[0] if found else None)
+
+
+def list_models(directories: list[Path] | None = None, *,
+                shelf: Shelf | None = None) -> list[ModelFile]:
     """Every readable model in the folders, by name; the first folder wins a name twice."""
-    seen: dict[str, ModelFile] = {}
+    first: dict[str, Path] = {}
     for directory in (model_dirs() if directories is None else directories):
         for path in sorted(Path(directory).glob("*.json")):
-            if path.stem in seen:
-                continue
-            try:
-                seen[path.stem] = _load(path, by_name=True)
-            except ModelFileError:
-                continue
-    return [seen[k] for k in sorted(seen)]
+            first.setdefault(path.stem, path)
+    found = (shelf or _shelf).get(list(first.values()))
+    return [found[p] for _, p in sorted(first.items()) if isinstance(found.get(p), ModelFile)]
 
 
 def nominal_model_file() -> ModelFile:

@@ -46,9 +46,11 @@ from br2lab.physics.model import LOAD_MAX_G, ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
+    Shelf,
     check_name,
     list_models,
     load_model,
+    same_name,
     save_model,
 )
 from br2lab.physics.workspace import Lattice
@@ -162,6 +164,12 @@ class Lab:
                                  workers=settings.plan_workers, directories=self.model_dirs())
         """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``),
         on the model file loaded here (the workers do not read it again)."""
+        self.shelf = Shelf()
+        """The model files of the model folders, each read once (until it changes): those
+        there at start here, before anything is served, and from then on by a planning
+        worker (whatever is dropped into a folder is parsed there, not beside the e-stop)."""
+        self.models()
+        self.shelf.read = self.planning.read_model_files
         self.try_connect()
 
     # -- the rig -----------------------------------------------------------------------------
@@ -357,7 +365,7 @@ class Lab:
         return self.settings.model_dirs()
 
     def models(self) -> list[ModelFile]:
-        return list_models(self.model_dirs())
+        return list_models(self.model_dirs(), shelf=self.shelf)
 
     def model(self, name: str | None = None) -> ModelFile:
         """A model by name (never a path); the model in use for None."""
@@ -365,7 +373,7 @@ class Lab:
             return self.model_file
         try:
             check_name(name, "model")
-            return load_model(name, directories=self.model_dirs())
+            return load_model(name, directories=self.model_dirs(), shelf=self.shelf)
         except ModelFileError as exc:
             raise PlanError("model", self.public(str(exc).removeprefix("model "))) from None
 
@@ -725,11 +733,9 @@ class Lab:
                 raise taken
             self._fitting.add(key)
         try:
-            same = [mf.name for mf in self.models() if mf.name.casefold() == key] + [
-                p.stem for d in self.model_dirs() for p in Path(d).glob("*.json")
-                if p.stem.casefold() == key]            # a file left out of the listing too
+            same = same_name(name, self.model_dirs())    # a file left out of the listing too
             if same:
-                raise RigBusy(f"a model named {same[0]!r} exists already: choose another name")
+                raise RigBusy(f"a model named {same!r} exists already: choose another name")
             fitted = self._fit(name, runs, params, pressures, folds, base)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
