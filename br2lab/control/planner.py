@@ -43,6 +43,7 @@ from br2lab.control.policy import (
     QPolicy,
     UnknownPolicyError,
     load_policy,
+    read_card,
 )
 from br2lab.control.rollout import rollout
 from br2lab.errors import FieldError
@@ -358,7 +359,9 @@ class Planner:
         Its load, targets and setpoints are kept once validated (any pressures within the
         limits, not only lattice points; steps numbered in order, every waypoint with at least
         one); every prediction (tips, errors, reachability) is recomputed here, so a report
-        never scores a run against numbers the client made up. PlanError names what is wrong.
+        never scores a run against numbers the client made up. Its policy is a policy's name
+        from the policy folder (never a path: a feedback run would load its weights), and its
+        ``policy_hash`` that policy's card's. PlanError names what is wrong.
         """
         def bad(message: str) -> PlanError:
             return PlanError("plan", message)
@@ -385,6 +388,12 @@ class Planner:
                       f"{self.model.hash()}: plan it again")
         if method not in METHODS:
             raise bad(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        policy_hash = ""
+        if policy:                 # a name in the policy folder, never a path: its card's hash
+            try:
+                policy_hash = str(read_card(policy)[1].get("weights_sha256", ""))
+            except UnknownPolicyError as exc:
+                raise bad(f"policy: {exc}") from None
         if not steps or numbers != list(range(len(steps))):
             raise bad("steps must be numbered 0, 1, 2, ... in order")
         if np.any(np.diff(waypoint_of) < 0) or set(waypoint_of.tolist()) != set(
@@ -434,7 +443,7 @@ class Planner:
             raise bad(f"tolerance_m {exc.message}") from None
         summaries = _judged(summaries, tolerance_m)
         return PressurePlan(load_g=load_g, method=method, policy=policy,
-                            policy_hash=str(data.get("policy_hash", "")),
+                            policy_hash=policy_hash,
                             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
                             waypoints=tuple(summaries), steps=plan_steps,
                             meta={"adopted": True}, tolerance_m=tolerance_m,

@@ -11,7 +11,10 @@ actions were learnt on a different workspace. So are weights whose SHA-256 diffe
 card's ``weights_sha256`` (the card would describe other weights).
 
 ``load_policy()`` without a name loads ``DEFAULT_POLICY``. ``BR2LAB_POLICY_DIR`` (read when
-called) replaces the shipped directory.
+called) replaces the shipped directory. A policy is named, never given by a path: whatever
+asks for one (a plan, a plan handed in, a feedback run) gets one of the policy folder's, and a
+refusal says nothing of the machine's files (no path, no hash of a file it was not given).
+Cards and weights are read as regular files only, within a size (``read_regular_file``).
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ import hashlib
 import io
 import json
 import os
+import re
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -31,7 +36,7 @@ from torch import nn
 from br2lab.control.mdp import N_ACTIONS, OBS_DIM, MDPSpec, observe
 from br2lab.physics.model import BR2Model
 from br2lab.physics.workspace import Lattice
-from br2lab.resources import POLICIES_DIR
+from br2lab.resources import POLICIES_DIR, FileRefused, file_key, read_regular_file
 
 DEFAULT_POLICY = "improved"
 """The best improved policy; what the planner uses when no policy is named."""
@@ -201,48 +206,107 @@ class QPolicy:
         return x
 
 
+POLICY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+"""A policy's name: its directory's in the policy folder (no separator, nothing hidden)."""
+MAX_CARD_BYTES = 256 << 10
+MAX_WEIGHTS_BYTES = 64 << 20
+"""The largest card and weights read (the shipped ones: 18 KB and 2.1 MB)."""
+
+
+def check_policy_name(name) -> str:
+    """``name`` if it is a policy's name; UnknownPolicyError otherwise, before any file is
+    looked at (so the answer says nothing of what exists on the machine)."""
+    if not isinstance(name, str) or not POLICY_NAME.match(name):
+        raise UnknownPolicyError(f"policy {str(name)[:80]!r} is not a policy's name: 1-64 "
+                                 "letters, digits, '.', '_' or '-' (a name from GET /policies "
+                                 "or the policy folder, never a path)")
+    return name
+
+
 def _resolve(name: str | None, directory: Path | None) -> Path:
-    name = DEFAULT_POLICY if name is None else name
-    candidate = Path(name)
-    if (candidate / CARD_FILE).is_file() and (os.sep in name or name.startswith(".")):
-        return candidate
+    """The folder of the policy ``name`` in ``directory`` (default ``policy_dir()``)."""
+    name = check_policy_name(DEFAULT_POLICY if name is None else name)
     root = directory or policy_dir()
     path = root / name
-    if not (path / CARD_FILE).is_file():
+    if path.is_symlink() or not (path / CARD_FILE).is_file():
         known = [card["name"] for card in list_policies(root)]
-        raise UnknownPolicyError(f"policy {name!r} not found in {root}; known policies: "
+        raise UnknownPolicyError(f"policy {name!r} is not known; known policies: "
                                  f"{', '.join(known) or '(none)'}")
     return path
 
 
+_cards: dict[Path, tuple[tuple, dict | None]] = {}
+_cards_lock = threading.Lock()
+
+
+def _card_at(path: Path) -> dict | None:
+    """The card in the policy folder ``path`` (a copy), or None when it is not a regular JSON
+    object file within ``MAX_CARD_BYTES``; read once until it changes."""
+    card_path = path / CARD_FILE
+    try:
+        key = file_key(os.stat(card_path, follow_symlinks=False))
+    except OSError:
+        return None
+    with _cards_lock:
+        kept = _cards.get(card_path)
+    if kept is None or kept[0] != key:
+        try:
+            text, info = read_regular_file(card_path, limit=MAX_CARD_BYTES)
+            card = json.loads(text)
+            kept = (file_key(info), card if isinstance(card, dict) else None)
+        except (OSError, ValueError, RecursionError):
+            kept = (key, None)
+        with _cards_lock:
+            _cards[card_path] = kept
+    return None if kept[1] is None else json.loads(json.dumps(kept[1]))
+
+
 def list_policies(directory: str | Path | None = None) -> list[dict]:
-    """The card of every policy in ``directory`` (default ``policy_dir()``), sorted by name.
+    """The card of every policy in ``directory`` (default ``policy_dir()``), sorted by name:
+    folders with a policy's name (not links) holding a readable ``card.json``.
 
     Each card's ``name`` is its directory name (what ``load_policy`` takes).
     """
     root = Path(directory) if directory is not None else policy_dir()
     cards = []
-    for card_path in sorted(root.glob(f"*/{CARD_FILE}")):
-        try:
-            card = json.loads(card_path.read_text())
-        except (OSError, ValueError):
+    for path in sorted(root.glob("*")):
+        if not POLICY_NAME.match(path.name) or path.is_symlink() or not path.is_dir():
             continue
-        card["name"] = card_path.parent.name
+        card = _card_at(path)
+        if card is None:
+            continue
+        card["name"] = path.name
         card["default"] = card["name"] == DEFAULT_POLICY
         cards.append(card)
     return cards
 
 
+def policy_at(folder: str | Path) -> tuple[str, Path]:
+    """(name, directory) of a policy given by its folder on an operator's command line (``br2lab
+    evaluate --policy paper-seeds/paper-s4``); a bare name is looked up in ``policy_dir()``."""
+    text = str(folder)
+    if os.sep in text or (os.altsep and os.altsep in text) or text.startswith("."):
+        path = Path(text).resolve()
+        return path.name, path.parent
+    return text, policy_dir()
+
+
 def read_card(name: str | None = None, directory: str | Path | None = None) -> tuple[Path, dict]:
+    """The folder and card of the policy ``name`` (a name, never a path) in ``directory``."""
     path = _resolve(name, Path(directory) if directory is not None else None)
-    card = json.loads((path / CARD_FILE).read_text())
+    card = _card_at(path)
+    if card is None:
+        raise UnknownPolicyError(f"policy {path.name!r}: its card is not a readable JSON "
+                                 f"object of at most {MAX_CARD_BYTES} bytes")
     card["name"] = path.name
     return path, card
 
 
 def load_policy(name: str | None = None, *, model: BR2Model, force: bool = False,
                 directory: str | Path | None = None, lattice: Lattice | None = None) -> QPolicy:
-    """Load a frozen policy by name (or directory path); default ``DEFAULT_POLICY``.
+    """Load a frozen policy by name from ``directory`` (default ``policy_dir()``); default
+    ``DEFAULT_POLICY``. A name is never a path: an offline tool with a policy's folder in hand
+    passes its name and its parent (``policy_at``).
 
     Raises ``UnknownPolicyError`` for an unknown name and, unless ``force``,
     ``PolicyMismatchError`` when the policy was trained on another model than ``model`` (the
@@ -271,13 +335,18 @@ def load_policy(name: str | None = None, *, model: BR2Model, force: bool = False
                 f"policy {card['name']!r} was trained on lattice {trained_on}, but the lattice "
                 f"in use is {lattice.hash()}: its actions are steps of another lattice. "
                 + retrain)
-    weights = (path / WEIGHTS_FILE).read_bytes()
+    try:
+        weights, _ = read_regular_file(path / WEIGHTS_FILE, limit=MAX_WEIGHTS_BYTES)
+    except OSError as exc:
+        raise UnknownPolicyError(f"policy {card['name']!r}: its weights are not readable "
+                                 f"({exc if isinstance(exc, FileRefused) else exc.strerror})"
+                                 ) from None
     digest = hashlib.sha256(weights).hexdigest()
     if card.get("weights_sha256") and digest != card["weights_sha256"] and not force:
         raise PolicyMismatchError(
-            f"policy {card['name']!r}: {path / WEIGHTS_FILE} has SHA-256 {digest}, its card "
-            f"describes weights {card['weights_sha256']}: the card does not describe these "
-            "weights. Restore the weights or retrain (br2lab train), or force the load.")
+            f"policy {card['name']!r}: its weights are not the ones its card describes (their "
+            "SHA-256 differs from the card's weights_sha256). Restore the weights or retrain "
+            "(br2lab train), or force the load.")
     network = QNetwork.from_config(card["config"])
     state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
     network.load_state_dict(state)

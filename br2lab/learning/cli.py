@@ -214,11 +214,12 @@ def run_evaluation(policy, model, workspaces: dict, n: int, seed: int) -> dict:
 
 def _evaluate_and_report(name, model, loads, n, seed, json_path, plots, update_card, force,
                          cache_dir) -> int:
-    from br2lab.control.policy import load_policy, read_card
+    from br2lab.control.policy import load_policy, policy_at, read_card
     from br2lab.learning.artifact import write_card
     from br2lab.physics.workspace import load_workspaces
 
-    policy = load_policy(name, model=model, force=force)
+    name, policies = policy_at(name)          # --policy NAME, or a policy's folder
+    policy = load_policy(name, model=model, force=force, directory=policies)
     workspaces = load_workspaces(model, sorted(set(loads) | {0.0}), policy.lattice,
                                  cache_dir=cache_dir)
     evaluation = run_evaluation(policy, model, {k: workspaces[k] for k in sorted(set(loads))},
@@ -240,7 +241,7 @@ def _evaluate_and_report(name, model, loads, n, seed, json_path, plots, update_c
         print(f"wrote {plot_trajectories(workspaces[0.0], legs, directory / 'fig3.png')}")
         print(f"wrote {plot_adaptive_steps(legs, directory / 'fig4.png')}")
     if update_card:
-        path, card = read_card(name)
+        path, card = read_card(name, policies)
         card["evaluation"] = evaluation
         write_card(path, card)
         print(f"updated {path / 'card.json'}")

@@ -296,10 +296,10 @@ def train_trial(trial: dict) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp) / trial["trial"]
         save_policy(directory, result, workspaces[0.0], model)
-        policy = load_policy(str(directory), model=model)
+        policy = load_policy(directory.name, model=model, directory=directory.parent)
         evaluation = run_evaluation(policy, model, {load: workspaces[load] for load in loads},
                                     trial["trajectories"], 0)
-        _, card = read_card(str(directory))
+        _, card = read_card(directory.name, directory.parent)
         card["evaluation"] = evaluation
         write_card(directory, card)
         files = {path.name: path.read_bytes() for path in directory.iterdir()

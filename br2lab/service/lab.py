@@ -411,10 +411,17 @@ class Lab:
 
     # -- plans and runs ----------------------------------------------------------------------
 
+    def _known_policy(self, policy, field: str = "policy") -> None:
+        """PlanError unless ``policy`` is None or a name of this service's policy folder (the
+        list made at start: never a path, never a look at the disk)."""
+        if policy is not None and policy not in self.policy_names:
+            raise PlanError(field, f"unknown policy {str(policy)[:80]!r}; this service knows "
+                                   f"{', '.join(self.policy_names) or '(none)'}")
+
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
-        self._check_policy_name(policy)
+        self._known_policy(policy)
         return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
                                   continuous, tolerance_m)
 
@@ -422,14 +429,9 @@ class Lab:
                   model: str | None = None, continuous: bool = False,
                   tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
         """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
-        self._check_policy_name(policy)
+        self._known_policy(policy)
         return self.planning.plan_json(waypoints, load_g, method, policy,
                                        self._model_name(model), continuous, tolerance_m)
-
-    def _check_policy_name(self, policy: str | None) -> None:
-        if policy is not None and policy not in self.policy_names:
-            raise PlanError("policy", f"unknown policy {policy!r}; this service knows "
-                                      f"{', '.join(self.policy_names) or '(none)'}")
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
         steps = data.get("steps")
@@ -437,6 +439,7 @@ class Lab:
         if isinstance(steps, list) and len(steps) > limit:
             raise PlanError("plan.steps", f"holds {len(steps)} steps, more than the {limit} a "
                                           "plan handed in may hold; give its waypoints instead")
+        self._known_policy(data.get("policy") or None, "plan.policy")
         model = self.model_for_hash(str(data.get("model_hash", ""))) if isinstance(data, dict) \
             and data.get("model_hash") != self.model_file.hash else None
         return self.planning.adopt(data, None if model is None else model.name)

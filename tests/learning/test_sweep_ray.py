@@ -145,7 +145,7 @@ def test_tiny_sweep_trains_what_br2lab_train_trains(embedded_ray, tmp_path, caps
     model = load_model().model
     for seed in (0, 1):
         trial = trials[f"paper-s{seed}"]
-        policy = load_policy(str(directory / trial["trial"]), model=model)
+        policy = load_policy(trial["trial"], model=model, directory=directory)
         assert policy.card["seed"] == seed and policy.card["evaluation"]["trajectories"] == 200
         assert set(trial["loads"]) == {"0", "18"} and trial["train_seconds"] > 0
         plain = tmp_path / f"plain-s{seed}"
