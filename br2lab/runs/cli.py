@@ -4,8 +4,10 @@
                      [--pressures commanded|measured] [--folds 5] [--force] [--data-dir DIR]
 
 The store is opened read-only, so this works beside a running service; runs it is still
-recording are refused. An existing --out is not replaced without --force. Bad input (an unknown
-run, too few points, parameters the points cannot tell apart) exits 2 naming the field.
+recording are refused. An existing --out is not replaced without --force, and one beside a
+model of the same name in another case (ARM-A.json beside arm-a.json) not at all. Bad input
+(an unknown run, too few points, parameters the points cannot tell apart) exits 2 naming the
+field.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ def add_commands(subparsers) -> None:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from br2lab.control.calibration import FIT_PARAMS, CalibrationError, FitRun, fit
-    from br2lab.physics.modelfile import save_model
+    from br2lab.physics.modelfile import ModelNameTaken, same_name, save_model
     from br2lab.runs.store import (
         LIVE_STATES,
         RunNotFound,
@@ -62,6 +64,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     base = load_model_arg(args)
     out = Path(args.out)
+    same = same_name(out.stem, [out.parent]) if out.parent.is_dir() else None
+    if same is not None and same != out.stem:   # one model whatever the case, --force or not
+        raise CalibrationError("out", f"a model named {same!r} is in {out.parent} already "
+                                      f"({same}.json): model names are unique whatever their "
+                                      "case (a file system that ignores case has one file "
+                                      "for both); choose another name")
     if out.exists() and not args.force:       # before seconds of fitting
         raise CalibrationError("out", f"{out} exists: a model file is not replaced (policies "
                                       "and runs are bound to its hash); choose another name, "
@@ -98,6 +106,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
           + (f"{1000 * held:.2f} mm ({report['folds']} folds)" if held is not None else "-"))
     try:
         written = save_model(fitted, out, exclusive=not args.force)
+    except ModelNameTaken as exc:             # one in another case, written meanwhile
+        raise CalibrationError("out", f"{exc}; choose another name") from None
     except FileExistsError:                   # written by another meanwhile
         raise CalibrationError("out", f"{out} exists (written while this fit ran); choose "
                                       "another name, or --force") from None

@@ -139,3 +139,23 @@ def test_calibrate_refuses_the_shipped_models_name(recorded, tmp_path, capsys, n
               str(folder)])
     assert exc.value.code == 2 and "name: " in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("force", [[], ["--force"]])
+def test_calibrate_refuses_a_name_another_model_has_in_another_case(recorded, tmp_path, capsys,
+                                                                     force):
+    """``--out <data>/models/ARM-A.json`` beside ``arm-a.json`` wrote it, and both were listed
+    (on a file system that ignores case it replaced arm-a). One name whatever its case."""
+    folder, run_id, _ = recorded
+    models = tmp_path / "models"
+    models.mkdir()
+    (models / "arm-a.json").write_text("the lab's arm-a\n")
+    for name in ("ARM-A", "Arm-a"):
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(models / f"{name}.json"),
+                  "--data-dir", str(folder), *force])
+        err = capsys.readouterr().err
+        assert exc.value.code == 2 and "out: a model named 'arm-a'" in err, err
+        assert "whatever their case" in err
+    assert [p.name for p in models.iterdir()] == ["arm-a.json"]
+    assert (models / "arm-a.json").read_text() == "the lab's arm-a\n"
