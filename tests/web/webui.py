@@ -56,16 +56,19 @@ def _free_port() -> int:
 
 
 class Server:
-    """``br2lab serve`` in a child process, waited for on /health."""
+    """``br2lab serve`` in a child process, waited for on /health (``env``: more variables
+    for it, say ``BR2LAB_POLICY_DIR``)."""
 
-    def __init__(self, workdir: Path, rig: Path | None = None):
+    def __init__(self, workdir: Path, rig: Path | None = None, env: dict | None = None):
         workdir.mkdir(parents=True, exist_ok=True)
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = TOKEN
+        extra_env = env or {}
         env = dict(os.environ, BR2LAB_TOKEN=TOKEN, BR2LAB_DATA_DIR=str(workdir / "data"),
                    PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
         env.pop("BR2LAB_RIG", None)
+        env.update(extra_env)
         cmd = [sys.executable, "-m", "br2lab.cli", "serve", "--port", str(self.port),
                "--log-level", "warning"]
         if rig is not None:
