@@ -12,6 +12,7 @@ image y -> -y. Both are solved by the rod model; the mirror is a check, not an a
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import time
@@ -24,10 +25,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from br2lab.physics.model import BR2Model
+from br2lab.resources import read_regular_file
 from br2lab.units import BEND_MAX_KPA, PAPER_LOADS_G, ROT_MAX_KPA
 
 HALVES = ("rot1", "rot2")
 """Half 0 is the paper's half workspace (bend, rot1); half 1 is its mirror (bend, rot2)."""
+MAX_CACHE_BYTES = 16 << 20
+"""A cached tip table at most (one of the paper's lattice is about 70 kB)."""
 
 REACH_TOL_M = 0.01
 """A target is reachable when a lattice tip lies within 1 cm of it (the paper's success)."""
@@ -244,8 +248,9 @@ def load_workspaces(model: BR2Model, loads_g: Iterable[float] = PAPER_LOADS_G,
 
 def _read_cache(path: Path, key: str, model: BR2Model, load: float,
                 lattice: Lattice) -> Workspace | None:
-    try:
-        with np.load(path, allow_pickle=False) as data:
+    try:                         # a regular file of bounded size only (not a FIFO, not a link)
+        raw, _ = read_regular_file(path, limit=MAX_CACHE_BYTES)
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             tips = data["tips_m"]
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):

@@ -30,7 +30,7 @@ from pydantic import (
 )
 
 from br2lab.physics.model import RodParams, check_plausible
-from br2lab.resources import RIGS_DIR
+from br2lab.resources import RIGS_DIR, FileRefused, read_regular_file
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
 from br2lab.tomlfile import TomlFileError, load_toml
@@ -38,6 +38,9 @@ from br2lab.units import ACTUATORS, MAX_KPA
 
 RIG_FORMAT = "br2lab-rig/1"
 """A rig file's ``format`` (optional: a file without one is of this format; docs/formats.md)."""
+MAX_CALIBRATION_BYTES = 1 << 20
+"""A calibration table at most (the shipped ones are under 2 KB)."""
+
 TRANSPORTS = ("sim", "zmq", "serial")
 _HCI_BAUD_RATES = (9600, 14400, 19200, 28800, 38400, 57600, 115200)
 """The MicroScribe's rates (``br2lab.rig.hci.BAUD_RATES``; tests/rig checks they agree)."""
@@ -110,6 +113,11 @@ class ChannelSpec(_Table):
                 path = Path(base_dir) / path
             if not path.exists():
                 raise ValueError(f"= {cal!r}: no such file ({path})")
+            try:                          # the bridge reads it: a FIFO would hold it for ever
+                read_regular_file(path, limit=MAX_CALIBRATION_BYTES, follow_symlinks=True)
+            except OSError as exc:
+                why = exc if isinstance(exc, FileRefused) else exc.strerror
+                raise ValueError(f"= {cal!r}: {why} ({path})") from None
             return str(path)
         if all(isinstance(p, list) and len(p) == 2 for p in cal):
             try:

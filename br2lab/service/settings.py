@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from br2lab.resources import WEB_DIR
+from br2lab.resources import WEB_DIR, FileRefused, read_regular_file
 from br2lab.runs.store import TOKEN_FILE
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
@@ -22,14 +22,21 @@ def new_token() -> str:
     return secrets.token_urlsafe(24)
 
 
+MAX_TOKEN_BYTES = 4096
+
+
 def token_in(folder: Path, *, rotate: bool = False) -> str:
     """The data folder's token, made (mode 0600) when missing, when ``rotate`` or when the file
-    could have been read by others (group or world bits set: it is no secret any more)."""
+    could have been read by others (group or world bits set: it is no secret any more), and
+    when it is not a regular file of its own (a link may point at a file others write, a
+    FIFO would hold the start for ever): a file there is read only as ``read_regular_file``
+    reads, and replaced otherwise."""
     path = Path(folder) / TOKEN_FILE
     try:
-        loose = path.stat().st_mode & 0o077
-        token = path.read_text().strip()
-    except FileNotFoundError:
+        text, info = read_regular_file(path, limit=MAX_TOKEN_BYTES)
+        loose = info.st_mode & 0o077
+        token = text.decode("utf-8", "replace").strip()
+    except (FileNotFoundError, FileRefused):
         loose, token = 0, ""
     if token and not rotate and not loose:
         return token

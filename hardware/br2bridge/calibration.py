@@ -11,8 +11,10 @@ from __future__ import annotations
 import bisect
 import csv
 import hashlib
+import io
 import math
 import os
+import stat
 
 NOMINAL_KPA_PER_VOLT = 180.0
 """ITV0050-2: 900 kPa full scale over 5 V."""
@@ -20,6 +22,25 @@ NOMINAL_KPA_PER_VOLT = 180.0
 
 class CalibrationError(ValueError):
     """A calibration table or request the bridge cannot use; the message names the problem."""
+
+
+MAX_TABLE_BYTES = 1 << 20
+
+
+def _read_table(path: str) -> bytes:
+    """A calibration table's bytes: a regular file of at most ``MAX_TABLE_BYTES`` (opened
+    without blocking: a FIFO named as a table would hold the bridge's start for ever)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise CalibrationError("%s: a calibration table must be a regular file" % path)
+        if info.st_size > MAX_TABLE_BYTES:
+            raise CalibrationError("%s: %d bytes, more than the %d a calibration table may "
+                                   "hold" % (path, info.st_size, MAX_TABLE_BYTES))
+        return os.read(fd, MAX_TABLE_BYTES + 1)[:MAX_TABLE_BYTES]
+    finally:
+        os.close(fd)
 
 
 class NominalCalibration:
@@ -73,7 +94,8 @@ class TableCalibration:
         """Read ``volts,kpa`` rows (a header row and ``#`` comments allowed)."""
         points = []
         seen_row = False
-        with open(path, newline="") as f:
+        data = _read_table(path)
+        with io.StringIO(data.decode("utf-8", "replace"), newline="") as f:
             for row_no, row in enumerate(csv.reader(f), start=1):
                 if not row or not "".join(row).strip() or row[0].strip().startswith("#"):
                     continue
@@ -86,8 +108,7 @@ class TableCalibration:
                     raise CalibrationError("%s line %d: expected 'volts,kpa', got %r"
                                            % (path, row_no, ",".join(row)))
                 seen_row = True
-        with open(path, "rb") as f:
-            digest = hashlib.sha256(f.read()).hexdigest()[:8]
+        digest = hashlib.sha256(data).hexdigest()[:8]
         name = os.path.splitext(os.path.basename(path))[0]
         return cls(points, id="%s-%s" % (name, digest))
 
