@@ -154,8 +154,9 @@ def test_calibrate_refuses_a_name_another_model_has_in_another_case(recorded, tm
         with pytest.raises(SystemExit) as exc:
             main(["calibrate", "--runs", str(run_id), *FEW, "--out", str(models / f"{name}.json"),
                   "--data-dir", str(folder), *force])
-        err = capsys.readouterr().err
-        assert exc.value.code == 2 and "out: a model named 'arm-a'" in err, err
-        assert "whatever their case" in err
+        printed = capsys.readouterr()
+        assert exc.value.code == 2 and "out: a model named 'arm-a'" in printed.err
+        assert "whatever their case" in printed.err
+        assert "fitted" not in printed.out           # refused before seconds of fitting
     assert [p.name for p in models.iterdir()] == ["arm-a.json"]
     assert (models / "arm-a.json").read_text() == "the lab's arm-a\n"
