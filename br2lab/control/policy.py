@@ -23,7 +23,6 @@ import hashlib
 import io
 import json
 import os
-import re
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from torch import nn
 
 from br2lab.control.mdp import N_ACTIONS, OBS_DIM, MDPSpec, observe
 from br2lab.physics.model import BR2Model
+from br2lab.physics.modelfile import NAME_PATTERN
 from br2lab.physics.workspace import Lattice
 from br2lab.resources import POLICIES_DIR, FileRefused, file_key, read_regular_file
 
@@ -206,8 +206,9 @@ class QPolicy:
         return x
 
 
-POLICY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-"""A policy's name: its directory's in the policy folder (no separator, nothing hidden)."""
+POLICY_NAME = NAME_PATTERN
+"""A policy's name, its directory's in the policy folder: the rule of a model's name (no
+separator, nothing hidden)."""
 MAX_CARD_BYTES = 256 << 10
 MAX_WEIGHTS_BYTES = 64 << 20
 """The largest card and weights read (the shipped ones: 18 KB and 2.1 MB)."""

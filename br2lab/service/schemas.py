@@ -10,6 +10,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 from br2lab.control.calibration import DEFAULT_POINTS, MIN_POINTS
 from br2lab.control.feedback import METHODS as FEEDBACK_METHODS
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, MAX_WAYPOINTS
+from br2lab.control.policy import POLICY_NAME
 from br2lab.physics.model import LOAD_MAX_G
 from br2lab.physics.modelfile import NAME_PATTERN
 
@@ -35,7 +36,7 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
 
 
-PolicyName = Annotated[str, Field(max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
+PolicyName = Annotated[str, Field(max_length=64, pattern=POLICY_NAME.pattern,
                                   description="a policy's name from GET /policies (never a "
                                               "path)")]
 
