@@ -45,7 +45,8 @@ WEB_DIR = shipped("web")
 
 class FileRefused(OSError):
     """A file br2lab will not read: not a regular file, a symbolic link where none is taken, or
-    larger than its cap. The message says which, without the file's path (callers name it)."""
+    larger than its cap. The message says which, without the file's path (callers put it
+    first: ``f"{path}: {exc}"``)."""
 
 
 def read_regular_file(path: str | os.PathLike, *, limit: int,
@@ -68,16 +69,16 @@ def read_regular_file(path: str | os.PathLike, *, limit: int,
         fd = os.open(path, flags)
     except OSError as exc:
         if exc.errno == errno.ELOOP and not follow_symlinks:
-            raise FileRefused("is a symbolic link (not followed: a file here "
-                                           "must be the file itself)") from None
+            raise FileRefused("a symbolic link (not followed: a file here must be the file "
+                              "itself)") from None
         raise
     try:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
-            raise FileRefused(f"is not a regular file (a {_kind(info.st_mode)})")
+            raise FileRefused(f"not a regular file (a {_kind(info.st_mode)})")
         if info.st_size > limit:
-            raise FileRefused(f"holds {info.st_size} bytes, more than the "
-                                           f"{limit} such a file may hold")
+            raise FileRefused(f"larger than {limit} bytes, the most such a file may be (it "
+                              f"holds {info.st_size})")
         chunks, size = [], 0
         while size <= limit:
             chunk = os.read(fd, min(1 << 20, limit + 1 - size))
@@ -86,8 +87,8 @@ def read_regular_file(path: str | os.PathLike, *, limit: int,
             chunks.append(chunk)
             size += len(chunk)
         if size > limit:
-            raise FileRefused(f"grew past the {limit} bytes such a file may "
-                                           "hold while it was read")
+            raise FileRefused(f"larger than {limit} bytes, the most such a file may be (it "
+                              "grew while it was read)")
         return b"".join(chunks), info
     finally:
         os.close(fd)

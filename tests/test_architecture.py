@@ -23,7 +23,7 @@ ALLOWED = {
     "resources": set(),
     "paper": set(),
     "errors": set(),
-    "tomlfile": set(),
+    "tomlfile": {"resources"},
     "cliargs": {"physics"},
 }
 """Room -> the rooms it may import ("" is ``br2lab`` itself, for its version: the CLI, /health,

@@ -191,11 +191,11 @@ def test_a_fifo_a_device_a_link_a_folder_and_a_huge_file_are_refused_never_read(
     with open(folder / "huge.json", "wb") as f:
         f.truncate(50 << 20)                      # 50 MB (sparse: nothing to read quickly)
     assert [m.name for m in list_models([folder], shelf=Shelf())] == ["good"]
-    assert "is not a regular file (a FIFO)" in reason(folder, "fifo")
-    assert "is a symbolic link" in reason(folder, "zero")
-    assert "is a symbolic link" in reason(folder, "outside")
-    assert "is not a regular file (a directory)" in reason(folder, "dir")
-    assert f"more than the {MAX_FILE_BYTES} " in reason(folder, "huge")
+    assert "not a regular file (a FIFO)" in reason(folder, "fifo")
+    assert "a symbolic link" in reason(folder, "zero")
+    assert "a symbolic link" in reason(folder, "outside")
+    assert "not a regular file (a directory)" in reason(folder, "dir")
+    assert f"larger than {MAX_FILE_BYTES} bytes" in reason(folder, "huge")
     for name in ("fifo", "zero", "outside", "dir", "huge"):
         assert reason(folder, name).startswith(f"model file {folder / name}.json: ")
 
@@ -207,7 +207,7 @@ def test_a_model_named_by_its_path_may_be_a_link_but_is_still_a_regular_file(tmp
     (tmp_path / "mine.json").symlink_to(target)
     assert load_model(tmp_path / "mine.json", shelf=Shelf()).name == "mine"
     (tmp_path / "zero.json").symlink_to("/dev/zero")
-    with pytest.raises(ModelFileError, match="is not a regular file"):
+    with pytest.raises(ModelFileError, match="not a regular file"):
         load_model(tmp_path / "zero.json", shelf=Shelf())
 
 

@@ -57,7 +57,7 @@ def test_a_token_file_that_is_not_a_regular_file_of_its_own_is_made_anew(tmp_pat
 def test_a_rig_file_that_is_not_a_regular_file_is_refused_naming_it(tmp_path, kind):
     path = tmp_path / "rig.toml"
     hostile(path, kind, tmp_path)
-    with pytest.raises(RigFileError, match=r"rig\.toml: .*(regular file|more than)"):
+    with pytest.raises(RigFileError, match=r"rig\.toml: .*(regular file|larger than)"):
         load_rig(path)
 
 
@@ -67,7 +67,8 @@ def test_a_calibration_table_that_is_not_a_regular_file_is_refused_by_its_field(
     hostile(tmp_path / "bend.csv", kind, tmp_path)
     rig = tmp_path / "rig.toml"
     rig.write_text('name = "t"\n[channels.bend]\nlimit_kpa = 100.0\ncalibration = "bend.csv"\n')
-    with pytest.raises(RigFileError, match=r"channels\.bend\.calibration .*(regular file|more)"):
+    with pytest.raises(RigFileError,
+                       match=r"channels\.bend\.calibration .*(regular file|larger than)"):
         load_rig(rig)
     with pytest.raises(CalibrationError, match="regular file|more than"):   # the bridge too
         TableCalibration.from_csv(str(tmp_path / "bend.csv"))

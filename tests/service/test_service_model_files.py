@@ -44,9 +44,9 @@ def hostile(folder, tmp_path) -> dict[str, str]:
     with open(folder / "huge.json", "wb") as f:
         f.truncate(50 << 20)
     (folder / "xss.json").write_text(model("xss", fit={"residuals": [{"run": 1, "step": HTML}]}))
-    return {"fifo": "is not a regular file (a FIFO)", "zero": "is a symbolic link",
-            "outside": "is a symbolic link", "x": "is not a regular file (a directory)",
-            "huge": "more than the", "xss": "fit.residuals.0.step: input should be a valid "
+    return {"fifo": "not a regular file (a FIFO)", "zero": "a symbolic link",
+            "outside": "a symbolic link", "x": "not a regular file (a directory)",
+            "huge": "larger than", "xss": "fit.residuals.0.step: input should be a valid "
                                             "integer"}
 
 
