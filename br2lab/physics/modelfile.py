@@ -327,7 +327,7 @@ def read_model_files(requests: list[tuple[str, bool]]
     (``<name>.json``), so one named otherwise is refused, and so is anything but a regular
     file (a link, a FIFO, a device, a folder); a path an operator named may be a link.
 
-    Pure work on bytes from the disk: the service runs it in a planning worker (``Shelf``'s
+    Pure work on bytes from the disk: the service runs it in a reading worker (``Shelf``'s
     ``read``), so a file of junk is never parsed where the e-stop waits for the interpreter."""
     return [_read(Path(path), by_name=by_name) for path, by_name in requests]
 
@@ -360,7 +360,7 @@ class Shelf:
     """Model files read once each: what was read from a file (or why it was refused) is kept
     until the file changes (its device, inode, size or modification time), so listing the
     models opens nothing that has not changed. ``read`` is ``read_model_files`` or where the
-    caller has it run (the service: a planning worker)."""
+    caller has it run (the service: a reading worker)."""
 
     SIZE = 256
 

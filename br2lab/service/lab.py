@@ -128,6 +128,14 @@ class Lab:
                                else 0)
         """Exports and reports, made in worker processes under ``br2lab serve`` (those that
         plan, ``plan_workers``, say that it is one) from the store read only."""
+        self.shelf = Shelf()
+        """The model files of the model folders, each read once (until it changes): those
+        there at start here, before anything is served, and from then on by a reading worker
+        (whatever is dropped into a folder is opened and parsed there, not beside the
+        e-stop; ``GET /models`` takes a reading slot, so as many read at once as there are
+        reading workers)."""
+        self.models()
+        self.shelf.read = self.reading.read_model_files
         self.settle_s = self.rig.run.settle_s
         self.regulator = None
         self.digitizer = None
@@ -164,12 +172,6 @@ class Lab:
                                  workers=settings.plan_workers, directories=self.model_dirs())
         """Plans, adopted plans and workspaces (in worker processes under ``br2lab serve``),
         on the model file loaded here (the workers do not read it again)."""
-        self.shelf = Shelf()
-        """The model files of the model folders, each read once (until it changes): those
-        there at start here, before anything is served, and from then on by a planning
-        worker (whatever is dropped into a folder is parsed there, not beside the e-stop)."""
-        self.models()
-        self.shelf.read = self.planning.read_model_files
         self.try_connect()
 
     # -- the rig -----------------------------------------------------------------------------

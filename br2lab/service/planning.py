@@ -13,9 +13,8 @@ Every call returns what the route needs (a PressurePlan, the workspace as JSON-r
 fitted model file, a load estimate); a PlanError or CalibrationError raised in a worker is
 raised again here, with its field. A request may name another model than the one in use: each
 planner process keeps planners for the few models asked for last (``Planners``). Fits run here
-too: seconds of least squares must not hold the service's interpreter; backbones (a rod
-solve each, seconds on a model file of 1 000 RK4 steps); and the reading of model files
-(whatever a user dropped into a model folder is parsed here, not beside the e-stop).
+too: seconds of least squares must not hold the service's interpreter; and backbones (a rod
+solve each, seconds on a model file of 1 000 RK4 steps).
 """
 
 from __future__ import annotations
@@ -143,12 +142,6 @@ def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
     return np.round(path, 5).tolist()
 
 
-def _read_model_files(planners: Planners, requests) -> list:
-    from br2lab.physics.modelfile import read_model_files
-
-    return read_model_files(requests)
-
-
 # -- on the workers -----------------------------------------------------------------------
 
 def _solving(fn, planners, args, model_name):
@@ -236,12 +229,6 @@ class Planning:
         RK4 steps: not in the service's interpreter either)."""
         bare = dataclasses.replace(model_file, fit=None, provenance={}, uncertainty={})
         return self._call(_backbone, bare, kpa, load_g, model=model_file)   # no residuals
-
-    def read_model_files(self, requests: list[tuple[str, bool]]) -> list:
-        """``br2lab.physics.modelfile.read_model_files`` on a worker: a model file is parsed
-        and validated there, never in the service's interpreter (a file of junk, or of the
-        most residuals a fit has, is milliseconds to tens of them of holding its GIL)."""
-        return self._call(_read_model_files, requests)
 
     def estimate_load(self, model, data) -> dict:
         return self._call(_estimate_load, model, data, model=model)

@@ -8,6 +8,11 @@ interpreter a few clients of them held its lock 87 % of the time, and the e-stop
 service only passes on the bytes (or, for a report, the small dict it completes with the fits
 and load estimates, which come from the model files and the planning workers).
 
+Model files dropped into a model folder are read and parsed here too (``read_model_files``): a
+file of junk or of the most residuals a fit has is milliseconds to tens of them of parsing,
+and ``GET /models`` takes no token; so nothing a user copies into ``models/`` is opened in the
+service's interpreter once it serves (``Lab.shelf``).
+
 Every function takes the store first (``WorkerPool`` hands it the worker's own); with
 ``workers=0`` they run in the calling thread on the service's store (in-process test clients).
 """
@@ -73,6 +78,12 @@ def _reports(store: RunStore, run_ids: list[int]) -> list[tuple[dict, dict, Any]
     return out
 
 
+def _read_model_files(store: RunStore, requests: list[tuple[str, bool]]) -> list:
+    from br2lab.physics.modelfile import read_model_files
+
+    return read_model_files(requests)
+
+
 class Reading:
     """Reads of the store that cost CPU, on ``workers`` processes of their own (0: here)."""
 
@@ -96,6 +107,11 @@ class Reading:
         """Per run: (the run, its Table II, a finished load estimate's setpoints and samples or
         None), in one call (a worker at nice +5 on a busy machine waits for its turn at each)."""
         return self._pool.call(_reports, list(run_ids))
+
+    def read_model_files(self, requests: list[tuple[str, bool]]) -> list:
+        """``br2lab.physics.modelfile.read_model_files`` here (a ``Shelf``'s ``read``): each
+        file opened, capped, parsed and validated in a worker, never in the service."""
+        return self._pool.call(_read_model_files, list(requests))
 
     def close(self) -> None:
         self._pool.close()
