@@ -216,11 +216,12 @@ MAX_WEIGHTS_BYTES = 64 << 20
 
 def check_policy_name(name) -> str:
     """``name`` if it is a policy's name; UnknownPolicyError otherwise, before any file is
-    looked at (so the answer says nothing of what exists on the machine)."""
+    looked at (so the answer says nothing of what exists on the machine). What is not a name
+    is not repeated either: it may be a path, or HTML a page would show."""
     if not isinstance(name, str) or not POLICY_NAME.match(name):
-        raise UnknownPolicyError(f"policy {str(name)[:80]!r} is not a policy's name: 1-64 "
-                                 "letters, digits, '.', '_' or '-' (a name from GET /policies "
-                                 "or the policy folder, never a path)")
+        raise UnknownPolicyError("policy is not a policy's name: 1-64 letters, digits, '.', "
+                                 "'_' or '-' (a name from GET /policies or the policy folder, "
+                                 "never a path)")
     return name
 
 

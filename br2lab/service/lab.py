@@ -37,6 +37,7 @@ from br2lab.control.policy import (
     PolicyMismatchError,
     QPolicy,
     UnknownPolicyError,
+    check_policy_name,
     list_policies,
     load_policy,
     policy_dir,
@@ -415,9 +416,17 @@ class Lab:
 
     def _known_policy(self, policy, field: str = "policy") -> None:
         """PlanError unless ``policy`` is None or a name of this service's policy folder (the
-        list made at start: never a path, never a look at the disk)."""
-        if policy is not None and policy not in self.policy_names:
-            raise PlanError(field, f"unknown policy {str(policy)[:80]!r}; this service knows "
+        list made at start: never a path, never a look at the disk). A path gets the same
+        words whether it exists or not, and is not repeated."""
+        if policy is None:
+            return
+        try:
+            check_policy_name(policy)
+        except UnknownPolicyError as exc:
+            raise PlanError(field, f"{exc}; this service knows "
+                                   f"{', '.join(self.policy_names) or '(none)'}") from None
+        if policy not in self.policy_names:
+            raise PlanError(field, f"unknown policy {policy!r}; this service knows "
                                    f"{', '.join(self.policy_names) or '(none)'}")
 
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,

@@ -50,18 +50,25 @@ def paths(tmp_path) -> list[str]:
 def test_an_adopted_plan_names_its_policy_never_a_path(client, tmp_path, feedback):
     plan = a_plan(client)
     known = ", ".join(card["name"] for card in client.get("/policies").json())
-    for policy in paths(tmp_path):
+    said = set()
+    for policy in paths(tmp_path) + ["lab-policy", 7]:
         body = {"plan": plan | {"policy": policy}, "settle_s": FAST}
         if feedback:
             body["feedback"] = feedback
         reply = client.post("/runs", json=body, headers=AUTH)
         assert reply.status_code == 422, (policy, reply.text)
         detail = reply.json()["detail"][0]
-        assert detail["loc"] == ["body", "plan", "policy"]
-        # the same words whether the path exists, holds a policy or not: nothing is told
-        said = client.app.state.lab.public(f"unknown policy {policy!r}; this service knows "
-                                           f"{known}")
-        assert detail["msg"] == said
+        assert detail["loc"] == ["body", "plan", "policy"], detail
+        msg = detail["msg"]
+        assert msg.endswith(f"this service knows {known}"), msg
+        shown = msg.replace("GET /policies", "")
+        assert "/" not in shown and "<" not in shown and str(tmp_path) not in msg, msg
+        if policy == "lab-policy":                       # a name: said unknown, by name
+            assert msg.startswith("unknown policy 'lab-policy'"), msg
+        else:
+            said.add(msg)
+    # the same words for every path, whether it exists, holds a policy or not: nothing told
+    assert len(said) == 1 and "never a path" in said.pop()
     assert client.get("/runs").json() == []
     reply = client.post("/runs", json={"plan": plan, "settle_s": FAST}, headers=AUTH)
     assert reply.status_code == 202, reply.text
