@@ -35,7 +35,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from typing_extensions import NotRequired, TypedDict
 
 from br2lab.physics.model import PARAM_UNITS, BR2Model, RodParams
@@ -130,7 +130,8 @@ RunId = Annotated[int, Field(strict=True, ge=1, le=2**63 - 1)]
 Text = Annotated[str, Field(strict=True, max_length=200)]
 Hash = Annotated[str, Field(strict=True, pattern=r"^[0-9a-f]{16}$")]
 Name = Annotated[str, Field(strict=True, max_length=64, pattern=NAME_PATTERN.pattern)]
-ParamName = Literal[tuple(PARAM_UNITS)]
+ParamName = Annotated[str, Field(strict=True, pattern=r"^[a-z][a-z0-9_]{0,63}$")]
+"""A parameter's name as a fit lists it (which ones a model has: ``_params``)."""
 MAX_RESIDUALS = 2000
 """A fit's points at most (``br2lab.control.calibration.MAX_FIT_POINTS``)."""
 
@@ -139,16 +140,13 @@ class _Schema(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
-def _entry(unit: str) -> type[BaseModel]:
-    """A parameter's entry, its unit the one its parameter is in (``"mm"`` on a length is a
-    length in another unit: refused, never converted or taken as metres)."""
-    return create_model(f"Param_{len(unit)}", __base__=_Schema, value=(Finite, ...),
-                        unit=(Literal[unit], ...), sd=(NonNegative | None, None))
+class _Param(_Schema):
+    """A parameter's entry; which parameters there are, and the unit of each, are checked
+    against the rod model's (``_params``), not here."""
 
-
-_ENTRIES = {unit: _entry(unit) for unit in sorted(set(PARAM_UNITS.values()))}
-_Params = create_model("Params", __base__=_Schema, **{
-    name: (_ENTRIES[unit] | None, None) for name, unit in PARAM_UNITS.items()})
+    value: Finite
+    unit: Text
+    sd: NonNegative | None = None
 
 
 class _Solver(_Schema):
@@ -179,7 +177,7 @@ class _Residual(TypedDict):
 
 
 class _Fit(_Schema):
-    params: list[ParamName] = Field(default_factory=list, max_length=len(PARAM_UNITS))
+    params: list[ParamName] = Field(default_factory=list, max_length=64)
     pressures: Literal["commanded", "measured"] | None = None
     n_points: Count | None = None
     rms_before_m: NonNegative | None = None
@@ -196,7 +194,7 @@ class _ModelFileSchema(_Schema):
     format: Literal[MODEL_FORMAT]
     name: Name
     description: str = Field("", strict=True, max_length=2000)
-    params: _Params
+    params: dict[Annotated[str, Field(max_length=64)], _Param] = Field(max_length=64)
     solver: _Solver = _Solver()
     provenance: _Provenance | None = None
     fit: _Fit | None = None
@@ -217,11 +215,7 @@ def _problem(error: dict) -> str:
     where = ".".join(str(part) for part in error["loc"]) or "the file"
     message = error["msg"]
     if error["type"] == "extra_forbidden":
-        parent = error["loc"][:-1]
-        known = (sorted(PARAM_UNITS) if parent == ("params",) else None)
-        message = ("is not a rod parameter (known: " + ", ".join(known) + ")" if known
-                   else "is not a field of a model file here")
-        return f"{where} {message}"
+        return f"{where} is not a field of a model file here"
     value = error.get("input")
     if isinstance(value, (str, int, float, bool)) and error["type"] != "missing":
         shown = repr(value)
@@ -238,14 +232,31 @@ def _refusal(exc: ValidationError, source: str) -> ModelFileError:
     return ModelFileError(f"{source}: {_problem(first)}{more}")
 
 
+def _params(entries: dict[str, _Param], fitted: list[str], source: str
+            ) -> tuple[dict, dict]:
+    """The values and sds of a file's parameters, each a rod parameter in its own unit
+    (``"unit": "mm"`` on a length is a length in another unit: refused, never converted or
+    taken as metres); ``fitted``, a fit's parameters, rod parameters too."""
+    for i, key in enumerate(fitted):
+        if key not in PARAM_UNITS:
+            raise ModelFileError(f"{source}: fit.params.{i} = {key!r} is not a rod parameter")
+    values, sds = {}, {}
+    for key, entry in entries.items():
+        if key not in PARAM_UNITS:
+            raise ModelFileError(f"{source}: params.{key[:64]} is not a rod parameter (known: "
+                                 f"{', '.join(sorted(PARAM_UNITS))})")
+        if entry.unit != PARAM_UNITS[key]:
+            raise ModelFileError(f"{source}: params.{key}.unit: input should be "
+                                 f"{PARAM_UNITS[key]!r}, got {entry.unit[:60]!r}")
+        values[key] = entry.value
+        if entry.sd is not None:
+            sds[key] = entry.sd
+    return values, sds
+
+
 def _model_file(schema: _ModelFileSchema, source: str) -> ModelFile:
     """The validated file as a ``ModelFile``: the rod model's own checks, then the hash."""
-    values, sds = {}, {}
-    for key, entry in schema.params:
-        if entry is not None:
-            values[key] = entry.value
-            if entry.sd is not None:
-                sds[key] = entry.sd
+    values, sds = _params(schema.params, schema.fit.params if schema.fit else [], source)
     try:
         params = RodParams(**values)
     except (TypeError, ValueError) as exc:
