@@ -24,6 +24,9 @@ once when refused):
 - ``hdf5``: ``GET /runs/{id}/export?format=hdf5`` of a run of ``--big-run-waypoints``
   waypoints (300: about 2 300 setpoints, a 1.8 MB file);
 - ``models``: ``GET /models``;
+- ``models-junk``: ``GET /models`` once a FIFO, a 44 MB file of zeros and a 1.5 MB file of
+  junk JSON are in ``models/`` (issue 18: the FIFO hung the listing, the 44 MB file with 4
+  clients polling pushed the e-stop's p99 to 2.9 s); they are read in a reading worker, once;
 - ``fits``: ``POST /models`` fits, each under a new name;
 - ``feedback``: one feedback run at a time (restarted when it ends), no other clients; the
   e-stop ends the run it finds;
@@ -61,8 +64,8 @@ from br2lab.physics.modelfile import nominal_model_file, save_model  # noqa: E40
 from br2lab.rig.harness import BridgeProcess  # noqa: E402
 from br2lab.service.process import ServiceProcess  # noqa: E402
 
-PHASES = ("backbone", "backbone-heavy", "reports", "hdf5", "models", "fits", "feedback",
-          "policy-runs")
+PHASES = ("backbone", "backbone-heavy", "reports", "hdf5", "models", "models-junk", "fits",
+          "feedback", "policy-runs")
 FIT = ["bend_stiffness_nm2", "kappa_max_per_m", "tau_max_rad_per_m", "bend_exponent",
        "rot2_gain", "base_tilt_x_rad", "base_tilt_y_rad"]
 
@@ -112,6 +115,15 @@ def under_load(port: int, log: BridgeLog, args, label: str, make_requests) -> di
           f"{trials['p99_ms']} ms, max {trials['max_ms']} ms; {len(trials['failures'])} failed"
           f" {trials['failures'][:2]}; their replies {counts}", flush=True)
     return trials | {"replies": counts}
+
+
+def drop_junk(folder: Path) -> None:
+    """What a user may copy into ``models/``: a FIFO, a 44 MB file, 1.5 MB of junk JSON."""
+    os.mkfifo(folder / "fifo.json")
+    with open(folder / "zeros.json", "wb") as f:
+        f.truncate(44 << 20)
+    (folder / "junk.json").write_text('{"format": "br2lab-model/1", "name": "junk", '
+                                      '"description": "' + "x" * 1_500_000 + '"}')
 
 
 def wait_run(port: int, run_id: int, timeout_s: float = 600.0) -> str:
@@ -242,6 +254,7 @@ def main() -> int:
                     "reports": lambda k: [raw("GET", f"/reports?runs={ids}")],
                     "hdf5": lambda k: [raw("GET", f"/runs/{biggest}/export?format=hdf5")],
                     "models": lambda k: [raw("GET", "/models")],
+                    "models-junk": lambda k: [raw("GET", "/models")],
                     "policy-runs": lambda k: [raw("POST", "/runs", {
                         "waypoints": targets[:1], "load_g": round(float(load), 1),
                         "settle_s": 0.5, "feedback": {"method": "policy"}}, token=True)
@@ -251,6 +264,8 @@ def main() -> int:
                         token=True) for i in range(2000)],
                 }
                 for phase in phases:
+                    if phase == "models-junk":
+                        drop_junk(tmp / "data" / "models")
                     if phase == "feedback":
                         figures[phase] = feedback_phase(port, log, args, targets)
                     else:

@@ -41,7 +41,7 @@ KEYS = {
               "estop_ok_under_idle_connections", "plan_replies_loaded", "load_average_1min",
               "targets_met"},
     "estop_second_wave": {"quick", "idle", "backbone", "backbone-heavy", "reports", "hdf5",
-                          "models", "fits", "feedback", "policy-runs", "models_kept",
+                          "models", "models-junk", "fits", "feedback", "policy-runs", "models_kept",
                           "load_average_1min", "targets_met"},
     "sweep": {"quick", "tasks", "import_seconds", "init_seconds", "first_task_seconds",
               "per_task_ms", "ray_rss_mb"},
@@ -127,11 +127,12 @@ def _estop(f):
 
 
 def _second_wave(f):
-    for phase in ("idle", "backbone", "backbone-heavy", "reports", "hdf5", "models", "fits",
-                  "feedback", "policy-runs"):
+    for phase in ("idle", "backbone", "backbone-heavy", "reports", "hdf5", "models",
+                  "models-junk", "fits", "feedback", "policy-runs"):
         assert f[phase]["failures"] == [], (phase, f[phase])
     assert f["feedback"]["run_states"] == ["estopped"], f["feedback"]
-    for phase in ("backbone", "reports", "hdf5", "models", "fits", "policy-runs"):
+    for phase in ("backbone", "reports", "hdf5", "models", "models-junk", "fits",
+                  "policy-runs"):
         assert set(f[phase]["replies"]) - {"error"}, (phase, f[phase])   # answered
 
 
