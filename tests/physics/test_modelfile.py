@@ -76,6 +76,18 @@ def test_a_parameter_in_another_unit_is_refused_naming_it(param):
     assert repr(PARAM_UNITS[param]) in message
 
 
+def test_a_parameter_the_rod_model_does_not_have_is_refused_naming_it():
+    data = nominal()
+    data.pop("hash")
+    data["params"]["bend_stifness"] = {"value": 0.02, "unit": "N m^2"}
+    assert refusal(data).startswith("models/x.json: params.bend_stifness is not a rod "
+                                    "parameter (known: ")
+    data = nominal()
+    data["fit"] = {"params": ["bend_stifness"]}
+    assert refusal(data) == ("models/x.json: fit.params.0 = 'bend_stifness' is not a rod "
+                             "parameter")
+
+
 def test_a_length_in_mm_is_refused():
     data = nominal()
     data["params"]["length_m"] = {"value": 310.0, "unit": "mm"}
@@ -180,6 +192,27 @@ def reason(folder, name) -> str:
 
 
 @pytest.mark.timeout(60)
+def test_a_file_over_the_cap_is_refused_before_a_byte_of_it_is_read(tmp_path):
+    """Its size is looked at first (``fstat``): a 50 MB file costs no read at all (this
+    process's read(2) bytes, /proc/self/io's rchar, stay where they were), not the 2 MiB the
+    reading loop would take before it saw the cap crossed."""
+    from br2lab.resources import FileRefused, read_regular_file
+
+    huge = tmp_path / "huge.json"
+    with open(huge, "wb") as f:
+        f.truncate(50 << 20)
+
+    def bytes_read() -> int:
+        with open("/proc/self/io") as f:
+            return int(next(line for line in f if line.startswith("rchar:")).split()[1])
+
+    before = bytes_read()
+    with pytest.raises(FileRefused, match=f"larger than {MAX_FILE_BYTES} bytes.*holds "
+                                          f"{50 << 20}"):
+        read_regular_file(huge, limit=MAX_FILE_BYTES)
+    assert bytes_read() - before < MAX_FILE_BYTES // 4
+
+
 def test_a_fifo_a_device_a_link_a_folder_and_a_huge_file_are_refused_never_read(tmp_path):
     folder = tmp_path / "models"
     outside = write(tmp_path / "elsewhere", "outside")
