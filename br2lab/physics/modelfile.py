@@ -160,7 +160,9 @@ class _Provenance(_Schema):
     created_utc: Text | None = None
     base_model: Name | None = None
     base_hash: Hash | None = None
-    runs: list[RunId] = Field(default_factory=list, max_length=50)
+    runs: list[RunId] = Field(default_factory=list, max_length=MAX_RESIDUALS)
+    """At most a fit's points (each run gives one at least; ``br2lab calibrate`` takes more
+    runs than the service's 50)."""
     points: Count | None = None
 
 

@@ -76,6 +76,18 @@ def test_a_parameter_in_another_unit_is_refused_naming_it(param):
     assert repr(PARAM_UNITS[param]) in message
 
 
+def test_a_fit_of_many_runs_written_by_br2lab_calibrate_is_read_back():
+    """``br2lab calibrate`` takes any number of runs (the service 50): a fit of 2 000 runs of
+    one point each is a file its own reader must take, and one run more than a fit has points
+    is refused."""
+    runs = list(range(1, 2001))
+    data = fitted(residuals=[{"run": r, "step": 0} for r in runs], n_points=len(runs))
+    data["provenance"] |= {"runs": runs, "points": len(runs)}
+    assert from_dict(data).provenance["runs"] == runs
+    data["provenance"]["runs"] = [*runs, 2001]
+    assert refusal(data).startswith("models/x.json: provenance.runs: ")
+
+
 def test_a_parameter_the_rod_model_does_not_have_is_refused_naming_it():
     data = nominal()
     data.pop("hash")
