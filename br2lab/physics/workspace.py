@@ -17,6 +17,7 @@ paper's psi step, and no lattice point lies above a limit.
 from __future__ import annotations
 
 import hashlib
+import io
 import itertools
 import json
 import os
@@ -32,7 +33,11 @@ from scipy.stats import qmc
 
 from br2lab.physics.arm import Arm
 from br2lab.physics.model import RodModel
+from br2lab.resources import read_regular_file
 from br2lab.units import PAPER_LOADS_G
+
+MAX_CACHE_BYTES = 16 << 20
+"""A cached tip table at most (one of the paper's lattice is about 70 kB)."""
 
 REACH_TOL_M = 0.01
 """A target is reachable when a lattice tip lies within 1 cm of it (the paper's success)."""
@@ -468,8 +473,9 @@ def sampled_workspace(model: RodModel, load_g: float, points: int = 4096, seed: 
 # -- the disk cache -----------------------------------------------------------------------------
 
 def _read_cache(path: Path, key: str, shape: tuple[int, ...]) -> np.ndarray | None:
-    try:
-        with np.load(path, allow_pickle=False) as data:
+    try:                         # a regular file of bounded size only (not a FIFO, not a link)
+        raw, _ = read_regular_file(path, limit=MAX_CACHE_BYTES)
+        with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             tips = data["tips_m"]
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):

@@ -37,6 +37,7 @@ from br2lab.control.policy import (
     PolicyMismatchError,
     QPolicy,
     UnknownPolicyError,
+    check_policy_name,
     list_policies,
     load_policy,
     policy_dir,
@@ -46,9 +47,11 @@ from br2lab.physics.model import LOAD_MAX_G, ModelInputError
 from br2lab.physics.modelfile import (
     ModelFile,
     ModelFileError,
+    Shelf,
     check_name,
     list_models,
     load_model,
+    same_name,
     save_model,
 )
 from br2lab.physics.workspace import Lattice
@@ -126,6 +129,14 @@ class Lab:
                                else 0)
         """Exports and reports, made in worker processes under ``br2lab serve`` (those that
         plan, ``plan_workers``, say that it is one) from the store read only."""
+        self.shelf = Shelf()
+        """The model files of the model folders, each read once (until it changes): those
+        there at start here, before anything is served, and from then on by a reading worker
+        (whatever is dropped into a folder is opened and parsed there, not beside the
+        e-stop; ``GET /models`` takes a reading slot, so as many read at once as there are
+        reading workers)."""
+        self.models()
+        self.shelf.read = self.reading.read_model_files
         self.settle_s = self.rig.run.settle_s
         self.regulator = None
         self.digitizer = None
@@ -357,7 +368,7 @@ class Lab:
         return self.settings.model_dirs()
 
     def models(self) -> list[ModelFile]:
-        return list_models(self.model_dirs())
+        return list_models(self.model_dirs(), shelf=self.shelf)
 
     def model(self, name: str | None = None) -> ModelFile:
         """A model by name (never a path); the model in use for None."""
@@ -365,7 +376,7 @@ class Lab:
             return self.model_file
         try:
             check_name(name, "model")
-            return load_model(name, directories=self.model_dirs())
+            return load_model(name, directories=self.model_dirs(), shelf=self.shelf)
         except ModelFileError as exc:
             raise PlanError("model", self.public(str(exc).removeprefix("model "))) from None
 
@@ -403,10 +414,25 @@ class Lab:
 
     # -- plans and runs ----------------------------------------------------------------------
 
+    def _known_policy(self, policy, field: str = "policy") -> None:
+        """PlanError unless ``policy`` is None or a name of this service's policy folder (the
+        list made at start: never a path, never a look at the disk). A path gets the same
+        words whether it exists or not, and is not repeated."""
+        if policy is None:
+            return
+        try:
+            check_policy_name(policy)
+        except UnknownPolicyError as exc:
+            raise PlanError(field, f"{exc}; this service knows "
+                                   f"{', '.join(self.policy_names) or '(none)'}") from None
+        if policy not in self.policy_names:
+            raise PlanError(field, f"unknown policy {policy!r}; this service knows "
+                                   f"{', '.join(self.policy_names) or '(none)'}")
+
     def plan(self, waypoints, load_g: float, method: str, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
-        self._check_policy_name(policy)
+        self._known_policy(policy)
         return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
                                   continuous, tolerance_m)
 
@@ -414,14 +440,9 @@ class Lab:
                   model: str | None = None, continuous: bool = False,
                   tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
         """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
-        self._check_policy_name(policy)
+        self._known_policy(policy)
         return self.planning.plan_json(waypoints, load_g, method, policy,
                                        self._model_name(model), continuous, tolerance_m)
-
-    def _check_policy_name(self, policy: str | None) -> None:
-        if policy is not None and policy not in self.policy_names:
-            raise PlanError("policy", f"unknown policy {policy!r}; this service knows "
-                                      f"{', '.join(self.policy_names) or '(none)'}")
 
     def plan_from_dict(self, data: dict) -> PressurePlan:
         steps = data.get("steps")
@@ -429,6 +450,7 @@ class Lab:
         if isinstance(steps, list) and len(steps) > limit:
             raise PlanError("plan.steps", f"holds {len(steps)} steps, more than the {limit} a "
                                           "plan handed in may hold; give its waypoints instead")
+        self._known_policy(data.get("policy") or None, "plan.policy")
         model = self.model_for_hash(str(data.get("model_hash", ""))) if isinstance(data, dict) \
             and data.get("model_hash") != self.model_file.hash else None
         return self.planning.adopt(data, None if model is None else model.name)
@@ -725,11 +747,9 @@ class Lab:
                 raise taken
             self._fitting.add(key)
         try:
-            same = [mf.name for mf in self.models() if mf.name.casefold() == key] + [
-                p.stem for d in self.model_dirs() for p in Path(d).glob("*.json")
-                if p.stem.casefold() == key]            # a file left out of the listing too
+            same = same_name(name, self.model_dirs())    # a file left out of the listing too
             if same:
-                raise RigBusy(f"a model named {same[0]!r} exists already: choose another name")
+                raise RigBusy(f"a model named {same!r} exists already: choose another name")
             fitted = self._fit(name, runs, params, pressures, folds, base)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",

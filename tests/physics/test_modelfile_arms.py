@@ -57,15 +57,19 @@ def test_a_v2_file_may_list_a_subset_the_rest_are_the_arm_files_values():
     ({"arm": {"name": "br2-two-segment", "hash": "0123456789abcdef"}},
      ["arm.hash = '0123456789abcdef' is not arm br2-two-segment's structure"]),
     ({"arm": {"name": "nope", "hash": "0123456789abcdef"}}, ["arm.name = 'nope'", "not known"]),
-    ({"arm": "br2"}, ["arm must be an object {name, hash}"]),
+    ({"arm": "br2"}, ["arm: input should be a valid dictionary"]),
     ({"params": {"kappa_max_per_m": {"value": 7.0, "unit": "1/m"}}},
      ["params.kappa_max_per_m is not a parameter of arm br2-two-segment"]),
     ({"params": {"prox_kappa_max_per_m": {"value": 7.0, "unit": "rad/m"}}},
-     ["params.prox_kappa_max_per_m.unit = 'rad/m' must be '1/m'"]),
+     ["params.prox_kappa_max_per_m.unit: input should be '1/m', got 'rad/m'"]),
     ({"params": {"prox_kappa_max_per_m": {"value": 700.0, "unit": "1/m"}}},
-     ["params", "prox_kappa_max_per_m = 700.0 is outside [0.0, 100.0] 1/m"]),
+     ["params.prox_kappa_max_per_m.value: 700.0 is outside [0.0, 100.0] 1/m"]),
     ({"format": "br2lab-model/1"}, ["arm is not a field of br2lab-model/1"]),
-    ({"format": "br2lab-model/3"}, ["format = 'br2lab-model/3' must be 'br2lab-model/2'"]),
+    ({"arm": None}, ["arm: field required (br2lab-model/2 names its arm"]),
+    ({"fit": {"params": ["kappa_max_per_m"]}},
+     ["fit.params.0 = 'kappa_max_per_m' is not a parameter of arm br2-two-segment"]),
+    ({"format": "br2lab-model/3"},
+     ["format: input should be 'br2lab-model/2' or 'br2lab-model/1'"]),
 ])
 def test_a_v2_file_is_refused_naming_the_field(changes, words):
     with pytest.raises(ModelFileError) as error:
