@@ -9,7 +9,7 @@ import re
 
 import pytest
 
-from tests.web.webui import Server, expect
+from tests.web.webui import UI_CEILING_MS, Server, expect
 
 pytestmark = pytest.mark.browser
 
@@ -36,6 +36,9 @@ def test_manual_digitizer_readings(ui, manual_server):
     ui.server = manual_server
     page = ui.open("/#plan")
     expect(page.locator("#rig-conn")).to_contain_text("digitizer manual")
+    # the plan's defaults (the tolerance) come with the schema, after the rig: at load 16 the
+    # run was clicked before them and refused "Fix the fields marked in red"
+    page.wait_for_function("() => document.body.dataset.ready === '1'", timeout=UI_CEILING_MS)
     page.click("#wp-add")
     for k, v in enumerate(("6.94", "-1.16", "-29.83")):
         page.fill(f'#wp-body tr[data-row="0"] input[data-k="{k}"]', v)
