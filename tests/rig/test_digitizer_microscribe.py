@@ -374,12 +374,14 @@ def test_wrong_device_is_named(null_modem):
         buf = b""
         while time.monotonic() < end:
             buf += other.read(64)
-            if b"IMMC" in buf:
-                other.write(b"IMMC")
-                buf = b""
+            # BEGIN first: a read may hold a retried IMMC and the BEGIN after it, and clearing
+            # the buffer on the IMMC lost the BEGIN (the impostor then never answered it)
             if b"BEGIN" in buf:
                 other.write(b"OOPS\0")
                 return
+            if b"IMMC" in buf:
+                other.write(b"IMMC" * buf.count(b"IMMC"))
+                buf = buf.rsplit(b"IMMC", 1)[1]
 
     thread = threading.Thread(target=impostor, daemon=True)
     thread.start()
