@@ -87,6 +87,9 @@ class VentFailedError(BridgeError):
 
 VENT_OPS = ("vent", "estop", "clear")
 
+ESTOP_RETRY_BARE = (wire.ErrorCode.MALFORMED, wire.ErrorCode.BAD_FIELD, wire.ErrorCode.OVERSIZE)
+"""Refusals of an ``estop`` that are about its fields: it is sent again with none."""
+
 
 # -- what the drivers return --------------------------------------------------------------------
 
@@ -266,7 +269,7 @@ class _ZmqLink:
                     raise BridgeProtocolError(f"bridge at {self.endpoint} sent an unreadable "
                                               f"reply to {request.get('op')}: {exc.message}"
                                               ) from exc
-                if reply.get("id") == request.get("id"):
+                if _answers(reply, request):
                     return reply
                 # a late reply to an earlier request: drop it
             holder.sock.close(0)
@@ -275,6 +278,13 @@ class _ZmqLink:
         raise BridgeLostError(f"bridge at {self.endpoint} did not answer within {total:.2f} s "
                               f"({self.retries + 1} attempts of {self.request_timeout_s:g} s, "
                               f"op {request.get('op')})")
+
+
+def _answers(reply: dict, request: dict) -> bool:
+    """Whether ``reply`` answers ``request``: it echoes its id, or it has none, as when the
+    bridge could not read the request well enough to find it (``ERR MALFORMED``); one request
+    is outstanding on a link at a time, so an id-less reply is its answer, not a stranger's."""
+    return reply.get("id") is None or reply.get("id") == request.get("id")
 
 
 class _SocketHolder:
@@ -347,7 +357,7 @@ class _SerialLink:
                                 f"bridge at {self.endpoint} sent an unreadable reply line to "
                                 f"{request.get('op')}: {exc.message}") from exc
                         continue  # not a reply line (PROTOCOL.md 4: skip it)
-                    if reply.get("id") == request.get("id"):
+                    if _answers(reply, request):
                         return reply
             except (serial.SerialException, OSError, BridgeLostError):
                 self.close()
@@ -537,14 +547,11 @@ class BridgeClient:
         restarted or was never connected is e-stopped all the same). Raises BridgeLostError
         only when the bridge cannot be reached, and BridgeError if it refused."""
         reason = (reason or "emergency stop from host")[: wire.MAX_REASON_CHARS]
-        request = wire.request("estop", id=f"estop-{next(self._ids)}", reason=reason)
-        fresh = getattr(self._link, "exchange_fresh", None)
-        if fresh is not None:
-            reply = fresh(request)
-        else:
-            with self._lock:
-                self._link.open()
-                reply = self._link.exchange(request)
+        reply = self._send_estop(reason)
+        if not reply.get("ok") and reply.get("error") in ESTOP_RETRY_BARE:
+            # a bridge that could not read the reason (one of an older release may refuse what
+            # this one sends): the e-stop goes again without it
+            reply = self._send_estop(None)
         t1 = time.monotonic()
         if not reply.get("ok"):
             raise _refusal("estop", reply)
@@ -563,6 +570,15 @@ class BridgeClient:
             faults=(Fault("ESTOP", reason, float(reply.get("t_ms", 0.0)) / 1000.0),),
             heartbeat_age_s=None, last_seq=0, t_bridge_s=float(reply.get("t_ms", 0.0)) / 1000.0,
             t_host_s=t1, link_ok=self._lost is None)
+
+    def _send_estop(self, reason: str | None) -> dict:
+        request = wire.request("estop", id=f"estop-{next(self._ids)}", reason=reason)
+        fresh = getattr(self._link, "exchange_fresh", None)
+        if fresh is not None:
+            return fresh(request)
+        with self._lock:
+            self._link.open()
+            return self._link.exchange(request)
 
     def clear_fault(self) -> RegulatorStatus:
         self._call("clear")

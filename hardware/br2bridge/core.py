@@ -49,6 +49,7 @@ from .protocol import (
     ErrorCode,
     FaultCode,
     ProtocolError,
+    canonical_op,
     decode_json,
     decode_request_line,
     encode_json,
@@ -58,6 +59,16 @@ from .protocol import (
 )
 
 MAX_FAULTS = 16
+
+
+def _first_word(line) -> str:
+    """The op a request line names, however broken the rest of it is."""
+    words = bytes(line).split(None, 1) if isinstance(line, (bytes, bytearray)) else \
+        str(line).split(None, 1)
+    word = words[0] if words else b""
+    if isinstance(word, bytes):
+        word = word.decode("ascii", "replace")
+    return canonical_op(word)
 """Latched faults kept (oldest dropped first); the state stays FAULT while any is latched."""
 
 
@@ -202,6 +213,8 @@ class BridgeCore:
         try:
             obj = decode_request_line(line)
         except ProtocolError as exc:
+            if _first_word(line) == "estop":
+                return encode_reply_line(self._estop_unread(None, exc, now))
             return encode_reply_line(self._error(None, None, exc.code, exc.message, now))
         return encode_reply_line(self.handle(obj, now))
 
@@ -224,6 +237,9 @@ class BridgeCore:
             op = req["op"]
             return getattr(self, "_op_" + op)(req, now)
         except ProtocolError as exc:
+            if op is None and isinstance(obj, dict) and isinstance(obj.get("op"), str) \
+                    and canonical_op(obj["op"]) == "estop":
+                return self._estop_unread(req_id, exc, now)
             return self._error(req_id, op, exc.code, exc.message, now)
         except Exception as exc:  # a backend failure or a bridge bug: make safe, latch, report
             from .backends import BackendError
@@ -306,6 +322,18 @@ class BridgeCore:
         if self.vent_pending:
             return self._vent_failed(req, now)
         return self._ok(req, now)
+
+    def _estop_unread(self, req_id, exc: ProtocolError, now) -> dict:
+        """An ``estop`` whose fields cannot be read (a reason too long or not a string, an
+        unknown field, a broken line typed at a terminal) still e-stops: venting is always
+        safe, and whoever sent it wants the arm stopped. The fault says what was wrong."""
+        self._fault(FaultCode.ESTOP, "estop, its fields unread (%s: %s)"
+                    % (exc.code, exc.message), now)
+        req = {"id": req_id, "op": "estop"}
+        if self.vent_pending:
+            return self._vent_failed(req, now)
+        return self._ok(req, now, message="vented and latched ESTOP; the request's fields were "
+                                          "not read (%s: %s)" % (exc.code, exc.message))
 
     def _op_clear(self, req, now):
         if self.state == "FAULT":

@@ -272,7 +272,13 @@ def request(op: str, id=None, **fields) -> dict:
 
 # -- line encoding ---------------------------------------------------------------------------
 # A line is tokens separated by spaces or tabs. A token is a bare word (no space, tab or '"')
-# or key=value, where value is a bare word or a double-quoted string with \" and \\ escapes.
+# or key=value, where value is a bare word or a double-quoted string with \" and \\ escapes,
+# and \uXXXX / \UXXXXXXXX (hex) for any character that is not printable ASCII: a line is
+# printable ASCII whatever text it carries, and every string decodes back to itself.
+
+_HEX = frozenset("0123456789abcdefABCDEF")
+_ESCAPE_DIGITS = {"u": 4, "U": 8}
+
 
 def _tokenize(line: str) -> list:
     tokens, i, n = [], 0, len(line)
@@ -290,9 +296,10 @@ def _tokenize(line: str) -> list:
                     if j >= n:
                         raise ProtocolError(ErrorCode.MALFORMED, "unterminated quoted string")
                     c = line[j]
-                    if c == "\\" and j + 1 < n and line[j + 1] in '"\\':
-                        buf.append(line[j + 1])
-                        j += 2
+                    escaped = _unescape(line, j) if c == "\\" else None
+                    if escaped is not None:
+                        buf.append(escaped[0])
+                        j += escaped[1]
                     elif c == '"':
                         j += 1
                         break
@@ -307,11 +314,35 @@ def _tokenize(line: str) -> list:
     return tokens
 
 
+def _unescape(line: str, j: int):
+    """(character, length) of the escape at ``line[j]`` (a backslash): ``\\"``, ``\\\\``,
+    ``\\uXXXX``, ``\\UXXXXXXXX``; None for a backslash before anything else, which stays."""
+    mark = line[j + 1:j + 2]
+    if mark in ('"', "\\"):
+        return mark, 2
+    digits = _ESCAPE_DIGITS.get(mark)
+    text = line[j + 2:j + 2 + digits] if digits else ""
+    if not digits or len(text) != digits or not set(text) <= _HEX or int(text, 16) > 0x10FFFF:
+        return None
+    return chr(int(text, 16)), 2 + digits
+
+
+def _escape(c: str) -> str:
+    if c in '"\\':
+        return "\\" + c
+    if " " <= c <= "~":
+        return c
+    code = ord(c)
+    return "\\u%04x" % code if code <= 0xFFFF else "\\U%08x" % code
+
+
 def _quote(text: str) -> str:
-    if text and not any(c in text for c in ' \t"\\=\r\n') and text.isprintable():
+    """A string as one token: bare when it is printable ASCII without space, ``"``, ``\\`` or
+    ``=``; else double-quoted, with every other character (control characters, DEL, CR, LF,
+    non-ASCII) escaped, so nothing can end the line, split the token or be refused."""
+    if text and all("!" <= c <= "~" and c not in '"\\=' for c in text):
         return text
-    escaped = text.replace("\\", "\\\\").replace('"', '\\"').replace("\r", " ").replace("\n", " ")
-    return '"%s"' % escaped
+    return '"%s"' % "".join(_escape(c) for c in text)
 
 
 _DECIMAL_CHARS = frozenset("0123456789+-.eE")

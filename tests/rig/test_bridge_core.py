@@ -310,9 +310,11 @@ def test_fuzz_raw_bytes_get_error_replies(data):
     core, _, backend = make_core()
     reply = json.loads(core.handle_json(data))
     _check_invariants(core, backend, reply)
-    line_reply = wire.decode_reply_line(core.handle_line(data.replace(b"\n", b" ")))
+    line = data.replace(b"\n", b" ")
+    line_reply = wire.decode_reply_line(core.handle_line(line))
     assert line_reply["state"] in wire.STATES
-    assert core.faults == []
+    names_estop = [w.lower() for w in line.split(None, 1)[:1]] == [b"estop"]   # always vents
+    assert core.faults == [] or names_estop and core.faults[0]["code"] == "ESTOP"
 
 
 @settings(max_examples=300, deadline=None, database=None)
