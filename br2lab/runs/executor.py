@@ -15,12 +15,19 @@ States (``Executor.state``)::
                |-> aborting -> failed (reason "aborted: ...")
                |-> done      (every step applied; regulators vented)
                |-> failed    (any error, a lost bridge included: vented, reason stored)
-               '-> faulted   (e-stop: vented and latched until cleared)
+               '-> estopping -> faulted (e-stop: vented and latched until cleared)
 
 The store's run states mirror these as outcomes: done, aborted, estopped (faulted), failed. The
 regulators are vented at the end of every run, whatever the outcome: open loop means no one
-watches the arm once the plan is done. ``estop`` is meant to be called from any thread after
-the caller has already vented the regulator (the service does it without taking any lock).
+watches the arm once the plan is done.
+
+An e-stop comes in two calls from any thread, around the caller's own vent of the regulator
+(the service vents without taking any lock): ``estop_begin`` before the vent, ``estop`` once
+the e-stop is recorded. From ``estop_begin`` on, the run sends no new setpoint and whatever
+ends it (the bridge refusing a set with ``FAULTED`` after the vent, a lost link, the stop
+itself) ends it ``estopped``: its thread waits for ``estop`` and stores that outcome with its
+reason, so the e-stop's record always comes before the run's end. Were the executor told only
+after the vent, a set refused by the vented bridge would end the run ``failed`` first.
 """
 
 from __future__ import annotations
@@ -37,7 +44,12 @@ from br2lab.runs.store import RunStore
 
 log = logging.getLogger("br2lab.runs.executor")
 
-EXECUTOR_STATES = ("idle", "running", "paused", "aborting", "done", "failed", "faulted")
+EXECUTOR_STATES = ("idle", "running", "paused", "aborting", "estopping", "done", "failed",
+                   "faulted")
+
+ESTOP_RECORD_WAIT_S = 30.0
+"""How long a run ended by an e-stop waits for ``estop`` (the e-stop recorded) before storing
+its outcome anyway: a bound on a bug, not a timing (the e-stop's own bounds are far shorter)."""
 
 
 class RigBusy(RuntimeError):
@@ -76,6 +88,7 @@ class Executor:
         self._awaiting: tuple[int, int] | None = None   # (step, waypoint) waiting for a reading
         self._paused = False
         self._stop_reason: str | None = None
+        self._estop_pending: str | None = None        # an e-stop begun, not yet recorded
         self._faulted = False
         self._thread: threading.Thread | None = None
         self._waypoint_of: dict[int, int] = {}        # applied step -> its waypoint
@@ -93,7 +106,7 @@ class Executor:
 
     @property
     def busy(self) -> bool:
-        return self._state in ("running", "paused", "aborting")
+        return self._state in ("running", "paused", "aborting", "estopping")
 
     def snapshot(self) -> dict:
         with self._cond:
@@ -112,6 +125,7 @@ class Executor:
                 raise RigBusy("the rig is faulted (e-stop latched): clear the fault first")
             self._state, self._run_id, self._step = "running", run_id, None
             self._paused, self._stop_reason, self._awaiting = False, None, None
+            self._estop_pending = None
             self._waypoint_of, self._typed = {}, {}
             self.store.set_state(run_id, "running")   # before the thread: an abort comes after
             self._thread = threading.Thread(target=self._run, args=(run_id, controller),
@@ -139,20 +153,39 @@ class Executor:
     def abort(self, run_id: int, reason: str = "by the operator") -> None:
         with self._cond:
             self._require_run(run_id)
-            if self._stop_reason is None:
+            if not self._stopping():          # an e-stop under way ends it all the same
                 self._stop_reason = f"aborted: {reason}"
                 self._state = "aborting"
                 self.store.set_state(run_id, "aborting", self._stop_reason)
             self._cond.notify_all()
 
+    def estop_begin(self, reason: str) -> None:
+        """An e-stop is under way (call it before venting): latch, send no new setpoint, and
+        end the live run ``estopped`` whatever raises in it from now on."""
+        with self._cond:
+            self._faulted = True
+            self._estop_pending = reason
+            if self.busy:
+                self._state = "estopping"
+            else:
+                self._state = "faulted"
+            self._cond.notify_all()
+
     def estop(self, reason: str) -> None:
-        """Stop the live run at once as faulted; latch until ``clear_fault``."""
+        """The e-stop is recorded: the live run ends as faulted (``estopped``) with ``reason``;
+        latch until ``clear_fault``. Alone (no ``estop_begin``) it stops the run at once."""
         with self._cond:
             self._faulted = True
             self._stop_reason = f"e-stop: {reason}"
-            if not self.busy:
+            self._estop_pending = None
+            if self.busy:
+                self._state = "estopping"
+            else:
                 self._state = "faulted"
             self._cond.notify_all()
+
+    def _stopping(self) -> bool:
+        return self._stop_reason is not None or self._estop_pending is not None
 
     def clear_fault(self) -> None:
         with self._cond:
@@ -205,21 +238,21 @@ class Executor:
     def _check(self, run_id: int) -> None:
         """Block while paused; raise _Stop when abort or e-stop was asked for."""
         with self._cond:
-            if self._paused and self._stop_reason is None:
+            if self._paused and not self._stopping():
                 self._state = "paused"
                 self.store.set_state(run_id, "paused")
-                while self._paused and self._stop_reason is None:
+                while self._paused and not self._stopping():
                     self._cond.wait(0.5)
-                if self._stop_reason is None:
+                if not self._stopping():
                     self._state = "running"
                     self.store.set_state(run_id, "running")
-            if self._stop_reason is not None:
-                raise _Stop(self._stop_reason)
+            if self._stopping():
+                raise _Stop(self._stop_reason or f"e-stop: {self._estop_pending}")
 
     def _sleep(self, seconds: float) -> None:
         """Interruptible sleep: returns early when abort or e-stop is asked for."""
         with self._cond:
-            self._cond.wait_for(lambda: self._stop_reason is not None, timeout=seconds)
+            self._cond.wait_for(self._stopping, timeout=seconds)
 
     def _run(self, run_id: int, controller: Controller) -> None:
         try:
@@ -246,11 +279,10 @@ class Executor:
             self._finish(run_id, "done", "")
         except _Stop as stop:
             self._vent_quietly()
-            self._finish(run_id, "faulted" if self._faulted else "failed", str(stop))
+            self._finish(run_id, "failed", str(stop))
         except Exception as exc:  # noqa: BLE001 - any failure must vent and be recorded
             self._vent_quietly()
-            reason = self._stop_reason or f"{type(exc).__name__}: {exc}"
-            self._finish(run_id, "faulted" if self._faulted else "failed", reason)
+            self._finish(run_id, "failed", self._stop_reason or f"{type(exc).__name__}: {exc}")
 
     def _allowed(self, kpa: dict[str, float]) -> dict[str, float]:
         """What any controller's setpoint must be before it is stored and sent: within the
@@ -317,8 +349,8 @@ class Executor:
             self.manual_timeout_s
         with self._cond:
             while self._awaiting is not None:
-                if self._stop_reason is not None:
-                    raise _Stop(self._stop_reason)
+                if self._stopping():
+                    raise _Stop(self._stop_reason or f"e-stop: {self._estop_pending}")
                 if deadline is not None and time.monotonic() > deadline:
                     raise TimeoutError(f"no tip reading typed in for step {step} within "
                                        f"{self.manual_timeout_s} s")
@@ -332,8 +364,16 @@ class Executor:
             log.warning("could not vent after a failed run: %s", exc)  # goes quiet
 
     def _finish(self, run_id: int, state: str, reason: str) -> None:
-        """Store the run's outcome: done, estopped (faulted by an e-stop), aborted (stopped by
-        the operator), or failed (anything else)."""
+        """Store the run's outcome: done, estopped (an e-stop began before it ended, whatever
+        raised first), aborted (stopped by the operator), or failed (anything else)."""
+        if state != "done":
+            with self._cond:
+                if self._faulted:         # set before the e-stop's vent: it is the outcome
+                    self._cond.wait_for(lambda: self._estop_pending is None,
+                                        timeout=ESTOP_RECORD_WAIT_S)
+                    state = "faulted"
+                    reason = self._stop_reason if self._estop_pending is None else \
+                        f"e-stop: {self._estop_pending}"
         stored = {"done": "done", "faulted": "estopped"}.get(state) or (
             "aborted" if reason.startswith("aborted:") else "failed")
         try:

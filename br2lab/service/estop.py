@@ -1,28 +1,153 @@
-"""``POST /estop``: its own path through the service.
+"""``POST /estop``: its own path through the service. It vents first and reads the body after.
+
+Whatever the request holds (a JSON object with extra fields, a reason too long or not text,
+a body that is not JSON, text, a form, ``?reason=`` in the query, nothing, a megabyte, a body
+trickled byte by byte or cut off), it vents, latches and answers 200 ``vented``: an operator's
+script, an old client, a foot-pedal box or a panic ``curl`` must stop the arm whatever it
+sends. What can be read is the reason; what cannot is kept as the reason in words
+(``unreadable e-stop body: ...``), and what was not understood is the reply's ``note``. Every
+reason is cut to ``MAX_REASON_CHARS`` with its control characters escaped (``clean_reason``).
 
 An async route (no request-pool thread), with no synchronous dependency (FastAPI would run one
-in that pool) and no token (venting is always safe; the web UI's E-STOP works in every tab,
-token or not). On a ZeroMQ rig the route itself sends the bridge an ``estop`` on a socket kept
-for nothing else (``EStopLine``), in the same turn of the event loop that read the request: the
-vent needs no other thread to be scheduled, nor the interpreter lock once more. Then it hands
-the e-stop to ``Lab.estop_soon``, whose single thread vents again over the driver (the reply
-that confirms it), latches, stores the fault and stops the run. ``guard.Admission`` admits it
-before counting anything, so no limit of the service refuses it; it still passes the Host and
-Origin checks (a page on another site cannot stop a run). The caller's address is logged and
-stored with the fault event.
+in that pool), no body or query FastAPI validates, and no token (venting is always safe; the
+web UI's E-STOP works in every tab, token or not). On a ZeroMQ rig the route itself sends the
+bridge an ``estop`` on a socket kept for nothing else (``EStopLine``), in the same turn of the
+event loop that received the request: the vent needs no other thread to be scheduled, nor the
+interpreter lock once more. Then, before the body is read, ``Lab.estop_soon`` starts the
+e-stop on its single thread (latch, the run told, the vent over the driver); once the body is
+read (at most ``ESTOP_BODY_WAIT_S`` later) it records the reason, tells the bridge, stores the
+fault and stops the run. ``guard.Admission`` admits it before counting anything or looking at
+its length, so no limit of the service refuses it; it still passes the Host and Origin checks
+(a page on another site cannot stop a run). The caller's address is logged and stored with the
+fault event.
 """
 
 from __future__ import annotations
 
+import asyncio
 import itertools
+import json
 import logging
+import unicodedata
+from urllib.parse import parse_qs
 
 from fastapi import APIRouter, Request
 
 from br2bridge import protocol as wire
-from br2lab.service.schemas import EStopReply, EStopRequest
+from br2lab.service.schemas import EStopReply
 
 log = logging.getLogger("br2lab.service")
+
+DEFAULT_REASON = "emergency stop"
+"""The reason of an e-stop that gives none."""
+
+PENDING_REASON = "emergency stop (POST /estop; its reason is being read)"
+"""The reason of an e-stop made before its request's body was read (then replaced by it)."""
+
+UNREADABLE = "unreadable e-stop body: "
+"""What the reason of an e-stop whose body cannot be read begins with."""
+
+ESTOP_BODY_WAIT_S = 1.0
+"""How long after its vent an e-stop's body may take to arrive whole: a body trickled or held
+longer is recorded in words. The arm is vented and latched meanwhile; only the record waits."""
+
+_BIDI = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
+
+
+def clean_reason(text: str) -> str:
+    """``text`` fit to keep, log and show: every control character (C0, DEL, C1), lone
+    surrogate, line or paragraph separator and bidirectional override written as its escape
+    (``\\x0b``, ``\\u2028``), then cut to ``MAX_REASON_CHARS`` (the bridge's limit too)."""
+    out = "".join(c.encode("unicode_escape").decode("ascii")
+                  if unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") or c in _BIDI else c
+                  for c in text)
+    limit = wire.MAX_REASON_CHARS
+    return out if len(out) <= limit else out[:limit - 1] + "\u2026"
+
+
+def _preview(text: str, limit: int = 60) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
+def _kind(value) -> str:
+    return {bool: "a boolean", int: "a number", float: "a number", list: "an array",
+            dict: "an object", str: "text"}.get(type(value), "null")
+
+
+def reason_from(body: bytes, content_type: str, query: dict[str, list[str]]
+                ) -> tuple[str, list[str]]:
+    """The reason an e-stop request gives (JSON ``{"reason": ...}``, a form's ``reason``, a
+    text body, else ``?reason=``), or what made it unreadable in words; and notes of what in
+    the request was not read."""
+    notes = [f"query parameter(s) not read: {', '.join(sorted(set(query) - {'reason'}))}"] \
+        if set(query) - {"reason"} else []
+    if not body.strip():
+        given = (query.get("reason") or [""])[0]
+        return given or DEFAULT_REASON, notes
+    if query.get("reason"):
+        notes.append("the query's reason was not used: the body gives one")
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError:
+        return UNREADABLE + f"not UTF-8: {body[:60]!r}", notes
+    media = content_type.split(";")[0].strip().lower()
+    if media.startswith("text/"):
+        return text.strip(), notes
+    if media == "application/x-www-form-urlencoded":
+        fields = parse_qs(text, keep_blank_values=True)
+        if set(fields) - {"reason"}:
+            notes.append(f"form field(s) not read: {', '.join(sorted(set(fields) - {'reason'}))}")
+        if "reason" in fields:
+            return fields["reason"][0] or DEFAULT_REASON, notes
+        return UNREADABLE + f"a form without a reason: {_preview(text)}", notes
+    try:
+        value = json.loads(text)
+    except (ValueError, RecursionError):
+        return UNREADABLE + f"not JSON: {_preview(text)}", notes
+    if not isinstance(value, dict):
+        return UNREADABLE + f"JSON {_kind(value)}, not an object: {_preview(text)}", notes
+    if set(value) - {"reason"}:
+        notes.append(f"field(s) not read: {', '.join(sorted(map(str, set(value) - {'reason'})))}")
+    reason = value.get("reason")
+    if reason is None:
+        return DEFAULT_REASON, notes
+    if not isinstance(reason, str):
+        return UNREADABLE + f"reason is {_kind(reason)}, not text: " \
+            f"{_preview(json.dumps(reason))}", notes
+    return reason or DEFAULT_REASON, notes
+
+
+async def read_reason(request: Request, cap: int) -> tuple[str, str | None]:
+    """Read the e-stop's body (at most ``cap`` bytes, within ``ESTOP_BODY_WAIT_S``) and return
+    its reason, clean, and a note of what was not read (None if all was)."""
+    body = bytearray()
+    declared = request.headers.get("content-length", "")
+
+    async def whole() -> str | None:          # what stopped the reading, if anything did
+        if declared.isdigit() and int(declared) > cap:
+            return f"{int(declared)} bytes declared, more than the {cap} a request may hold"
+        while True:
+            message = await request.receive()
+            if message["type"] == "http.disconnect":
+                return f"the connection closed after {len(body)} bytes"
+            body.extend(message.get("body", b""))
+            if len(body) > cap:
+                return f"more than the {cap} bytes a request may hold"
+            if not message.get("more_body", False):
+                return None
+    try:
+        problem = await asyncio.wait_for(whole(), ESTOP_BODY_WAIT_S)
+    except TimeoutError:
+        problem = f"not received whole within {ESTOP_BODY_WAIT_S:g} s ({len(body)} bytes came)"
+    if problem is not None:
+        reason, notes = UNREADABLE + problem, []
+    else:
+        reason, notes = reason_from(bytes(body), request.headers.get("content-type", ""),
+                                    parse_qs(request.url.query, keep_blank_values=True))
+    clean = clean_reason(reason)
+    if len(clean) < len(reason) and clean.endswith("\u2026"):
+        notes.append(f"reason cut to {wire.MAX_REASON_CHARS} characters")
+    return clean, "; ".join(notes) or None
 
 
 class EStopLine:
@@ -47,7 +172,7 @@ class EStopLine:
         transport = rig.transport
         return cls(transport.endpoint) if transport.kind == "zmq" else None
 
-    def fire(self, reason: str) -> bool:
+    def fire(self, reason: str = PENDING_REASON) -> bool:
         """Send the e-stop now, never blocking; True if it was handed to a live connection."""
         zmq = self.zmq
         try:
@@ -68,18 +193,40 @@ class EStopLine:
         self.sock.close(0)
 
 
+ESTOP_OPENAPI = {
+    "parameters": [{"name": "reason", "in": "query", "required": False,
+                    "description": "the reason, when the body gives none",
+                    "schema": {"type": "string"}}],
+    "requestBody": {"required": False, "description": (
+        "Anything: the e-stop vents before it reads the body. The reason is a JSON object's "
+        "`reason`, a form's `reason` or a text body; anything else is kept as the reason in "
+        "words (`unreadable e-stop body: ...`). A reason is cut to 200 characters and its "
+        "control characters escaped."), "content": {
+        "application/json": {"schema": {
+            "description": "`reason`: text (anything else is kept in words); other fields "
+                           "are not read", "properties": {"reason": {
+                               "description": "why, at most 200 characters kept"}},
+            "examples": [{"reason": "tip hit the table"}]}},
+        "text/plain": {"schema": {"type": "string"}},
+        "application/x-www-form-urlencoded": {"schema": {
+            "type": "object", "properties": {"reason": {"type": "string"}}}}}},
+}
+"""What ``POST /estop`` takes, as the schema says it: any body and query at all."""
+
+
 def add_estop_route(router: APIRouter, responses: dict) -> None:
-    @router.post("/estop", response_model=EStopReply, responses=responses, tags=["rig"])
-    async def estop(request: Request, body: EStopRequest | None = None):
+    @router.post("/estop", response_model=EStopReply, responses=responses, tags=["rig"],
+                 openapi_extra=ESTOP_OPENAPI)
+    async def estop(request: Request):
         """Vent every channel now and latch a fault until ``POST /rig/clear`` names it.
 
-        Needs no token, ignores the run lock and every limit of the service. ``vented`` says
-        whether the bridge confirmed the vent; when it cannot be reached the latch holds all
-        the same and the bridge vents on its own watchdog."""
+        Needs no token, ignores the run lock and every limit of the service; takes any body
+        (read after the vent). ``vented`` says whether the bridge confirmed the vent; when it
+        cannot be reached the latch holds all the same and the bridge vents on its own
+        watchdog. ``note`` says what in the request was not read."""
         lab = request.app.state.lab
-        reason = (body or EStopRequest()).reason
-        if lab.estop_line is not None:
-            lab.estop_line.fire(reason)
+        line = lab.estop_line is not None and lab.estop_line.fire()
         client = request.client
         by = f"{client.host}:{client.port}" if client else "unknown"
-        return await lab.estop_soon(reason, by)
+        cap = request.app.state.settings.limits.max_body_bytes
+        return await lab.estop_soon(read_reason(request, cap), by, vented=line)

@@ -10,7 +10,8 @@
   its length is declared, when the limit is passed otherwise; FastAPI's own ``max_body_size``
   would answer a plain "Content Too Large" over any other reply); then bounded work per kind
   of request (planning, reading, event streams) and in all, 503 past each bound; ``POST
-  /estop`` is admitted before anything is counted.
+  /estop`` is admitted before anything is counted or its length looked at (it reads at most
+  the limit of its body itself, after it has vented, and vents whatever the body is).
 * ``SameOrigin``: a state-changing request that a browser sent from another site is refused
   (403). The Host check is Starlette's ``TrustedHostMiddleware``.
 * ``RedactTokens``: a logging filter that blanks ``token=...`` in the access log, in case an
@@ -136,7 +137,7 @@ class Admission:
         return None
 
     async def __call__(self, scope, receive, send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or is_estop(scope):   # the e-stop reads at most the limit
             await self.app(scope, receive, send)
             return
         limit = self.limits.max_body_bytes
@@ -146,9 +147,6 @@ class Admission:
                                     f"{limit} this service takes")
             return
         receive = _limited(receive, limit)
-        if is_estop(scope):
-            await self.app(scope, receive, send)
-            return
         if self.in_flight >= self.limits.in_flight:
             await _reply(send, 503, f"the service is busy: {self.limits.in_flight} requests "
                                     "in progress; retry shortly", {"Retry-After": "1"})

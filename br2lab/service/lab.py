@@ -6,10 +6,11 @@ The rig is connected at start; if the bridge cannot be reached the service still
 need no hardware) and reports the rig as disconnected until a run or ``GET /rig`` reconnects.
 
 The e-stop and its latch (``estop``, ``clear_fault``): the e-stop runs on a thread of its own
-(``estop_soon``), vents first and takes no lock to do it; the latch it sets holds until a clear
-names it (the ``latch`` of ``GET /rig``, which changes with every e-stop and bridge fault), and
-e-stop and clear are serialised by ``_latch_lock`` so a clear racing an e-stop can never release
-the newer latch.
+(``estop_soon``), vents first and takes no lock to do it, and only then records why (a request's
+body is read after the vent: ``estop_begin``, ``estop_record``); the latch it sets holds until
+a clear names it (the ``latch`` of ``GET /rig``, which changes with every e-stop and bridge
+fault), and e-stop and clear are serialised by ``_latch_lock`` so a clear racing an e-stop can
+never release the newer latch.
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ import itertools
 import logging
 import threading
 import time
+from collections.abc import Awaitable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +64,7 @@ from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
 from br2lab.runs.report import compare_reports
 from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
-from br2lab.service.estop import EStopLine
+from br2lab.service.estop import PENDING_REASON, EStopLine, clean_reason
 from br2lab.service.planning import Planning
 from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
@@ -104,6 +106,19 @@ class Latch:
     reason: str
     by: str
     t_wall: float
+
+
+@dataclass
+class EStopUnderWay:
+    """An e-stop between its two halves: latched and vented, not yet recorded."""
+
+    latch: Latch
+    clears: int                      # clears done when it began: one since raced it
+    regulator: Any                   # the driver it vented (a reconnect may replace it)
+    executor: Executor | None        # the executor told of it
+    sent: bool = False               # the driver's e-stop went out in the first half
+    vented: bool = False             # and the bridge confirmed it
+    error: str | None = None
 
 
 def latch_key(latch: Latch | None, faults) -> str | None:
@@ -156,6 +171,8 @@ class Lab:
         self._latch_ids = itertools.count(1)
         self._latch_lock = threading.Lock()
         self._clears = 0                     # clears done: an e-stop sees one that raced it
+        self._under_way: set[int] = set()
+        """E-stops begun and not yet recorded (a clear meanwhile is a 409)."""
         self._estop_thread = ThreadPoolExecutor(1, thread_name_prefix="br2lab-estop")
         self.estop_line = EStopLine.for_rig(self.rig)
         """The e-stop's own socket to a ZeroMQ bridge (``POST /estop`` sends on it first)."""
@@ -273,43 +290,85 @@ class Lab:
     def estop_reason(self) -> str | None:
         return self._latch.reason if self._latch else None
 
-    async def estop_soon(self, reason: str, by: str) -> dict[str, Any]:
-        """``estop`` on the e-stop's own thread: never behind the request pool or a lock."""
-        return await asyncio.wrap_future(self._estop_thread.submit(self.estop, reason, by))
-
     def estop(self, reason: str, by: str = "local") -> dict[str, Any]:
-        """Latch, vent and stop the run, bypassing the run lock and any queue.
-
-        In this order: the latch (no new run from here on), the vent (no lock taken: the
-        driver's e-stop has a channel of its own), then, serialised with clears, the latch again
-        should a clear have raced the vent, the fault event in the store, and only then the
-        executor is woken (so the run's stream and export hold the e-stop that ended it).
+        """Latch, vent and stop the run, bypassing the run lock and any queue: both halves of
+        an e-stop whose reason is known (``estop_begin``, then ``estop_record``).
 
         The latch is the service's own and holds even when the bridge cannot be reached (then
         the bridge vents by itself once the host falls silent, and is latched again on
         reconnect). ``vented`` says whether the bridge confirmed venting.
         """
-        latch = Latch(next(self._latch_ids), reason, by, time.time())
-        clears, regulator = self._clears, self.regulator   # another thread may drop them
+        reason = clean_reason(reason)
+        return self.estop_record(self.estop_begin(by, reason), reason)
+
+    async def estop_soon(self, reason_soon: Awaitable[tuple[str, str | None]], by: str, *,
+                         vented: bool = False) -> dict[str, Any]:
+        """An e-stop from a request, on the e-stop's own thread (never behind the request pool
+        or a lock): its first half starts now, before ``reason_soon`` (reading the request's
+        body: (reason, note)) is awaited; its second half once the reason is known, or with
+        the reason in words if reading it failed. ``vented``: the e-stop's own socket has
+        already sent the bridge its e-stop (``EStopLine``)."""
+        begun = self._estop_thread.submit(self.estop_begin, by, None, vented=vented)
+        reason, note = "unreadable e-stop body: the request ended before it was read", None
+        try:
+            reason, note = await reason_soon
+        finally:                                  # the second half whatever became of the read
+            recorded = self._estop_thread.submit(
+                lambda: self.estop_record(begun.result(), clean_reason(reason), note))
+        return await asyncio.wrap_future(recorded)
+
+    def estop_begin(self, by: str, reason: str | None = None, *,
+                    vented: bool = False) -> EStopUnderWay:
+        """The first half of an e-stop, which does not wait for its reason: the latch (no new
+        run from here on), the live run told (it sends nothing more and, whatever raises in
+        it now, the vent's refusals included, ends ``estopped``), then the vent (no lock
+        taken: the driver's e-stop has a channel of its own) unless ``vented`` already."""
+        latch = Latch(next(self._latch_ids), reason or PENDING_REASON, by, time.time())
+        under_way = EStopUnderWay(latch, self._clears, self.regulator, self.executor)
+        self._under_way.add(latch.id)            # a clear waits for its record (409)
         self._latch = latch
-        vented, error = self._vent_and_latch_bridge(regulator, reason)
+        if under_way.executor is not None:
+            under_way.executor.estop_begin(latch.reason)
+        if not vented:
+            under_way.sent = True
+            under_way.vented, under_way.error = self._vent_and_latch_bridge(
+                under_way.regulator, latch.reason)
+        return under_way
+
+    def estop_record(self, under_way: EStopUnderWay, reason: str,
+                     note: str | None = None) -> dict[str, Any]:
+        """The second half: the bridge told the reason (when the vent went without it), then,
+        serialised with clears, the latch again should a clear have raced the vent, the fault
+        event in the store, and only then the run woken (so the run's stream and export hold
+        the e-stop that ended it)."""
+        latch = replace(under_way.latch, reason=reason)
+        vented, error = under_way.vented, under_way.error
+        if reason != under_way.latch.reason or not under_way.sent:
+            told, error = self._vent_and_latch_bridge(under_way.regulator, reason)
+            vented = vented or told
         with self._latch_lock:
-            if self._latch is None or self._latch.id < latch.id:
-                self._latch = latch                 # a clear released it while we vented
-            if self._clears != clears or self.regulator is not regulator:
-                # a clear or a reconnect came between: latch the bridge of now
-                vented, error = self._vent_and_latch_bridge(self.regulator, reason)
             try:
-                self.store.record_event(None, "fault", {
-                    "fault": "estop", "estop_id": latch.id, "reason": reason, "by": by,
-                    "vented": vented, "error": error})
-            except Exception as exc:  # noqa: BLE001 - a full disk must not stop the e-stop
-                log.error("e-stop %d not stored: %s", latch.id, exc)
-            if self.executor is not None:
-                self.executor.estop(reason)
-        log.warning("e-stop %d from %s: %r (vented: %s%s)", latch.id, by, reason, vented,
-                    f", {error}" if error else "")     # %r: a reason cannot forge log lines
-        return {"latched": True, "vented": vented, "error": error, "estop_id": latch.id}
+                if self._latch is None or self._latch.id <= latch.id:
+                    self._latch = latch             # its reason; or a clear released it
+                if self._clears != under_way.clears or self.regulator is not \
+                        under_way.regulator:
+                    # a clear or a reconnect came between: latch the bridge of now
+                    vented, error = self._vent_and_latch_bridge(self.regulator, reason)
+                try:
+                    self.store.record_event(None, "fault", {
+                        "fault": "estop", "estop_id": latch.id, "reason": reason,
+                        "by": latch.by, "vented": vented, "error": None if vented else error,
+                        **({"note": note} if note else {})})
+                except Exception as exc:  # noqa: BLE001 - a full disk must not stop the e-stop
+                    log.error("e-stop %d not stored: %s", latch.id, exc)
+            finally:
+                self._under_way.discard(latch.id)
+                for executor in {under_way.executor, self.executor} - {None}:
+                    executor.estop(reason)
+        log.warning("e-stop %d from %s: %r (vented: %s%s)", latch.id, latch.by, reason, vented,
+                    f", {error}" if error and not vented else "")  # %r: no forged log lines
+        return {"latched": True, "vented": vented, "error": None if vented else error,
+                "estop_id": latch.id, "note": note}
 
     def _vent_and_latch_bridge(self, regulator, reason: str) -> tuple[bool, str | None]:
         try:
@@ -332,6 +391,9 @@ class Lab:
         regulator = executor.regulator           # the one this executor drives
         with self._latch_lock:
             held = self._latch
+            if self._under_way:
+                raise LatchChanged("latch: an e-stop is being made now; read GET /rig again "
+                                   "once it has answered")
             try:
                 faults = regulator.status().faults
             except RigError as exc:

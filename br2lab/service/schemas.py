@@ -238,16 +238,14 @@ class SampleRequest(_Strict):
         {"tip": [5.83, -3.46, -29.74], "unit": "cm", "step": 0}]})
 
 
-class EStopRequest(_Strict):
-    reason: str = Field("emergency stop", max_length=200)
-
-
 class EStopReply(BaseModel):
     latched: bool
     vented: bool = Field(description="the bridge confirmed it vented every channel")
     error: str | None = Field(description="why the bridge could not be told (then it vents on "
                                           "its own watchdog)")
     estop_id: int = Field(description="this e-stop's number; GET /rig's latch names it")
+    note: str | None = Field(None, description="what in the request was not read (the e-stop "
+                                               "was made all the same)")
 
 
 class ClearRequest(_Strict):

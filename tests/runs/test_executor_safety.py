@@ -64,6 +64,7 @@ def test_an_estop_mid_run_fails_it_faulted_and_stays_latched(rig, plan):
     while not store.setpoints(run_id):
         assert time.monotonic() < end
         time.sleep(0.005)
+    executor.estop_begin("mid-run")          # told before the vent, as the service does
     regulator.estop("mid-run")
     executor.estop("mid-run")
     wait_idle(executor)

@@ -103,6 +103,9 @@ def test_every_route_documents_its_error_replies(client):
             expected = {"400", "422"}
             if method == "post":
                 expected |= {"403", "413"}
+            if path == "/estop":                  # it takes any body and query: only these
+                assert set(op["responses"]) == {"200", "400", "403"}, op["responses"]
+                continue
             if any("HTTPBearer" in s or "APIKeyHeader" in s for s in
                    (k for req in op.get("security", []) for k in req)):
                 expected |= {"401"}
@@ -164,7 +167,7 @@ def test_a_post_from_the_services_own_page_is_taken(client):
 
 def test_a_body_over_the_limit_is_413_naming_it(client):
     big = json.dumps({"waypoints": PAPER_WAYPOINTS, "load_g": 0, "label": "x" * (2 << 20)})
-    for path, headers in (("/plan", {}), ("/runs", AUTH), ("/estop", {})):
+    for path, headers in (("/plan", {}), ("/runs", AUTH)):        # the e-stop vents anyway
         reply = client.post(path, content=big, headers=headers | {
             "Content-Type": "application/json"})
         assert reply.status_code == 413, (path, reply.text)

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import asyncio
 import inspect
+import json
 import threading
 import time
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from br2lab.service.schemas import PAPER_WAYPOINTS
 from tests.service.svc import AUTH, FAST, clear, read_events, wait_state
@@ -268,7 +272,7 @@ def test_an_estop_blocks_new_runs_before_its_vent_has_even_been_sent(client):
     try:
         refused = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
                                              "method": "exact"}, headers=AUTH)
-        assert refused.status_code == 409 and "slow vent" in refused.json()["detail"]
+        assert refused.status_code == 409 and "e-stop" in refused.json()["detail"]
     finally:
         vent.go.set()
         t.join(30)
@@ -292,7 +296,7 @@ def test_a_clear_under_way_when_an_estop_comes_leaves_it_latched_throughout(clie
     try:
         assert clear_out["value"].status_code == 200        # it cleared what it named
         rig = client.get("/rig").json()
-        assert rig["estop"] == "mid-clear", rig
+        assert "its reason is being read" in rig["estop"] and rig["latch"], rig   # body unread
         refused = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0,
                                              "method": "exact"}, headers=AUTH)
         assert refused.status_code == 409, refused.text
@@ -322,3 +326,61 @@ def test_an_estop_whose_vent_a_clear_undid_latches_the_bridge_again(client):
     status = lab.regulator.status()
     assert status.state == "FAULT" and any(f.code == "ESTOP" for f in status.faults), status
     assert client.get("/rig").json()["estop"] == "undone"
+
+
+def test_a_run_refused_by_the_vented_bridge_before_the_estop_is_recorded_ends_estopped(client):
+    """The race that stored 2 of 20 e-stopped feedback runs ``failed`` ("BridgeError ...
+    FAULTED: ESTOP"): the e-stop has vented the bridge and is not yet recorded when the run's
+    next set is refused (or the run stops), and the run ends first. Played in that order on
+    purpose: the e-stop is held just after its vent until the run has vented after the
+    refusal and settled its outcome (or, told of the e-stop first, waits for its record)."""
+    lab = client.app.state.lab
+    run_id = start_run(client, settle_s=FAST)
+    end = time.monotonic() + 60
+    while client.get(f"/runs/{run_id}").json()["n_setpoints"] < 2:
+        assert time.monotonic() < end, "the run did not get going"
+        time.sleep(0.005)
+    executor = lab.executor
+    vented = Gate(lab.regulator, "estop", after=True)         # the e-stop: vented, unrecorded
+    run_vented = Gate(lab.regulator, "vent", after=True)      # the run: after its refusal
+    t, out = background(lambda: client.post("/estop", json={"reason": "in the race"}))
+    try:
+        assert vented.at.wait(30) and run_vented.at.wait(30)
+        run_vented.go.set()
+        while not (client.get(f"/runs/{run_id}").json()["state"] in ("failed", "estopped")
+                   or executor.state == "estopping"):
+            assert time.monotonic() < end, "the run neither ended nor waited for the e-stop"
+            time.sleep(0.005)
+    finally:
+        vented.go.set()
+        run_vented.go.set()
+        t.join(30)
+    assert out["value"].json()["vented"]
+    run = wait_state(client, run_id, ("estopped", "failed"))
+    assert run["state"] == "estopped", run
+    assert run["reason"] == "e-stop: in the race"
+    assert client.get("/rig").json()["executor"]["state"] == "faulted"
+
+
+@settings(max_examples=60, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=st.one_of(st.binary(max_size=300), st.text(max_size=300).map(str.encode),
+                      st.builds(lambda r: json.dumps({"reason": r}).encode(),
+                                st.one_of(st.text(max_size=300), st.integers(), st.none()))),
+       content_type=st.sampled_from(["application/json", "text/plain", "", "image/png",
+                                     "application/x-www-form-urlencoded; charset=utf-8"]),
+       query=st.dictionaries(st.sampled_from(["reason", "x"]), st.text(max_size=20), max_size=2))
+def test_whatever_an_estop_is_sent_it_vents_and_keeps_a_clean_reason(client, body, content_type,
+                                                                       query):
+    import unicodedata
+
+    headers = {"Content-Type": content_type} if content_type else {}
+    reply = client.post("/estop", content=body, headers=headers, params=query)
+    assert reply.status_code == 200, reply.text
+    assert reply.json()["latched"] and reply.json()["vented"], reply.json()
+    rig = client.get("/rig").json()
+    assert rig["state"] == "FAULT" and rig["vented"], rig
+    reason = rig["estop"]
+    assert 0 < len(reason) <= 200
+    assert not any(unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") for c in reason), reason
+    clear(client)

@@ -290,7 +290,8 @@ def test_a_fit_may_not_take_a_name_that_differs_from_another_only_in_case(client
 def test_a_nul_in_a_label_or_an_estop_reason_does_not_make_the_run_unexportable(client):
     """HDF5 strings cannot hold a NUL: a label with one, or an e-stop reason with one (POST
     /estop needs no token), made the run's HDF5 export a 500 for good. The text is kept with
-    U+FFFD for each NUL (the JSON export keeps it exactly)."""
+    U+FFFD for each NUL (the JSON export keeps it exactly); an e-stop's reason keeps its NUL
+    escaped (``\\x00``), as every control character in it is."""
     run_id = client.post("/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
                                         "settle_s": 0.2, "label": "cal\x00ibration"},
                          headers=AUTH).json()["id"]
@@ -301,7 +302,7 @@ def test_a_nul_in_a_label_or_an_estop_reason_does_not_make_the_run_unexportable(
     assert reply.status_code == 200, reply.text
     with h5py.File(io.BytesIO(reply.content), "r") as f:
         assert f.attrs["label"] == "cal\ufffdibration"
-        assert "stop\ufffdnow" in f.attrs["reason"]
+        assert "stop\\x00now" in f.attrs["reason"]
     assert client.get(f"/runs/{run_id}").json()["label"] == "cal\x00ibration"
 
 

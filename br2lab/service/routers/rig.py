@@ -24,7 +24,8 @@ def rig(lab: LabDep) -> dict:
     return lab.rig_status()
 
 
-add_estop_route(router, replies(403, 413))
+add_estop_route(router, {code: reply for code, reply in replies(403).items() if code != 422})
+"""No 413 or 422: the e-stop vents whatever its body and query (a 400 is the Host check's)."""
 
 
 @router.post("/rig/clear", dependencies=AUTH, responses=replies(401, 403, 409, 413, 503))
