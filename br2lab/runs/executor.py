@@ -40,7 +40,7 @@ from collections import deque
 import numpy as np
 
 from br2lab.control.controllers import Controller, Measurement, Setpoint
-from br2lab.runs.store import RunStore
+from br2lab.runs.store import RunStore, StoreFault
 
 log = logging.getLogger("br2lab.runs.executor")
 
@@ -123,11 +123,11 @@ class Executor:
                 raise RigBusy(f"run {self._run_id} holds the rig ({self._state})")
             if self._faulted:
                 raise RigBusy("the rig is faulted (e-stop latched): clear the fault first")
+            self.store.set_state(run_id, "running")   # before the thread: an abort comes after
             self._state, self._run_id, self._step = "running", run_id, None
             self._paused, self._stop_reason, self._awaiting = False, None, None
             self._estop_pending = None
             self._waypoint_of, self._typed = {}, {}
-            self.store.set_state(run_id, "running")   # before the thread: an abort comes after
             self._thread = threading.Thread(target=self._run, args=(run_id, controller),
                                             name=f"run-{run_id}", daemon=True)
             self._thread.start()
@@ -156,7 +156,11 @@ class Executor:
             if not self._stopping():          # an e-stop under way ends it all the same
                 self._stop_reason = f"aborted: {reason}"
                 self._state = "aborting"
-                self.store.set_state(run_id, "aborting", self._stop_reason)
+                self._cond.notify_all()
+                try:
+                    self.store.set_state(run_id, "aborting", self._stop_reason)
+                except StoreFault as exc:     # the abort stands; its outcome is kept
+                    log.error("run %d aborting, not stored: %s", run_id, exc)
             self._cond.notify_all()
 
     def estop_begin(self, reason: str) -> None:
@@ -378,6 +382,8 @@ class Executor:
             "aborted" if reason.startswith("aborted:") else "failed")
         try:
             self.store.set_state(run_id, stored, reason)
+        except StoreFault as exc:           # kept by the store, written once it can
+            log.error("run %d %s (%s), not stored yet: %s", run_id, stored, reason, exc)
         finally:
             with self._cond:
                 self._state = state

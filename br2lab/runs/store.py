@@ -17,14 +17,31 @@ writes nothing.
 
 Events carry one global, increasing id: the Server-Sent-Events stream uses it as its event id, so
 a client that reconnects with ``Last-Event-ID`` resumes exactly where it stopped.
+
+Faults of the store itself are named, never a traceback or a 500:
+
+* At open, a file that is not a run store, is damaged (``PRAGMA quick_check``) or was written by
+  a newer release is refused (``StoreDamaged``, ``StoreVersionError``; ``br2lab serve`` exits 2).
+  Damage a read finds later marks the store damaged: every write is refused from then on.
+* A write that fails (a full disk, an I/O error, a file-size limit) raises ``StoreWriteError``
+  and stores nothing of it, and ``write_error`` says why until a write succeeds again. The
+  first such failure makes room: the data folder's reserve (``RESERVE_FILE``, a megabyte kept
+  for this) is deleted and the WAL checkpointed and truncated. The writes that must not be
+  lost, a run's outcome and the rig-wide events (an e-stop, a clear), are then kept in memory
+  when even that fails (``kept``): reads show the outcomes as if stored, and they are written,
+  in order, before anything else once the store writes again (``recover``).
+* A row whose JSON cannot be read is listed with ``damaged`` naming the column; reading that
+  run whole (its report, its export) is ``StoreDamaged``.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
 import io
 import json
+import logging
 import os
 import sqlite3
 import threading
@@ -34,6 +51,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger("br2lab.runs.store")
 
 LIVE_STATES = ("running", "paused", "aborting")
 """Run states that hold the rig."""
@@ -136,9 +155,29 @@ samples their raw readings and the pressures reached. Version 1 was never releas
 aborts and e-stops, stored as failed runs with their reason, get outcomes of their own."""
 
 
-class StoreVersionError(RuntimeError):
+class StoreFault(RuntimeError):
+    """The run store cannot be used as asked (the service answers 503 with the message)."""
+
+
+class StoreVersionError(StoreFault):
     """The store was written by a newer br2lab: opening it could lose what that release keeps."""
 
+
+class StoreDamaged(StoreFault):
+    """The store's file is not a run store, or is damaged; or one run's row cannot be read."""
+
+
+class StoreWriteError(StoreFault):
+    """A write failed (a full disk, an I/O error): nothing of it was stored."""
+
+
+RESERVE_FILE = "store-reserve"
+RESERVE_BYTES = 1 << 20
+"""Room kept beside the store, given up when its disk fills so that the writes that must not be
+lost (a run's outcome, an e-stop, a clear) still go in; made again once the store writes."""
+
+_DAMAGE = ("SQLITE_CORRUPT", "SQLITE_NOTADB")
+_NO_WRITE = ("SQLITE_FULL", "SQLITE_IOERR", "SQLITE_READONLY", "SQLITE_CANTOPEN")
 
 
 TOKEN_FILE = "token"
@@ -185,9 +224,11 @@ def hold_data_folder(folder: str | Path) -> Path:
             raise DataFolderBusy(f"the data folder {folder} is in use by another br2lab "
                                  f"service (pid {holder}); stop it, or give this one "
                                  "another --data-dir") from None
-        f.truncate(0)
-        f.write(f"{os.getpid()}\n")
-        f.flush()
+        try:                   # the pid is for the message above; a full disk keeps none
+            os.ftruncate(f.fileno(), 0)
+            os.write(f.fileno(), f"{os.getpid()}\n".encode())
+        except OSError as exc:
+            log.warning("the data folder's lock holds no pid: %s", exc)
         _held[folder] = [f, 1]
         return folder
 
@@ -224,6 +265,14 @@ class RunStore:
         self.path = Path(path) if path is not None else default_data_dir() / "runs.sqlite3"
         self._folder = None
         self._lock = threading.RLock()
+        self.write_error: str | None = None
+        """Why the last write failed; None once a write succeeds."""
+        self.damage: str | None = None
+        """The damage a read found after the store was opened: no write is made from then on."""
+        self._kept: list[tuple] = []
+        """Writes that must not be lost, waiting for the store to write again, in order."""
+        self.no_room: str | None = None
+        """Why there is no reserve (no room for it): no run starts until there is."""
         if read_only:
             if not self.path.is_file():
                 raise RunNotFound(f"no run store at {self.path}")
@@ -239,31 +288,201 @@ class RunStore:
             self.upgraded_from, self.interrupted_on_open = None, []
             return
         self._folder = hold_data_folder(self.path.parent)   # before anything is read or marked
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute(f"PRAGMA synchronous={synchronous}")
-        self._db.execute("PRAGMA foreign_keys=ON")
-        self.upgraded_from = self._upgrade()
+        try:
+            try:
+                self._open(synchronous)
+            except StoreWriteError:               # a full disk: the reserve makes room once
+                if not self._give_up_reserve():
+                    raise
+                self._db.close()
+                self._open(synchronous)
+        except BaseException:
+            self.close()
+            raise
+        self.no_room = self._ensure_reserve()
+
+    def _open(self, synchronous: str) -> None:
+        if self.path.exists() and not self.path.is_file():
+            raise StoreDamaged(f"the run store {self.path} is not a file: move it away (a new "
+                               "store is made in its place) or give another --data-dir")
+        try:
+            self._db = sqlite3.connect(self.path, check_same_thread=False,
+                                       isolation_level=None)
+            self._db.row_factory = sqlite3.Row
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute(f"PRAGMA synchronous={synchronous}")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            problems = [row[0] for row in self._db.execute("PRAGMA quick_check(5)")]
+            if problems != ["ok"]:
+                raise StoreDamaged(self._unreadable("; ".join(problems)))
+            self.upgraded_from = self._upgrade()
+        except sqlite3.DatabaseError as exc:
+            if _code(exc).startswith(_DAMAGE):
+                raise StoreDamaged(self._unreadable(exc)) from None
+            if _code(exc).startswith(_NO_WRITE):
+                raise StoreWriteError(f"the run store {self.path} cannot be opened to write "
+                                      f"({exc}): free space in its disk") from None
+            raise
         self.interrupted_on_open = self._mark_interrupted()
+
+    def _unreadable(self, why) -> str:
+        return (f"the run store {self.path} is damaged ({why}): restore it from a backup, or "
+                "move it away to start a new one")
 
     def close(self) -> None:
         with self._lock:
-            self._db.close()
+            if self._kept and self.damage is None:
+                try:                          # a last chance for what is kept
+                    self._write_kept()
+                except StoreFault as exc:
+                    log.error("run store closed with %d write(s) not stored: %s",
+                              len(self._kept), exc)
+            db = getattr(self, "_db", None)
+            if db is not None:
+                db.close()
         folder, self._folder = self._folder, None
         if folder is not None:
             release_data_folder(folder)
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """One committed write; StoreWriteError (nothing stored) when it cannot be made. What
+        is kept is written first, so writes reach the file in the order they were made."""
         with self._lock:
+            if self.damage is not None:
+                raise StoreDamaged(f"the run store is damaged ({self.damage}): nothing is "
+                                   "written to it")
+            if self._kept:
+                self._write_kept()
+            with self._committed() as db:
+                yield db
+
+    @contextmanager
+    def _committed(self) -> Iterator[sqlite3.Connection]:
+        try:
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 yield self._db
+                self._db.execute("COMMIT")
             except BaseException:
-                self._db.execute("ROLLBACK")
+                if self._db.in_transaction:
+                    try:
+                        self._db.execute("ROLLBACK")
+                    except sqlite3.Error:
+                        pass                  # rolled back already (a failed COMMIT may)
                 raise
-            self._db.execute("COMMIT")
+        except sqlite3.DatabaseError as exc:
+            raise self._failed(exc) from None
+        if self.write_error is not None:
+            log.warning("the run store writes again (after: %s)", self.write_error)
+            self.write_error = None
+
+    def _failed(self, exc: sqlite3.DatabaseError) -> Exception:
+        """What a failed write raises; the first failure for want of room makes some."""
+        code = _code(exc)
+        if code.startswith(_DAMAGE):
+            self.damage = f"{exc}"
+            return StoreDamaged(f"the run store is damaged ({exc}): restore it from a backup")
+        if not code.startswith(_NO_WRITE):
+            return exc                           # a bug (SQL, a constraint): as it is
+        first = self.write_error is None
+        self.write_error = f"{exc} ({code})"
+        if first:
+            log.error("the run store could not write: %s", self.write_error)
+            self._make_room()
+        return StoreWriteError(f"the run store could not write: {exc}; free space in the "
+                               "data folder's disk (runs are refused until it writes again)")
+
+    def _give_up_reserve(self) -> bool:
+        try:
+            (self.path.parent / RESERVE_FILE).unlink()
+            return True
+        except OSError:
+            return False
+
+    def _make_room(self) -> None:
+        self._give_up_reserve()
+        try:
+            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        except sqlite3.Error as exc:
+            log.debug("WAL not truncated: %s", exc)
+
+    def _ensure_reserve(self) -> str | None:
+        """Make the reserve if it is missing; why not when its disk has no room for it (then
+        no run may start: it would have none for its outcome). A file system that cannot
+        allocate ahead goes without."""
+        path = self.path.parent / RESERVE_FILE
+        if path.exists():
+            return None
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            return None
+        except OSError as exc:
+            return self._no_room(exc)
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+        except OSError as exc:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+            return self._no_room(exc)
+        os.close(fd)
+        return None
+
+    @staticmethod
+    def _no_room(exc: OSError) -> str | None:
+        if exc.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+            return (f"the data folder's disk has no room for the store's reserve of "
+                    f"{RESERVE_BYTES >> 20} MiB ({exc.strerror})")
+        log.warning("the run store goes without a reserve: %s", exc)
+        return None
+
+    def _write_kept(self) -> None:
+        with self._committed() as db:
+            for item in self._kept:
+                if item[0] == "state":
+                    _, run_id, state, reason, t = item
+                    db.execute("UPDATE runs SET state=?, reason=?, ended_at=? WHERE id=?",
+                               (state, reason, t, run_id))
+                    self._insert_event(db, run_id, "state", {"state": state, "reason": reason,
+                                                             "kept": True}, t)
+                else:
+                    _, run_id, kind, data, t = item
+                    self._insert_event(db, run_id, kind, data | {"kept": True}, t)
+        log.warning("the run store wrote %d kept write(s)", len(self._kept))
+        self._kept = []
+
+    @property
+    def kept(self) -> int:
+        """Writes waiting in memory for the store to write again."""
+        return len(self._kept)
+
+    def recover(self) -> None:
+        """Make sure the store can take a new run, or StoreFault naming why not: damage, a
+        write that fails still, no room for its reserve. Once it writes, what was kept is
+        written first and a note of it stored."""
+        with self._lock:
+            if self.damage is not None or self.write_error is not None or self._kept:
+                before = self.write_error
+                with self._transaction() as db:
+                    self._insert_event(db, None, "info", {"store": "writes again",
+                                                          "after": before})
+            self.no_room = self._ensure_reserve()
+            if self.no_room is not None:
+                raise StoreWriteError(f"{self.no_room}: free space (runs are refused until "
+                                      "there is room for their outcome)")
+
+    def status(self) -> dict[str, Any]:
+        """For GET /health: whether the store can take a run (trying again if it could not),
+        and why not."""
+        try:
+            self.recover()
+        except StoreFault:
+            pass
+        except sqlite3.Error as exc:
+            log.debug("store status: %s", exc)
+        error = self.damage or self.write_error or self.no_room
+        return {"writable": error is None, "error": error, "kept_writes": len(self._kept)}
 
     def _upgrade(self) -> int | None:
         """Create a new store, or migrate an older one step by step, each step in one
@@ -275,8 +494,8 @@ class RunStore:
                 "SELECT name FROM sqlite_master WHERE type='table'")}
             if version > SCHEMA_VERSION:
                 raise StoreVersionError(
-                    f"{self.path} has schema version {version}, newer than this br2lab's "
-                    f"{SCHEMA_VERSION}: open it with the release that wrote it")
+                    f"the run store {self.path} has schema version {version}, newer than this "
+                    f"br2lab's {SCHEMA_VERSION}: open it with the release that wrote it")
             if "runs" not in tables:
                 self._script(SCHEMA + f"PRAGMA user_version = {SCHEMA_VERSION};")
                 return None
@@ -298,17 +517,17 @@ class RunStore:
         self._db.execute("COMMIT")
 
     def _mark_interrupted(self) -> list[int]:
-        now = time.time()
-        with self._transaction() as db:
-            unfinished = ("pending",) + LIVE_STATES      # pending: created, never started
-            ids = [row["id"] for row in db.execute(
+        unfinished = ("pending",) + LIVE_STATES      # pending: created, never started
+        with self._lock:
+            ids = [row["id"] for row in self._db.execute(
                 f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(unfinished))})",
                 unfinished)]
-            for run_id in ids:
-                reason = "the service stopped while the run was live; it is not resumed"
-                db.execute("UPDATE runs SET state='interrupted', reason=?, ended_at=? WHERE id=?",
-                           (reason, now, run_id))
-                self._insert_event(db, run_id, "state", {"state": "interrupted", "reason": reason})
+        for run_id in ids:
+            try:                  # a full disk at start: kept, and runs refused until stored
+                self.set_state(run_id, "interrupted", "the service stopped while the run was "
+                                                      "live; it is not resumed")
+            except StoreWriteError as exc:
+                log.error("run %d not marked interrupted yet: %s", run_id, exc)
         return ids
 
     # -- writes ------------------------------------------------------------------------------
@@ -329,19 +548,28 @@ class RunStore:
         return run_id
 
     def set_state(self, run_id: int, state: str, reason: str = "") -> Event:
+        """A run's new state. An outcome (``END_STATES``) that cannot be written is kept, shown
+        by reads and written once the store can; StoreWriteError says so all the same."""
         if state not in RUN_STATES:
             raise ValueError(f"state must be one of {RUN_STATES}, got {state!r}")
         now = time.time()
-        with self._transaction() as db:
-            self._require(db, run_id)
-            db.execute("UPDATE runs SET state=?, reason=? WHERE id=?", (state, reason, run_id))
-            if state == "running":
-                db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?) WHERE id=?",
-                           (now, run_id))
+        try:
+            with self._transaction() as db:
+                self._require(db, run_id)
+                db.execute("UPDATE runs SET state=?, reason=? WHERE id=?",
+                           (state, reason, run_id))
+                if state == "running":
+                    db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?) WHERE id=?",
+                               (now, run_id))
+                if state in END_STATES:
+                    db.execute("UPDATE runs SET ended_at=? WHERE id=?", (now, run_id))
+                data = {"state": state, **({"reason": reason} if reason else {})}
+                return self._insert_event(db, run_id, "state", data)
+        except StoreWriteError:
             if state in END_STATES:
-                db.execute("UPDATE runs SET ended_at=? WHERE id=?", (now, run_id))
-            data = {"state": state, **({"reason": reason} if reason else {})}
-            return self._insert_event(db, run_id, "state", data)
+                with self._lock:
+                    self._kept.append(("state", run_id, state, reason, now))
+            raise
 
     def record_setpoint(self, run_id: int, *, step: int, waypoint: int, bend_kpa: float,
                         rot1_kpa: float, rot2_kpa: float, kind: str = "move",
@@ -394,12 +622,23 @@ class RunStore:
                  json.dumps(raw), json.dumps(applied_kpa or {}), json.dumps(measured_kpa or {})))
             return self._insert_event(db, run_id, "sample", data)
 
-    def record_event(self, run_id: int | None, kind: str, data: dict) -> Event:
-        with self._transaction() as db:
-            return self._insert_event(db, run_id, kind, data)
+    def record_event(self, run_id: int | None, kind: str, data: dict, *,
+                     keep: bool = False) -> Event | None:
+        """Store an event; with ``keep`` (an e-stop, a clear: never lost), one that cannot be
+        written now is kept and written once the store can (None is returned then)."""
+        try:
+            with self._transaction() as db:
+                return self._insert_event(db, run_id, kind, data)
+        except StoreWriteError as exc:
+            if not keep:
+                raise
+            with self._lock:
+                self._kept.append(("event", run_id, kind, data, time.time()))
+            log.error("%s event kept until the store writes: %s", kind, exc)
+            return None
 
-    def _insert_event(self, db, run_id, kind, data) -> Event:
-        now = time.time()
+    def _insert_event(self, db, run_id, kind, data, t_wall: float | None = None) -> Event:
+        now = time.time() if t_wall is None else t_wall
         cursor = db.execute("INSERT INTO events (run_id, kind, data, t_wall) VALUES (?, ?, ?, ?)",
                             (run_id, kind, json.dumps(data), now))
         return Event(int(cursor.lastrowid), run_id, kind, data, now)
@@ -412,39 +651,73 @@ class RunStore:
             raise RunNotFound(run_id)
         return row
 
-    def get_run(self, run_id: int) -> dict[str, Any]:
+    @contextmanager
+    def _reading(self) -> Iterator[sqlite3.Connection]:
+        """The connection for a read: damage the read finds marks the store (StoreDamaged)."""
         with self._lock:
-            row = self._require(self._db, run_id)
-            counts = self._db.execute(
+            try:
+                yield self._db
+            except sqlite3.DatabaseError as exc:
+                if not _code(exc).startswith(_DAMAGE):
+                    raise
+                self.damage = f"{exc}"
+                raise StoreDamaged(f"the run store is damaged ({exc}): restore it from a "
+                                   "backup") from None
+
+    def _kept_outcome(self, run_id: int) -> tuple | None:
+        return next((item for item in reversed(self._kept)
+                     if item[0] == "state" and item[1] == run_id), None)
+
+    def _as_stored(self, run: dict[str, Any]) -> dict[str, Any]:
+        """The run with its kept outcome, if it has one (what the store will hold)."""
+        kept = self._kept_outcome(run["id"])
+        return run if kept is None else run | {"state": kept[2], "reason": kept[3],
+                                               "ended_at": kept[4]}
+
+    def get_run(self, run_id: int) -> dict[str, Any]:
+        with self._reading() as db:
+            row = self._require(db, run_id)
+            counts = db.execute(
                 "SELECT (SELECT COUNT(*) FROM setpoints WHERE run_id=?) AS setpoints, "
                 "(SELECT COUNT(*) FROM samples WHERE run_id=?) AS samples",
                 (run_id, run_id)).fetchone()
-        return _run_dict(row) | {"n_setpoints": counts["setpoints"], "n_samples": counts["samples"]}
+            run = self._as_stored(_run_dict(row))
+        return run | {"n_setpoints": counts["setpoints"], "n_samples": counts["samples"]}
+
+    def get_whole_run(self, run_id: int) -> dict[str, Any]:
+        """``get_run``, for what needs all of it (a report, an export): StoreDamaged naming
+        the column when one of its row's cannot be read."""
+        run = self.get_run(run_id)
+        if run.get("damaged"):
+            raise StoreDamaged(f"run {run_id} is damaged in the store: {run['damaged']}")
+        return run
 
     def list_runs(self, limit: int = 100, offset: int = 0) -> list[dict[str, Any]]:
-        with self._lock:
-            rows = self._db.execute("SELECT * FROM runs ORDER BY id DESC LIMIT ? OFFSET ?",
-                                    (limit, offset)).fetchall()
-        return [_run_dict(row, with_plan=False) for row in rows]
+        with self._reading() as db:
+            rows = db.execute("SELECT * FROM runs ORDER BY id DESC LIMIT ? OFFSET ?",
+                              (limit, offset)).fetchall()
+            return [self._as_stored(_run_dict(row, with_plan=False)) for row in rows]
 
     def live_runs(self) -> list[int]:
-        with self._lock:
-            return [row["id"] for row in self._db.execute(
+        """Runs the store holds live (with the kept outcomes: those are over)."""
+        with self._reading() as db:
+            ids = [row["id"] for row in db.execute(
                 f"SELECT id FROM runs WHERE state IN ({','.join('?' * len(LIVE_STATES))})",
                 LIVE_STATES)]
+            return [i for i in ids if self._kept_outcome(i) is None]
 
     def setpoints(self, run_id: int) -> list[dict[str, Any]]:
-        with self._lock:
-            self._require(self._db, run_id)
-            rows = self._db.execute("SELECT * FROM setpoints WHERE run_id=? ORDER BY id",
-                                    (run_id,)).fetchall()
+        with self._reading() as db:
+            self._require(db, run_id)
+            rows = db.execute("SELECT * FROM setpoints WHERE run_id=? ORDER BY id",
+                              (run_id,)).fetchall()
         return [dict(row) | {"applied": json.loads(row["applied"])} for row in rows]
 
     def samples(self, run_id: int) -> list[dict[str, Any]]:
-        with self._lock:
-            self._require(self._db, run_id)
-            rows = self._db.execute("SELECT * FROM samples WHERE run_id=? ORDER BY id",
-                                    (run_id,)).fetchall()
+        with self._reading() as db:
+            self._require(db, run_id)
+            rows = db.execute("SELECT * FROM samples WHERE run_id=? ORDER BY id",
+                              (run_id,)).fetchall()
         return [dict(row) | {k: json.loads(row[k]) for k in ("raw", "applied_kpa",
                                                               "measured_kpa")} for row in rows]
 
@@ -452,12 +725,12 @@ class RunStore:
                limit: int = 1000) -> list[Event]:
         """Events with id > ``after_id``: of all runs, or of one run with the rig-wide events
         (e-stop, clear) that happened during it, i.e. between its first and its latest event."""
-        with self._lock:
+        with self._reading() as db:
             if run_id is None:
-                rows = self._db.execute("SELECT * FROM events WHERE id>? ORDER BY id LIMIT ?",
-                                        (after_id, limit)).fetchall()
+                rows = db.execute("SELECT * FROM events WHERE id>? ORDER BY id LIMIT ?",
+                                  (after_id, limit)).fetchall()
             else:
-                rows = self._db.execute(
+                rows = db.execute(
                     "SELECT * FROM events WHERE id>? AND (run_id=? OR (run_id IS NULL AND id "
                     "BETWEEN (SELECT MIN(id) FROM events WHERE run_id=?) AND (SELECT MAX(id) "
                     "FROM events WHERE run_id=?))) ORDER BY id LIMIT ?",
@@ -469,7 +742,7 @@ class RunStore:
 
     def export_json(self, run_id: int) -> dict[str, Any]:
         """The whole run as one document: run, plan, setpoints, samples, events."""
-        run = self.get_run(run_id)
+        run = self.get_whole_run(run_id)
         return {"run": run, "setpoints": self.setpoints(run_id), "samples": self.samples(run_id),
                 "events": [e.__dict__ for e in self.events(run_id)]}
 
@@ -509,12 +782,23 @@ def _statements(script: str) -> list[str]:
     return [s for s in out if s.rstrip(";").strip()]
 
 
+def _code(exc: sqlite3.Error) -> str:
+    return getattr(exc, "sqlite_errorname", None) or type(exc).__name__
+
+
 def _run_dict(row: sqlite3.Row, with_plan: bool = True) -> dict[str, Any]:
+    """A run's row as a dict; a JSON column that cannot be read is empty and ``damaged``
+    names it (one bad row must not take the whole list with it)."""
     run = dict(row)
-    run["meta"] = json.loads(run["meta"])
-    run["controller"] = json.loads(run["controller"])
-    if with_plan:
-        run["plan"] = json.loads(run["plan"])
-    else:
+    damaged = []
+    for column in ("meta", "controller") + (("plan",) if with_plan else ()):
+        try:
+            run[column] = json.loads(run[column])
+        except (ValueError, TypeError, RecursionError) as exc:
+            run[column] = {}
+            damaged.append(f"its {column} is not JSON ({str(exc)[:80]})")
+    if not with_plan:
         run.pop("plan")
+    if damaged:
+        run["damaged"] = "; ".join(damaged)
     return run

@@ -32,7 +32,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from br2lab import __version__
 from br2lab.errors import FieldError
 from br2lab.runs.executor import RigBusy
-from br2lab.runs.store import RunNotFound
+from br2lab.runs.store import RunNotFound, RunStore, StoreFault
 from br2lab.service.deps import detail, known_query_only
 from br2lab.service.guard import Admission, SameOrigin
 from br2lab.service.headers import SecurityHeaders, add_docs_pages
@@ -45,12 +45,14 @@ ROUTERS = (rig.router, plans.router, runs.router, models.router)
 DOCS_STATIC = "/docs-static"
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, store: RunStore | None = None) -> FastAPI:
+    """``store``: the run store, if opened already (``br2lab serve`` does, to refuse a damaged
+    one by name before anything starts); else the app opens it at startup."""
     settings = settings or Settings.from_env()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        app.state.lab = await run_in_threadpool(Lab, settings)
+        app.state.lab = await run_in_threadpool(Lab, settings, store)
         # Everything loaded so far (torch, numpy, the drivers: ~240 000 objects) lives as long
         # as the service: out of the collector's sight, a full collection no longer stops every
         # thread, the e-stop's included, for 100-200 ms (measured under export load).
@@ -118,6 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(RigUnavailable)
     @app.exception_handler(PlanningUnavailable)
+    @app.exception_handler(StoreFault)
     async def _unavailable(request, exc: RuntimeError):
         return JSONResponse({"detail": public(str(exc))}, status_code=503)
 

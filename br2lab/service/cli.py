@@ -4,8 +4,12 @@ never sends a fragment to the server, so it reaches no request line and no log).
 
 In this order, so that a service that cannot start touches nothing: the data folder's lock
 (a second service on it exits here), the rig file, the model and the policy, the token (kept in
-the data folder, mode 0600), the listening socket (a port in use exits here), and only then,
-in the app's startup, the run store (which marks the runs a dead service left live).
+the data folder, mode 0600), the listening socket (a port in use exits here), and only then the
+run store (which marks the runs a dead service left live; one that is damaged, not a file or
+written by a newer release exits here, status 2, naming why).
+
+A file-size limit (``RLIMIT_FSIZE``) makes a write fail (``EFBIG``) instead of killing the
+service mid-run with ``SIGXFSZ``: the store handles it as it does a full disk.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import dataclasses
 import logging
 import os
 import resource
+import signal
 import socket
 import sys
 from pathlib import Path
@@ -82,7 +87,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     from br2lab.physics.modelfile import load_model
     from br2lab.rig.rigfile import load_rig
-    from br2lab.runs.store import DataFolderBusy, hold_data_folder
+    from br2lab.runs.store import DataFolderBusy, RunStore, StoreFault, hold_data_folder
     from br2lab.service.app import create_app
     from br2lab.service.guard import RedactTokens, guarded_protocol
     from br2lab.service.settings import Settings, token_in
@@ -118,12 +123,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = dataclasses.replace(settings, limits=limits,   # Limits checks the room left
                                    plan_workers=limits.planning)
 
-    app = create_app(settings)
-    config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level,
-                            http=guarded_protocol(limits), timeout_keep_alive=limits.keep_alive_s,
-                            server_header=False)
-    logging.getLogger("uvicorn.access").addFilter(RedactTokens())   # a second line of defence
     sock = listen(args.host, args.port)      # a port in use ends here: the store is unopened
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # a write past a file-size limit: EFBIG
+    try:
+        store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+    except StoreFault as exc:                # damaged, not a file, too new: named, status 2
+        sock.close()
+        raise ValueError(str(exc)) from None
+    config = uvicorn.Config(create_app(settings, store=store), host=args.host, port=args.port,
+                            log_level=args.log_level, http=guarded_protocol(limits),
+                            timeout_keep_alive=limits.keep_alive_s, server_header=False)
+    logging.getLogger("uvicorn.access").addFilter(RedactTokens())   # a second line of defence
     host = f"[{args.host}]" if ":" in args.host else args.host
     shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else host
     print(f"br2lab {'on rig ' + settings.rig_path if settings.rig_path else 'on the simulated rig'}"

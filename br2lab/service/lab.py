@@ -63,7 +63,7 @@ from br2lab.rig.rigfile import load_rig
 from br2lab.rig.safety import ChannelLimits, LimitError
 from br2lab.runs.executor import Executor, RigBusy
 from br2lab.runs.report import compare_reports
-from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore
+from br2lab.runs.store import END_STATES, LIVE_STATES, RunStore, StoreFault
 from br2lab.service.estop import PENDING_REASON, EStopLine, clean_reason
 from br2lab.service.planning import Planning
 from br2lab.service.reading import Reading
@@ -129,7 +129,9 @@ def latch_key(latch: Latch | None, faults) -> str | None:
 
 
 class Lab:
-    def __init__(self, settings: Settings):
+    def __init__(self, settings: Settings, store: RunStore | None = None):
+        """``store``: the run store, opened already (``br2lab serve`` opens it before the app
+        starts, so that a damaged one is refused with its name); else it is opened here."""
         self.settings = settings
         self.rig = load_rig(settings.rig_path)
         self.model_file = load_model(settings.model, directories=self.model_dirs())
@@ -139,7 +141,7 @@ class Lab:
         if settings.policy is not None and settings.policy not in self.policy_names:
             raise ValueError(f"policy: unknown policy {settings.policy!r}; known: "
                              f"{', '.join(self.policy_names) or '(none)'}")
-        self.store = RunStore(settings.db_path(), synchronous=settings.synchronous)
+        self.store = store or RunStore(settings.db_path(), synchronous=settings.synchronous)
         self.reading = Reading(self.store, settings.limits.reading if settings.plan_workers
                                else 0)
         """Exports and reports, made in worker processes under ``br2lab serve`` (those that
@@ -354,12 +356,12 @@ class Lab:
                         under_way.regulator:
                     # a clear or a reconnect came between: latch the bridge of now
                     vented, error = self._vent_and_latch_bridge(self.regulator, reason)
-                try:
+                try:                  # kept by the store if it cannot write now
                     self.store.record_event(None, "fault", {
                         "fault": "estop", "estop_id": latch.id, "reason": reason,
                         "by": latch.by, "vented": vented, "error": None if vented else error,
-                        **({"note": note} if note else {})})
-                except Exception as exc:  # noqa: BLE001 - a full disk must not stop the e-stop
+                        **({"note": note} if note else {})}, keep=True)
+                except Exception as exc:  # noqa: BLE001 - a damaged store must not stop it
                     log.error("e-stop %d not stored: %s", latch.id, exc)
             finally:
                 self._under_way.discard(latch.id)
@@ -415,7 +417,10 @@ class Lab:
             self._clears += 1
             if self._latch is held:         # not a newer e-stop that came while we cleared
                 self._latch = None
-            self.store.record_event(None, "info", {"cleared": now})
+            try:                            # released all the same: kept if the disk is full
+                self.store.record_event(None, "info", {"cleared": now}, keep=True)
+            except StoreFault as exc:       # a damaged store: the clear stands, logged
+                log.error("clear of %s not stored: %s", now, exc)
         return self.rig_status()
 
     def public(self, text: str) -> str:
@@ -560,9 +565,13 @@ class Lab:
             raise RigBusy("the bridge has latched fault(s) " + "; ".join(
                 f"{f.code} ({f.message})" for f in faults) + ": clear them first "
                 "(POST /rig/clear with the latch of GET /rig)")
+        self.store.recover()        # StoreFault (503): no run while the store cannot write
         with self._start_lock, self._latch_lock:    # an e-stop either sees this run or stops it
             self._refuse_if_latched()
             self._refuse_if_busy(executor)
+            live = self.store.live_runs()     # one live run at most, whatever the store says
+            if live:
+                raise RigBusy(f"run {live[0]} is live in the run store: it must end first")
             settle = self.settle_s if settle_s is None else settle_s
             warnings = self._settle_warnings(settle)
             true_load = self._carry(load_g)
@@ -849,7 +858,9 @@ class Lab:
         from br2lab.physics.model import LOAD_MAX_G
 
         limits = self.settings.limits
-        return {"status": "ok", "version": __version__, "rig": self.rig.name,
+        store = self.store.status()
+        return {"status": "ok" if store["writable"] else "degraded", "store": store,
+                "version": __version__, "rig": self.rig.name,
                 "rig_connected": self.executor is not None, "model": self.model_file.name,
                 "model_hash": self.model_file.hash, "limits_kpa": self.rig.limits().limits_kpa,
                 "load_max_g": LOAD_MAX_G, "max_waypoints": MAX_WAYPOINTS,

@@ -70,7 +70,7 @@ def _reports(store: RunStore, run_ids: list[int]) -> list[tuple[dict, dict, Any]
 
     out = []
     for run_id in run_ids:
-        run = store.get_run(run_id)
+        run = store.get_whole_run(run_id)      # StoreDamaged for a row that cannot be read
         setpoints, samples = store.setpoints(run_id), store.samples(run_id)
         records = (setpoints, samples) if (
             run.get("kind") == "load_estimate" and run["state"] == "done") else None

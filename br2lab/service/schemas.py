@@ -181,7 +181,10 @@ class _Open(BaseModel):
 
 
 class HealthOut(_Open):
-    status: str
+    status: str = Field(description="ok; degraded while the run store cannot write (no run "
+                                    "starts: `store` says why)")
+    store: dict[str, Any] = Field(description="writable, error (why not), kept_writes (outcomes "
+                                              "and events waiting to be written)")
     version: str
     rig: str
     rig_connected: bool

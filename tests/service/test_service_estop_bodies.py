@@ -110,6 +110,13 @@ def rig(request, tmp_path_factory):
             yield Rig("serial", server, bridge)
 
 
+@pytest.fixture(autouse=True)
+def released(rig):
+    """Each test starts on a rig with nothing latched (whatever the one before it left)."""
+    if get_rig(rig.server.url)["latch"]:
+        clear(rig.server.url)
+
+
 def get_rig(url: str) -> dict:
     return httpx.get(url + "/rig", timeout=30).json()
 
