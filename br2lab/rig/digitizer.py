@@ -262,15 +262,22 @@ class MicroScribeDigitizer:
     # -- low level -------------------------------------------------------------------------------
 
     def _io(self, fn, *args):
+        """Every use of the port goes through here: a failure is the device gone."""
+        import termios
+
         import serial
         if self.ser is None:
             raise DigitizerDisconnected(f"MicroScribe on {self.port} is not connected "
                                         "(call connect())")
         try:
             return fn(*args)
-        except (serial.SerialException, OSError) as exc:
+        except (serial.SerialException, OSError, termios.error) as exc:
             self._drop()
             raise DigitizerDisconnected(f"MicroScribe on {self.port} disconnected: {exc}") from exc
+
+    def _set_timeout(self, seconds: float) -> None:
+        # pyserial reconfigures the port to set it: after an unplug that fails too
+        self._io(setattr, self.ser, "timeout", seconds)
 
     def _drop(self) -> None:
         """Forget the port (and the session on it): the next read needs connect() again."""
@@ -290,7 +297,7 @@ class MicroScribeDigitizer:
             if remaining <= 0:
                 raise DigitizerDisconnected(f"MicroScribe on {self.port}: no {what} within "
                                             f"{self.timeout_s:g} s (got {len(data)}/{n} bytes)")
-            self.ser.timeout = remaining
+            self._set_timeout(remaining)
             data += self._io(self.ser.read, n - len(data))
         return bytes(data)
 
@@ -346,7 +353,7 @@ class MicroScribeDigitizer:
             end = time.monotonic() + self.signon_window_s
             while time.monotonic() < end:
                 self._io(self.ser.write, hci.END + hci.AUTOBAUD)
-                self.ser.timeout = hci.SIGNON_PAUSE_S
+                self._set_timeout(hci.SIGNON_PAUSE_S)
                 heard = (heard + self._io(self.ser.read, 256))[-64:]
                 if hci.AUTOBAUD in heard:
                     time.sleep(hci.SIGNON_PAUSE_S)  # the echo of a try still under way

@@ -341,6 +341,18 @@ def test_unplugged_mid_stream_raises_disconnected(emulator, digitizer):
         digitizer.read()
 
 
+def test_unplugged_between_two_packets_of_a_stream_raises_disconnected(emulator, digitizer):
+    """Pulled right after a packet: the next read first sets the port's timeout, which pyserial
+    does by reconfiguring the port, and that fails on a pulled cable (SerialException, 1 run in
+    7 of the test above when its unplug fell there): it is the digitizer disconnected too."""
+    digitizer.connect()
+    with pytest.raises(DigitizerDisconnected, match="MicroScribe on"):
+        for _ in digitizer.stream(50.0, duration_s=10.0):
+            emulator.unplug()
+    with pytest.raises(DigitizerDisconnected):
+        digitizer.read()
+
+
 def test_unplugged_between_reads(emulator, digitizer):
     digitizer.connect()
     digitizer.read()

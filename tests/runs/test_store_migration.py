@@ -104,3 +104,46 @@ def test_a_new_store_is_created_at_the_current_version(tmp_path):
     db = sqlite3.connect(tmp_path / "runs.sqlite3")
     assert db.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
     db.close()
+
+
+def test_the_release_stores_e_stopped_and_failed_runs_get_their_own_outcomes(old_store):
+    """0.1.0 stored an e-stopped run as ``failed`` with reason ``e-stop: ...``; the shipped
+    store has none, so one is added the way that release wrote it (with a failed run beside
+    it, which must stay failed): migration 2 must make it ``estopped``."""
+    db = sqlite3.connect(old_store)
+    for label, reason in (("e-stopped", "e-stop: hand in the rig"),
+                          ("lost", "BridgeLostError: bridge at tcp://myrio:5555 did not answer"),
+                          ("said e-stop", "RuntimeError: e-stop: a reason that only mentions it")):
+        db.execute("INSERT INTO runs (label, state, reason, load_g, policy, method, settle_s, "
+                   "plan, meta, created_at, started_at, ended_at) SELECT ?, 'failed', ?, load_g, "
+                   "policy, method, settle_s, plan, meta, created_at, started_at, ended_at FROM "
+                   "runs WHERE id = 1", (label, reason))
+    db.commit()
+    db.close()
+    store = RunStore(old_store)
+    states = {r["label"]: (r["state"], r["reason"]) for r in store.list_runs()}
+    store.close()
+    assert states["e-stopped"] == ("estopped", "e-stop: hand in the rig")
+    assert states["lost"][0] == "failed" and states["said e-stop"][0] == "failed"
+    assert [s for s, _ in states.values()].count("aborted") == 1
+
+
+def test_a_version_2_store_upgrades_its_e_stopped_runs(tmp_path):
+    """The same from a store at version 2 (the step migration 2 alone makes)."""
+    path = tmp_path / "runs.sqlite3"
+    store = RunStore(path)
+    stopped = store.create_run(plan={}, load_g=0.0, label="stopped")
+    aborted = store.create_run(plan={}, load_g=0.0, label="aborted")
+    store.close()
+    db = sqlite3.connect(path)
+    db.execute("UPDATE runs SET state = 'failed', reason = 'e-stop: pedal' WHERE id = ?",
+               (stopped,))
+    db.execute("UPDATE runs SET state = 'failed', reason = 'aborted: by the operator' "
+               "WHERE id = ?", (aborted,))
+    db.execute("PRAGMA user_version = 2")
+    db.commit()
+    db.close()
+    store = RunStore(path)
+    assert store.upgraded_from == 2
+    assert [store.get_run(i)["state"] for i in (stopped, aborted)] == ["estopped", "aborted"]
+    store.close()

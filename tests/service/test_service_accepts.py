@@ -182,6 +182,21 @@ def test_a_body_over_the_limit_is_413_naming_it(client):
     assert client.get("/runs").json() == []
 
 
+def test_a_body_without_a_length_is_refused_at_the_limit_not_past_it(client):
+    """Chunked, no Content-Length: the limit's last byte is read (then the body is not JSON,
+    422), one byte more is a 413, as the limit says; not at twice it, nor later."""
+    limit = Limits().max_body_bytes
+
+    def pieces(total: int):
+        for start in range(0, total, 64 << 10):
+            yield b" " * min(64 << 10, total - start)
+    json_type = {"Content-Type": "application/json"}
+    at = client.post("/plan", content=pieces(limit), headers=json_type)
+    assert at.status_code == 422, at.text
+    over = client.post("/plan", content=pieces(limit + 1), headers=json_type)
+    assert over.status_code == 413 and str(limit) in over.json()["detail"], over.text
+
+
 def test_a_plan_handed_in_with_too_many_steps_is_refused_before_any_work(client):
     plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "method": "exact"}
                        ).json()

@@ -84,6 +84,32 @@ def test_a_trickled_request_head_is_closed(server):
             pass
 
 
+def test_a_second_request_trickled_on_a_kept_alive_connection_is_closed(server):
+    """The request deadline is armed again after each reply: a first request answered, then a
+    second one trickled a byte at a time on the same connection is closed (keep-alive's own
+    timer stops at its first byte, so without the deadline it was held for good)."""
+    with connect(server) as sock:
+        sock.sendall(b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        reply = b""
+        while b"\r\n\r\n" not in reply:
+            reply += sock.recv(65536)
+        head, _, body = reply.partition(b"\r\n\r\n")
+        assert head.startswith(b"HTTP/1.1 200"), head
+        length = int(next(line.split(b":")[1] for line in head.split(b"\r\n")
+                          if line.lower().startswith(b"content-length")))
+        while len(body) < length:
+            body += sock.recv(65536)
+        t0 = time.monotonic()
+        try:
+            for byte in b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"x" * 200:
+                sock.sendall(bytes([byte]))
+                time.sleep(0.1)
+                assert time.monotonic() - t0 < 20, "the trickled second request was held"
+            pytest.fail("the trickled second request was still open")
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+
+
 def test_a_trickled_body_is_closed(server):
     with connect(server) as sock:
         sock.sendall(b"POST /plan HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: "

@@ -384,3 +384,39 @@ def test_whatever_an_estop_is_sent_it_vents_and_keeps_a_clean_reason(client, bod
     assert 0 < len(reason) <= 200
     assert not any(unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") for c in reason), reason
     clear(client)
+
+
+def test_an_estop_body_over_the_limit_vents_unread(client):
+    """Declared or streamed, a body past the service's limit is not read, and not a 413: the
+    e-stop vents and keeps in words why its reason was not read."""
+    limit = client.app.state.settings.limits.max_body_bytes
+    declared = client.post("/estop", content=b" " * (limit + 1),
+                           headers={"Content-Type": "text/plain"})
+    assert declared.status_code == 200 and declared.json()["vented"], declared.text
+    assert client.get("/rig").json()["estop"].startswith(
+        f"unreadable e-stop body: {limit + 1} bytes declared, more than the {limit}")
+    clear(client)
+
+    def pieces():
+        for _ in range(20):
+            yield b" " * (64 << 10)
+    streamed = client.post("/estop", content=pieces(), headers={"Content-Type": "text/plain"})
+    assert streamed.status_code == 200 and streamed.json()["vented"], streamed.text
+    assert client.get("/rig").json()["estop"] == (
+        f"unreadable e-stop body: more than the {limit} bytes a request may hold")
+
+
+def test_a_clear_while_an_estop_is_between_its_vent_and_its_record_is_refused(client):
+    lab = client.app.state.lab
+    vented = Gate(lab.regulator, "estop", after=True)
+    t, out = background(lambda: client.post("/estop", json={"reason": "under way"}))
+    try:
+        assert vented.at.wait(30)
+        latch = client.get("/rig").json()["latch"]
+        refused = client.post("/rig/clear", json={"latch": latch}, headers=AUTH)
+        assert refused.status_code == 409 and "being made" in refused.json()["detail"]
+    finally:
+        vented.go.set()
+        t.join(30)
+    assert out["value"].json()["latched"] and client.get("/rig").json()["estop"] == "under way"
+    assert clear(client)["state"] == "SAFE"

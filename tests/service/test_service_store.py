@@ -191,3 +191,42 @@ def test_a_disk_that_fills_mid_run_fails_the_run_refuses_new_ones_and_recovers(t
     assert state == "failed" and "run store could not write" in reason     # in the file itself
     assert any('"on a full disk"' in e and '"kept": true' in e for e in events)
     assert any('"cleared"' in e and '"kept": true' in e for e in events)
+
+
+# -- the same in-process: quick ----------------------------------------------------------------
+
+def test_in_process_a_full_disk_fails_the_run_and_refuses_the_next_until_it_writes(tmp_path):
+    from tests.runs.test_store_faults import file_size_limit
+
+    with make_client(tmp_path, rig_path=str(fast_rig(tmp_path, "fast", digitizer="none"))) \
+            as client:
+        lab = client.app.state.lab
+        first = client.post("/runs", json=RUN | {"settle_s": 0.2}, headers=AUTH).json()["id"]
+        end = time.monotonic() + 60
+        while client.get(f"/runs/{first}").json()["n_setpoints"] < 1:
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        lab.store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        with file_size_limit(1):
+            run = wait_state(client, first, ("failed", "done", "estopped"))
+            assert run["state"] == "failed" and "could not write" in run["reason"], run
+            assert not lab.executor.busy and lab.regulator.status().state != "ARMED"
+            refused = client.post("/runs", json=RUN, headers=AUTH)
+            assert refused.status_code == 503 and "run store" in refused.json()["detail"]
+            assert client.get("/health").json()["status"] == "degraded"
+            assert [r["state"] for r in client.get("/runs").json()] == ["failed"]
+        assert client.get("/health").json()["status"] == "ok"
+        second = client.post("/runs", json=RUN | {"settle_s": 0.0}, headers=AUTH)
+        assert second.status_code == 202, second.text
+        assert wait_state(client, second.json()["id"], ("done", "failed"))["state"] == "done"
+
+
+def test_a_run_the_store_holds_live_refuses_another(tmp_path):
+    """Whatever put it there, a run the store says is live means no second one starts."""
+    with make_client(tmp_path) as client:
+        store = client.app.state.lab.store
+        ghost = store.create_run(plan={}, load_g=0.0, label="ghost")
+        store.set_state(ghost, "running")
+        refused = client.post("/runs", json=RUN, headers=AUTH)
+        assert refused.status_code == 409 and f"run {ghost} is live" in refused.json()["detail"]
+        assert [r["id"] for r in client.get("/runs").json()] == [ghost]
