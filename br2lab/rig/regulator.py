@@ -6,9 +6,14 @@ messages of ``br2bridge.protocol``:
 * ``ZmqRegulator``: a DEALER to the bridge's ROUTER, Lazy Pirate (poll with a timeout; on
   timeout close with LINGER 0, reopen, resend; give up after ``retries`` with BridgeLostError,
   so a dead bridge is declared lost after at most ``request_timeout_s * (retries + 1)``);
-* ``SerialRegulator``: the line encoding over pyserial, with the same timeout and retry rule;
+* ``SerialRegulator``: the line encoding over pyserial, with the same timeout and retry rule
+  (what is unread when a request goes out is stale, and dropped);
 * ``SimRegulator``: the very bridge core the bridge process runs, with the simulated ITV0050
   backend, behind an in-process link that still encodes and decodes every message.
+
+A reply without an id answers the request outstanding (the bridge sends one when it could not
+read the request's id: ``ERR MALFORMED``), so it is a refusal at once, not a timeout. An
+``estop`` a bridge refuses for its fields goes again without a reason.
 
 While connected the driver sends heartbeats itself from a background thread (every
 ``heartbeat_interval_s`` <= 0.25 s unless a set did the job); all socket use goes through one
@@ -339,6 +344,7 @@ class _SerialLink:
             try:
                 if self.ser is None:
                     self.open()
+                self.ser.reset_input_buffer()    # one reply a line: what is there is stale
                 self.ser.write(line)
                 end = time.monotonic() + self.request_timeout_s
                 while True:

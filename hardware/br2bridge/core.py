@@ -17,9 +17,11 @@ alone decides what reaches the DAC. Its rules, in the order a ``set`` meets them
    a failure here means the calibration is inconsistent: vent and latch VOLTS_LIMIT;
 6. the backend checks the volts against its own cap before the DAC.
 
-The watchdog vents every channel and latches LINK_LOST when ARMED and no ``arm``, ``set`` or
-``heartbeat`` has arrived for ``heartbeat_timeout_s``. Every value written to the DAC is logged
-with its monotonic timestamp.
+An ``estop`` is obeyed however malformed it is (a reason too long or not a string, an unknown
+field, a line that does not tokenise): it vents and latches ESTOP, and its fault says what was
+not read; venting is always safe. The watchdog vents every channel and latches LINK_LOST when
+ARMED and no ``arm``, ``set`` or ``heartbeat`` has arrived for ``heartbeat_timeout_s``. Every
+value written to the DAC is logged with its monotonic timestamp.
 
 A vent is a DAC write like any other and can fail (a transient FPGA error). A failed vent is not
 reported as a vent: ``_applied`` and ``_volts`` always hold what was last *actually* written,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 
 import pytest
 import serial
@@ -149,13 +150,13 @@ def test_a_reply_without_an_id_answers_the_request_waiting_for_it(serial_regulat
     assert serial_regulator.status().state == "ARMED"         # the session goes on
 
 
-class OldBridge:
-    """The far end of a null modem answering as a bridge that refuses a long escaped reason
-    (one of an earlier release counted ``\\u000b`` as six characters): ``BAD_FIELD`` to an
-    estop with a reason, ``OK`` to a bare one."""
+class ScriptedBridge:
+    """The far end of a null modem answering each request line with the reply lines
+    ``answer(request)`` gives (as a bridge of another release, or a confused one, would)."""
 
-    def __init__(self, port: str):
+    def __init__(self, port: str, answer):
         self.port = serial.serial_for_url(port, baudrate=115200, timeout=0.05)
+        self.answer = answer
         self.heard: list[bytes] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
@@ -167,15 +168,8 @@ class OldBridge:
             if not line.endswith(b"\n"):
                 continue
             self.heard.append(line)
-            obj = wire.decode_request_line(line.rstrip(b"\r\n"))
-            base = {"v": 1, "id": obj.get("id"), "state": "FAULT", "armed": False,
-                    "t_ms": 1.0, "boot": "0ld0ld00"}
-            if "reason" in obj:
-                reply = base | {"ok": False, "error": "BAD_FIELD",
-                                "message": "reason must be a string of at most 200 characters"}
-            else:
-                reply = base | {"ok": True, "op": obj["op"]}
-            self.port.write(wire.encode_reply_line(reply))
+            for reply in self.answer(wire.decode_request_line(line.rstrip(b"\r\n"))):
+                self.port.write(wire.encode_reply_line(reply))
 
     def close(self) -> None:
         self._stop.set()
@@ -183,8 +177,20 @@ class OldBridge:
         self.port.close()
 
 
+def reply_to(obj: dict, **fields) -> dict:
+    return {"v": 1, "id": obj.get("id"), "state": "FAULT", "armed": False, "t_ms": 1.0,
+            "boot": "0ld0ld00"} | fields
+
+
 def test_an_estop_whose_reason_is_refused_goes_again_without_it(null_modem):
-    old = OldBridge(null_modem.port_a)
+    """A bridge of an earlier release counted ``\\u000b`` as six characters and refused a long
+    escaped reason (BAD_FIELD): the e-stop goes again without it."""
+    def old_release(obj):
+        if "reason" in obj:
+            return [reply_to(obj, ok=False, error="BAD_FIELD",
+                             message="reason must be a string of at most 200 characters")]
+        return [reply_to(obj, ok=True, op=obj["op"])]
+    old = ScriptedBridge(null_modem.port_a, old_release)
     reg = SerialRegulator(null_modem.port_b)
     try:
         status = reg.estop("\u000b" * 200)                      # fits this release's bridge
@@ -194,6 +200,27 @@ def test_an_estop_whose_reason_is_refused_goes_again_without_it(null_modem):
     finally:
         reg.close()
         old.close()
+
+
+def test_a_stale_reply_without_an_id_is_not_taken_for_the_next_ones(null_modem):
+    """An id-less reply answers the request outstanding; one that came in before a request
+    was written (a stray line, a reply to a request given up) is dropped unread."""
+    def with_a_stray_line(obj):
+        return [reply_to(obj, ok=True, op=obj["op"]),
+                reply_to({}, ok=False, error="MALFORMED", message="a stray line")]
+    peer = ScriptedBridge(null_modem.port_a, with_a_stray_line)
+    reg = SerialRegulator(null_modem.port_b)
+    try:
+        assert reg.estop("first").state == "FAULT"
+        end = time.monotonic() + 30
+        while reg._link.ser.in_waiting == 0:                # the stray line has arrived
+            assert time.monotonic() < end, "the stray line never came"
+            time.sleep(0.01)
+        reply = reg._link.exchange(wire.request("status", id=99))
+        assert reply["ok"] and reply["id"] == 99, reply         # its own, not the stray one
+    finally:
+        reg.close()
+        peer.close()
 
 
 # -- over ZeroMQ: JSON carries every reason, and the bridge reports it back -------------------

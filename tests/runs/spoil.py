@@ -59,3 +59,9 @@ def too_new(path):
 def a_directory(path):
     path.unlink()
     path.mkdir()
+
+
+def damaged_setpoints(path):
+    """Damage where opening reads nothing (the setpoints table): only a check of the whole
+    file finds it before a run writes there."""
+    damage_page(path, root_page(path, "setpoints"))

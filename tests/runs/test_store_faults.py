@@ -29,6 +29,7 @@ from tests.runs.spoil import (
     a_store,
     closed_store,
     damage_page,
+    damaged_setpoints,
     random_damage,
     root_page,
     too_new,
@@ -55,6 +56,7 @@ def file_size_limit(nbytes: int):
     (zeroed_header, StoreDamaged, "is damaged"),
     (truncated, StoreDamaged, "is damaged"),
     (random_damage, StoreDamaged, "is damaged"),
+    (damaged_setpoints, StoreDamaged, "is damaged"),
     (too_new, StoreVersionError, "schema version 99, newer"),
     (a_directory, StoreDamaged, "is not a file"),
 ])

@@ -420,3 +420,13 @@ def test_a_clear_while_an_estop_is_between_its_vent_and_its_record_is_refused(cl
         t.join(30)
     assert out["value"].json()["latched"] and client.get("/rig").json()["estop"] == "under way"
     assert clear(client)["state"] == "SAFE"
+
+
+def test_a_reason_too_long_is_cut_and_noted_and_one_not_text_kept_in_words(client):
+    reply = client.post("/estop", json={"reason": "x" * 201, "operator": "alice"}).json()
+    assert reply["vented"] and "cut to 200" in reply["note"] and "operator" in reply["note"]
+    assert client.get("/rig").json()["estop"] == "x" * 199 + "\u2026"
+    clear(client)
+    assert client.post("/estop", json={"reason": 3.5}).json()["vented"]
+    assert client.get("/rig").json()["estop"] == (
+        "unreadable e-stop body: reason is a number, not text: '3.5'")

@@ -23,6 +23,7 @@ from tests.runs.spoil import (
     a_directory,
     closed_store,
     damage_page,
+    damaged_setpoints,
     random_damage,
     root_page,
     too_new,
@@ -40,6 +41,7 @@ LIVE = ("running", "paused", "aborting")
 @pytest.mark.slow
 @pytest.mark.parametrize("spoil, words", [
     (zeroed_header, "is damaged"), (truncated, "is damaged"), (random_damage, "is damaged"),
+    (damaged_setpoints, "is damaged"),
     (too_new, "schema version 99, newer"), (a_directory, "is not a file")])
 def test_serve_refuses_a_store_it_cannot_read_by_name(tmp_path, spoil, words):
     spoil(closed_store(tmp_path))
@@ -215,10 +217,29 @@ def test_in_process_a_full_disk_fails_the_run_and_refuses_the_next_until_it_writ
             assert refused.status_code == 503 and "run store" in refused.json()["detail"]
             assert client.get("/health").json()["status"] == "degraded"
             assert [r["state"] for r in client.get("/runs").json()] == ["failed"]
-        assert client.get("/health").json()["status"] == "ok"
         second = client.post("/runs", json=RUN | {"settle_s": 0.0}, headers=AUTH)
-        assert second.status_code == 202, second.text
+        assert second.status_code == 202, second.text        # the kept outcome written first
+        assert client.get("/health").json()["status"] == "ok"
         assert wait_state(client, second.json()["id"], ("done", "failed"))["state"] == "done"
+        assert lab.store.kept == 0
+
+
+def test_no_run_starts_without_room_for_its_outcome(tmp_path):
+    """The reserve gone and no room to make it again (a file-size limit of 256 KiB, under its
+    1 MiB): POST /runs is a 503 saying so; with room, the reserve is made and the run starts."""
+    from br2lab.runs.store import RESERVE_FILE
+    from tests.runs.test_store_faults import file_size_limit
+
+    with make_client(tmp_path, rig_path=str(fast_rig(tmp_path, "fast", digitizer="none"))) \
+            as client:
+        (tmp_path / RESERVE_FILE).unlink()
+        with file_size_limit(256 << 10):
+            refused = client.post("/runs", json=RUN, headers=AUTH)
+            assert refused.status_code == 503, refused.text
+            assert "no room for the store's reserve" in refused.json()["detail"]
+            assert client.get("/health").json()["status"] == "degraded"
+        started = client.post("/runs", json=RUN | {"settle_s": 0.0}, headers=AUTH)
+        assert started.status_code == 202 and (tmp_path / RESERVE_FILE).exists()
 
 
 def test_a_run_the_store_holds_live_refuses_another(tmp_path):
