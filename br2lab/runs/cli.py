@@ -58,7 +58,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         LIVE_STATES,
         RunNotFound,
         RunStore,
-        StoreVersionError,
+        StoreFault,
         default_data_dir,
     )
 
@@ -77,18 +77,20 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     folder = Path(args.data_dir) if args.data_dir else default_data_dir()
     try:
         store = RunStore(folder / "runs.sqlite3", read_only=True)
-    except (RunNotFound, StoreVersionError, sqlite3.Error) as exc:
+    except (RunNotFound, StoreFault, sqlite3.Error) as exc:
         raise CalibrationError("data-dir", str(exc).strip("'\"")) from None
     try:
         runs = []
         for run_id in args.runs:
             try:
-                run = store.get_run(run_id)
+                run = store.get_whole_run(run_id)
             except RunNotFound:
                 raise CalibrationError("runs", f"no run {run_id} in {store.path}") from None
             if run["state"] in LIVE_STATES:      # a service is recording it: not all there yet
                 raise CalibrationError("runs", f"run {run_id} is still {run['state']}")
             runs.append(FitRun.from_records(run, store.setpoints(run_id), store.samples(run_id)))
+    except StoreFault as exc:                    # damaged: a run's row, or the file
+        raise CalibrationError("data-dir", str(exc)) from None
     finally:
         store.close()
     params = tuple(p for p in args.fit.split(",") if p) if args.fit else FIT_PARAMS

@@ -156,7 +156,6 @@ class Executor:
             if not self._stopping():          # an e-stop under way ends it all the same
                 self._stop_reason = f"aborted: {reason}"
                 self._state = "aborting"
-                self._cond.notify_all()
                 try:
                     self.store.set_state(run_id, "aborting", self._stop_reason)
                 except StoreFault as exc:     # the abort stands; its outcome is kept

@@ -160,3 +160,23 @@ def test_calibrate_refuses_a_name_another_model_has_in_another_case(recorded, tm
         assert "fitted" not in printed.out           # refused before seconds of fitting
     assert [p.name for p in models.iterdir()] == ["arm-a.json"]
     assert (models / "arm-a.json").read_text() == "the lab's arm-a\n"
+
+
+def test_calibrate_names_a_run_whose_row_is_damaged(recorded, tmp_path, capsys):
+    """A run whose JSON cannot be read is refused by name (exit 2), not a traceback."""
+    import sqlite3
+
+    folder, _, store = recorded
+    bad = store.create_run(plan={}, load_g=0.0, kind="calibration")
+    store.set_state(bad, "done")
+    db = sqlite3.connect(folder / "runs.sqlite3")
+    db.execute("UPDATE runs SET controller = '{oops' WHERE id = ?", (bad,))
+    db.commit()
+    db.close()
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--runs", str(bad), *FEW, "--out", str(tmp_path / "m.json"),
+              "--data-dir", str(folder)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"run {bad} is damaged in the store: its controller is not JSON" in err, err
+    assert "Traceback" not in err

@@ -110,7 +110,7 @@ def test_event_streams_have_their_own_bound():
     run(main())
 
 
-@pytest.mark.parametrize("path", ["/plan", "/estop", "/rig/clear"])
+@pytest.mark.parametrize("path", ["/plan", "/rig/clear"])
 def test_a_declared_body_over_the_limit_is_refused_before_it_is_read(path):
     async def main():
         inner, app, client = guarded(max_body_bytes=1000)
@@ -119,6 +119,23 @@ def test_a_declared_body_over_the_limit_is_refused_before_it_is_read(path):
         assert inner.entered == 0
         ok = await client.post("/estop", content=b"x" * 1000)
         assert ok.status_code == 200 and ok.text == "1000"
+    run(main())
+
+
+def test_the_estop_is_let_through_whatever_its_length():
+    """Its length is not looked at: the e-stop vents first and reads at most the limit itself
+    (``estop.read_reason``), so it must reach its route whatever it declares or streams."""
+    async def main():
+        inner, app, client = guarded(max_body_bytes=1000)
+        declared = await client.post("/estop", content=b"x" * 5000)
+        assert declared.status_code == 200 and declared.text == "5000"
+
+        async def pieces():
+            for _ in range(5):
+                yield b"x" * 1000
+        streamed = await client.post("/estop", content=pieces())
+        assert streamed.status_code == 200 and streamed.text == "5000"
+        assert inner.entered == 2
     run(main())
 
 
