@@ -664,6 +664,11 @@ class RunStore:
                 raise StoreDamaged(f"the run store is damaged ({exc}): restore it from a "
                                    "backup") from None
 
+    def keeps_outcome(self, run_id: int) -> bool:
+        """Whether the run's outcome is kept here, not yet in the file (a read of the file by
+        another connection would not show it)."""
+        return self._kept_outcome(run_id) is not None
+
     def _kept_outcome(self, run_id: int) -> tuple | None:
         return next((item for item in reversed(self._kept)
                      if item[0] == "state" and item[1] == run_id), None)

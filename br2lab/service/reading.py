@@ -14,7 +14,9 @@ and ``GET /models`` takes no token; so nothing a user copies into ``models/`` is
 service's interpreter once it serves (``Lab.shelf``).
 
 Every function takes the store first (``WorkerPool`` hands it the worker's own); with
-``workers=0`` they run in the calling thread on the service's store (in-process test clients).
+``workers=0`` they run in the calling thread on the service's store (in-process test clients),
+as they do for a run whose outcome the service's store keeps because its disk is full (a
+worker reading the file would show the run still live).
 """
 
 from __future__ import annotations
@@ -88,25 +90,31 @@ class Reading:
     """Reads of the store that cost CPU, on ``workers`` processes of their own (0: here)."""
 
     def __init__(self, store: RunStore, workers: int):
+        self._store = store
         self._pool = (WorkerPool("reading", _open_store, (str(store.path),), workers)
                       if workers else WorkerPool("reading", _the_store, (store,), 0))
 
+    def _call(self, fn, run_ids: list[int], *args):
+        if any(self._store.keeps_outcome(run_id) for run_id in run_ids):
+            return fn(self._store, *args)       # the outcome is only here until it is written
+        return self._pool.call(fn, *args)
+
     def run_json(self, run_id: int) -> bytes:
-        return self._pool.call(_run_json, run_id)
+        return self._call(_run_json, [run_id], run_id)
 
     def export_json(self, run_id: int) -> bytes:
-        return self._pool.call(_export_json, run_id)
+        return self._call(_export_json, [run_id], run_id)
 
     def export_csv(self, run_id: int) -> str:
-        return self._pool.call(_export_csv, run_id)
+        return self._call(_export_csv, [run_id], run_id)
 
     def export_hdf5(self, run_id: int) -> bytes:
-        return self._pool.call(_export_hdf5, run_id)
+        return self._call(_export_hdf5, [run_id], run_id)
 
     def reports(self, run_ids: list[int]) -> list[tuple[dict, dict, Any]]:
         """Per run: (the run, its Table II, a finished load estimate's setpoints and samples or
         None), in one call (a worker at nice +5 on a busy machine waits for its turn at each)."""
-        return self._pool.call(_reports, list(run_ids))
+        return self._call(_reports, run_ids, list(run_ids))
 
     def read_model_files(self, requests: list[tuple[str, bool]]) -> list:
         """``br2lab.physics.modelfile.read_model_files`` here (a ``Shelf``'s ``read``): each

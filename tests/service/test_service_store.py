@@ -251,3 +251,34 @@ def test_a_run_the_store_holds_live_refuses_another(tmp_path):
         refused = client.post("/runs", json=RUN, headers=AUTH)
         assert refused.status_code == 409 and f"run {ghost} is live" in refused.json()["detail"]
         assert [r["id"] for r in client.get("/runs").json()] == [ghost]
+
+
+@pytest.mark.slow
+def test_reads_in_a_reading_worker_show_the_outcome_the_store_keeps(tmp_path):
+    """A worker reads the file, which lacks a kept outcome until the disk has room: GET
+    /runs/{id}, exports and reports of that run are made on the service's own store then."""
+    import json
+
+    from br2lab.runs.store import StoreWriteError
+    from br2lab.service.reading import Reading
+    from tests.runs.spoil import a_store
+    from tests.runs.test_store_faults import file_size_limit
+
+    store = a_store(tmp_path, runs=1)
+    store.set_state(1, "running")
+    reading = Reading(store, workers=1)
+    try:
+        assert json.loads(reading.run_json(1))["state"] == "running"
+        store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")    # the WAL empty: writes grow it
+        with file_size_limit(1):
+            with pytest.raises(StoreWriteError):
+                store.set_state(1, "failed", "the disk is full")
+            assert store.keeps_outcome(1)
+            assert json.loads(reading.run_json(1))["state"] == "failed"
+            assert json.loads(reading.export_json(1))["run"]["state"] == "failed"
+        store.recover()
+        assert not store.keeps_outcome(1)
+        assert json.loads(reading.run_json(1))["state"] == "failed"   # from the file now
+    finally:
+        reading.close()
+        store.close()
