@@ -34,6 +34,7 @@ from br2lab.errors import FieldError
 from br2lab.runs.executor import RigBusy
 from br2lab.runs.store import RunNotFound, RunStore, StoreFault
 from br2lab.service.deps import detail, known_query_only
+from br2lab.service.estop import request_checks
 from br2lab.service.guard import Admission, SameOrigin
 from br2lab.service.headers import SecurityHeaders, add_docs_pages
 from br2lab.service.lab import Lab, ModelNotFound, RigUnavailable
@@ -72,6 +73,7 @@ def create_app(settings: Settings | None = None, store: RunStore | None = None) 
         dependencies=[Depends(known_query_only)], static_url=DOCS_STATIC, docs_url=None,
         redoc_url=None)                       # /docs and /redoc: add_docs_pages, below
     app.state.settings = settings
+    app.state.estop_checks = request_checks(settings.trusted_hosts())  # where it begins
     app.add_middleware(Admission, limits=limits)                 # innermost of the three
     app.add_middleware(SameOrigin, trusted_hosts=settings.trusted_hosts())
     app.add_middleware(TrustedHostMiddleware, allowed_hosts=settings.trusted_hosts())

@@ -22,6 +22,7 @@ import resource
 import signal
 import socket
 import sys
+from functools import partial
 from pathlib import Path
 
 from br2lab.cliargs import add_model_option, bounded
@@ -89,6 +90,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from br2lab.rig.rigfile import load_rig
     from br2lab.runs.store import DataFolderBusy, RunStore, StoreFault, hold_data_folder
     from br2lab.service.app import create_app
+    from br2lab.service.estop import begin_at_head
     from br2lab.service.guard import RedactTokens, guarded_protocol
     from br2lab.service.settings import Settings, token_in
 
@@ -130,8 +132,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except StoreFault as exc:                # damaged, not a file, too new: named, status 2
         sock.close()
         raise ValueError(str(exc)) from None
-    config = uvicorn.Config(create_app(settings, store=store), host=args.host, port=args.port,
-                            log_level=args.log_level, http=guarded_protocol(limits),
+    app = create_app(settings, store=store)
+    config = uvicorn.Config(app, host=args.host, port=args.port, log_level=args.log_level,
+                            http=guarded_protocol(limits, partial(begin_at_head, app)),
                             timeout_keep_alive=limits.keep_alive_s, server_header=False)
     logging.getLogger("uvicorn.access").addFilter(RedactTokens())   # a second line of defence
     host = f"[{args.host}]" if ":" in args.host else args.host

@@ -8,18 +8,25 @@ sends. What can be read is the reason; what cannot is kept as the reason in word
 (``unreadable e-stop body: ...``), and what was not understood is the reply's ``note``. Every
 reason is cut to ``MAX_REASON_CHARS`` with its control characters escaped (``clean_reason``).
 
-An async route (no request-pool thread), with no synchronous dependency (FastAPI would run one
-in that pool), no body or query FastAPI validates, and no token (venting is always safe; the
-web UI's E-STOP works in every tab, token or not). On a ZeroMQ rig the route itself sends the
-bridge an ``estop`` on a socket kept for nothing else (``EStopLine``), in the same turn of the
-event loop that received the request: the vent needs no other thread to be scheduled, nor the
-interpreter lock once more. Then, before the body is read, ``Lab.estop_soon`` starts the
-e-stop on its single thread (latch, the run told, the vent over the driver); once the body is
-read (at most ``ESTOP_BODY_WAIT_S`` later) it records the reason, tells the bridge, stores the
-fault and stops the run. ``guard.Admission`` admits it before counting anything or looking at
-its length, so no limit of the service refuses it; it still passes the Host and Origin checks
-(a page on another site cannot stop a run). The caller's address is logged and stored with the
-fault event.
+It begins where the request's head is parsed, not in the app: ``br2lab serve``'s connection
+protocol (``guard.guarded_protocol``) calls ``begin_at_head`` in the very callback that read
+the head, before the request's ASGI task is scheduled, so neither a flood of other requests on
+the event loop (hundreds of 503s a second, each a task through the middlewares) nor a request
+ahead of it on the same connection delays the vent. There, once it passes the app's own Host
+and Origin checks (``allowed``: a page on another site cannot stop a run), ``Lab.estop_start``
+sends the bridge ``estop`` on a ZeroMQ socket kept for nothing else (``EStopLine``: the vent
+needs no other thread to be scheduled, nor the interpreter lock once more) and hands the first
+half to the e-stop's single thread (latch, the run told, the vent over the driver); the
+second half is a task of its own (``Begun``) that waits for the reason. The route (async, no
+synchronous dependency, no body or query FastAPI validates, no token: venting is always safe;
+the web UI's E-STOP works in every tab, token or not) reads the body (at most
+``ESTOP_BODY_WAIT_S``), hands the reason over and answers with what the second half did:
+the reason recorded, the bridge told, the fault stored and the run stopped. Should the route
+not read it within ``ESTOP_READ_WAIT_S`` (the connection gone, a long request ahead of it),
+the e-stop is recorded without it. A request that came through no such protocol (an
+in-process test client) is begun by its route, the same way. ``guard.Admission`` admits it
+before counting anything or looking at its length, so no limit of the service refuses it. The
+caller's address is logged and stored with the fault event.
 """
 
 from __future__ import annotations
@@ -29,11 +36,14 @@ import itertools
 import json
 import logging
 import unicodedata
+from dataclasses import dataclass
 from urllib.parse import parse_qs
 
 from fastapi import APIRouter, Request
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from br2bridge import protocol as wire
+from br2lab.service.guard import SameOrigin
 from br2lab.service.schemas import EStopReply
 
 log = logging.getLogger("br2lab.service")
@@ -50,6 +60,10 @@ UNREADABLE = "unreadable e-stop body: "
 ESTOP_BODY_WAIT_S = 1.0
 """How long after its vent an e-stop's body may take to arrive whole: a body trickled or held
 longer is recorded in words. The arm is vented and latched meanwhile; only the record waits."""
+
+ESTOP_READ_WAIT_S = 5.0
+"""How long after its head an e-stop waits for its route to read the body (a request
+pipelined behind a long one waits for it): then it is recorded without its reason."""
 
 _BIDI = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069")
 
@@ -193,6 +207,94 @@ class EStopLine:
         self.sock.close(0)
 
 
+BEGUN = "br2lab.estop_begun"
+"""The key of a request's scope that holds the e-stop its connection began (``begin_at_head``)."""
+
+
+def caller(scope) -> str:
+    client = scope.get("client")
+    return f"{client[0]}:{client[1]}" if client else "unknown"
+
+
+async def _allowed(scope, receive, send) -> None:
+    raise _Allowed
+
+
+class _Allowed(Exception):
+    """The request passed the checks (``allowed``)."""
+
+
+async def _nowhere(message) -> None:
+    pass
+
+
+def request_checks(trusted_hosts: list[str]):
+    """The app's own Host and Origin checks (the middlewares of ``app.py``) ending in
+    ``_allowed``, for ``allowed``."""
+    return TrustedHostMiddleware(SameOrigin(_allowed, trusted_hosts=trusted_hosts),
+                                 allowed_hosts=trusted_hosts)
+
+
+def allowed(checks, scope) -> bool:
+    """Whether the request of ``scope`` passes ``checks``, the app's own Host and Origin
+    middlewares around ``_allowed``, run at once: they decide on its headers without waiting
+    for anything, so the coroutine ends or raises in its first step (a refusal is sent
+    nowhere; the ASGI app sends the real one)."""
+    step = checks(scope, None, _nowhere)
+    try:
+        step.send(None)
+    except _Allowed:
+        return True
+    except StopIteration:
+        return False
+    step.close()                         # it waited for something: not judged here
+    return False
+
+
+@dataclass
+class Begun:
+    """An e-stop under way: ``reason`` is set to (reason, note) once its request's body is
+    read; ``reply`` is its second half, which waits for that at most ``ESTOP_READ_WAIT_S``."""
+    reason: asyncio.Future
+    reply: asyncio.Task
+
+
+async def _reason_within(reason: asyncio.Future) -> tuple[str, str | None]:
+    try:
+        return await asyncio.wait_for(reason, ESTOP_READ_WAIT_S)
+    except TimeoutError:
+        return UNREADABLE + f"its request was not read within {ESTOP_READ_WAIT_S:g} s", None
+
+
+_replies: set[asyncio.Task] = set()
+
+
+def begin(lab, scope) -> Begun:
+    """Begin the e-stop of a request whose head has come (``Lab.estop_start``: the bridge sent
+    ``estop``, the vent under way on the e-stop's thread), and its second half as a task of its
+    own: it is recorded, and the latch can be cleared, whatever becomes of the request."""
+    started = lab.estop_start(caller(scope))
+    reason = asyncio.get_running_loop().create_future()
+    reply = asyncio.ensure_future(lab.estop_soon(_reason_within(reason), started))
+    _replies.add(reply)                 # held until done, whoever else lets it go
+    reply.add_done_callback(_replies.discard)
+    return Begun(reason, reply)
+
+
+def begin_at_head(app, scope) -> None:
+    """Begin the e-stop of a ``POST /estop`` whose head has come, in the connection's own
+    callback (``guard.guarded_protocol``), before its ASGI task is even scheduled: a flood of
+    other requests on the event loop (hundreds of 503s a second, each a task through the
+    middlewares) is no longer ahead of the vent, nor a request before it on the connection. It
+    must pass the same Host and Origin checks as any request (``allowed``). The route finds it
+    in the scope (``BEGUN``), reads the body and answers; a request that came through no such
+    connection (an in-process test client) is begun by the route itself."""
+    lab = getattr(app.state, "lab", None)
+    if lab is None or not allowed(app.state.estop_checks, scope):
+        return                                     # not started yet, or refused: the route's
+    scope[BEGUN] = begin(lab, scope)
+
+
 ESTOP_OPENAPI = {
     "parameters": [{"name": "reason", "in": "query", "required": False,
                     "description": "the reason, when the body gives none",
@@ -225,8 +327,12 @@ def add_estop_route(router: APIRouter, responses: dict) -> None:
         cannot be reached the latch holds all the same and the bridge vents on its own
         watchdog. ``note`` says what in the request was not read."""
         lab = request.app.state.lab
-        line = lab.estop_line is not None and lab.estop_line.fire()
-        client = request.client
-        by = f"{client.host}:{client.port}" if client else "unknown"
+        begun = request.scope.get(BEGUN) or begin(lab, request.scope)
         cap = request.app.state.settings.limits.max_body_bytes
-        return await lab.estop_soon(read_reason(request, cap), by, vented=line)
+        reason = UNREADABLE + "the request ended before it was read", None
+        try:
+            reason = await read_reason(request, cap)
+        finally:                                  # the second half whatever became of the read
+            if not begun.reason.done():
+                begun.reason.set_result(reason)
+        return await asyncio.shield(begun.reply)

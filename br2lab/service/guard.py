@@ -1,10 +1,11 @@
 """What stands between a socket and a route, so the e-stop always gets through.
 
-* ``guarded_protocol(limits)``: uvicorn's httptools protocol with two additions uvicorn lacks:
-  a deadline for each whole request (from the connection opening, or the previous response, to
-  the last byte of the body: held and trickling connections are closed), and a cap on open
-  connections that closes the longest-idle ones when a new one arrives, so file descriptors
-  never run out and a new connection (an e-stop) is always accepted. uvicorn's own
+* ``guarded_protocol(limits, on_estop)``: uvicorn's httptools protocol with three additions
+  uvicorn lacks: a deadline for each whole request (from the connection opening, or the
+  previous response, to the last byte of the body: held and trickling connections are closed),
+  a cap on open connections that closes the longest-idle ones when a new one arrives, so file
+  descriptors never run out and a new connection (an e-stop) is always accepted; and the
+  e-stop begun by the connection as soon as its head is parsed, before the ASGI app. uvicorn's own
   ``limit_concurrency`` answers 503 to everyone past it, the e-stop included: not used.
 * ``Admission``: a body larger than the limit is refused (413 naming the limit: at the door when
   its length is declared, when the limit is passed otherwise; FastAPI's own ``max_body_size``
@@ -214,9 +215,11 @@ class RedactTokens(logging.Filter):
 
 # -- connections --------------------------------------------------------------------------------
 
-def guarded_protocol(limits: Limits) -> type[HttpToolsProtocol]:
+def guarded_protocol(limits: Limits, on_estop=None) -> type[HttpToolsProtocol]:
     """uvicorn's httptools protocol with a whole-request deadline and a connection cap that
-    evicts the longest-idle connection (one with no request being handled)."""
+    evicts the longest-idle connection (one with no request being handled); and, once the
+    head of a ``POST /estop`` has come, ``on_estop(scope)`` called at once, in the callback
+    that parsed it (``estop.begin_at_head``: the vent does not wait for the ASGI app)."""
 
     class GuardedHttpToolsProtocol(HttpToolsProtocol):
         max_connections = limits.max_connections
@@ -256,6 +259,11 @@ def guarded_protocol(limits: Limits) -> type[HttpToolsProtocol]:
         def on_headers_complete(self) -> None:
             self._idle().pop(self, None)        # a request is being handled: not evictable
             super().on_headers_complete()
+            if on_estop is not None and "path" in self.scope and is_estop(self.scope):
+                try:
+                    on_estop(self.scope)
+                except Exception:  # noqa: BLE001 - the route begins it then
+                    log.exception("the e-stop could not begin at its connection")
 
         def on_message_complete(self) -> None:
             self._disarm()

@@ -6,11 +6,11 @@ The rig is connected at start; if the bridge cannot be reached the service still
 need no hardware) and reports the rig as disconnected until a run or ``GET /rig`` reconnects.
 
 The e-stop and its latch (``estop``, ``clear_fault``): the e-stop runs on a thread of its own
-(``estop_soon``), vents first and takes no lock to do it, and only then records why (a request's
-body is read after the vent: ``estop_begin``, ``estop_record``); the latch it sets holds until
-a clear names it (the ``latch`` of ``GET /rig``, which changes with every e-stop and bridge
-fault), and e-stop and clear are serialised by ``_latch_lock`` so a clear racing an e-stop can
-never release the newer latch.
+(``estop_start``, ``estop_soon``), vents first and takes no lock to do it, and only then records
+why (a request's body is read after the vent: ``estop_begin``, ``estop_record``); the latch it
+sets holds until a clear names it (the ``latch`` of ``GET /rig``, which changes with every
+e-stop and bridge fault), and e-stop and clear are serialised by ``_latch_lock`` so a clear
+racing an e-stop can never release the newer latch.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import logging
 import threading
 import time
 from collections.abc import Awaitable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -303,14 +303,19 @@ class Lab:
         reason = clean_reason(reason)
         return self.estop_record(self.estop_begin(by, reason), reason)
 
-    async def estop_soon(self, reason_soon: Awaitable[tuple[str, str | None]], by: str, *,
-                         vented: bool = False) -> dict[str, Any]:
-        """An e-stop from a request, on the e-stop's own thread (never behind the request pool
-        or a lock): its first half starts now, before ``reason_soon`` (reading the request's
-        body: (reason, note)) is awaited; its second half once the reason is known, or with
-        the reason in words if reading it failed. ``vented``: the e-stop's own socket has
-        already sent the bridge its e-stop (``EStopLine``)."""
-        begun = self._estop_thread.submit(self.estop_begin, by, None, vented=vented)
+    def estop_start(self, by: str) -> Future[EStopUnderWay]:
+        """An e-stop from a request whose head has come, begun at once from the event loop's
+        thread: on a ZeroMQ rig the bridge sent ``estop`` on the e-stop's own socket
+        (``EStopLine``) here and now, then the first half (``estop_begin``) handed to the
+        e-stop's own thread, never behind the request pool or a lock."""
+        vented = self.estop_line is not None and self.estop_line.fire()
+        return self._estop_thread.submit(self.estop_begin, by, None, vented=vented)
+
+    async def estop_soon(self, reason_soon: Awaitable[tuple[str, str | None]],
+                         begun: Future[EStopUnderWay]) -> dict[str, Any]:
+        """The rest of an e-stop ``estop_start`` began: ``reason_soon`` (reading the request's
+        body: (reason, note)) awaited, then its second half on the e-stop's thread once the
+        reason is known, or with the reason in words if reading it failed."""
         reason, note = "unreadable e-stop body: the request ended before it was read", None
         try:
             reason, note = await reason_soon

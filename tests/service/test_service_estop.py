@@ -430,3 +430,22 @@ def test_a_reason_too_long_is_cut_and_noted_and_one_not_text_kept_in_words(clien
     assert client.post("/estop", json={"reason": 3.5}).json()["vented"]
     assert client.get("/rig").json()["estop"] == (
         "unreadable e-stop body: reason is a number, not text: '3.5'")
+
+
+def test_an_estop_whose_request_is_never_read_is_recorded_all_the_same(client, monkeypatch):
+    """Begun at its head, an e-stop whose route never reads the body (the connection gone with
+    the request still queued behind another) is recorded without its reason once
+    ``ESTOP_READ_WAIT_S`` has passed: its latch can be cleared, never held for good."""
+    from br2lab.service import estop
+
+    monkeypatch.setattr(estop, "ESTOP_READ_WAIT_S", 0.5)
+    lab = client.app.state.lab
+
+    async def begun_only():
+        return await asyncio.wait_for(estop.begin(lab, {"client": ("203.0.113.5", 4242)})
+                                      .reply, 60)             # a ceiling, not a timing
+    reply = asyncio.run(begun_only())
+    assert reply["latched"] and reply["vented"], reply
+    rig = client.get("/rig").json()
+    assert rig["estop"] == "unreadable e-stop body: its request was not read within 0.5 s", rig
+    assert clear(client)["state"] != "FAULT"

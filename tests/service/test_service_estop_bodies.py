@@ -150,15 +150,8 @@ def test_every_body_vents_latches_and_keeps_what_it_can_as_the_reason(rig, name)
 
 def test_an_estop_with_a_control_character_ends_a_run_estopped(rig):
     url = rig.server.url
-    run = httpx.post(url + "/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
-                                          "method": "exact", "settle_s": 0.5},
-                     headers=AUTH, timeout=60)
-    assert run.status_code == 202, run.text
-    run_id = run.json()["id"]
+    run_id = start_run(url)
     end = time.monotonic() + 60
-    while httpx.get(f"{url}/runs/{run_id}", timeout=30).json()["n_setpoints"] == 0:
-        assert time.monotonic() < end, "the run never started"
-        time.sleep(0.05)
     reply = httpx.post(url + "/estop", json={"reason": "vt\u000bhere"}, timeout=30).json()
     assert reply["vented"] and reply["error"] is None, reply
     while (stored := httpx.get(f"{url}/runs/{run_id}", timeout=30).json())["state"] in (
@@ -209,6 +202,64 @@ def test_a_trickled_body_is_vented_before_it_has_arrived(rig):
         sock.close()
         sent.wait(30)
     clear(url)
+
+
+def start_run(url: str) -> int:
+    run = httpx.post(url + "/runs", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
+                                          "method": "exact", "settle_s": 0.5},
+                     headers=AUTH, timeout=60)
+    assert run.status_code == 202, run.text
+    run_id = run.json()["id"]
+    end = time.monotonic() + 60
+    while httpx.get(f"{url}/runs/{run_id}", timeout=30).json()["n_setpoints"] == 0:
+        assert time.monotonic() < end, "the run never started"
+        time.sleep(0.05)
+    return run_id
+
+
+def test_the_estop_begins_at_its_head_not_behind_the_app(rig):
+    """Pipelined behind the run's event stream on one connection, the e-stop's request waits
+    for the stream to end (with the run) before the app sees it: it is the connection, having
+    read its head, that vents, so the run ends estopped and the reply follows the stream."""
+    url = rig.server.url
+    run_id = start_run(url)
+    sock = socket.create_connection(("127.0.0.1", rig.server.port), timeout=60)
+    try:
+        body = json.dumps({"reason": "pipelined"})
+        sock.sendall(f"GET /runs/{run_id}/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n"
+                     "POST /estop HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: "
+                     f"application/json\r\nContent-Length: {len(body)}\r\n\r\n{body}".encode())
+        end = time.monotonic() + 120
+        while (stored := httpx.get(f"{url}/runs/{run_id}", timeout=30).json())["state"] in (
+                "running", "aborting", "paused"):
+            assert time.monotonic() < end, stored
+            time.sleep(0.05)
+        assert stored["state"] == "estopped", stored
+        replies = b""
+        while b'"vented":true' not in replies:
+            chunk = sock.recv(65536)
+            assert chunk and time.monotonic() < end, replies[-500:]
+            replies += chunk
+        assert replies.index(b"event: end") < replies.index(b"HTTP/1.1 200", 20)
+    finally:
+        sock.close()
+    clear(url)
+
+
+@pytest.mark.parametrize("headers, status", [
+    ({"Host": "evil.example"}, 400), ({"Origin": "http://evil.example"}, 403),
+    ({"Host": "127.0.0.1.nip.io", "Origin": "http://127.0.0.1"}, 400)])
+def test_an_estop_another_site_sends_stops_nothing_at_its_head_either(rig, headers, status):
+    """The connection that begins an e-stop judges it by the app's own Host and Origin
+    checks: refused there, nothing vents (a page on another site cannot stop a run)."""
+    if rig.kind != "sim":
+        pytest.skip("the checks are the service's, whatever its rig")
+    url = rig.server.url
+    with httpx.Client(timeout=30) as http:
+        reply = http.post(url + "/estop", json={"reason": "from afar"}, headers=headers)
+    assert reply.status_code == status, reply.text
+    state = get_rig(url)
+    assert state["latch"] is None and state["state"] != "FAULT", state
 
 
 def test_the_schema_says_what_the_estop_takes(rig):
