@@ -10,7 +10,8 @@
 * ``Admission``: a body larger than the limit is refused (413 naming the limit: at the door when
   its length is declared, when the limit is passed otherwise; FastAPI's own ``max_body_size``
   would answer a plain "Content Too Large" over any other reply); then bounded work per kind
-  of request (planning, reading, event streams) and in all, 503 past each bound; ``POST
+  of request (planning, reading, event streams) and in all, 503 past each bound (a bound's
+  503 held ``refusal_hold_s``, so a flood retrying at once is slowed to a trickle); ``POST
   /estop`` is admitted before anything is counted or its length looked at (it reads at most
   the limit of its body itself, after it has vented, and vents whatever the body is).
 * ``SameOrigin``: a state-changing request that a browser sent from another site is refused
@@ -25,6 +26,7 @@ import asyncio
 import json
 import logging
 import re
+import time
 from urllib.parse import urlsplit
 
 from starlette.exceptions import HTTPException
@@ -137,6 +139,15 @@ class Admission:
                 return self.gates[kind]
         return None
 
+    async def _entered(self, gate: _Gate) -> bool:
+        """Whether ``gate`` let the request in; a refusal no sooner than ``refusal_hold_s``
+        after it came (the request counts in ``in_flight`` meanwhile)."""
+        came = time.monotonic()
+        if await gate.enter():
+            return True
+        await asyncio.sleep(self.limits.refusal_hold_s - (time.monotonic() - came))
+        return False
+
     async def __call__(self, scope, receive, send) -> None:
         if scope["type"] != "http" or is_estop(scope):   # the e-stop reads at most the limit
             await self.app(scope, receive, send)
@@ -157,7 +168,7 @@ class Admission:
         try:
             if gate is None:
                 await self.app(scope, receive, send)
-            elif not await gate.enter():
+            elif not await self._entered(gate):
                 await _reply(send, 503, gate.refusal(), {"Retry-After": "1"})
             else:
                 try:

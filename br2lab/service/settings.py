@@ -71,6 +71,11 @@ class Limits:
     fitting_queue: int = 0
     queue_wait_s: float = 20.0
     """A request waits at most this for its turn, then gets 503."""
+    refusal_hold_s: float = 0.5
+    """A request a bound refuses (planning, reading, fits, streams) gets its 503 no sooner
+    than this after it came: a client retrying at once, as a flood does, asks twice a second,
+    not hundreds of times, on the event loop the e-stop's connection shares. (At most
+    ``in_flight`` are held; past that the 503 is at once.)"""
     streams: int = 32
     """Event streams open at once (503 beyond)."""
     in_flight: int = 256
@@ -94,6 +99,8 @@ class Limits:
                              f" (room for idle ones and the e-stop), got {self.max_connections}")
         if not (0 < self.request_timeout_s <= 600 and 0 < self.queue_wait_s <= 600):
             raise ValueError("request_timeout_s and queue_wait_s must be in (0, 600] s")
+        if not 0 <= self.refusal_hold_s <= 10:
+            raise ValueError(f"refusal_hold_s must be in [0, 10] s, got {self.refusal_hold_s}")
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,7 @@ whatever is in flight, and the body limit."""
 from __future__ import annotations
 
 import asyncio
+import time
 
 import httpx
 import pytest
@@ -64,6 +65,21 @@ def test_planning_past_its_slots_and_queue_is_503_and_the_rest_go_through():
         inner.release.set()
         assert (await first).status_code == (await second).status_code == 200
         assert inner.entered == 2 and app.in_flight == 0
+    run(main())
+
+
+def test_a_refusal_is_held_so_a_client_retrying_at_once_asks_a_few_times_a_second():
+    async def main():
+        inner, app, client = guarded(planning=1, planning_queue=0, refusal_hold_s=0.3)
+        first = asyncio.ensure_future(client.post("/plan", json={}))
+        await started(inner, 1)
+        for _ in range(3):                         # a lower bound: never sooner, however fast
+            came = time.monotonic()
+            refused = await client.post("/plan", json={})
+            assert refused.status_code == 503 and time.monotonic() - came >= 0.3
+        assert (await client.post("/estop", json={})).status_code == 200   # never held
+        inner.release.set()
+        assert (await first).status_code == 200 and app.in_flight == 0
     run(main())
 
 
