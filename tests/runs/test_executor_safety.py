@@ -76,6 +76,31 @@ def test_an_estop_mid_run_fails_it_faulted_and_stays_latched(rig, plan):
         executor.start(run_in(store, plan), OpenLoop(plan))
 
 
+def test_from_an_estops_begin_the_run_sends_nothing_more_and_waits_for_its_record(rig, plan):
+    """Between the e-stop's first half (``estop_begin``) and its record (``estop``), with the
+    bridge not yet vented, the run sends no further setpoint, holds the rig (``estopping``)
+    and ends ``estopped`` once the e-stop is recorded."""
+    regulator, store = rig
+    executor = Executor(regulator, None, store, settle_s=0.01, samples_per_step=1,
+                        sample_rate_hz=50.0)
+    run_id = run_in(store, plan)
+    executor.start(run_id, OpenLoop(plan))
+    end = time.monotonic() + 30
+    while not store.setpoints(run_id):
+        assert time.monotonic() < end
+        time.sleep(0.005)
+    executor.estop_begin("begun")
+    time.sleep(0.5)                  # a run that went on sends a step every 0.01 s meanwhile
+    sent = len(store.setpoints(run_id))
+    assert executor.state == "estopping" and executor.busy, executor.state
+    assert sent < len(plan.steps) and store.get_run(run_id)["state"] == "running"
+    executor.estop("recorded")
+    wait_idle(executor)
+    run = store.get_run(run_id)
+    assert run["state"] == "estopped" and run["reason"] == "e-stop: recorded", run
+    assert run["n_setpoints"] == sent                      # nothing after the begin
+
+
 def test_every_setpoint_is_stored_before_it_is_sent(rig, plan):
     """A regulator that looks in the store at each set: the row must already be there (a crash
     between sending and storing would hide a pressure that reached the arm)."""
