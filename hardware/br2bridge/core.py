@@ -17,9 +17,11 @@ alone decides what reaches the DAC. Its rules, in the order a ``set`` meets them
    a failure here means the calibration is inconsistent: vent and latch VOLTS_LIMIT;
 6. the backend checks the volts against its own cap before the DAC.
 
-The watchdog vents every channel and latches LINK_LOST when ARMED and no ``arm``, ``set`` or
-``heartbeat`` has arrived for ``heartbeat_timeout_s``. Every value written to the DAC is logged
-with its monotonic timestamp.
+An ``estop`` is obeyed however malformed it is (a reason too long or not a string, an unknown
+field, a line that does not tokenise): it vents and latches ESTOP, and its fault says what was
+not read; venting is always safe. The watchdog vents every channel and latches LINK_LOST when
+ARMED and no ``arm``, ``set`` or ``heartbeat`` has arrived for ``heartbeat_timeout_s``. Every
+value written to the DAC is logged with its monotonic timestamp.
 
 A vent is a DAC write like any other and can fail (a transient FPGA error). A failed vent is not
 reported as a vent: ``_applied`` and ``_volts`` always hold what was last *actually* written,
@@ -49,6 +51,7 @@ from .protocol import (
     ErrorCode,
     FaultCode,
     ProtocolError,
+    canonical_op,
     decode_json,
     decode_request_line,
     encode_json,
@@ -58,6 +61,16 @@ from .protocol import (
 )
 
 MAX_FAULTS = 16
+
+
+def _first_word(line) -> str:
+    """The op a request line names, however broken the rest of it is."""
+    words = bytes(line).split(None, 1) if isinstance(line, (bytes, bytearray)) else \
+        str(line).split(None, 1)
+    word = words[0] if words else b""
+    if isinstance(word, bytes):
+        word = word.decode("ascii", "replace")
+    return canonical_op(word)
 """Latched faults kept (oldest dropped first); the state stays FAULT while any is latched."""
 
 
@@ -202,6 +215,8 @@ class BridgeCore:
         try:
             obj = decode_request_line(line)
         except ProtocolError as exc:
+            if _first_word(line) == "estop":
+                return encode_reply_line(self._estop_unread(None, exc, now))
             return encode_reply_line(self._error(None, None, exc.code, exc.message, now))
         return encode_reply_line(self.handle(obj, now))
 
@@ -224,6 +239,9 @@ class BridgeCore:
             op = req["op"]
             return getattr(self, "_op_" + op)(req, now)
         except ProtocolError as exc:
+            if op is None and isinstance(obj, dict) and isinstance(obj.get("op"), str) \
+                    and canonical_op(obj["op"]) == "estop":
+                return self._estop_unread(req_id, exc, now)
             return self._error(req_id, op, exc.code, exc.message, now)
         except Exception as exc:  # a backend failure or a bridge bug: make safe, latch, report
             from .backends import BackendError
@@ -306,6 +324,18 @@ class BridgeCore:
         if self.vent_pending:
             return self._vent_failed(req, now)
         return self._ok(req, now)
+
+    def _estop_unread(self, req_id, exc: ProtocolError, now) -> dict:
+        """An ``estop`` whose fields cannot be read (a reason too long or not a string, an
+        unknown field, a broken line typed at a terminal) still e-stops: venting is always
+        safe, and whoever sent it wants the arm stopped. The fault says what was wrong."""
+        self._fault(FaultCode.ESTOP, "estop, its fields unread (%s: %s)"
+                    % (exc.code, exc.message), now)
+        req = {"id": req_id, "op": "estop"}
+        if self.vent_pending:
+            return self._vent_failed(req, now)
+        return self._ok(req, now, message="vented and latched ESTOP; the request's fields were "
+                                          "not read (%s: %s)" % (exc.code, exc.message))
 
     def _op_clear(self, req, now):
         if self.state == "FAULT":

@@ -103,6 +103,9 @@ def test_every_route_documents_its_error_replies(client):
             expected = {"400", "422"}
             if method == "post":
                 expected |= {"403", "413"}
+            if path == "/estop":                  # it takes any body and query: only these
+                assert set(op["responses"]) == {"200", "400", "403"}, op["responses"]
+                continue
             if any("HTTPBearer" in s or "APIKeyHeader" in s for s in
                    (k for req in op.get("security", []) for k in req)):
                 expected |= {"401"}
@@ -164,7 +167,7 @@ def test_a_post_from_the_services_own_page_is_taken(client):
 
 def test_a_body_over_the_limit_is_413_naming_it(client):
     big = json.dumps({"waypoints": PAPER_WAYPOINTS, "load_g": 0, "label": "x" * (2 << 20)})
-    for path, headers in (("/plan", {}), ("/runs", AUTH), ("/estop", {})):
+    for path, headers in (("/plan", {}), ("/runs", AUTH)):        # the e-stop vents anyway
         reply = client.post(path, content=big, headers=headers | {
             "Content-Type": "application/json"})
         assert reply.status_code == 413, (path, reply.text)
@@ -177,6 +180,21 @@ def test_a_body_over_the_limit_is_413_naming_it(client):
         "Content-Type": "application/json"})
     assert reply.status_code == 413 and str(Limits().max_body_bytes) in reply.json()["detail"]
     assert client.get("/runs").json() == []
+
+
+def test_a_body_without_a_length_is_refused_at_the_limit_not_past_it(client):
+    """Chunked, no Content-Length: the limit's last byte is read (then the body is not JSON,
+    422), one byte more is a 413, as the limit says; not at twice it, nor later."""
+    limit = Limits().max_body_bytes
+
+    def pieces(total: int):
+        for start in range(0, total, 64 << 10):
+            yield b" " * min(64 << 10, total - start)
+    json_type = {"Content-Type": "application/json"}
+    at = client.post("/plan", content=pieces(limit), headers=json_type)
+    assert at.status_code == 422, at.text
+    over = client.post("/plan", content=pieces(limit + 1), headers=json_type)
+    assert over.status_code == 413 and str(limit) in over.json()["detail"], over.text
 
 
 def test_a_plan_handed_in_with_too_many_steps_is_refused_before_any_work(client):
