@@ -1,16 +1,19 @@
 """What stands between a socket and a route, so the e-stop always gets through.
 
-* ``guarded_protocol(limits)``: uvicorn's httptools protocol with two additions uvicorn lacks:
-  a deadline for each whole request (from the connection opening, or the previous response, to
-  the last byte of the body: held and trickling connections are closed), and a cap on open
-  connections that closes the longest-idle ones when a new one arrives, so file descriptors
-  never run out and a new connection (an e-stop) is always accepted. uvicorn's own
+* ``guarded_protocol(limits, on_estop)``: uvicorn's httptools protocol with three additions
+  uvicorn lacks: a deadline for each whole request (from the connection opening, or the
+  previous response, to the last byte of the body: held and trickling connections are closed),
+  a cap on open connections that closes the longest-idle ones when a new one arrives, so file
+  descriptors never run out and a new connection (an e-stop) is always accepted; and the
+  e-stop begun by the connection as soon as its head is parsed, before the ASGI app. uvicorn's own
   ``limit_concurrency`` answers 503 to everyone past it, the e-stop included: not used.
 * ``Admission``: a body larger than the limit is refused (413 naming the limit: at the door when
   its length is declared, when the limit is passed otherwise; FastAPI's own ``max_body_size``
   would answer a plain "Content Too Large" over any other reply); then bounded work per kind
-  of request (planning, reading, event streams) and in all, 503 past each bound; ``POST
-  /estop`` is admitted before anything is counted.
+  of request (planning, reading, event streams) and in all, 503 past each bound (a bound's
+  503 held ``refusal_hold_s``, so a flood retrying at once is slowed to a trickle); ``POST
+  /estop`` is admitted before anything is counted or its length looked at (it reads at most
+  the limit of its body itself, after it has vented, and vents whatever the body is).
 * ``SameOrigin``: a state-changing request that a browser sent from another site is refused
   (403). The Host check is Starlette's ``TrustedHostMiddleware``.
 * ``RedactTokens``: a logging filter that blanks ``token=...`` in the access log, in case an
@@ -23,6 +26,7 @@ import asyncio
 import json
 import logging
 import re
+import time
 from urllib.parse import urlsplit
 
 from starlette.exceptions import HTTPException
@@ -135,8 +139,17 @@ class Admission:
                 return self.gates[kind]
         return None
 
+    async def _entered(self, gate: _Gate) -> bool:
+        """Whether ``gate`` let the request in; a refusal no sooner than ``refusal_hold_s``
+        after it came (the request counts in ``in_flight`` meanwhile)."""
+        came = time.monotonic()
+        if await gate.enter():
+            return True
+        await asyncio.sleep(self.limits.refusal_hold_s - (time.monotonic() - came))
+        return False
+
     async def __call__(self, scope, receive, send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or is_estop(scope):   # the e-stop reads at most the limit
             await self.app(scope, receive, send)
             return
         limit = self.limits.max_body_bytes
@@ -146,9 +159,6 @@ class Admission:
                                     f"{limit} this service takes")
             return
         receive = _limited(receive, limit)
-        if is_estop(scope):
-            await self.app(scope, receive, send)
-            return
         if self.in_flight >= self.limits.in_flight:
             await _reply(send, 503, f"the service is busy: {self.limits.in_flight} requests "
                                     "in progress; retry shortly", {"Retry-After": "1"})
@@ -158,7 +168,7 @@ class Admission:
         try:
             if gate is None:
                 await self.app(scope, receive, send)
-            elif not await gate.enter():
+            elif not await self._entered(gate):
                 await _reply(send, 503, gate.refusal(), {"Retry-After": "1"})
             else:
                 try:
@@ -216,9 +226,11 @@ class RedactTokens(logging.Filter):
 
 # -- connections --------------------------------------------------------------------------------
 
-def guarded_protocol(limits: Limits) -> type[HttpToolsProtocol]:
+def guarded_protocol(limits: Limits, on_estop=None) -> type[HttpToolsProtocol]:
     """uvicorn's httptools protocol with a whole-request deadline and a connection cap that
-    evicts the longest-idle connection (one with no request being handled)."""
+    evicts the longest-idle connection (one with no request being handled); and, once the
+    head of a ``POST /estop`` has come, ``on_estop(scope)`` called at once, in the callback
+    that parsed it (``estop.begin_at_head``: the vent does not wait for the ASGI app)."""
 
     class GuardedHttpToolsProtocol(HttpToolsProtocol):
         max_connections = limits.max_connections
@@ -258,6 +270,11 @@ def guarded_protocol(limits: Limits) -> type[HttpToolsProtocol]:
         def on_headers_complete(self) -> None:
             self._idle().pop(self, None)        # a request is being handled: not evictable
             super().on_headers_complete()
+            if on_estop is not None and "path" in self.scope and is_estop(self.scope):
+                try:
+                    on_estop(self.scope)
+                except Exception:  # noqa: BLE001 - the route begins it then
+                    log.exception("the e-stop could not begin at its connection")
 
         def on_message_complete(self) -> None:
             self._disarm()

@@ -181,7 +181,10 @@ class _Open(BaseModel):
 
 
 class HealthOut(_Open):
-    status: str
+    status: str = Field(description="ok; degraded while the run store cannot write (no run "
+                                    "starts: `store` says why)")
+    store: dict[str, Any] = Field(description="writable, error (why not), kept_writes (outcomes "
+                                              "and events waiting to be written)")
     version: str
     rig: str
     rig_connected: bool
@@ -238,16 +241,14 @@ class SampleRequest(_Strict):
         {"tip": [5.83, -3.46, -29.74], "unit": "cm", "step": 0}]})
 
 
-class EStopRequest(_Strict):
-    reason: str = Field("emergency stop", max_length=200)
-
-
 class EStopReply(BaseModel):
     latched: bool
     vented: bool = Field(description="the bridge confirmed it vented every channel")
     error: str | None = Field(description="why the bridge could not be told (then it vents on "
                                           "its own watchdog)")
     estop_id: int = Field(description="this e-stop's number; GET /rig's latch names it")
+    note: str | None = Field(None, description="what in the request was not read (the e-stop "
+                                               "was made all the same)")
 
 
 class ClearRequest(_Strict):

@@ -341,6 +341,18 @@ def test_unplugged_mid_stream_raises_disconnected(emulator, digitizer):
         digitizer.read()
 
 
+def test_unplugged_between_two_packets_of_a_stream_raises_disconnected(emulator, digitizer):
+    """Pulled right after a packet: the next read first sets the port's timeout, which pyserial
+    does by reconfiguring the port, and that fails on a pulled cable (SerialException, 1 run in
+    7 of the test above when its unplug fell there): it is the digitizer disconnected too."""
+    digitizer.connect()
+    with pytest.raises(DigitizerDisconnected, match="MicroScribe on"):
+        for _ in digitizer.stream(50.0, duration_s=10.0):
+            emulator.unplug()
+    with pytest.raises(DigitizerDisconnected):
+        digitizer.read()
+
+
 def test_unplugged_between_reads(emulator, digitizer):
     digitizer.connect()
     digitizer.read()
@@ -374,12 +386,14 @@ def test_wrong_device_is_named(null_modem):
         buf = b""
         while time.monotonic() < end:
             buf += other.read(64)
-            if b"IMMC" in buf:
-                other.write(b"IMMC")
-                buf = b""
+            # BEGIN first: a read may hold a retried IMMC and the BEGIN after it, and clearing
+            # the buffer on the IMMC lost the BEGIN (the impostor then never answered it)
             if b"BEGIN" in buf:
                 other.write(b"OOPS\0")
                 return
+            if b"IMMC" in buf:
+                other.write(b"IMMC" * buf.count(b"IMMC"))
+                buf = buf.rsplit(b"IMMC", 1)[1]
 
     thread = threading.Thread(target=impostor, daemon=True)
     thread.start()

@@ -5,6 +5,7 @@ whatever is in flight, and the body limit."""
 from __future__ import annotations
 
 import asyncio
+import time
 
 import httpx
 import pytest
@@ -67,6 +68,21 @@ def test_planning_past_its_slots_and_queue_is_503_and_the_rest_go_through():
     run(main())
 
 
+def test_a_refusal_is_held_so_a_client_retrying_at_once_asks_a_few_times_a_second():
+    async def main():
+        inner, app, client = guarded(planning=1, planning_queue=0, refusal_hold_s=0.3)
+        first = asyncio.ensure_future(client.post("/plan", json={}))
+        await started(inner, 1)
+        for _ in range(3):                         # a lower bound: never sooner, however fast
+            came = time.monotonic()
+            refused = await client.post("/plan", json={})
+            assert refused.status_code == 503 and time.monotonic() - came >= 0.3
+        assert (await client.post("/estop", json={})).status_code == 200   # never held
+        inner.release.set()
+        assert (await first).status_code == 200 and app.in_flight == 0
+    run(main())
+
+
 def test_a_queued_request_gives_up_after_queue_wait_s():
     async def main():
         inner, app, client = guarded(planning=1, planning_queue=4, queue_wait_s=0.2)
@@ -110,7 +126,7 @@ def test_event_streams_have_their_own_bound():
     run(main())
 
 
-@pytest.mark.parametrize("path", ["/plan", "/estop", "/rig/clear"])
+@pytest.mark.parametrize("path", ["/plan", "/rig/clear"])
 def test_a_declared_body_over_the_limit_is_refused_before_it_is_read(path):
     async def main():
         inner, app, client = guarded(max_body_bytes=1000)
@@ -119,6 +135,23 @@ def test_a_declared_body_over_the_limit_is_refused_before_it_is_read(path):
         assert inner.entered == 0
         ok = await client.post("/estop", content=b"x" * 1000)
         assert ok.status_code == 200 and ok.text == "1000"
+    run(main())
+
+
+def test_the_estop_is_let_through_whatever_its_length():
+    """Its length is not looked at: the e-stop vents first and reads at most the limit itself
+    (``estop.read_reason``), so it must reach its route whatever it declares or streams."""
+    async def main():
+        inner, app, client = guarded(max_body_bytes=1000)
+        declared = await client.post("/estop", content=b"x" * 5000)
+        assert declared.status_code == 200 and declared.text == "5000"
+
+        async def pieces():
+            for _ in range(5):
+                yield b"x" * 1000
+        streamed = await client.post("/estop", content=pieces())
+        assert streamed.status_code == 200 and streamed.text == "5000"
+        assert inner.entered == 2
     run(main())
 
 
