@@ -477,7 +477,8 @@ class Lab:
             policy = self._feedback_policies.get(key)
             if policy is None:
                 try:
-                    policy = load_policy(name, model=model_file.model, lattice=Lattice(),
+                    policy = load_policy(name, model=model_file.model,
+                                         lattice=Lattice.from_arm(model_file.model.arm),
                                          force=self.settings.force_policy)
                 except (UnknownPolicyError, PolicyMismatchError) as exc:
                     raise PlanError("policy", str(exc)) from exc
