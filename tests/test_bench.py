@@ -130,7 +130,7 @@ def _second_wave(f):
     for phase in ("idle", "backbone", "backbone-heavy", "reports", "hdf5", "models",
                   "models-junk", "fits", "feedback", "policy-runs"):
         assert f[phase]["failures"] == [], (phase, f[phase])
-    assert f["feedback"]["run_states"] == ["estopped"], f["feedback"]
+    assert f["feedback"]["run_states"] == ["estopped"], f["feedback"]["not_estopped"]
     for phase in ("backbone", "reports", "hdf5", "models", "models-junk", "fits",
                   "policy-runs"):
         assert set(f[phase]["replies"]) - {"error"}, (phase, f[phase])   # answered

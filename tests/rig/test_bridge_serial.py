@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from br2bridge import protocol as wire
 from br2lab.rig import BridgeError, BridgeLostError, LimitError, SerialRegulator
+from br2lab.rig.harness import BridgeProcess
 
 SLACK_S = 0.3
 """Allowance past the 0.5 s heartbeat timeout for a vent, on the bridge's own clock."""
@@ -53,8 +54,12 @@ def test_a_terminal_can_drive_the_bridge(serial_bridge, terminal):
     assert type_line(terminal, "status").startswith("OK status state=SAFE")
 
 
-def test_session_over_serial(serial_bridge):
-    reg = SerialRegulator(serial_bridge.host_port)
+def test_session_over_serial(null_modem, tmp_path):
+    # a watchdog of 2 s, not the fixture's 0.5: this is the session, not the watchdog (a set
+    # that took 0.67 s at load 16 let the 0.5 s one latch LINK_LOST mid-session)
+    serial_bridge = BridgeProcess(serial=null_modem.port_a, heartbeat_timeout_s=2.0,
+                                  log=tmp_path / "setpoints.jsonl")
+    reg = SerialRegulator(null_modem.port_b)
     try:
         info = reg.connect()
         assert info.boot_id == serial_bridge.boot_id and info.protocol == 1
@@ -63,7 +68,7 @@ def test_session_over_serial(serial_bridge):
         assert applied.applied_kpa == {"bend": 70.0, "rot1": 0.0, "rot2": 20.0}
         for i in range(20):
             assert reg.set({"bend": float(i)}).seq == i + 2
-        time.sleep(1.0)  # twice the bridge's timeout: heartbeats keep it armed
+        time.sleep(4.0)  # twice the bridge's timeout: heartbeats keep it armed
         status = reg.status()
         assert status.state == "ARMED" and status.applied_kpa["bend"] == 19.0
         with pytest.raises(LimitError):
@@ -76,6 +81,7 @@ def test_session_over_serial(serial_bridge):
         assert reg.clear_fault().state == "SAFE"
     finally:
         reg.close()
+        serial_bridge.close()
 
 
 def test_bridge_killed_is_reported_within_the_timeout(serial_bridge):

@@ -5,6 +5,7 @@ whatever is in flight, and the body limit."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import time
 
 import httpx
@@ -36,7 +37,11 @@ class Blocking:
 
 
 def run(coro):
-    return asyncio.run(asyncio.wait_for(coro, 60))
+    """The coroutine on a thread of its own: a session's Playwright keeps an event loop marked
+    running on the main thread (under pytest-xdist this file may follow the browser tests), and
+    asyncio.run refuses to start beside it."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, asyncio.wait_for(coro, 60)).result()
 
 
 def guarded(**limits):

@@ -4,6 +4,7 @@ releases, the fault event stored before the run is woken."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import inspect
 import json
 import threading
@@ -444,7 +445,10 @@ def test_an_estop_whose_request_is_never_read_is_recorded_all_the_same(client, m
     async def begun_only():
         return await asyncio.wait_for(estop.begin(lab, {"client": ("203.0.113.5", 4242)})
                                       .reply, 60)             # a ceiling, not a timing
-    reply = asyncio.run(begun_only())
+    # on a thread of its own: a session's Playwright may keep an event loop running on this
+    # one (under pytest-xdist this file can run after the browser tests), and asyncio.run refuses
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        reply = pool.submit(asyncio.run, begun_only()).result()
     assert reply["latched"] and reply["vented"], reply
     rig = client.get("/rig").json()
     assert rig["estop"] == "unreadable e-stop body: its request was not read within 0.5 s", rig
