@@ -400,12 +400,21 @@ class RunStore:
         except OSError:
             return False
 
+    def checkpoint(self) -> bool:
+        """Move the write-ahead log into the database file and empty it, under the store's
+        lock (the connection is shared with the executor's thread); whether it was emptied.
+        After it, any write grows a file: what a full disk refuses."""
+        with self._lock:
+            try:
+                busy, _, _ = self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
+            except sqlite3.Error as exc:
+                log.debug("WAL not truncated: %s", exc)
+                return False
+            return not busy
+
     def _make_room(self) -> None:
         self._give_up_reserve()
-        try:
-            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-        except sqlite3.Error as exc:
-            log.debug("WAL not truncated: %s", exc)
+        self.checkpoint()
 
     def _ensure_reserve(self) -> str | None:
         """Make the reserve if it is missing; why not when its disk has no room for it (then

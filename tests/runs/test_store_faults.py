@@ -70,7 +70,7 @@ def test_a_store_that_cannot_be_read_is_refused_at_open_by_name(tmp_path, spoil,
 
 def test_damage_a_read_finds_later_refuses_every_write(tmp_path):
     store = a_store(tmp_path, runs=40)
-    store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")      # every page in the file
+    assert store.checkpoint()      # every page in the file
     damage_page(store.path, root_page(store.path, "runs"))
     store._db.execute("PRAGMA shrink_memory")                 # not from the page cache
     with pytest.raises(StoreDamaged, match="damaged"):
@@ -108,7 +108,7 @@ def test_an_outcome_that_cannot_be_written_is_kept_shown_and_written_first(tmp_p
     store.set_state(1, "running")
     sp = store.record_setpoint(1, step=0, waypoint=0, bend_kpa=10.0, rot1_kpa=0.0,
                                rot2_kpa=0.0)
-    store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")      # the WAL empty: any write grows it
+    assert store.checkpoint()      # the WAL empty: any write grows it
     assert (tmp_path / RESERVE_FILE).stat().st_size > 0
     with file_size_limit(1):
         with pytest.raises(StoreWriteError, match="could not write"):

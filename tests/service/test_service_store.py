@@ -62,7 +62,7 @@ def test_damage_found_after_start_is_named_and_no_run_starts_on_it(tmp_path):
         lab = client.app.state.lab
         for i in range(40):
             lab.store.create_run(plan={"steps": [], "i": i}, load_g=0.0, label=f"old {i}")
-        lab.store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        assert lab.store.checkpoint()
         damage_page(lab.store.path, root_page(lab.store.path, "runs"))
         lab.store._db.execute("PRAGMA shrink_memory")
         listed = client.get("/runs")
@@ -208,7 +208,7 @@ def test_in_process_a_full_disk_fails_the_run_and_refuses_the_next_until_it_writ
         while client.get(f"/runs/{first}").json()["n_setpoints"] < 1:
             assert time.monotonic() < end
             time.sleep(0.01)
-        lab.store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        assert lab.store.checkpoint()
         with file_size_limit(1):
             run = wait_state(client, first, ("failed", "done", "estopped"))
             assert run["state"] == "failed" and "could not write" in run["reason"], run
@@ -269,7 +269,7 @@ def test_reads_in_a_reading_worker_show_the_outcome_the_store_keeps(tmp_path):
     reading = Reading(store, workers=1)
     try:
         assert json.loads(reading.run_json(1))["state"] == "running"
-        store._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")    # the WAL empty: writes grow it
+        assert store.checkpoint()    # the WAL empty: writes grow it
         with file_size_limit(1):
             with pytest.raises(StoreWriteError):
                 store.set_state(1, "failed", "the disk is full")
