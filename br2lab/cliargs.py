@@ -43,10 +43,10 @@ seed = bounded(int, "a non-negative integer", lambda v: v >= 0,
 
 
 def add_model_option(parser: argparse.ArgumentParser, *, arm: bool = True) -> None:
-    """``--model`` and, for a command whose layers take any arm (``arm``), ``--arm``; both
-    read by ``load_model_arg``. The rig, the run store and the service are the BR²'s until
-    their layers read the arm (issue 20), so ``rig check``, ``calibrate``, ``serve`` and
-    ``doctor`` take ``--model`` only."""
+    """``--model`` and, for a command that takes any arm (``arm``), ``--arm``; both read by
+    ``load_model_arg`` (``serve``: by ``Settings``). A command on a rig checks the rig drives
+    the arm's channels (``RigConfig.check_arm``); ``doctor`` takes ``--model`` only (it reads
+    ``BR2LAB_ARM`` with the service's other settings)."""
     parser.add_argument("--model", metavar="NAME|FILE", default=None,
                         help="the rod model in use: a name under models/ (or $BR2LAB_MODEL_DIR) "
                              "or a model file; default: the arm's nominal model")

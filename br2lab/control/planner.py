@@ -30,6 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,9 +73,8 @@ class PlanStep:
 
     step: int
     waypoint: int
-    bend_kpa: float
-    rot1_kpa: float
-    rot2_kpa: float
+    pressures_kpa: Mapping[str, float]
+    """``{channel: kPa}`` for every channel of the arm, in its order."""
     predicted_tip_m: tuple[float, float, float]
     kind: str = "move"
     """move (toward the waypoint), vent (the old rot going to 0 before switching halves), hold
@@ -83,7 +83,7 @@ class PlanStep:
 
     @property
     def kpa(self) -> dict[str, float]:
-        return {"bend": self.bend_kpa, "rot1": self.rot1_kpa, "rot2": self.rot2_kpa}
+        return dict(self.pressures_kpa)
 
 
 @dataclass(frozen=True)
@@ -95,9 +95,8 @@ class WaypointPlan:
     half: str
     first_step: int
     n_steps: int
-    bend_kpa: float
-    rot1_kpa: float
-    rot2_kpa: float
+    pressures_kpa: Mapping[str, float]
+    """The setpoint the waypoint ends at (its last step's), ``{channel: kPa}``."""
     predicted_tip_m: tuple[float, float, float]
     predicted_error_m: float
     reachable: bool
@@ -141,17 +140,20 @@ class PressurePlan:
         """``dataclasses.asdict(self)``, built directly (asdict's generic recursion was a tenth
         of a plan's time: its steps and waypoints hold only numbers, text and tuples)."""
         out = dict(self.__dict__)
-        out["waypoints"] = tuple(dict(w.__dict__) for w in self.waypoints)
-        out["steps"] = tuple(dict(s.__dict__) for s in self.steps)
+        out["waypoints"] = tuple(_with_aliases(w) for w in self.waypoints)
+        out["steps"] = tuple(_with_aliases(s) for s in self.steps)
         out["meta"] = copy.deepcopy(self.meta)
         return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PressurePlan:
-        """Rebuild a plan (from the run store or a client); the executor re-checks its limits."""
-        steps = tuple(PlanStep(**{**s, "predicted_tip_m": tuple(s["predicted_tip_m"])})
+        """Rebuild a plan (from the run store or a client); the executor re-checks its limits.
+        A step or waypoint written before plans carried ``pressures_kpa`` (the run stores of
+        the first waves) has only its ``<channel>_kpa`` fields: they are its pressures."""
+        steps = tuple(PlanStep(**{**_without_aliases(s),
+                                  "predicted_tip_m": tuple(s["predicted_tip_m"])})
                       for s in data["steps"])
-        waypoints = tuple(WaypointPlan(**{**w, **{k: tuple(w[k]) for k in (
+        waypoints = tuple(WaypointPlan(**{**_without_aliases(w), **{k: tuple(w[k]) for k in (
             "target_m", "predicted_tip_m", "nearest_reachable_m")}}) for w in data["waypoints"])
         return cls(load_g=float(data["load_g"]), method=data["method"], policy=data["policy"],
                    model_hash=data["model_hash"], lattice_hash=data["lattice_hash"],
@@ -174,9 +176,43 @@ def _tuple3(v) -> tuple[float, float, float]:
     return tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
 
 
-def _kpa_fields(arm: Arm, kpa) -> dict[str, float]:
-    """A pressure vector (C,) as a step's ``<channel>_kpa`` fields."""
-    return {f"{c}_kpa": float(v) for c, v in zip(arm.channel_names, kpa)}
+def _kpa_fields(arm: Arm, kpa) -> dict[str, dict[str, float]]:
+    """A pressure vector (C,) as a step's or waypoint's ``pressures_kpa`` field."""
+    return {"pressures_kpa": {c: float(v) for c, v in zip(arm.channel_names, kpa)}}
+
+
+ALIAS_SUFFIX = "_kpa"
+"""``<channel>_kpa``: the first waves' field of a channel's pressure in a step or waypoint
+(``bend_kpa`` of the BR²), generated beside ``pressures_kpa`` for every channel of the arm
+(docs/formats.md)."""
+
+
+def pressure_aliases(pressures_kpa: Mapping[str, float]) -> dict[str, float]:
+    """``{"<channel>_kpa": kPa}`` for each channel of ``pressures_kpa``."""
+    return {f"{c}{ALIAS_SUFFIX}": float(v) for c, v in pressures_kpa.items()}
+
+
+def alias_pressures(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """The pressures a dict's ``<channel>_kpa`` fields give, ``{channel: kPa}``."""
+    return {k.removesuffix(ALIAS_SUFFIX): v for k, v in fields.items()
+            if k.endswith(ALIAS_SUFFIX) and k != "pressures_kpa"}
+
+
+def _with_aliases(row) -> dict[str, Any]:
+    """A step or waypoint as a dict: ``pressures_kpa``, then its generated aliases."""
+    out = dict(row.__dict__)
+    out["pressures_kpa"] = dict(row.pressures_kpa)
+    return out | pressure_aliases(row.pressures_kpa)
+
+
+def _without_aliases(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored step or waypoint's fields with its pressures as ``pressures_kpa`` only."""
+    pressures = fields.get("pressures_kpa")
+    if pressures is None:
+        pressures = alias_pressures(fields)
+    rest = {k: v for k, v in fields.items()
+            if not k.endswith(ALIAS_SUFFIX) or k == "pressures_kpa"}
+    return rest | {"pressures_kpa": dict(pressures)}
 
 
 class Planner:
@@ -276,8 +312,7 @@ class Planner:
             summaries.append(WaypointPlan(
                 index=w, target_m=_tuple3(target), half=self.lattice.sheet_label(half),
                 first_step=first,
-                n_steps=len(steps) - first, bend_kpa=last.bend_kpa, rot1_kpa=last.rot1_kpa,
-                rot2_kpa=last.rot2_kpa, predicted_tip_m=_tuple3(tip),
+                n_steps=len(steps) - first, pressures_kpa=last.kpa, predicted_tip_m=_tuple3(tip),
                 predicted_error_m=float(np.linalg.norm(tip - target)),
                 reachable=bool(nearest_dist[w] <= REACH_TOL_M),
                 nearest_reachable_m=_tuple3(near), nearest_distance_m=float(nearest_dist[w]),
@@ -382,8 +417,8 @@ class Planner:
             waypoint_of = np.array([int(s["waypoint"]) for s in steps], dtype=np.int64)
             numbers = [int(s["step"]) for s in steps]
             arm = self.model.arm
-            pressures = np.array([[float(s[f"{c}_kpa"]) for c in arm.channel_names]
-                                  for s in steps], dtype=float).reshape(-1, len(arm.channel_names))
+            pressures = np.array([self._step_pressures(i, s) for i, s in enumerate(steps)],
+                                 dtype=float).reshape(-1, len(arm.channel_names))
             kinds = [str(s.get("kind", "move")) for s in steps]
         except PlanError as exc:
             raise bad(f"{exc.field.replace('waypoints', 'waypoints target_m')}: "
@@ -455,6 +490,28 @@ class Planner:
                             waypoints=tuple(summaries), steps=plan_steps,
                             meta={"adopted": True}, tolerance_m=tolerance_m,
                             warnings=_warnings(summaries, tolerance_m))
+
+    def _step_pressures(self, i: int, step: Mapping[str, Any]) -> np.ndarray:
+        """A handed-in step's pressures (C,): its ``pressures_kpa``, or (a plan of the first
+        waves) its ``<channel>_kpa`` fields; both given, they must agree. PlanError naming the
+        step and the channel (``adopt`` puts it under ``plan``)."""
+        arm = self.model.arm
+        given = step.get("pressures_kpa")
+        aliases = alias_pressures(step)
+        if given is None:
+            given = aliases
+        elif not isinstance(given, Mapping):
+            raise PlanError(f"steps[{i}].pressures_kpa", "must be an object {channel: kPa}")
+        try:
+            kpa = arm.vector(given)
+        except ValueError as exc:
+            raise PlanError(f"steps[{i}].pressures_kpa", str(exc)) from None
+        for channel, value in aliases.items():
+            if channel in arm.channel_names and float(value) != kpa[arm.index(channel)]:
+                raise PlanError(f"steps[{i}].{channel}_kpa",
+                                f"= {value} disagrees with pressures_kpa.{channel} = "
+                                f"{kpa[arm.index(channel)]}")
+        return kpa
 
     def _nearest_index(self, kpa) -> tuple[int, ...]:
         """The lattice point nearest a setpoint (C,) on its sheet: per axis, the pressure of the

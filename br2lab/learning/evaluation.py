@@ -203,7 +203,10 @@ def waypoint_tables(policy, model, workspaces: dict[float, Workspace],
             moves = [s for p, wp in ((plans[0], w), (plans[1], exact))
                      for s in [sum(st.kind == "move" for st in
                                    p.steps[wp.first_step:wp.first_step + wp.n_steps])]]
-            legs.append({"pressures_kpa": [round(w.bend_kpa, 2), round(w.rot1_kpa, 2)],
+            sheet = [planner.lattice.sheet_label(i)
+                     for i in range(planner.lattice.n_sheets)].index(w.half)
+            legs.append({"pressures_kpa": [round(w.pressures_kpa[c], 2)
+                                           for c in planner.lattice.sheet_channels(sheet)],
                          "error_cm": round(w.predicted_error_m * 100, 3),
                          "steps": moves[0],
                          "exact_error_cm": round(exact.predicted_error_m * 100, 3),

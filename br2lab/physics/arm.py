@@ -76,6 +76,8 @@ CHANNEL_PATTERN = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
 a store key and a rig file table, so a plain lower-case identifier."""
 
 RESERVED = ("tip", "mount", "registration", "gravity_m_s2")
+PRESSURES_FIELD = "pressures"
+"""No channel's name: a step's ``<channel>_kpa`` alias would be its ``pressures_kpa``."""
 """Leaf prefixes of their own: no segment or channel may take these names."""
 
 MOUNT_KEYS = ("tilt_x_rad", "tilt_y_rad")
@@ -1018,6 +1020,10 @@ def _resolve(spec: ArmSpec, source: str) -> Arm:
         for j, act in enumerate(seg.actuators):
             at = f"segments[{i}].actuators[{j}]"
             _check_identifier(act.name, f"{at}.name", seen, bad)
+            if act.name == PRESSURES_FIELD:
+                raise bad(f"{at}.name", f"= {act.name!r} is reserved: its alias "
+                                        f"{act.name}_kpa is the field of every channel's "
+                                        "pressures (docs/formats.md)")
             seen[act.name] = f"{at}.name"
             kind = ACTUATOR_KINDS.get(act.kind)
             if kind is None:

@@ -31,7 +31,7 @@ def add_commands(subparsers) -> None:
                             "rig (rigs/sim.toml)")
     check.add_argument("--json", action="store_true", help="print one JSON object instead")
     check.add_argument("--no-digitizer", action="store_true", help="leave the digitizer alone")
-    add_model_option(check, arm=False)
+    add_model_option(check)
     check.set_defaults(func=cmd_rig_check)
 
     reg = sub.add_parser("register", help="fit digitizer -> base frame from reference points")
@@ -48,6 +48,7 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rigfile)  # RigFileError (a ValueError): exit 2 via br2lab.cli.main
     model = load_model_arg(args).model   # the simulated digitizer's arm
+    rig.check_arm(model.arm)             # the rig drives that arm's channels: exit 2 if not
     report: dict = {"rig": rig.name, "source": rig.source, "transport": rig.transport.kind,
                     "ok": False}
 

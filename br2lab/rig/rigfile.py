@@ -395,6 +395,17 @@ class RigConfig(_Table):
     def limits(self) -> ChannelLimits:
         return ChannelLimits({c.name: c.limit_kpa for c in self.channels})
 
+    def check_arm(self, arm) -> None:
+        """RigFileError unless this rig drives exactly the arm's channels (in any order): a
+        model of another arm would plan pressures for regulators this rig does not have, or
+        leave some of its FREEs uncommanded. The message names both."""
+        rig = sorted(c.name for c in self.channels)
+        if rig != sorted(arm.channel_names):
+            raise RigFileError(
+                f"{self.source}: rig {self.name} drives channels {', '.join(rig)}, but arm "
+                f"{arm.name} has channels {', '.join(arm.channel_names)}: choose a rig file "
+                "of this arm, or a model (--model, --arm) of the rig's arm")
+
     @property
     def settle_floor_s(self) -> float:
         """The shortest settle time after which a measured tip is at rest: the twin's 2.5 time

@@ -39,10 +39,10 @@ from br2lab.service.guard import Admission, SameOrigin
 from br2lab.service.headers import SecurityHeaders, add_docs_pages
 from br2lab.service.lab import Lab, ModelNotFound, RigUnavailable
 from br2lab.service.planning import PlanningUnavailable
-from br2lab.service.routers import models, plans, rig, runs
+from br2lab.service.routers import arm, models, plans, rig, runs
 from br2lab.service.settings import Settings
 
-ROUTERS = (rig.router, plans.router, runs.router, models.router)
+ROUTERS = (rig.router, arm.router, plans.router, runs.router, models.router)
 DOCS_STATIC = "/docs-static"
 
 

@@ -77,7 +77,7 @@ def check_policy(settings) -> None:
                          f"{', '.join(known) or '(none)'}")
     try:
         load_policy(settings.policy, model=load_model(
-            settings.model, directories=settings.model_dirs()).model,
+            settings.model, arm=settings.arm, directories=settings.model_dirs()).model,
                     force=settings.force_policy)
     except PolicyMismatchError as exc:
         raise ValueError(f"policy: {exc}") from None
@@ -94,7 +94,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from br2lab.service.guard import RedactTokens, guarded_protocol
     from br2lab.service.settings import Settings, token_in
 
-    settings = Settings.from_env(rig_path=args.rig, model=args.model, policy=args.policy,
+    settings = Settings.from_env(rig_path=args.rig, model=args.model, arm=args.arm,
+                                 policy=args.policy,
                                  data_dir=Path(args.data_dir) if args.data_dir else None,
                                  force_policy=args.force_policy or None, host=args.host,
                                  allowed_hosts=tuple(args.allowed_host) or None)
@@ -102,8 +103,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         folder = hold_data_folder(settings.folder())     # before anything else
     except DataFolderBusy as exc:
         raise ValueError(str(exc)) from None
-    load_rig(settings.rig_path)   # a bad rig file is exit 2 with the field, before binding
-    load_model(settings.model, directories=settings.model_dirs())   # and an unknown model
+    rig = load_rig(settings.rig_path)   # a bad rig file is exit 2 with the field, before binding
+    model = load_model(settings.model, arm=settings.arm,     # and an unknown model or arm
+                       directories=settings.model_dirs())
+    rig.check_arm(model.arm)      # and a rig of another arm's channels
     check_policy(settings)        # and an unknown policy
     if os.environ.get("BR2LAB_TOKEN"):
         if args.new_token:
@@ -160,7 +163,7 @@ def add_commands(sub) -> None:
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="a Host name to accept besides 127.0.0.1, localhost and --host "
                         "(repeatable), e.g. the machine's name when serving the lab network")
-    add_model_option(p, arm=False)
+    add_model_option(p)
     p.add_argument("--policy", help="default policy (a name under policies/)")
     p.add_argument("--data-dir", metavar="DIR", help="folder of the run store and the token")
     p.add_argument("--new-token", action="store_true",

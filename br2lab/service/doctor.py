@@ -103,7 +103,8 @@ def check_shipped(ctx: Context) -> list[Check]:
     reinstall = "reinstall br2lab (pip install --force-reinstall br2lab-*.whl, or pip install -e .)"
     out = []
     try:
-        model = load_model(ctx.settings.model, directories=ctx.settings.model_dirs())
+        model = load_model(ctx.settings.model, arm=ctx.settings.arm,
+                           directories=ctx.settings.model_dirs())
         policy = ctx.settings.policy or DEFAULT_POLICY
         check_policy(dataclasses.replace(ctx.settings, policy=policy))
         out.append(Check("model, policy", True, f"model {model.name} ({model.hash}), policy "

@@ -106,7 +106,7 @@ class _Gate:
 
 
 ROUTE_KINDS = (
-    ("POST", re.compile(r"/plan|/runs"), "planning"),
+    ("POST", re.compile(r"/plan|/runs|/tips"), "planning"),
     ("POST", re.compile(r"/models"), "fitting"),
     ("GET", re.compile(r"/workspace|/backbone"), "planning"),
     ("GET", re.compile(r"/runs/[^/]+/events"), "streams"),

@@ -134,8 +134,10 @@ class Lab:
         starts, so that a damaged one is refused with its name); else it is opened here."""
         self.settings = settings
         self.rig = load_rig(settings.rig_path)
-        self.model_file = load_model(settings.model, directories=self.model_dirs())
+        self.model_file = load_model(settings.model, arm=settings.arm,
+                                     directories=self.model_dirs())
         """The model in use: the planner, the policy loader and the simulated arm all get it."""
+        self.rig.check_arm(self.model_file.arm)
         self.policy_names = tuple(card["name"] for card in list_policies())
         """The policies a request may name (never a path)."""
         if settings.policy is not None and settings.policy not in self.policy_names:
@@ -893,6 +895,41 @@ class Lab:
         return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
                 "points_m": path}
 
+    def arm(self) -> dict[str, Any]:
+        """What the arm of the model in use is (``GET /arm``): what a client draws its gauges,
+        charts, forms and the arm from, and names pressures by."""
+        return arm_description(self.model_file.arm)
+
+    def tips(self, pressures_kpa: list[dict[str, float]], load_g: float,
+             model: str | None) -> dict[str, Any]:
+        """The model's tips at setpoints (``POST /tips``): ``{channel: kPa}`` each, a channel
+        not named vented. Each setpoint is checked by the arm (``Arm.check_pressures``: limits,
+        exclusive groups); the first refused one is a FieldError naming it. Solved where plans
+        are (one batch: about a millisecond a point on the nominal model)."""
+        mf = self.model(model)
+        arm = mf.arm
+        rows = []
+        for i, setpoint in enumerate(pressures_kpa):
+            unknown = [c for c in setpoint if c not in arm.channel_names]
+            if unknown:
+                raise FieldError(f"pressures_kpa[{i}].{unknown[0]}",
+                                 f"not a channel of arm {arm.name} (its channels: "
+                                 f"{', '.join(arm.channel_names)})")
+            rows.append(arm.vector(setpoint, fill=0.0))
+        kpa = np.array(rows).reshape(-1, len(arm.channel_names))
+        try:
+            arm.check_pressures(kpa, load_g)
+        except ModelInputError:
+            for i, row in enumerate(kpa):       # which one: the arm's own words for it
+                try:
+                    arm.check_pressures(row, load_g)
+                except ModelInputError as exc:
+                    raise FieldError(f"pressures_kpa[{i}]", str(exc)) from None
+            raise
+        tips = self.planning.tips(mf, kpa, load_g)
+        return {"model": mf.name, "model_hash": mf.hash, "arm": arm.name, "load_g": load_g,
+                "tips_m": tips}
+
     def model_cards(self) -> list[dict[str, Any]]:
         return [mf.card() | {"in_use": mf.hash == self.model_file.hash} for mf in self.models()]
 
@@ -967,3 +1004,22 @@ class Lab:
                 log.warning("could not vent at shutdown: %s", exc)
         self._close_drivers()
         self.store.close()
+
+
+def arm_description(arm) -> dict[str, Any]:
+    """``GET /arm``'s reply: the arm's name and structure hash, its segments and channels in
+    order (each channel's limit is the arm's; GET /health's ``limits_kpa`` are the rig's,
+    which may be lower), its exclusive groups and its lattice (null: continuous planning
+    only)."""
+    lattice = arm.lattice_spec
+    return {
+        "name": arm.name, "hash": arm.structure_hash, "description": arm.description,
+        "segments": [{"name": seg.name, "length_m": arm.leaves[f"{seg.name}.length_m"],
+                      "channels": list(seg.channels)} for seg in arm.segments],
+        "channels": [{"name": c.name, "kind": c.kind, "segment": c.segment,
+                      "limit_kpa": c.limit_kpa} for c in arm.channels],
+        "exclusive": [list(group) for group in arm.exclusive],
+        "lattice": None if lattice is None else {
+            "axes": [{"name": a.name, "channels": list(a.channels), "count": a.count,
+                      "max_kpa": a.max_kpa} for a in lattice.axes]},
+    }

@@ -143,6 +143,11 @@ def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
     return np.round(path, 5).tolist()
 
 
+def _tips(planners: Planners, model_file, kpa, load_g: float) -> list:
+    tips = model_file.model.tip_positions(np.asarray(kpa, dtype=float), load_g)
+    return np.round(tips, 7).tolist()
+
+
 # -- on the workers -----------------------------------------------------------------------
 
 def _solving(fn, planners, args, model_name):
@@ -230,6 +235,11 @@ class Planning:
         RK4 steps: not in the service's interpreter either)."""
         bare = dataclasses.replace(model_file, fit=None, provenance={}, uncertainty={})
         return self._call(_backbone, bare, kpa, load_g, model=model_file)   # no residuals
+
+    def tips(self, model_file, kpa, load_g: float) -> list:
+        """The model's tips at setpoints (N, C) already checked, one batch on a worker."""
+        bare = dataclasses.replace(model_file, fit=None, provenance={}, uncertainty={})
+        return self._call(_tips, bare, kpa, load_g, model=model_file)
 
     def estimate_load(self, model, data) -> dict:
         return self._call(_estimate_load, model, data, model=model)

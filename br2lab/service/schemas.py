@@ -9,8 +9,9 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from br2lab.control.calibration import DEFAULT_POINTS, MIN_POINTS
 from br2lab.control.feedback import METHODS as FEEDBACK_METHODS
-from br2lab.control.planner import DEFAULT_TOLERANCE_M, MAX_WAYPOINTS
+from br2lab.control.planner import ALIAS_SUFFIX, DEFAULT_TOLERANCE_M, MAX_WAYPOINTS
 from br2lab.control.policy import POLICY_NAME
+from br2lab.physics.arm import LEGACY_ARM, load_arm
 from br2lab.physics.model import LOAD_MAX_G
 from br2lab.physics.modelfile import NAME_PATTERN
 
@@ -99,9 +100,12 @@ def _plan_numbers(plan: dict[str, Any]) -> dict[str, Any]:
             for key in ("step", "waypoint"):
                 if key in step:
                     number(f"steps.{i}.{key}", step[key], integer=True)
-            for key in ("bend_kpa", "rot1_kpa", "rot2_kpa"):
-                if key in step:
-                    number(f"steps.{i}.{key}", step[key])
+            for key, value in step.items():
+                if key.endswith(ALIAS_SUFFIX) and key != "pressures_kpa":
+                    number(f"steps.{i}.{key}", value)
+            if isinstance(step.get("pressures_kpa"), dict):
+                for channel, value in step["pressures_kpa"].items():
+                    number(f"steps.{i}.pressures_kpa.{channel}", value)
     for i, waypoint in enumerate(plan.get("waypoints") or []):
         if isinstance(waypoint, dict) and isinstance(waypoint.get("target_m"), list):
             for j, value in enumerate(waypoint["target_m"]):
@@ -146,6 +150,65 @@ class CalibrationRequest(_Strict):
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"load_g": 0, "points": 36, "label": "calibration, unloaded"}]})
+
+
+_FIRST, _SECOND = load_arm(LEGACY_ARM).channel_names[:2]   # the examples' channels: the BR²'s
+
+MAX_TIPS = 10_000
+"""Setpoints one ``POST /tips`` solves at most (a second or so on the nominal model)."""
+
+Kpa = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+class TipsRequest(_Strict):
+    """Forward kinematics for experiment scripts: the model's tip at each setpoint."""
+
+    pressures_kpa: list[dict[str, Kpa]] = Field(
+        min_length=1, max_length=MAX_TIPS,
+        description="setpoints, each {channel: kPa} over the arm's channels (GET /arm); a "
+                    "channel not named is vented (0 kPa); each within its limit and its "
+                    "exclusive group")
+    load_g: Load = 0.0
+    model: ModelName | None = None
+
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra={"examples": [
+        {"pressures_kpa": [{_FIRST: 100.0, _SECOND: 60.0}, {_FIRST: 50.0}], "load_g": 0}]})
+
+
+class TipsOut(BaseModel):
+    model: str
+    model_hash: str
+    arm: str
+    load_g: float
+    tips_m: list[list[float]] = Field(description="[x, y, z] in metres, base frame, one per "
+                                                  "setpoint in order")
+
+
+class ChannelOut(BaseModel):
+    name: str
+    kind: str = Field(description="bending, twisting or extending")
+    segment: str
+    limit_kpa: float = Field(description="the arm's limit (the rig's, GET /health "
+                                         "limits_kpa, may be lower)")
+
+
+class SegmentOut(BaseModel):
+    name: str
+    length_m: float
+    channels: list[str]
+
+
+class ArmOut(BaseModel):
+    name: str
+    hash: str = Field(description="the arm's structure hash (a model file names it)")
+    description: str
+    segments: list[SegmentOut] = Field(description="from the base")
+    channels: list[ChannelOut] = Field(description="in the arm's order: the order of every "
+                                                   "pressure vector")
+    exclusive: list[list[str]] = Field(description="groups never pressurised two at once")
+    lattice: dict[str, Any] | None = Field(description="{axes: [{name, channels, count, "
+                                                       "max_kpa}]}, or null: the arm plans "
+                                                       "off any lattice")
 
 
 class LoadEstimateRequest(_Strict):
@@ -288,25 +351,34 @@ class RunCreated(BaseModel):
                                                                   "run's measurements unsound")
 
 
-class PlanStepOut(BaseModel):
+PlanPressures = Annotated[dict[str, float], Field(
+    description="{channel: kPa} for every channel of the plan's arm (GET /arm), in its order; "
+                "beside it, each channel's pressure again as `<channel>_kpa` (the first waves' "
+                "fields, e.g. the BR²'s bend_kpa: docs/formats.md)")]
+
+
+class _WithAliases(BaseModel):
+    """A step or waypoint: its fields, and the generated ``<channel>_kpa`` aliases."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class PlanStepOut(_WithAliases):
     step: int
     waypoint: int
-    bend_kpa: float
-    rot1_kpa: float
-    rot2_kpa: float
+    pressures_kpa: PlanPressures
     predicted_tip_m: list[float]
     kind: Literal["move", "vent", "hold", "approach"]
 
 
-class WaypointPlanOut(BaseModel):
+class WaypointPlanOut(_WithAliases):
     index: int
     target_m: list[float]
-    half: Literal["rot1", "rot2"]
+    half: str = Field(description="the lattice sheet planned on: the channel of the arm's "
+                                  "exclusive axis in use")
     first_step: int
     n_steps: int
-    bend_kpa: float
-    rot1_kpa: float
-    rot2_kpa: float
+    pressures_kpa: PlanPressures
     predicted_tip_m: list[float]
     predicted_error_m: float
     reachable: bool

@@ -112,7 +112,10 @@ class Settings:
     token: str = field(default_factory=new_token)
     """Token that routes which move the arm or change state require (generated if not given)."""
     model: str | None = None
-    """The rod model in use: a model name or file; None is the nominal model."""
+    """The rod model in use: a model name or file; None is the arm's nominal model."""
+    arm: str | None = None
+    """The arm (a name under arms/ or an arm file): the model must be of it; None is the
+    model's own arm (the BR²'s for the nominal model)."""
     policy: str | None = None
     """Default policy; None is the shipped default."""
     force_policy: bool = False
@@ -132,8 +135,8 @@ class Settings:
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None, **overrides) -> Settings:
         """Settings from ``BR2LAB_RIG``, ``BR2LAB_DATA_DIR``, ``BR2LAB_TOKEN``, ``BR2LAB_MODEL``,
-        ``BR2LAB_POLICY``, ``BR2LAB_SYNCHRONOUS``; keyword overrides (from the command line)
-        win."""
+        ``BR2LAB_ARM``, ``BR2LAB_POLICY``, ``BR2LAB_SYNCHRONOUS``; keyword overrides (from the
+        command line) win."""
         env = os.environ if environ is None else environ
         values: dict = {}
         if env.get("BR2LAB_RIG"):
@@ -144,6 +147,8 @@ class Settings:
             values["token"] = env["BR2LAB_TOKEN"]
         if env.get("BR2LAB_MODEL"):
             values["model"] = env["BR2LAB_MODEL"]
+        if env.get("BR2LAB_ARM"):
+            values["arm"] = env["BR2LAB_ARM"]
         if env.get("BR2LAB_POLICY"):
             values["policy"] = env["BR2LAB_POLICY"]
         if env.get("BR2LAB_SYNCHRONOUS"):

@@ -31,10 +31,10 @@ def test_lattice_waypoints_are_reached_within_limits(planner, method, load_g):
     targets = lattice_tips(planner, load_g, PICKS)
     plan = planner.plan(targets, load_g, method=method)
     for s in plan.steps:
-        assert 0.0 <= s.bend_kpa <= MAX_KPA["bend"] + 1e-9
-        assert 0.0 <= s.rot1_kpa <= MAX_KPA["rot1"] + 1e-9
-        assert 0.0 <= s.rot2_kpa <= MAX_KPA["rot2"] + 1e-9
-        assert s.rot1_kpa == 0.0 or s.rot2_kpa == 0.0
+        assert 0.0 <= s.kpa["bend"] <= MAX_KPA["bend"] + 1e-9
+        assert 0.0 <= s.kpa["rot1"] <= MAX_KPA["rot1"] + 1e-9
+        assert 0.0 <= s.kpa["rot2"] <= MAX_KPA["rot2"] + 1e-9
+        assert s.kpa["rot1"] == 0.0 or s.kpa["rot2"] == 0.0
     for w in plan.waypoints:
         assert w.reachable and w.nearest_distance_m < 1e-9
         assert w.predicted_error_m <= 0.01 + 1e-9
@@ -58,7 +58,7 @@ def test_steps_move_by_the_papers_actions(planner):
     lat = planner.lattice
     prev = np.zeros(3)
     for s in plan.steps:
-        now = np.array([s.bend_kpa, s.rot1_kpa, s.rot2_kpa])
+        now = np.array([s.kpa["bend"], s.kpa["rot1"], s.kpa["rot2"]])
         delta = now - prev
         moved = np.flatnonzero(np.abs(delta) > 1e-9)
         if s.kind == "hold":
@@ -79,7 +79,9 @@ def test_other_half_is_planned_mirrored_on_rot2(planner):
     b = planner.plan([right], 0.0, method="exact")
     assert a.waypoints[0].half == "rot1" and b.waypoints[0].half == "rot2"
     for sa, sb in zip(a.steps, b.steps, strict=True):
-        assert (sa.bend_kpa, sa.rot1_kpa, sa.rot2_kpa) == (sb.bend_kpa, sb.rot2_kpa, sb.rot1_kpa)
+        a_kpa, b_kpa = sa.kpa, sb.kpa
+        assert (a_kpa["bend"], a_kpa["rot1"], a_kpa["rot2"]) == \
+            (b_kpa["bend"], b_kpa["rot2"], b_kpa["rot1"])
         assert np.allclose(sa.predicted_tip_m, np.array(sb.predicted_tip_m) * [1, -1, 1])
     assert b.waypoints[0].predicted_error_m < 1e-9
 
@@ -89,10 +91,10 @@ def test_switching_halves_vents_the_old_rot_first(planner):
     plan = planner.plan([ws.tips_m[0][30, 20], ws.tips_m[1][10, 12]], 0.0, method="exact")
     second = [s for s in plan.steps if s.waypoint == 1]
     vents = [s for s in second if s.kind == "vent"]
-    assert vents and vents[-1].rot1_kpa == 0.0
-    assert all(s.rot2_kpa == 0.0 for s in vents)
-    first_rot2 = next(i for i, s in enumerate(second) if s.rot2_kpa > 0)
-    assert all(s.rot1_kpa == 0.0 for s in second[first_rot2:])
+    assert vents and vents[-1].kpa["rot1"] == 0.0
+    assert all(s.kpa["rot2"] == 0.0 for s in vents)
+    first_rot2 = next(i for i, s in enumerate(second) if s.kpa["rot2"] > 0)
+    assert all(s.kpa["rot1"] == 0.0 for s in second[first_rot2:])
     assert plan.waypoints[1].predicted_error_m < 1e-9
 
 
@@ -119,12 +121,24 @@ def test_plan_round_trips_and_rechecks_limits(planner):
     again = PressurePlan.from_dict(plan.to_dict())
     assert again == plan
     data = plan.to_dict()
-    data["steps"][0]["bend_kpa"] = MAX_KPA["bend"] + 0.01
+    data["steps"][0]["pressures_kpa"]["bend"] = MAX_KPA["bend"] + 0.01
     with pytest.raises(ValueError, match="bend"):
         PressurePlan.from_dict(data).check_limits()
     data = plan.to_dict()
-    data["steps"][0]["rot1_kpa"], data["steps"][0]["rot2_kpa"] = 10.0, 10.0
+    data["steps"][0]["pressures_kpa"].update(rot1=10.0, rot2=10.0)
     with pytest.raises(ValueError):
+        PressurePlan.from_dict(data).check_limits()
+
+
+def test_a_stored_plan_of_the_first_waves_reads_its_pressures_from_its_aliases(planner):
+    plan = planner.plan(lattice_tips(planner, 0.0, PICKS[:2]), 0.0, method="exact")
+    data = plan.to_dict()
+    for row in [*data["steps"], *data["waypoints"]]:
+        assert row["pressures_kpa"] == {c: row[f"{c}_kpa"] for c in ("bend", "rot1", "rot2")}
+        del row["pressures_kpa"]                # as the run stores of the first waves hold it
+    assert PressurePlan.from_dict(data) == plan
+    data["steps"][0]["bend_kpa"] = MAX_KPA["bend"] + 0.01
+    with pytest.raises(ValueError, match="bend"):
         PressurePlan.from_dict(data).check_limits()
 
 
@@ -168,7 +182,7 @@ def test_a_continuous_finish_reaches_targets_between_the_lattice_points(planner)
         assert max(w.predicted_error_m for w in lattice.waypoints) > 1e-3
         for s in plan.steps:
             assert all(0.0 <= s.kpa[k] <= MAX_KPA[k] for k in MAX_KPA)
-            assert not (s.rot1_kpa > 0 and s.rot2_kpa > 0)
+            assert not (s.kpa["rot1"] > 0 and s.kpa["rot2"] > 0)
         plays = bool(np.any(model.arm.plays_kpa))
         kinds = [s.kind for s in plan.steps]
         assert ("approach" in kinds) == plays

@@ -212,5 +212,5 @@ def test_evaluates_table_two_is_the_services_plan():
             # (legs rounded to 0.001 cm; the published waypoints are the tips to 1 um)
             assert leg["error_cm"] == pytest.approx(100 * w.predicted_error_m, abs=6e-4)
             assert leg["exact_error_cm"] == pytest.approx(100 * x.predicted_error_m, abs=6e-4)
-            assert leg["pressures_kpa"] == [round(w.bend_kpa, 2), round(w.rot1_kpa, 2)]
+            assert leg["pressures_kpa"] == [round(w.kpa["bend"], 2), round(w.kpa["rot1"], 2)]
             assert leg["reachable"] == w.reachable

@@ -72,6 +72,8 @@ ACT = "segments__0__actuators"
                                      "segments[0].name"]),
     ({"segments__0__name": "mount"}, ["segments[0].name = 'mount' is reserved"]),
     ({f"{ACT}__0__name": "tip"}, ["segments[0].actuators[0].name = 'tip' is reserved"]),
+    ({f"{ACT}__0__name": "pressures"}, ["segments[0].actuators[0].name = 'pressures' is "
+                                        "reserved", "pressures_kpa"]),
     # kinds and their keys
     ({f"{ACT}__0__kind": "curling"}, ["segments[0].actuators[0].kind = 'curling' must be one "
                                       "of bending, twisting, extending"]),

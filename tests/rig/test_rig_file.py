@@ -149,6 +149,22 @@ def test_rig_check_on_the_sim_rig(capsys):
     assert "digitizer sim" in out and out.rstrip().endswith("ok")
 
 
+@pytest.mark.parametrize("args, env", [(["--arm", "br2-two-segment"], {}),
+                                       ([], {"BR2LAB_ARM": "br2-two-segment"})])
+def test_rig_check_refuses_an_arm_whose_channels_the_rig_does_not_drive(
+        capsys, monkeypatch, args, env):
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    with pytest.raises(SystemExit) as exit_:
+        main(["rig", "check", str(RIGS / "sim.toml"), *args])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "rig sim drives channels bend, rot1, rot2, but arm br2-two-segment has channels " \
+           "prox_bend, prox_rot1" in err
+    monkeypatch.setenv("BR2LAB_ARM", "br2")                  # the rig's own arm: checked, ok
+    assert main(["rig", "check", str(RIGS / "sim.toml"), "--no-digitizer"]) == 0
+
+
 def test_rig_check_json_against_a_bridge_process(tmp_path, capsys, raw_client):
     with BridgeProcess(zmq="tcp://127.0.0.1:*", heartbeat_timeout_s=10.0) as bridge:
         raw = raw_client(bridge.endpoint)

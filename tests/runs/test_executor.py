@@ -33,15 +33,15 @@ def test_open_loop_applies_the_plan_step_by_step(rig, model):
     assert [s["kind"] for s in setpoints] == [s.kind for s in plan.steps]
     for stored, planned in zip(setpoints, plan.steps):
         assert (stored["bend_kpa"], stored["rot1_kpa"], stored["rot2_kpa"]) == (
-            planned.bend_kpa, planned.rot1_kpa, planned.rot2_kpa)
-        assert stored["applied"]["applied_kpa"]["bend"] == pytest.approx(planned.bend_kpa)
+            planned.kpa["bend"], planned.kpa["rot1"], planned.kpa["rot2"])
+        assert stored["applied"]["applied_kpa"]["bend"] == pytest.approx(planned.kpa["bend"])
     samples = store.samples(run_id)
     assert [s["step"] for s in samples] == list(range(len(plan.steps)))   # one per step
     last = samples[-1]
     assert len(last["raw"]) == last["n_averaged"] and 1 <= last["n_averaged"] <= 3
     assert np.allclose(np.mean(last["raw"], axis=0), [last["x_m"], last["y_m"], last["z_m"]])
-    assert last["applied_kpa"]["bend"] == pytest.approx(plan.steps[-1].bend_kpa)
-    assert last["measured_kpa"]["bend"] == pytest.approx(plan.steps[-1].bend_kpa, abs=1.0)
+    assert last["applied_kpa"]["bend"] == pytest.approx(plan.steps[-1].kpa["bend"])
+    assert last["measured_kpa"]["bend"] == pytest.approx(plan.steps[-1].kpa["bend"], abs=1.0)
     assert regulator.status().applied_kpa == {"bend": 0.0, "rot1": 0.0, "rot2": 0.0}  # vented
 
 

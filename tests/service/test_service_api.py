@@ -347,8 +347,11 @@ def _tamper(plan, **changes):
     {"steps.0.step": "zz"}, {"steps.0.waypoint": 7}, {"load_g": 1e9}, {"load_g": -5},
     {"waypoints": []}, {"method": "magic"}, {"steps.0.kind": "teleport"},
     {"waypoints.0.target_m": "abc"}, {"waypoints.0.target_m": [0.1, 0.2]},
-    {"steps.1.step": 0}, {"steps.0.rot1_kpa": 150.0, "steps.0.rot2_kpa": 150.0},
-    {"steps.0.bend_kpa": float("1e300")}, {"steps": []},
+    {"steps.1.step": 0},
+    {"steps.0.pressures_kpa.rot1": 150.0, "steps.0.pressures_kpa.rot2": 150.0,
+     "steps.0.rot1_kpa": 150.0, "steps.0.rot2_kpa": 150.0},
+    {"steps.0.pressures_kpa.bend": float("1e300"), "steps.0.bend_kpa": float("1e300")},
+    {"steps.0.pressures_kpa.bend": 300.0}, {"steps.0.bend_kpa": 50.0}, {"steps": []},
 ])
 def test_a_malformed_given_plan_is_refused_before_anything_moves(client, changes):
     plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2], "method": "exact"}).json()

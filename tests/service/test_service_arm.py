@@ -1,0 +1,145 @@
+"""The arm contract of the REST API (issue 20): ``GET /arm``, plans' ``pressures_kpa`` beside
+their generated ``<channel>_kpa`` aliases, and ``POST /tips`` (forward kinematics, batched),
+on the BR² in use and on a two-segment model in the data folder."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from br2lab.physics.arm import LEGACY_ARM, load_arm
+from br2lab.physics.model import RodModel
+from br2lab.physics.modelfile import load_model, nominal_model_file, save_model
+from br2lab.service.schemas import MAX_TIPS, PAPER_WAYPOINTS
+from tests.service.svc import AUTH, FAST, make_client, wait_state
+
+TWO = "br2-two-segment"
+
+
+@pytest.fixture
+def two_client(tmp_path):
+    """A service on the BR² whose data folder also holds the two-segment arm's nominal model
+    (as ``two``)."""
+    save_model(dataclasses.replace(nominal_model_file(load_arm(TWO)), name="two"),
+               tmp_path / "models" / "two.json")
+    with make_client(tmp_path) as c:
+        yield c
+
+
+def test_get_arm_describes_the_arm_in_use(client):
+    arm = load_arm(LEGACY_ARM)
+    body = client.get("/arm").json()
+    assert body["name"] == arm.name and body["hash"] == arm.structure_hash
+    assert [c["name"] for c in body["channels"]] == list(arm.channel_names)
+    for c, spec in zip(body["channels"], arm.channels):
+        assert (c["kind"], c["segment"], c["limit_kpa"]) == (spec.kind, spec.segment,
+                                                           spec.limit_kpa)
+    assert body["exclusive"] == [list(g) for g in arm.exclusive]
+    assert [s["channels"] for s in body["segments"]] == [list(s.channels) for s in arm.segments]
+    assert body["lattice"]["axes"][0]["count"] == 51       # the paper's lattice
+    assert "ArmOut" in client.get("/openapi.json").json()["components"]["schemas"]
+
+
+def test_every_plan_step_and_waypoint_carries_pressures_by_channel(client):
+    channels = [c["name"] for c in client.get("/arm").json()["channels"]]
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS, "method": "exact"}).json()
+    for row in [*plan["steps"], *plan["waypoints"]]:
+        assert list(row["pressures_kpa"]) == channels
+        for c in channels:                                    # the generated aliases
+            assert row[f"{c}_kpa"] == row["pressures_kpa"][c]
+    last = plan["steps"][plan["waypoints"][0]["first_step"] + plan["waypoints"][0]["n_steps"]
+                         - 1]
+    assert plan["waypoints"][0]["pressures_kpa"] == last["pressures_kpa"]
+
+
+def _adopted(client, plan) -> int:
+    reply = client.post("/runs", json={"plan": plan, "settle_s": FAST}, headers=AUTH)
+    assert reply.status_code == 202, reply.text
+    return reply.json()["id"]
+
+
+def test_a_plan_handed_in_by_channel_or_by_alias_runs_and_disagreeing_is_refused(client):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:1], "method": "exact"}
+                       ).json()
+    channels = list(plan["steps"][0]["pressures_kpa"])
+    by_channel = {**plan, "steps": [{k: v for k, v in s.items()
+                                     if not (k.endswith("_kpa") and k != "pressures_kpa")}
+                                    for s in plan["steps"]]}
+    by_alias = {**plan, "steps": [{k: v for k, v in s.items() if k != "pressures_kpa"}
+                                  for s in plan["steps"]]}    # a plan of the first waves
+    for given in (by_channel, by_alias):
+        run = wait_state(client, _adopted(client, given), ("done", "failed"))
+        assert run["state"] == "done", run["reason"]
+        assert [s["pressures_kpa"] for s in run["plan"]["steps"]] == \
+            [s["pressures_kpa"] for s in plan["steps"]]
+    moved = dict(plan, steps=[dict(s) for s in plan["steps"]])
+    moved["steps"][-1][f"{channels[0]}_kpa"] += 1.0           # the alias alone edited
+    reply = client.post("/runs", json={"plan": moved}, headers=AUTH)
+    assert reply.status_code == 422
+    assert f"steps[{len(plan['steps']) - 1}].{channels[0]}_kpa" in reply.text
+    assert "disagrees with pressures_kpa" in reply.text
+    unknown = dict(plan, steps=[dict(s) for s in plan["steps"]])
+    unknown["steps"][0] = {**unknown["steps"][0],
+                           "pressures_kpa": {**unknown["steps"][0]["pressures_kpa"], "x9": 1.0}}
+    reply = client.post("/runs", json={"plan": unknown}, headers=AUTH)
+    assert reply.status_code == 422 and "'x9' is not a channel" in reply.text
+    text = dict(plan, steps=[dict(s) for s in plan["steps"]])
+    text["steps"][0] = {**text["steps"][0],
+                        "pressures_kpa": {**text["steps"][0]["pressures_kpa"], channels[0]: "1"}}
+    reply = client.post("/runs", json={"plan": text}, headers=AUTH)
+    assert reply.status_code == 422
+    assert f"steps.0.pressures_kpa.{channels[0]} = '1' must be a number" in reply.text
+
+
+def test_tips_are_the_models_batched_and_an_unnamed_channel_is_vented(client):
+    arm = load_arm(LEGACY_ARM)
+    bend, rot1, rot2 = arm.channel_names
+    setpoints = [{bend: 100.0, rot1: 60.0}, {bend: 50.0, rot2: 120.0, rot1: 0.0}, {}]
+    reply = client.post("/tips", json={"pressures_kpa": setpoints, "load_g": 6})
+    assert reply.status_code == 200, reply.text
+    body = reply.json()
+    assert body["arm"] == arm.name and body["model_hash"] == load_model().hash
+    expected = RodModel(arm).tip_positions(
+        np.array([arm.vector(s, fill=0.0) for s in setpoints]), 6.0)
+    assert np.allclose(body["tips_m"], expected, atol=1e-6)
+    assert np.allclose(body["tips_m"][2][:2], 0.0, atol=1e-9)     # vented: straight down
+
+
+@pytest.mark.parametrize("setpoints, where, words", [
+    ([{"bend": 10.0}, {"bend": 172.37}], ["body", "pressures_kpa", 1], "bend_kpa"),
+    ([{"rot1": 5.0, "rot2": 5.0}], ["body", "pressures_kpa", 0], "are exclusive"),
+    ([{"bend": 1.0}, {"bend": 1.0, "twist": 3.0}], ["body", "pressures_kpa", 1, "twist"],
+     "not a channel of arm br2"),
+    ([{"bend": -1.0}], ["body", "pressures_kpa", 0, "bend"], "greater than or equal to 0"),
+    ([{"bend": True}], ["body", "pressures_kpa", 0, "bend"], "valid number"),
+    ([], ["body", "pressures_kpa"], "at least 1"),
+])
+def test_tips_refuse_a_bad_setpoint_naming_it(client, setpoints, where, words):
+    reply = client.post("/tips", json={"pressures_kpa": setpoints})
+    assert reply.status_code == 422, reply.text
+    error = reply.json()["detail"][0]
+    assert error["loc"] == where and words in error["msg"], error
+
+
+def test_tips_refuse_too_many_points_and_a_load_past_the_limit(client):
+    many = client.post("/tips", json={"pressures_kpa": [{}] * (MAX_TIPS + 1)})
+    assert many.status_code == 422 and f"at most {MAX_TIPS}" in many.text
+    heavy = client.post("/tips", json={"pressures_kpa": [{}], "load_g": 51})
+    assert heavy.status_code == 422 and heavy.json()["detail"][0]["loc"] == ["body", "load_g"]
+
+
+def test_tips_of_another_arms_model_use_its_channels(two_client):
+    arm = load_arm(TWO)
+    setpoint = {"prox_bend": 120.0, "dist_bend": 80.0, "dist_rot1": 60.0}
+    reply = two_client.post("/tips", json={"pressures_kpa": [setpoint], "model": "two"})
+    assert reply.status_code == 200, reply.text
+    assert reply.json()["arm"] == TWO
+    expected = RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))
+    assert np.allclose(reply.json()["tips_m"], expected, atol=1e-6)
+    refused = two_client.post("/tips", json={"pressures_kpa": [{"bend": 1.0}], "model": "two"})
+    assert refused.status_code == 422 and f"not a channel of arm {TWO}" in refused.text
+    both = two_client.post("/tips", json={"pressures_kpa": [{"dist_rot1": 1.0, "dist_rot2": 1.0}],
+                                          "model": "two"})
+    assert both.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in both.text
