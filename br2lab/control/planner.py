@@ -48,7 +48,14 @@ from br2lab.control.policy import (
 )
 from br2lab.control.rollout import rollout
 from br2lab.errors import FieldError
-from br2lab.physics.arm import LEGACY_ARM, Arm, load_arm
+from br2lab.physics.arm import (
+    ALIAS_SUFFIX,
+    LEGACY_ARM,
+    Arm,
+    alias_pressures,
+    load_arm,
+    pressure_aliases,
+)
 from br2lab.physics.model import LOAD_MAX_G, RodModel
 from br2lab.physics.splines import TipSplines
 from br2lab.physics.workspace import REACH_TOL_M, Lattice, Workspace, load_workspace
@@ -179,23 +186,6 @@ def _tuple3(v) -> tuple[float, float, float]:
 def _kpa_fields(arm: Arm, kpa) -> dict[str, dict[str, float]]:
     """A pressure vector (C,) as a step's or waypoint's ``pressures_kpa`` field."""
     return {"pressures_kpa": {c: float(v) for c, v in zip(arm.channel_names, kpa)}}
-
-
-ALIAS_SUFFIX = "_kpa"
-"""``<channel>_kpa``: the first waves' field of a channel's pressure in a step or waypoint
-(``bend_kpa`` of the BR²), generated beside ``pressures_kpa`` for every channel of the arm
-(docs/formats.md)."""
-
-
-def pressure_aliases(pressures_kpa: Mapping[str, float]) -> dict[str, float]:
-    """``{"<channel>_kpa": kPa}`` for each channel of ``pressures_kpa``."""
-    return {f"{c}{ALIAS_SUFFIX}": float(v) for c, v in pressures_kpa.items()}
-
-
-def alias_pressures(fields: Mapping[str, Any]) -> dict[str, Any]:
-    """The pressures a dict's ``<channel>_kpa`` fields give, ``{channel: kPa}``."""
-    return {k.removesuffix(ALIAS_SUFFIX): v for k, v in fields.items()
-            if k.endswith(ALIAS_SUFFIX) and k != "pressures_kpa"}
 
 
 def _with_aliases(row) -> dict[str, Any]:

@@ -78,6 +78,21 @@ a store key and a rig file table, so a plain lower-case identifier."""
 RESERVED = ("tip", "mount", "registration", "gravity_m_s2")
 PRESSURES_FIELD = "pressures"
 """No channel's name: a step's ``<channel>_kpa`` alias would be its ``pressures_kpa``."""
+ALIAS_SUFFIX = "_kpa"
+"""``<channel>_kpa``: the first waves' field of a channel's pressure (``bend_kpa`` of the BR²),
+generated beside ``pressures_kpa`` for every channel wherever pressures are shown: plans, the
+run store's setpoints, reports, exports (docs/formats.md)."""
+
+
+def pressure_aliases(pressures_kpa: Mapping[str, float]) -> dict[str, float]:
+    """``{"<channel>_kpa": kPa}`` for each channel of ``pressures_kpa``."""
+    return {f"{c}{ALIAS_SUFFIX}": float(v) for c, v in pressures_kpa.items()}
+
+
+def alias_pressures(fields: Mapping[str, Any]) -> dict[str, Any]:
+    """The pressures a dict's ``<channel>_kpa`` fields give, ``{channel: kPa}``."""
+    return {k.removesuffix(ALIAS_SUFFIX): v for k, v in fields.items()
+            if k.endswith(ALIAS_SUFFIX) and k != f"{PRESSURES_FIELD}{ALIAS_SUFFIX}"}
 """Leaf prefixes of their own: no segment or channel may take these names."""
 
 MOUNT_KEYS = ("tilt_x_rad", "tilt_y_rad")
@@ -694,14 +709,14 @@ class Arm:
                 i = self.index(channel)
                 if self.channels[i].kind != "bending":
                     continue
-                bend, bend_nominal = self._bend(seg, i), nominal._bend(seg, i)
-                if bend > MAX_BEND_RAD:
+                angle, nominal_angle = self._bend(seg, i), nominal._bend(seg, i)
+                if angle > MAX_BEND_RAD:
                     names = self._names([f"{channel}.strain_at_ref", f"{channel}.ref_kpa",
                                          f"{channel}.exponent", f"{seg.name}.length_m"])
-                    raise ArmError(f"{names}: {what} bends {math.degrees(bend):.0f}° at "
+                    raise ArmError(f"{names}: {what} bends {math.degrees(angle):.0f}° at "
                                    f"{channel}'s limit, more than "
                                    f"{math.degrees(MAX_BEND_RAD):.0f}° (the nominal "
-                                   f"{math.degrees(bend_nominal):.0f}°): its tip would curl "
+                                   f"{math.degrees(nominal_angle):.0f}°): its tip would curl "
                                    "back into the base")
 
     def _names(self, leaves) -> str:

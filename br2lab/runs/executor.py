@@ -268,9 +268,8 @@ class Executor:
                     self._step = step
                 kpa = self._allowed(setpoint.kpa)
                 sent = self.store.record_setpoint(
-                    run_id, step=step, waypoint=setpoint.waypoint, bend_kpa=kpa["bend"],
-                    rot1_kpa=kpa["rot1"], rot2_kpa=kpa["rot2"], kind=setpoint.kind,
-                    plan_step=setpoint.plan_step)
+                    run_id, step=step, waypoint=setpoint.waypoint, pressures_kpa=kpa,
+                    kind=setpoint.kind, plan_step=setpoint.plan_step)
                 applied = self.regulator.set(kpa)
                 self.store.confirm_setpoint(sent, {
                     "seq": applied.seq, "applied_kpa": applied.applied_kpa,

@@ -46,11 +46,13 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from br2lab.physics.arm import ALIAS_SUFFIX, LEGACY_ARM, load_arm, pressure_aliases
 
 log = logging.getLogger("br2lab.runs.store")
 
@@ -65,7 +67,7 @@ run was live)."""
 
 RUN_STATES = ("pending",) + LIVE_STATES + END_STATES
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 """``PRAGMA user_version`` of a store this release writes. 0 is the first release's store (no
 version yet); ``MIGRATIONS[v]`` takes a store from version v to v + 1."""
 
@@ -92,14 +94,12 @@ CREATE TABLE setpoints (
     run_id      INTEGER NOT NULL REFERENCES runs(id),
     step        INTEGER NOT NULL,         -- the run's own count of setpoints sent, from 0
     waypoint    INTEGER NOT NULL,
-    bend_kpa    REAL NOT NULL,
-    rot1_kpa    REAL NOT NULL,
-    rot2_kpa    REAL NOT NULL,
     applied     TEXT NOT NULL DEFAULT '{}', -- what the regulator driver reported applied
     t_mono      REAL NOT NULL,
     t_wall      REAL NOT NULL,
     kind        TEXT NOT NULL DEFAULT 'move', -- move | vent | hold | correction | ...
-    plan_step   INTEGER                   -- the plan's step it carries out; NULL for others
+    plan_step   INTEGER,                  -- the plan's step it carries out; NULL for others
+    pressures_kpa TEXT NOT NULL DEFAULT '{}' -- {channel: kPa} sent, every channel of the arm
 );
 CREATE TABLE samples (
     id          INTEGER PRIMARY KEY,
@@ -130,6 +130,21 @@ CREATE INDEX events_run ON events(run_id, id);
 """
 """The schema of a new store (version ``SCHEMA_VERSION``)."""
 
+
+def _pressures_by_channel(db: sqlite3.Connection) -> None:
+    """v3 -> v4: the BR²'s three pressure columns of every setpoint become one JSON object
+    ``pressures_kpa`` {channel: kPa}, each value exactly the stored REAL (Python's float repr
+    round-trips); then the columns go. Every store before v4 is the BR²'s (the only arm then)."""
+    channels = load_arm(LEGACY_ARM).channel_names
+    columns = [f"{c}_kpa" for c in channels]
+    db.execute("ALTER TABLE setpoints ADD COLUMN pressures_kpa TEXT NOT NULL DEFAULT '{}'")
+    rows = db.execute(f"SELECT id, {', '.join(columns)} FROM setpoints").fetchall()
+    db.executemany("UPDATE setpoints SET pressures_kpa=? WHERE id=?",
+                   [(json.dumps(dict(zip(channels, tuple(row)[1:]))), row[0]) for row in rows])
+    for column in columns:
+        db.execute(f"ALTER TABLE setpoints DROP COLUMN {column}")
+
+
 MIGRATIONS = {
     0: """
 ALTER TABLE runs ADD COLUMN kind TEXT NOT NULL DEFAULT 'open_loop';
@@ -148,11 +163,15 @@ ALTER TABLE samples ADD COLUMN measured_kpa TEXT NOT NULL DEFAULT '{}';
 UPDATE runs SET state = 'aborted' WHERE state = 'failed' AND reason LIKE 'aborted:%';
 UPDATE runs SET state = 'estopped' WHERE state = 'failed' AND reason LIKE 'e-stop:%';
 """,
+    3: _pressures_by_channel,
 }
 """From the first release (0): runs know their controller, setpoints their kind and plan step
 (an open-loop run of that release applied its plan's steps in order, so plan_step = step),
 samples their raw readings and the pressures reached. Version 1 was never released. From 2:
-aborts and e-stops, stored as failed runs with their reason, get outcomes of their own."""
+aborts and e-stops, stored as failed runs with their reason, get outcomes of their own. From
+3: a setpoint's pressures by channel name (``_pressures_by_channel``: a step in Python, since
+SQLite's JSON functions print a REAL to 15 digits)."""
+
 
 
 class StoreFault(RuntimeError):
@@ -510,16 +529,21 @@ class RunStore:
                 return None
             start = version
             while version < SCHEMA_VERSION:
-                self._script(MIGRATIONS[version] + f"PRAGMA user_version = {version + 1};")
+                self._script(MIGRATIONS[version], f"PRAGMA user_version = {version + 1};")
                 version += 1
             return start if start != SCHEMA_VERSION else None
 
-    def _script(self, script: str) -> None:
-        """Run statements as one transaction (``executescript`` would commit on its own)."""
+    def _script(self, *steps) -> None:
+        """Run steps as one transaction (``executescript`` would commit on its own): each a
+        script of statements, or a function of the connection (a migration in Python)."""
         self._db.execute("BEGIN IMMEDIATE")
         try:
-            for statement in _statements(script):
-                self._db.execute(statement)
+            for step in steps:
+                if callable(step):
+                    step(self._db)
+                    continue
+                for statement in _statements(step):
+                    self._db.execute(statement)
         except BaseException:
             self._db.execute("ROLLBACK")
             raise
@@ -580,8 +604,8 @@ class RunStore:
                     self._kept.append(("state", run_id, state, reason, now))
             raise
 
-    def record_setpoint(self, run_id: int, *, step: int, waypoint: int, bend_kpa: float,
-                        rot1_kpa: float, rot2_kpa: float, kind: str = "move",
+    def record_setpoint(self, run_id: int, *, step: int, waypoint: int,
+                        pressures_kpa: Mapping[str, float], kind: str = "move",
                         plan_step: int | None = None, t_mono: float | None = None) -> int:
         """Store a setpoint *before* it is sent, so a crash can never hide a pressure that may
         have reached the arm; ``confirm_setpoint`` adds what the bridge applied. Returns the
@@ -589,11 +613,11 @@ class RunStore:
         t_mono = time.monotonic() if t_mono is None else t_mono
         with self._transaction() as db:
             cursor = db.execute(
-                "INSERT INTO setpoints (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, "
-                "applied, t_mono, t_wall, kind, plan_step) "
-                "VALUES (?, ?, ?, ?, ?, ?, '{}', ?, ?, ?, ?)",
-                (run_id, step, waypoint, bend_kpa, rot1_kpa, rot2_kpa, t_mono, time.time(), kind,
-                 plan_step))
+                "INSERT INTO setpoints (run_id, step, waypoint, pressures_kpa, applied, t_mono, "
+                "t_wall, kind, plan_step) VALUES (?, ?, ?, ?, '{}', ?, ?, ?, ?)",
+                (run_id, step, waypoint, json.dumps({c: float(v) for c, v in
+                                                     pressures_kpa.items()}),
+                 t_mono, time.time(), kind, plan_step))
             return int(cursor.lastrowid)
 
     def confirm_setpoint(self, setpoint_id: int, applied: dict) -> Event:
@@ -604,9 +628,10 @@ class RunStore:
                 raise KeyError(f"no setpoint with id {setpoint_id}")
             db.execute("UPDATE setpoints SET applied=? WHERE id=?",
                        (json.dumps(applied), setpoint_id))
-            data = {"step": row["step"], "waypoint": row["waypoint"], "bend_kpa": row["bend_kpa"],
-                    "rot1_kpa": row["rot1_kpa"], "rot2_kpa": row["rot2_kpa"],
-                    "kind": row["kind"], "plan_step": row["plan_step"],
+            pressures = json.loads(row["pressures_kpa"])
+            data = {"step": row["step"], "waypoint": row["waypoint"], "pressures_kpa": pressures,
+                    **pressure_aliases(pressures), "kind": row["kind"],
+                    "plan_step": row["plan_step"],
                     "applied": applied, "t_mono": row["t_mono"]}
             return self._insert_event(db, row["run_id"], "setpoint", data)
 
@@ -725,7 +750,7 @@ class RunStore:
             self._require(db, run_id)
             rows = db.execute("SELECT * FROM setpoints WHERE run_id=? ORDER BY id",
                               (run_id,)).fetchall()
-        return [dict(row) | {"applied": json.loads(row["applied"])} for row in rows]
+        return [_setpoint(row) for row in rows]
 
     def samples(self, run_id: int) -> list[dict[str, Any]]:
         with self._reading() as db:
@@ -767,10 +792,12 @@ class RunStore:
             samples.setdefault(sample["step"], []).append(sample)
         out = io.StringIO()
         writer = csv.writer(out)
-        writer.writerow(["run_id", "step", "waypoint", "bend_kpa", "rot1_kpa", "rot2_kpa",
+        setpoints = self.setpoints(run_id)
+        channels = list(setpoints[0]["pressures_kpa"]) if setpoints else []
+        writer.writerow(["run_id", "step", "waypoint", *(f"{c}{ALIAS_SUFFIX}" for c in channels),
                          "t_wall", "measured_x_m", "measured_y_m", "measured_z_m",
                          "sample_source"])
-        for sp in self.setpoints(run_id):
+        for sp in setpoints:
             step_samples = samples.get(sp["step"], [])
             if step_samples:
                 measured = [sum(s[k] for s in step_samples) / len(step_samples)
@@ -778,9 +805,18 @@ class RunStore:
                 source = step_samples[-1]["source"]
             else:
                 measured, source = ["", "", ""], ""
-            writer.writerow([run_id, sp["step"], sp["waypoint"], sp["bend_kpa"], sp["rot1_kpa"],
-                             sp["rot2_kpa"], sp["t_wall"], *measured, source])
+            writer.writerow([run_id, sp["step"], sp["waypoint"],
+                             *(sp["pressures_kpa"].get(c, "") for c in channels), sp["t_wall"],
+                             *measured, source])
         return out.getvalue()
+
+
+def _setpoint(row: sqlite3.Row) -> dict[str, Any]:
+    """A setpoint's row as a dict: ``pressures_kpa`` {channel: kPa}, and beside it the
+    generated ``<channel>_kpa`` aliases (what the readers of the first waves read)."""
+    pressures = json.loads(row["pressures_kpa"])
+    return dict(row) | {"applied": json.loads(row["applied"]), "pressures_kpa": pressures,
+                        **pressure_aliases(pressures)}
 
 
 def _statements(script: str) -> list[str]:

@@ -26,8 +26,8 @@ def store(tmp_path):
 def test_run_lifecycle_is_recorded_with_events_in_order(store):
     run = store.create_run(plan={"steps": []}, load_g=6.0, policy="improved", label="a")
     store.set_state(run, "running")
-    sent = store.record_setpoint(run, step=0, waypoint=0, bend_kpa=10.0, rot1_kpa=6.9,
-                                 rot2_kpa=0.0)
+    sent = store.record_setpoint(run, step=0, waypoint=0, pressures_kpa={"bend": 10.0, "rot1": 6.9,
+                                 "rot2": 0.0})
     assert store.setpoints(run)[0]["applied"] == {}            # sent, not yet confirmed
     store.confirm_setpoint(sent, {"bend": 10.0})
     assert store.setpoints(run)[0]["applied"] == {"bend": 10.0}
@@ -82,8 +82,8 @@ def test_a_killed_writer_loses_nothing_it_acknowledged(tmp_path):
         print("run", run, flush=True)
         step = 0
         while True:
-            store.record_setpoint(run, step=step, waypoint=0, bend_kpa=1.0, rot1_kpa=0.0,
-                                  rot2_kpa=0.0)
+            store.record_setpoint(run, step=step, waypoint=0,
+                                  pressures_kpa={{"bend": 1.0, "rot1": 0.0, "rot2": 0.0}})
             print("ack", step, flush=True)
             step += 1
     """)], stdout=subprocess.PIPE, text=True)
@@ -105,8 +105,8 @@ def test_exports_hold_every_setpoint_and_sample(store):
     run = store.create_run(plan={"waypoints": [[0, 0, -0.3]]}, load_g=0.0)
     store.set_state(run, "running")
     for step in range(3):
-        store.record_setpoint(run, step=step, waypoint=0, bend_kpa=3.45 * step, rot1_kpa=0.0,
-                              rot2_kpa=0.0)
+        store.record_setpoint(run, step=step, waypoint=0,
+                              pressures_kpa={"bend": 3.45 * step, "rot1": 0.0, "rot2": 0.0})
     store.record_sample(run, step=2, waypoint=0, tip_m=(0.1, 0.0, -0.25), source="manual")
     document = store.export_json(run)
     assert [sp["step"] for sp in document["setpoints"]] == [0, 1, 2]

@@ -106,8 +106,8 @@ def test_one_row_of_bad_json_is_reported_for_its_run_not_for_the_list(tmp_path):
 def test_an_outcome_that_cannot_be_written_is_kept_shown_and_written_first(tmp_path):
     store = a_store(tmp_path, runs=1)
     store.set_state(1, "running")
-    sp = store.record_setpoint(1, step=0, waypoint=0, bend_kpa=10.0, rot1_kpa=0.0,
-                               rot2_kpa=0.0)
+    sp = store.record_setpoint(1, step=0, waypoint=0, pressures_kpa={"bend": 10.0, "rot1": 0.0,
+                               "rot2": 0.0})
     assert store.checkpoint()      # the WAL empty: any write grows it
     assert (tmp_path / RESERVE_FILE).stat().st_size > 0
     with file_size_limit(1):
@@ -198,8 +198,8 @@ def test_on_a_full_disk_the_reserve_takes_the_runs_outcome_into_the_store(small_
     assert (small_disk / RESERVE_FILE).exists() and store.no_room is None
     fill(small_disk)
     with pytest.raises(StoreWriteError, match="database or disk is full"):
-        store.record_setpoint(run_id, step=0, waypoint=0, bend_kpa=1.0, rot1_kpa=0.0,
-                              rot2_kpa=0.0)
+        store.record_setpoint(run_id, step=0, waypoint=0, pressures_kpa={"bend": 1.0, "rot1": 0.0,
+                              "rot2": 0.0})
     assert not (small_disk / RESERVE_FILE).exists()
     store.set_state(run_id, "failed", "StoreWriteError: database or disk is full")
     assert store.kept == 0                                    # in the store itself, now

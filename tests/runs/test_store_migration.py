@@ -4,6 +4,7 @@ current schema and keeps every run, setpoint, sample and event."""
 
 from __future__ import annotations
 
+import json
 import shutil
 import sqlite3
 from pathlib import Path
@@ -14,6 +15,10 @@ from br2lab.runs.report import build_report
 from br2lab.runs.store import SCHEMA_VERSION, RunStore, StoreVersionError
 
 RELEASE_STORE = Path(__file__).parent / "data" / "store-release-0.1.0.sqlite3"
+V3_STORE = Path(__file__).parent / "data" / "store-schema-3.sqlite3"
+"""A store at schema 3 written by br2lab's own code of then (commit c23d17a, the in-process
+service on the simulated rig): a Table II run, a policy run closed on the tip at 6 g with
+continuous finishes, a calibration session, and an aborted run."""
 
 
 def _counts(path: Path) -> dict[str, int]:
@@ -129,12 +134,11 @@ def test_the_release_stores_e_stopped_and_failed_runs_get_their_own_outcomes(old
 
 
 def test_a_version_2_store_upgrades_its_e_stopped_runs(tmp_path):
-    """The same from a store at version 2 (the step migration 2 alone makes)."""
+    """The same from a store at version 2 (the step migration 2 alone makes): the version-3
+    store with two runs stored as that version stored them."""
     path = tmp_path / "runs.sqlite3"
-    store = RunStore(path)
-    stopped = store.create_run(plan={}, load_g=0.0, label="stopped")
-    aborted = store.create_run(plan={}, load_g=0.0, label="aborted")
-    store.close()
+    shutil.copy(V3_STORE, path)
+    stopped, aborted = 1, 2
     db = sqlite3.connect(path)
     db.execute("UPDATE runs SET state = 'failed', reason = 'e-stop: pedal' WHERE id = ?",
                (stopped,))
@@ -147,3 +151,74 @@ def test_a_version_2_store_upgrades_its_e_stopped_runs(tmp_path):
     assert store.upgraded_from == 2
     assert [store.get_run(i)["state"] for i in (stopped, aborted)] == ["estopped", "aborted"]
     store.close()
+
+
+def _table(path: Path, table: str) -> list[dict]:
+    db = sqlite3.connect(path)
+    db.row_factory = sqlite3.Row
+    try:
+        return [dict(row) for row in db.execute(f"SELECT * FROM {table} ORDER BY id")]
+    finally:
+        db.close()
+
+
+def _columns(path: Path, table: str) -> list[str]:
+    db = sqlite3.connect(path)
+    try:
+        return [row[1] for row in db.execute(f"PRAGMA table_info({table})")]
+    finally:
+        db.close()
+
+
+def test_a_version_3_store_upgrades_to_pressures_by_channel_losing_nothing(tmp_path):
+    path = tmp_path / "runs.sqlite3"
+    shutil.copy(V3_STORE, path)
+    before = {t: _table(path, t) for t in ("runs", "setpoints", "samples", "events")}
+    assert len(before["setpoints"]) > 50 and {r["kind"] for r in before["runs"]} >= {
+        "open_loop", "feedback", "calibration"}
+    store = RunStore(path)
+    assert store.upgraded_from == 3
+    new = [sp for run in sorted(r["id"] for r in before["runs"]) for sp in store.setpoints(run)]
+    channels = ("bend", "rot1", "rot2")
+    assert len(new) == len(before["setpoints"])
+    for old, sp in zip(before["setpoints"], new):
+        pressures = {c: old.pop(f"{c}_kpa") for c in channels}
+        assert sp["pressures_kpa"] == pressures                 # exactly: == on floats
+        assert list(sp["pressures_kpa"]) == list(channels)
+        assert {c: sp[f"{c}_kpa"] for c in channels} == pressures   # the aliases
+        assert {k: sp[k] for k in old if k != "applied"} == {k: v for k, v in old.items()
+                                                            if k != "applied"}
+        assert sp["applied"] == json.loads(old["applied"])
+    csv_rows = store.export_csv(1).splitlines()
+    assert csv_rows[0].startswith("run_id,step,waypoint,bend_kpa,rot1_kpa,rot2_kpa,t_wall")
+    first = next(sp for sp in new if sp["run_id"] == 1)
+    assert csv_rows[1].split(",")[3:6] == [repr(first["pressures_kpa"][c]) for c in channels]
+    report = build_report(store.get_run(1), store.setpoints(1), store.samples(1))
+    assert report["summary"]["n_measured"] == 4
+    store.close()
+    for table in ("runs", "samples", "events"):                 # untouched
+        assert _table(path, table) == before[table]
+    fresh = tmp_path / "fresh.sqlite3"
+    RunStore(fresh).close()
+    for table in ("runs", "setpoints", "samples", "events"):  # as a store made at version 4
+        assert _columns(path, table) == _columns(fresh, table)
+
+
+def test_a_failing_version_3_migration_leaves_the_store_at_version_3(tmp_path, monkeypatch):
+    import br2lab.runs.store as store_module
+
+    path = tmp_path / "runs.sqlite3"
+    shutil.copy(V3_STORE, path)
+    before = _table(path, "setpoints")
+
+    def half_done(db):
+        store_module._pressures_by_channel(db)       # the columns dropped, then a fault
+        raise sqlite3.OperationalError("disk I/O error")
+
+    monkeypatch.setattr(store_module, "MIGRATIONS", {**store_module.MIGRATIONS, 3: half_done})
+    with pytest.raises(sqlite3.OperationalError, match="disk I/O"):
+        RunStore(path)
+    db = sqlite3.connect(path)
+    assert db.execute("PRAGMA user_version").fetchone()[0] == 3
+    db.close()
+    assert _table(path, "setpoints") == before
