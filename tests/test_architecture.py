@@ -5,6 +5,9 @@ and the loop between them are in ``docs/architecture.md``."""
 from __future__ import annotations
 
 import ast
+import io
+import re
+import tokenize
 from pathlib import Path
 
 import br2lab
@@ -103,3 +106,109 @@ def test_nothing_in_the_repository_points_outside_it():
             if needle in text:
                 outside.append(f"{name}: {needle}")
     assert not outside, outside
+
+
+# -- no channel names in core code (issue 20) -------------------------------------------------
+
+REPO = PACKAGE.parent
+CORE = (("br2lab", "*.py"), ("hardware/br2bridge", "*.py"), ("web", "*.js"))
+"""Core code: every module of br2lab and of the bridge, and the web UI's scripts. An arm's
+channels are the arm file's (``arms/``); its model files, rig files, policies, tests and docs
+may name them, core code reads them from the arm."""
+
+SHIPPED_ARMS = ("br2", "br2-two-segment")
+LEGACY_NAMES = {"ACTUATORS", "MAX_KPA", "BEND_MAX_KPA", "ROT_MAX_KPA"}
+"""``br2lab.units``' BR² channels and limits by another name: using them is naming them."""
+
+NOT_YET_CHANNEL_FREE = {
+    "br2lab/client.py", "br2lab/control/calibration.py", "br2lab/control/feedback.py",
+    "br2lab/control/load.py", "br2lab/rig/digitizer.py", "br2lab/rig/rigfile.py",
+    "br2lab/rig/safety.py", "br2lab/runs/executor.py", "br2lab/runs/export.py",
+    "br2lab/runs/report.py", "br2lab/service/lab.py", "br2lab/service/planning.py",
+    "br2lab/service/routers/plans.py", "br2lab/units.py", "hardware/br2bridge/__main__.py",
+    "web/js/chart.js", "web/js/history.js", "web/js/plan.js", "web/js/rig.js", "web/js/run.js",
+    "web/js/state.js", "web/js/view3d.js",
+}
+"""Core files that still name the BR²'s channels, each to be made generic (issue 20's layers
+not done yet). The list only shrinks: a file on it that names none fails too."""
+
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _channel_words() -> set[str]:
+    from br2lab.physics.arm import load_arm
+
+    names = {c for arm in SHIPPED_ARMS for c in load_arm(arm).channel_names}
+    return names | {f"{c}_kpa" for c in names} | LEGACY_NAMES
+
+
+def _python_hits(path: Path, words: set[str]) -> list[tuple[int, str]]:
+    """NAME tokens that are a channel word, and string literals (docstrings left out) that
+    are one or hold ``<channel>_kpa``: prose may say "bend", code may not key on it."""
+    tokens = [t for t in tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
+              if t.type not in (tokenize.NL, tokenize.COMMENT)]
+    hits = []
+    for i, tok in enumerate(tokens):
+        if tok.type == tokenize.NAME and tok.string in words:
+            hits.append((tok.start[0], tok.string))
+        elif tok.type == tokenize.STRING or tok.type == getattr(tokenize, "FSTRING_MIDDLE", -1):
+            before = tokens[i - 1].type if i else tokenize.NEWLINE
+            after = tokens[i + 1].type if i + 1 < len(tokens) else tokenize.ENDMARKER
+            if tok.type == tokenize.STRING and before in (
+                    tokenize.NEWLINE, tokenize.INDENT, tokenize.DEDENT, tokenize.ENCODING) \
+                    and after in (tokenize.NEWLINE, tokenize.ENDMARKER):
+                continue                                   # a docstring
+            try:
+                body = ast.literal_eval(tok.string)
+            except (SyntaxError, ValueError):      # an f-string's parts
+                body = None
+            hits += [(tok.start[0], w) for w in _IDENTIFIER.findall(tok.string)
+                     if w in words and (w == body or w.endswith("_kpa") or w in LEGACY_NAMES)]
+    return hits
+
+
+def _js_hits(path: Path, words: set[str]) -> list[tuple[int, str]]:
+    """Identifiers of the script with its comments stripped (strings included: a JS key is a
+    string)."""
+    code = re.sub(r"/\*.*?\*/", lambda m: "\n" * m.group().count("\n"), path.read_text(),
+                  flags=re.S)
+    hits = []
+    for number, line in enumerate(code.splitlines(), 1):
+        line = re.sub(r"(^|[^:\"'\\])//.*", r"\1", line)
+        hits += [(number, w) for w in _IDENTIFIER.findall(line) if w in words]
+    return hits
+
+
+def _core_files():
+    for folder, pattern in CORE:
+        yield from sorted((REPO / folder).rglob(pattern))
+
+
+def test_no_channel_name_in_core_code():
+    words = _channel_words()
+    named, clean = [], []
+    for path in _core_files():
+        rel = path.relative_to(REPO).as_posix()
+        hits = (_js_hits if path.suffix == ".js" else _python_hits)(path, words)
+        if hits and rel not in NOT_YET_CHANNEL_FREE:
+            named += [f"{rel}:{line}: {word}" for line, word in hits]
+        if not hits and rel in NOT_YET_CHANNEL_FREE:
+            clean.append(rel)
+    assert not named, ("core code names a channel; read it from the arm (GET /arm, "
+                       "Arm.channel_names):\n" + "\n".join(named))
+    assert not clean, f"remove from NOT_YET_CHANNEL_FREE (they name no channel now): {clean}"
+
+
+def test_the_channel_scan_finds_what_it_must_and_skips_prose(tmp_path):
+    words = _channel_words()
+    sample = tmp_path / "x.py"
+    sample.write_text('"""The bend FREE (bend_kpa in a docstring)."""\n'
+                      'def f(kpa):\n    """bend_kpa"""\n    # bend_kpa\n'
+                      '    say = "the arm cannot bend"\n'
+                      '    return kpa["bend"], rot1_kpa, f"{x}_kpa", "prox_rot2_kpa"\n')
+    assert sorted(w for _, w in _python_hits(sample, words)) == \
+        ["bend", "prox_rot2_kpa", "rot1_kpa"]
+    script = tmp_path / "x.js"
+    script.write_text("// bend\n/* rot1\n*/ const a = s.dist_bend; // rot2\n"
+                      "const u = 'http://x/rot1';\n")
+    assert [w for _, w in _js_hits(script, words)] == ["dist_bend", "rot1"]

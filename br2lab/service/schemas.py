@@ -354,7 +354,7 @@ class RunCreated(BaseModel):
 PlanPressures = Annotated[dict[str, float], Field(
     description="{channel: kPa} for every channel of the plan's arm (GET /arm), in its order; "
                 "beside it, each channel's pressure again as `<channel>_kpa` (the first waves' "
-                "fields, e.g. the BR²'s bend_kpa: docs/formats.md)")]
+                "fields: docs/formats.md)")]
 
 
 class _WithAliases(BaseModel):
