@@ -45,6 +45,7 @@ KEYS = {
                           "load_average_1min", "targets_met"},
     "sweep": {"quick", "tasks", "import_seconds", "init_seconds", "first_task_seconds",
               "per_task_ms", "ray_rss_mb"},
+    "planner": {"quick", "arms", "load_average_1min", "target_s", "targets_met"},
     "sim2real": {"quick", "arms", "waypoints", "nominal_open_loop_mean_cm",
                  "calibrated_open_loop_mean_cm", "closed_loop_mean_mm", "fit_rms_mm",
                  "load_abs_error_mean_g", "fit_seconds"},
@@ -136,6 +137,11 @@ def _second_wave(f):
         assert set(f[phase]["replies"]) - {"error"}, (phase, f[phase])   # answered
 
 
+def _planner(f):
+    assert [a["arm"] for a in f["arms"]] == ["br2-two-segment", "br2"], f
+    assert all(a["error_max_mm"] < 1.0 for a in f["arms"]), f   # reachable targets: reached
+
+
 CHECKS = {"rod": _rod, "policy": _policy, "policy_ablation": _ablation,
           "policy_last_point": _last_point, "rig": _rig, "service": _service,
-          "estop": _estop, "estop_second_wave": _second_wave}
+          "estop": _estop, "estop_second_wave": _second_wave, "planner": _planner}

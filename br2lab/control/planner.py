@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from br2lab.control.continuous import solve_targets
 from br2lab.control.mdp import check_target_m, to_rot1_half
 from br2lab.control.oracle import axis_path, exact_plan, min_actions_within, nearest_reachable
 from br2lab.control.policy import (
@@ -58,9 +59,21 @@ from br2lab.physics.arm import (
 )
 from br2lab.physics.model import LOAD_MAX_G, RodModel
 from br2lab.physics.splines import TipSplines
-from br2lab.physics.workspace import REACH_TOL_M, Lattice, Workspace, load_workspace
+from br2lab.physics.workspace import (
+    REACH_TOL_M,
+    Lattice,
+    SampledWorkspace,
+    Workspace,
+    load_workspace,
+    sampled_workspace,
+)
 
-METHODS = ("policy", "exact")
+METHODS = ("policy", "exact", "continuous")
+"""policy (the Q-network on the lattice), exact (the lattice's shortest paths), continuous (no
+lattice: least squares on the model, ``br2lab.control.continuous``)."""
+LATTICE_METHODS = ("policy", "exact")
+SAMPLED_POINTS = 1024
+"""Samples of the sampled workspace the continuous planner starts from."""
 DEFAULT_TOLERANCE_M = 0.015
 """A waypoint is on target when its predicted error is within this (Table I's success)."""
 STEP_KINDS = ("move", "vent", "hold", "approach")
@@ -215,11 +228,13 @@ class Planner:
         evaluates, on the workspaces it holds) are used as they are."""
         self.model = model
         self.lattice = lattice or Lattice.from_arm(model.arm)
+        """None for an arm without one: it plans with method continuous only."""
         self.default_policy = default_policy
         self.force_policy = force_policy
         self._workspaces: dict[float, Workspace] = {ws.load_g: ws for ws in workspaces}
         self._policies: dict[str, QPolicy] = {p.name: p for p in policies}
         self._splines: dict[float, TipSplines] = {}
+        self._sampled: dict[float, SampledWorkspace] = {}
         self._lock = threading.Lock()
 
     # -- loaded artefacts --------------------------------------------------------------------
@@ -263,6 +278,11 @@ class Planner:
         tolerance_m = check_tolerance_m(tolerance_m)
         if method not in METHODS:
             raise PlanError("method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+        if method == "continuous":
+            return self._plan_continuous(targets, load_g, tolerance_m)
+        if self.lattice is None:
+            raise PlanError("method", f"= {method!r} needs a pressure lattice, and arm "
+                                      f"{self.model.arm.name} has none: use method continuous")
         ws = self.workspace(load_g)
         pol = self.policy(policy) if method == "policy" else None
         mirrored, halves = to_rot1_half(targets)
@@ -318,6 +338,67 @@ class Planner:
             meta={"continuous": True} if continuous else {}, tolerance_m=tolerance_m,
             warnings=_warnings(summaries, tolerance_m))
         plan.check_limits(self.model.arm)
+        return plan
+
+    def sampled(self, load_g: float) -> SampledWorkspace:
+        """The sampled workspace at ``load_g`` (the continuous planner's starts), kept like
+        the tip tables."""
+        load_g = check_load_g(load_g)
+        with self._lock:
+            found = self._sampled.get(load_g)
+        if found is None:
+            found = sampled_workspace(self.model, load_g, points=SAMPLED_POINTS)
+            with self._lock:
+                self._sampled[load_g] = found
+                while len(self._sampled) > 8:
+                    self._sampled.pop(next(iter(self._sampled)))
+        return found
+
+    def _plan_continuous(self, targets, load_g: float, tolerance_m: float) -> PressurePlan:
+        """Every waypoint by least squares on the model (``solve_targets``), in order from
+        vented: a group's old member vented first when its new one is to rise, an approach
+        step below each command on an arm with play (held from below), then the command."""
+        arm = self.model.arm
+        load_g = check_load_g(load_g)
+        solutions = solve_targets(self.model, targets, load_g, self.sampled(load_g))
+        limit, play = arm.limits_kpa, arm.plays_kpa
+        steps: list[PlanStep] = []
+        summaries: list[WaypointPlan] = []
+        current = np.zeros(len(arm.channel_names))
+
+        def add(kpa, w, kind, tip):
+            steps.append(PlanStep(step=len(steps), waypoint=w, **_kpa_fields(arm, kpa),
+                                  predicted_tip_m=_tuple3(tip), kind=kind))
+
+        for w, (target, sol) in enumerate(zip(targets, solutions)):
+            first = len(steps)
+            command = np.where(sol.kpa > 0, np.minimum(np.round(sol.kpa + play, 3), limit), 0.0)
+            leaving = (current > 0) & ~sol.active
+            if leaving.any():                 # vent the old member before the new one rises
+                current = np.where(leaving, 0.0, current)
+                add(current, w, "vent", sol.tip_m)
+            if np.any(play) and np.any(command > 0):
+                add(np.where(command > 0, np.maximum(command - FINISH_APPROACH_KPA, 0.0), 0.0),
+                    w, "approach", sol.tip_m)
+            add(command, w, "move", sol.tip_m)
+            current = command
+            chosen = [c for group in arm.exclusive for c in group
+                      if sol.active[arm.index(c)]]
+            summaries.append(WaypointPlan(
+                index=w, target_m=_tuple3(target), half="+".join(chosen) or "all",
+                first_step=first, n_steps=len(steps) - first, **_kpa_fields(arm, command),
+                predicted_tip_m=_tuple3(sol.tip_m), predicted_error_m=sol.error_m,
+                reachable=sol.error_m <= REACH_TOL_M, nearest_reachable_m=_tuple3(sol.tip_m),
+                nearest_distance_m=sol.error_m, optimal_steps=0, exact_steps=0))
+        if np.any(play):
+            steps, summaries = self._along_the_path(steps, summaries, targets, load_g)
+        summaries = _judged(summaries, tolerance_m)
+        plan = PressurePlan(
+            load_g=load_g, method="continuous", policy="", model_hash=self.model.hash(),
+            lattice_hash="", waypoints=tuple(summaries), steps=tuple(steps),
+            meta={"planner": "continuous"}, tolerance_m=tolerance_m,
+            warnings=_warnings(summaries, tolerance_m))
+        plan.check_limits(arm)
         return plan
 
     def _finish(self, target, half: int, last: PlanStep, load_g: float, waypoint: int,
@@ -397,6 +478,10 @@ class Planner:
         """
         def bad(message: str) -> PlanError:
             return PlanError("plan", message)
+
+        if self.lattice is None:
+            raise bad(f"a plan handed in is scored on the arm's lattice, and arm "
+                      f"{self.model.arm.name} has none: give the run its waypoints instead")
 
         try:
             load_g = check_load_g(data["load_g"])

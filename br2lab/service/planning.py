@@ -50,6 +50,9 @@ def make_planner(model, policy: str | None, force_policy: bool,
         dirs = [Path(d) for d in directories] if directories else None
         model = load_model(model, directories=dirs)
     planner = Planner(model.model, default_policy=policy, force_policy=force_policy)
+    if planner.lattice is None:            # continuous plans only: their starts at 0 g
+        planner.sampled(0.0)
+        return planner
     planner.workspace(0.0)                 # the first plan is fast
     try:
         planner.policy()

@@ -20,7 +20,7 @@ Point = Annotated[list[Finite], Field(min_length=3, max_length=3,
                                       description="[x, y, z] in metres, base frame (Z up)")]
 Load = Annotated[float, Field(ge=0.0, le=LOAD_MAX_G, allow_inf_nan=False,
                               description=f"tip load in grams, 0 to {LOAD_MAX_G:g}")]
-Method = Literal["policy", "exact"]
+Method = Literal["policy", "exact", "continuous"]
 
 PAPER_WAYPOINTS = [[0.069418, -0.011553, -0.298296], [0.188424, 0.0, -0.198997],
                    [0.177314, -0.066003, -0.194549], [0.146754, -0.062068, -0.238483]]

@@ -143,3 +143,23 @@ def test_tips_of_another_arms_model_use_its_channels(two_client):
     both = two_client.post("/tips", json={"pressures_kpa": [{"dist_rot1": 1.0, "dist_rot2": 1.0}],
                                           "model": "two"})
     assert both.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in both.text
+
+
+@pytest.mark.slow
+def test_a_plan_of_the_two_segment_arm_is_continuous_and_by_its_channels(two_client):
+    arm = load_arm(TWO)
+    setpoint = {"prox_bend": 120.0, "prox_rot2": 40.0, "dist_bend": 80.0, "dist_rot1": 60.0}
+    target = RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0].tolist()
+    refused = two_client.post("/plan", json={"waypoints": [target], "model": "two"})
+    assert refused.status_code == 422 and "use method continuous" in refused.text
+    assert refused.json()["detail"][0]["loc"] == ["body", "method"]
+    reply = two_client.post("/plan", json={"waypoints": [target], "model": "two",
+                                           "method": "continuous", "tolerance_m": 0.001})
+    assert reply.status_code == 200, reply.text
+    plan = reply.json()
+    assert plan["method"] == "continuous" and plan["meta"] == {"planner": "continuous"}
+    assert plan["waypoints"][0]["on_target"] and plan["warnings"] == []
+    for step in plan["steps"]:
+        assert list(step["pressures_kpa"]) == list(arm.channel_names)
+        assert step["dist_rot1_kpa"] == step["pressures_kpa"]["dist_rot1"]
+        arm.check_pressures(arm.vector(step["pressures_kpa"]))
