@@ -5,6 +5,7 @@ on the BR² in use and on a two-segment model in the data folder."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,3 +164,49 @@ def test_a_plan_of_the_two_segment_arm_is_continuous_and_by_its_channels(two_cli
         assert list(step["pressures_kpa"]) == list(arm.channel_names)
         assert step["dist_rot1_kpa"] == step["pressures_kpa"]["dist_rot1"]
         arm.check_pressures(arm.vector(step["pressures_kpa"]))
+
+
+def third_arm_text() -> str:
+    """A third arm, only a file: the two-segment arm renamed (lower and upper modules), its
+    upper module shorter and stiffer, its bending FREEs weaker and limited lower."""
+    text = (Path(__file__).resolve().parents[2] / "arms" / f"{TWO}.toml").read_text()
+    for old, new in (("prox_", "lower_"), ("dist_", "upper_"), ('"proximal', '"lower'),
+                     ('"distal', '"upper'), (f'name = "{TWO}"', 'name = "third"')):
+        text = text.replace(old, new)
+    head, upper = text.split('name = "upper"', 1)
+    upper = upper.replace("length_m = 0.31", "length_m = 0.22", 1).replace(
+        "bend_stiffness_nm2 = 0.015", "bend_stiffness_nm2 = 0.02", 1)
+    text = head + 'name = "upper"' + upper
+    return text.replace("strain_at_ref = 7.7", "strain_at_ref = 6.5").replace(
+        "limit_kpa = 172.36", "limit_kpa = 150.0")
+
+
+@pytest.mark.slow
+def test_a_third_arm_written_only_as_a_file_plans_and_solves_through_rest(tmp_path,
+                                                                          monkeypatch):
+    arms = tmp_path / "arms"
+    arms.mkdir()
+    (arms / "third.toml").write_text(third_arm_text())
+    monkeypatch.setenv("BR2LAB_ARM_DIR", str(arms))
+    arm = load_arm("third")
+    assert arm.channel_names[0] == "lower_bend" and arm.limits_kpa[0] == 150.0
+    data = tmp_path / "data"
+    save_model(dataclasses.replace(nominal_model_file(arm), name="third"),
+               data / "models" / "third.json")
+    with make_client(data) as client:
+        setpoint = {"lower_bend": 140.0, "lower_rot1": 50.0, "upper_bend": 90.0,
+                    "upper_rot2": 70.0}
+        reply = client.post("/tips", json={"pressures_kpa": [setpoint], "model": "third"})
+        assert reply.status_code == 200, reply.text
+        tip = reply.json()["tips_m"][0]
+        assert np.allclose(tip, RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0],
+                           atol=1e-6)
+        over = client.post("/tips", json={"pressures_kpa": [{"upper_bend": 151.0}],
+                                          "model": "third"})
+        assert over.status_code == 422 and "upper_bend_kpa" in over.text and "150" in over.text
+        plan = client.post("/plan", json={"waypoints": [tip], "model": "third",
+                                          "method": "continuous", "tolerance_m": 0.001}).json()
+        assert plan["waypoints"][0]["on_target"], plan
+        assert set(plan["steps"][-1]["pressures_kpa"]) == set(arm.channel_names)
+        arm.check_pressures([arm.vector(s["pressures_kpa"]) for s in plan["steps"]])
+        assert all(s["upper_bend_kpa"] <= 150.0 for s in plan["steps"])
