@@ -36,7 +36,7 @@ def add_commands(subparsers) -> None:
                    help="run ids, comma separated (calibration sessions, or any measured runs)")
     p.add_argument("--out", required=True, metavar="FILE",
                    help="the model file to write (models/NAME.json; NAME is the model's name)")
-    add_model_option(p, arm=False)
+    add_model_option(p)
     p.add_argument("--fit", metavar="PARAMS", default=None,
                    help="rod parameters to fit, comma separated (default: the arm's stiffness, "
                         "FREE laws and every term a real arm adds; docs/model.md)")
@@ -88,7 +88,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
                 raise CalibrationError("runs", f"no run {run_id} in {store.path}") from None
             if run["state"] in LIVE_STATES:      # a service is recording it: not all there yet
                 raise CalibrationError("runs", f"run {run_id} is still {run['state']}")
-            runs.append(FitRun.from_records(run, store.setpoints(run_id), store.samples(run_id)))
+            setpoints = store.setpoints(run_id)
+            channels = sorted({c for sp in setpoints for c in sp["pressures_kpa"]})
+            if setpoints and channels != sorted(base.arm.channel_names):
+                raise CalibrationError("runs", f"run {run_id} drove channels "
+                                               f"{', '.join(channels)}; model {base.name}'s arm "
+                                               f"{base.arm.name} has "
+                                               f"{', '.join(base.arm.channel_names)}")
+            runs.append(FitRun.from_records(run, setpoints, store.samples(run_id)))
     except StoreFault as exc:                    # damaged: a run's row, or the file
         raise CalibrationError("data-dir", str(exc)) from None
     finally:

@@ -53,6 +53,10 @@ def test_calibrate_writes_a_model_file_from_a_recorded_session(recorded, tmp_pat
     (["--runs", "99"], "runs: no run 99"),
     (["--runs", "1", "--fit", "gravity_m_s2"], "'gravity_m_s2' is not a parameter"),
     (["--runs", "1", "--folds", "1"], "folds"),
+    (["--runs", "1", "--arm", "br2-two-segment"], "runs: run 1 drove channels bend, rot1, rot2; "
+                                                  "model nominal's arm br2-two-segment has "
+                                                  "prox_bend,"),
+    (["--runs", "1", "--arm", "nope"], "arm 'nope' is not known"),
 ])
 def test_calibrate_refusals_exit_2_naming_the_field(recorded, tmp_path, capsys, args, message):
     folder, _, _ = recorded
