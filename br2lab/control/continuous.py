@@ -81,18 +81,20 @@ def _starts(arm: Arm, sampled: SampledWorkspace, targets: np.ndarray, starts: in
         picked += [i for i in row if i not in picked][:starts - len(picked)]
         chosen[t] = picked
     kpa = sampled.kpa[chosen]
-    return kpa, choice_mask(arm, kpa.reshape(-1, kpa.shape[-1])).reshape(kpa.shape)
+    return kpa, choice_mask(arm, kpa.reshape(-1, kpa.shape[-1])).reshape(kpa.shape), chosen
 
 
 def solve_targets(model: RodModel, targets, load_g: float, sampled: SampledWorkspace,
-                  starts: int = STARTS, iterations: int = ITERATIONS) -> list[Solution]:
+                  starts: int = STARTS, iterations: int = ITERATIONS,
+                  moments_nm: np.ndarray | None = None) -> list[Solution]:
     """The held pressures whose model tip is nearest each target (T, 3), within every limit
-    (less the play) and exclusive group."""
+    (less the play) and exclusive group. ``moments_nm`` (M, 2): the samples' base moments
+    (``sample_moments``), so that even the first solve of each start is a warm one."""
     arm = model.arm
     targets = np.asarray(targets, dtype=float).reshape(-1, 3)
     n_channels = len(arm.channel_names)
     top = np.maximum(arm.limits_kpa - arm.plays_kpa, 0.0)
-    u, mask = _starts(arm, sampled, targets, starts)             # (T, S, C)
+    u, mask, chosen = _starts(arm, sampled, targets, starts)     # (T, S, C)
     u = u.reshape(-1, n_channels)
     mask = mask.reshape(-1, n_channels)
     goal = np.repeat(targets, starts, axis=0)                     # (T*S, 3)
@@ -110,7 +112,7 @@ def solve_targets(model: RodModel, targets, load_g: float, sampled: SampledWorks
     start_of, channel_of = np.nonzero(mask)                     # only the channels it may raise
     probes = u[start_of].copy()
     probes[np.arange(len(probes)), channel_of] += sign[start_of, channel_of] * FD_STEP_KPA
-    tip, moments = tips(u)
+    tip, moments = tips(u, None if moments_nm is None else moments_nm[chosen.ravel()])
     probe_tips, _ = tips(probes, moments[start_of])
     jac = np.zeros((n, 3, n_channels))
     jac[start_of, :, channel_of] = (probe_tips - tip[start_of]) / (
@@ -151,3 +153,9 @@ def solve_targets(model: RodModel, targets, load_g: float, sampled: SampledWorks
         out.append(Solution(kpa=u[i].copy(), tip_m=tip[i].copy(), error_m=float(errors[t, s]),
                             active=mask[i].copy()))
     return out
+
+
+def sample_moments(model: RodModel, sampled: SampledWorkspace) -> np.ndarray:
+    """(M, 2) the base moments of the sampled workspace's poses (one batch, once per load: the
+    cached tips do not keep them), the warm starts of ``solve_targets``."""
+    return model.solve(sampled.kpa, sampled.load_g).base_moment_nm

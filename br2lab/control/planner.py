@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from br2lab.control.continuous import solve_targets
+from br2lab.control.continuous import sample_moments, solve_targets
 from br2lab.control.mdp import check_target_m, to_rot1_half
 from br2lab.control.oracle import axis_path, exact_plan, min_actions_within, nearest_reachable
 from br2lab.control.policy import (
@@ -234,7 +234,7 @@ class Planner:
         self._workspaces: dict[float, Workspace] = {ws.load_g: ws for ws in workspaces}
         self._policies: dict[str, QPolicy] = {p.name: p for p in policies}
         self._splines: dict[float, TipSplines] = {}
-        self._sampled: dict[float, SampledWorkspace] = {}
+        self._sampled: dict[float, tuple[SampledWorkspace, np.ndarray]] = {}
         self._lock = threading.Lock()
 
     # -- loaded artefacts --------------------------------------------------------------------
@@ -340,14 +340,15 @@ class Planner:
         plan.check_limits(self.model.arm)
         return plan
 
-    def sampled(self, load_g: float) -> SampledWorkspace:
-        """The sampled workspace at ``load_g`` (the continuous planner's starts), kept like
-        the tip tables."""
+    def sampled(self, load_g: float) -> tuple[SampledWorkspace, np.ndarray]:
+        """The sampled workspace at ``load_g`` (the continuous planner's starts) and its
+        poses' base moments (its warm starts), kept like the tip tables."""
         load_g = check_load_g(load_g)
         with self._lock:
             found = self._sampled.get(load_g)
         if found is None:
-            found = sampled_workspace(self.model, load_g, points=SAMPLED_POINTS)
+            sampled = sampled_workspace(self.model, load_g, points=SAMPLED_POINTS)
+            found = (sampled, sample_moments(self.model, sampled))
             with self._lock:
                 self._sampled[load_g] = found
                 while len(self._sampled) > 8:
@@ -360,7 +361,8 @@ class Planner:
         step below each command on an arm with play (held from below), then the command."""
         arm = self.model.arm
         load_g = check_load_g(load_g)
-        solutions = solve_targets(self.model, targets, load_g, self.sampled(load_g))
+        sampled, moments = self.sampled(load_g)
+        solutions = solve_targets(self.model, targets, load_g, sampled, moments_nm=moments)
         limit, play = arm.limits_kpa, arm.plays_kpa
         steps: list[PlanStep] = []
         summaries: list[WaypointPlan] = []
