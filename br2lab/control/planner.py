@@ -134,6 +134,10 @@ class WaypointPlan:
     (there is a lattice point near the target), this says whether this plan gets there."""
 
     @property
+    def kpa(self) -> dict[str, float]:
+        return dict(self.pressures_kpa)
+
+    @property
     def last_step(self) -> int:
         return self.first_step + self.n_steps - 1
 

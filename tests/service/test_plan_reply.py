@@ -35,7 +35,11 @@ def test_the_reply_is_the_planners_plan_number_for_number(client, planner, body)
                         continuous=body.get("continuous", False),
                         tolerance_m=body.get("tolerance_m", 0.015))
     assert reply.json() == json.loads(json.dumps(plan.to_dict()))       # floats exactly
-    assert plan.to_dict() == dataclasses.asdict(plan)                   # tuples stay tuples
+    expected = dataclasses.asdict(plan)                # tuples stay tuples; plus the aliases
+    for key in ("steps", "waypoints"):
+        expected[key] = tuple(row | {f"{c}_kpa": v for c, v in row["pressures_kpa"].items()}
+                              for row in expected[key])
+    assert plan.to_dict() == expected
     assert list(reply.json()) == list(PressurePlanOut.model_fields)     # the documented shape
 
 
