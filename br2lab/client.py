@@ -112,6 +112,18 @@ class Client:
         """A model's card: parameters with units, provenance, a fit's residuals."""
         return self._call("GET", f"/models/{name}")
 
+    def arm(self) -> dict:
+        """The arm of the model in use: channels (name, kind, segment, limit), segments,
+        exclusive groups, lattice; pressures everywhere are ``{channel: kPa}`` by these names."""
+        return self._call("GET", "/arm")
+
+    def tips(self, pressures_kpa, load_g: float = 0.0, model: str | None = None) -> list:
+        """The model's tips ``[[x, y, z], ...]`` in metres at setpoints ``[{channel: kPa},
+        ...]`` (a channel not named is vented), one request for up to 10 000."""
+        body = {"pressures_kpa": [dict(p) for p in pressures_kpa], "load_g": load_g} | \
+            _given(model=model)
+        return self._call("POST", "/tips", json=body)["tips_m"]
+
     def workspace(self, load_g: float = 0.0, model: str | None = None) -> dict:
         return self._call("GET", "/workspace", params=_given(load_g=load_g, model=model))
 

@@ -70,6 +70,20 @@ def test_the_second_wave_through_the_client(lab, capsys):
     assert len(lab.workspace(6.0, model="arm")) > 0
 
 
+def test_the_arm_and_its_tips_through_the_client(lab):
+    arm = lab.arm()
+    channels = [c["name"] for c in arm["channels"]]
+    assert arm["name"] == "br2" and len(channels) == 3
+    setpoint = {channels[0]: 100.0, channels[1]: 60.0}
+    tips = lab.tips([setpoint, {}])            # at 0 g: the tip table planners start with
+    plan = lab.plan([tips[0]], 0, method="exact")
+    assert plan["waypoints"][0]["predicted_error_m"] < 0.01       # where the model puts it
+    assert np.allclose(tips[1][:2], 0.0, atol=1e-9)               # vented: straight down
+    with pytest.raises(ApiError) as refused:
+        lab.tips([{channels[0]: 1e3}])
+    assert refused.value.status == 422 and f"{channels[0]}_kpa" in str(refused.value)
+
+
 def test_run_without_a_load_is_refused_before_any_request():
     with pytest.raises(ValueError, match="load_g"):
         Client("http://127.0.0.1:9").run(PAPER_WAYPOINTS)
