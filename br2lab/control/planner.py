@@ -322,7 +322,10 @@ class Planner:
             u = new
         command = np.where(u > 0.0, np.round(u + offset + play, 3), 0.0)
         command = np.clip(command, 0.0, limit)
-        tip = splines.tip(u[0], u[1], half)[0]
+        # the model's own tip there, not the splines' (a plan handed back in is predicted by
+        # the model: its figures must be the ones it was planned with)
+        tip = self.model.tip_positions(arm.vector(dict(zip(channels, command)), fill=0.0)[None],
+                                       load_g)[0]
 
         def step(values, i, kind, predicted):
             kpa = arm.vector(dict(zip(channels, values)), fill=0.0)
@@ -365,8 +368,10 @@ class Planner:
 
         Its load, targets and setpoints are kept once validated (any pressures within the
         limits, not only lattice points; steps numbered in order, every waypoint with at least
-        one); every prediction (tips, errors, reachability) is recomputed here, so a report
-        never scores a run against numbers the client made up. Its policy is a policy's name
+        one); every prediction (tips, errors, reachability) is recomputed here, the way ``plan``
+        makes them (along the path on a model with play), so a report never scores a run
+        against numbers the client made up, and a plan handed back keeps its figures and its
+        ``continuous`` and ``tolerance_m``. Its policy is a policy's name
         from the policy folder (never a path: a feedback run would load its weights), and its
         ``policy_hash`` that policy's card's. PlanError names what is wrong.
         """
@@ -413,7 +418,8 @@ class Planner:
             arm.check_pressures(pressures)
         except ValueError as exc:
             raise bad(str(exc)) from None
-        tips = self.model.tip_positions(pressures, load_g)
+        tips = (self.model.tip_path(pressures, load_g) if np.any(arm.plays_kpa)  # as ``plan``
+                else self.model.tip_positions(pressures, load_g))
         ws = self.workspace(load_g)
         mirrored, halves = to_rot1_half(targets)
         nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
@@ -453,7 +459,7 @@ class Planner:
                             policy_hash=policy_hash,
                             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
                             waypoints=tuple(summaries), steps=plan_steps,
-                            meta={"adopted": True}, tolerance_m=tolerance_m,
+                            meta=_adopted_meta(data.get("meta")), tolerance_m=tolerance_m,
                             warnings=_warnings(summaries, tolerance_m))
 
     def _nearest_index(self, kpa) -> tuple[int, ...]:
@@ -470,6 +476,14 @@ class Planner:
         tips = ws.tip(idx, half)
         return [PlanStep(step=start + i, waypoint=waypoint, **_kpa_fields(self.model.arm, kpa[i]),
                          predicted_tip_m=_tuple3(tips[i]), kind=kind) for i in range(len(idx))]
+
+
+def _adopted_meta(meta) -> dict[str, Any]:
+    """A handed-in plan's meta: what it was planned with (``continuous``), and that it was
+    handed in; nothing else a client wrote."""
+    kept = {"continuous": True} if isinstance(meta, dict) and meta.get("continuous") is True \
+        else {}
+    return {**kept, "adopted": True}
 
 
 def check_tolerance_m(tolerance_m) -> float:

@@ -177,3 +177,27 @@ def test_a_continuous_finish_reaches_targets_between_the_lattice_points(planner)
                 approach, finish = plan.steps[w.last_step - 1], plan.steps[w.last_step]
                 assert approach.kind == "approach" and all(
                     approach.kpa[k] < finish.kpa[k] or finish.kpa[k] == 0 for k in MAX_KPA)
+
+
+@pytest.mark.parametrize("seed", [None, 2])            # nominal, and a fitted-like arm with play
+def test_an_adopted_plan_keeps_what_it_was_planned_with_and_its_predictions(seed):
+    """Issue 22: ``POST /runs {plan: <the /plan reply>}`` re-predicted a continuous plan without
+    its path (``tip_positions`` where ``plan`` used ``tip_path``) and set its meta to
+    ``{'adopted': True}``: the report's predicted column was not the plan's (Table II at 12 g,
+    waypoint 4: 0.02 cm planned, 0.81 cm reported)."""
+    from br2lab.service.schemas import PAPER_WAYPOINTS
+    from tests.br2 import br2_model
+
+    model = load_model().model if seed is None else br2_model(seed)
+    planner = Planner(model)
+    plan = planner.plan(PAPER_WAYPOINTS, 12.0, method="exact", continuous=True,
+                        tolerance_m=0.02)
+    adopted = planner.adopt(plan.to_dict())
+    assert adopted.meta == {"continuous": True, "adopted": True}
+    assert adopted.tolerance_m == 0.02 and adopted.model_hash == plan.model_hash
+    for ours, theirs in zip(adopted.steps, plan.steps):
+        assert ours.predicted_tip_m == pytest.approx(theirs.predicted_tip_m, abs=1e-7)
+    for ours, theirs in zip(adopted.waypoints, plan.waypoints):
+        assert ours.predicted_error_m == pytest.approx(theirs.predicted_error_m, abs=1e-7)
+        assert ours.on_target == theirs.on_target
+    assert adopted.warnings == plan.warnings
