@@ -2,9 +2,17 @@
 
 A short run over a few informative setpoints (``LoadEstimate``: strongly bent poses on both
 halves, where a gram moves the tip most, each approached from below), then a one-parameter least
-squares of the measured tips against the model in use (``estimate_load``), with its standard
-deviation from the residual scatter. The model's own ``tip_mass_g`` (a stylus) is part of the
-arm, so the estimate is the load on top of it.
+squares of the measured tips against the model in use (``estimate_load``). The model's own
+``tip_mass_g`` (a stylus) is part of the arm, so the estimate is the load on top of it.
+
+Its standard deviation has two parts. The digitizer's scatter (the residuals) is one, and
+averages down over the probes; the model's own error is the other, and does not: a model off by
+its held-out error at a probe is off the same way every time that probe is measured. That error
+is the fit's k-fold held-out rms (``fit.kfold_rms_m`` of the model file, each point predicted by
+a fit that did not see it), taken as a tip error at every probe along the direction a gram
+moves it (the worst case of one systematic error), so it reads as ``e / rms_i |dtip_i/dload|``
+grams. A model with no held-out error (the nominal one, or a fit without folds) gets the
+scatter alone, and says so (``model_error_m`` None).
 """
 
 from __future__ import annotations
@@ -67,9 +75,11 @@ class LoadEstimate(Designed):
                           for i, sp in enumerate(self.setpoints)]}
 
 
-def estimate_load(model: RodModel, data: FitRun) -> dict[str, Any]:
+def estimate_load(model: RodModel, data: FitRun, model_error_m: float | None = None
+                  ) -> dict[str, Any]:
     """The load (g) that best explains the measured tips on ``model``: the estimate, its
-    standard deviation, and the rms of what remains. ValueError with fewer than 2 tips."""
+    standard deviation (the scatter's and ``model_error_m``'s, the model's held-out tip error
+    in metres), and the rms of what remains. ValueError with fewer than 2 tips."""
     n = len(data.index)
     if n < 2:
         raise ValueError(f"tips: a load estimate needs at least 2 measured tips, the run has {n}")
@@ -93,7 +103,19 @@ def estimate_load(model: RodModel, data: FitRun) -> dict[str, Any]:
     r = solution.fun
     j = jacobian(solution.x)
     dof = max(1, r.size - 1)
-    sd = float(np.sqrt(float(r @ r) / dof / max(float(j[:, 0] @ j[:, 0]), 1e-300)))
+    jj = max(float(j[:, 0] @ j[:, 0]), 1e-300)
+    scatter_sd = float(np.sqrt(float(r @ r) / dof / jj))
+    model_sd = 0.0 if model_error_m is None else float(float(model_error_m) / np.sqrt(jj / n))
+    sd = float(np.hypot(scatter_sd, model_sd))
     return {"load_estimate_g": round(float(solution.x[0]), 3), "load_estimate_sd_g": round(sd, 3),
+            "load_estimate_scatter_sd_g": round(scatter_sd, 3),
+            "load_estimate_model_sd_g": None if model_error_m is None else round(model_sd, 3),
+            "model_error_m": None if model_error_m is None else float(model_error_m),
             "rms_m": float(np.sqrt(np.mean(np.sum(r.reshape(-1, 3) ** 2, axis=1)))),
             "n_points": n, "model_hash": model.hash()}
+
+
+def model_error_m(model_file) -> float | None:
+    """A model file's held-out tip error (its fit's k-fold rms), None when it has none."""
+    value = (model_file.fit or {}).get("kfold_rms_m")
+    return None if value is None else float(value)

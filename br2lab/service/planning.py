@@ -132,9 +132,9 @@ def _fit(planners: Planners, base, runs, kwargs):
 
 
 def _estimate_load(planners: Planners, model, data):
-    from br2lab.control.load import estimate_load
+    from br2lab.control.load import estimate_load, model_error_m
 
-    return estimate_load(model.model, data)
+    return estimate_load(model.model, data, model_error_m(model))
 
 
 def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:

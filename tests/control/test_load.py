@@ -54,3 +54,29 @@ def test_the_estimate_says_how_sure_it_is():
     assert 0.2 * values.std() < sds.mean() < 5 * values.std() + 0.05   # sd of the right size
     with pytest.raises(ValueError, match="at least 2"):
         estimate_load(RodModel(arm), synthesize(arm, design(2)[:3], load_g=6.0))
+
+
+def test_the_sd_includes_the_models_error():
+    """Issue 22: 0 g read "0.743 ± 0.096 g", 8 sd from the truth: the sd knew the digitizer's
+    scatter, not the model's error. A model off from the arm (a bundle 10 % stiffer, a stylus
+    0.5 g light) by its measured error: the truth is within 2 sd with that error, and the
+    scatter alone says the estimate is surer than it is."""
+    from br2lab.control.calibration import design as session_design
+
+    truth = br2_arm(4)
+    model = RodModel(truth.with_params({
+        "bend_stiffness_nm2": 1.1 * truth.parameters["bend_stiffness_nm2"],
+        "tip_mass_g": truth.parameters["tip_mass_g"] - 0.5}))
+    poses = synthesize(truth, session_design(24, seed=3))           # the model's held-out error
+    held = np.linalg.norm(model.tip_path(poses.path_kpa, 0.0)[poses.index] - poses.tips_m, axis=1)
+    error_m = float(np.sqrt(np.mean(held ** 2)))
+    for load_g in (0.0, 9.0):
+        data = synthesize(truth, design(), load_g=load_g, noise_m=3e-4, seed=int(load_g))
+        blind = estimate_load(model, data)
+        honest = estimate_load(model, data, error_m)
+        miss = abs(honest["load_estimate_g"] - load_g)
+        assert miss > 3 * blind["load_estimate_sd_g"]          # the old sd: over-confident
+        assert miss <= 2 * honest["load_estimate_sd_g"], (honest, error_m)
+        assert honest["load_estimate_sd_g"] < 5 * max(miss, 0.1)   # and not uselessly wide
+        assert honest["model_error_m"] == error_m and blind["model_error_m"] is None
+        assert honest["load_estimate_scatter_sd_g"] == blind["load_estimate_sd_g"]
