@@ -241,13 +241,16 @@ class _Problem:
 
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
-        folds: int = 5, seed: int = 0) -> ModelFile:
+        folds: int = 5, seed: int = 0, acknowledge: bool = False) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
     ``params``: the parameters to free (public names), by default the arm's ``[fit].free``.
     Raises ``CalibrationError`` naming the field when the data cannot determine the model (too
     few points, parameters the points do not tell apart) or the fit does not converge: nothing
-    is made of a fit that failed."""
+    is made of a fit that failed. A weak fit (``weak_fit_warnings``: one load only, or a
+    parameter less than one sd from zero) is kept only with ``acknowledge``, its warnings in
+    ``fit.warnings`` (the card, the UI, every plan on it); without, ``CalibrationError`` at
+    ``acknowledge`` says why."""
     start = time.perf_counter()
     check = _check_fit_input(base, runs, name, params, pressures, folds)
     names, n_points = check
@@ -263,6 +266,10 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     cov = sigma2 * np.linalg.pinv(jac.T @ jac)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0)) * problem.scale
     fitted = problem.arm(solution.x)
+    warnings = weak_fit_warnings(base.arm, names, fitted, sd, runs)
+    if warnings and not acknowledge:
+        raise CalibrationError("acknowledge", f"{'; '.join(warnings)}: nothing was kept; keep "
+                                              "it anyway only by acknowledging this")
     before = np.linalg.norm(_base_predictions(problem) - problem.measured, axis=1)
     after = np.linalg.norm(residual, axis=1)
     held_out = _cross_validate(problem, solution.x, folds, seed)
@@ -285,7 +292,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         "kfold_rms_m": None if held_out is None else _rms(held_out),
         "folds": folds if held_out is not None else 0, "max_m": float(after.max()),
         "iterations": int(solution.nfev), "seconds": round(seconds, 2),
-        "residuals": points}
+        "warnings": warnings, "residuals": points}
     return ModelFile(
         name=name, arm=fitted, n_steps=base.n_steps, tol=base.tol,
         description=f"{base.name} fitted to runs {', '.join(str(r.run_id) for r in runs)} "
@@ -296,6 +303,24 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
                     "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(
                         timespec="seconds")},
         uncertainty={n: float(v) for n, v in zip(names, sd)}, fit=report)
+
+
+def weak_fit_warnings(arm: Arm, names, fitted: Arm, sd, runs: list[FitRun]) -> list[str]:
+    """What makes a fit too weak to trust silently, in words: every session at one load (the
+    bundle's stiffness and the tip's mass then sag the arm alike: ``docs/sim-to-real.md`` asks
+    for a second session with a known load), and a scale parameter (one whose range excludes
+    zero) whose sd exceeds its value."""
+    out = []
+    loads = sorted({round(r.load_g, 1) for r in runs})
+    if len(loads) < 2 and "tip_mass_g" in names:
+        out.append(f"every session at {loads[0]:g} g: the fit cannot tell the bundle's "
+                   "stiffness from the tip's mass (add a session with a known load)")
+    for n, value in zip(names, sd):
+        low = arm.parameter_info[n].fit_bounds[0]
+        if low > 0 and value > abs(fitted.parameters[n]):
+            out.append(f"{n} = {fitted.parameters[n]:.3g} ± {value:.3g}: its sd exceeds its "
+                       "value")
+    return out
 
 
 def _check_fit_input(base, runs, name, params, pressures, folds):

@@ -184,10 +184,13 @@ class Planner:
 
     def __init__(self, model: RodModel, lattice: Lattice | None = None,
                  default_policy: str | None = None, force_policy: bool = False,
-                 policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = ()):
+                 policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = (),
+                 model_warnings: tuple[str, ...] = ()):
         """``policies`` and ``workspaces`` already loaded (evaluation plans with the policy it
-        evaluates, on the workspaces it holds) are used as they are."""
+        evaluates, on the workspaces it holds) are used as they are. ``model_warnings``: why
+        the model is weak (an acknowledged fit's ``fit.warnings``), repeated in every plan."""
         self.model = model
+        self.model_warnings = tuple(model_warnings)
         self.lattice = lattice or Lattice.from_arm(model.arm)
         self.default_policy = default_policy
         self.force_policy = force_policy
@@ -291,7 +294,7 @@ class Planner:
             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
             waypoints=tuple(summaries), steps=tuple(steps),
             meta={"continuous": True} if continuous else {}, tolerance_m=tolerance_m,
-            warnings=_warnings(summaries, tolerance_m))
+            warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
         plan.check_limits(self.model.arm)
         return plan
 
@@ -460,7 +463,7 @@ class Planner:
                             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
                             waypoints=tuple(summaries), steps=plan_steps,
                             meta=_adopted_meta(data.get("meta")), tolerance_m=tolerance_m,
-                            warnings=_warnings(summaries, tolerance_m))
+                            warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
 
     def _nearest_index(self, kpa) -> tuple[int, ...]:
         """The lattice point nearest a setpoint (C,) on its sheet: per axis, the pressure of the

@@ -206,6 +206,10 @@ class _Fit(_Schema):
     max_m: NonNegative | None = None
     iterations: Count | None = None
     seconds: NonNegative | None = None
+    warnings: list[Annotated[str, Field(strict=True, max_length=300)]] = Field(
+        default_factory=list, max_length=40)
+    """Why the fit is weak (one load only, a parameter within its sd of zero): kept only when
+    acknowledged (``br2lab.control.calibration.weak_fit_warnings``)."""
     residuals: list[_Residual] = Field(default_factory=list, max_length=MAX_RESIDUALS)
 
 

@@ -1,13 +1,15 @@
 """``br2lab calibrate``: fit a model to runs in the run store and write it as a model file.
 
     br2lab calibrate --runs 3,4 --out models/NAME.json [--model BASE] [--fit a,b,...]
-                     [--pressures commanded|measured] [--folds 5] [--force] [--data-dir DIR]
+                     [--pressures commanded|measured] [--folds 5] [--acknowledge] [--force]
+                     [--data-dir DIR]
 
 The store is opened read-only, so this works beside a running service; runs it is still
 recording are refused. An existing --out is not replaced without --force, and one beside a
 model of the same name in another case (ARM-A.json beside arm-a.json) not at all. Bad input
 (an unknown run, too few points, parameters the points cannot tell apart) exits 2 naming the
-field.
+field; so does a weak fit (every session at one load, or a parameter whose sd exceeds its
+value) unless --acknowledge keeps it, its warnings in the file.
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ def add_commands(subparsers) -> None:
                    help="fit against what was commanded (the chain, regulators included; the "
                         "default) or what the regulators reported")
     p.add_argument("--folds", type=int, default=5, help="k-fold held-out error (0: none)")
+    p.add_argument("--acknowledge", action="store_true",
+                   help="keep a weak fit (every session at one load, or a parameter whose sd "
+                        "exceeds its value) with its warnings on its card and in its plans")
     p.add_argument("--force", action="store_true",
                    help="replace --out if it exists (policies and runs bound to the old model's "
                         "hash will no longer find it)")
@@ -95,7 +100,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         store.close()
     params = tuple(p for p in args.fit.split(",") if p) if args.fit else None
     fitted = fit(base, runs, name=out.stem, params=params, pressures=args.pressures,
-                 folds=args.folds)
+                 folds=args.folds, acknowledge=args.acknowledge)
     report = fitted.fit
     print(f"fitted {fitted.name} to runs {', '.join(map(str, args.runs))}: "
           f"{report['n_points']} points in {report['seconds']:.1f} s")
@@ -106,6 +111,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"rms {1000 * report['rms_before_m']:.2f} mm ({base.name}) -> "
           f"{1000 * report['rms_m']:.2f} mm, held out "
           + (f"{1000 * held:.2f} mm ({report['folds']} folds)" if held is not None else "-"))
+    for warning in report["warnings"]:
+        print(f"warning (acknowledged): {warning}")
     try:
         written = save_model(fitted, out, exclusive=not args.force)
     except ModelNameTaken as exc:             # one in another case, written meanwhile

@@ -814,7 +814,8 @@ class Lab:
                            settle_s=settle_s, label=label, meta={"model_hash": mf.hash})
 
     def fit_model(self, *, name: str, runs: list[int], params: list[str] | None,
-                  pressures: str, folds: int, base: str | None) -> ModelFile:
+                  pressures: str, folds: int, base: str | None,
+                  acknowledge: bool = False) -> ModelFile:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
         key = name.casefold()             # unique whatever the case: some file systems ignore it
@@ -827,7 +828,7 @@ class Lab:
             same = same_name(name, self.model_dirs())    # a file left out of the listing too
             if same:
                 raise RigBusy(f"a model named {same!r} exists already: choose another name")
-            fitted = self._fit(name, runs, params, pressures, folds, base)
+            fitted = self._fit(name, runs, params, pressures, folds, base, acknowledge)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
                            exclusive=True)
@@ -840,7 +841,7 @@ class Lab:
                                                "runs": runs})
         return fitted
 
-    def _fit(self, name, runs, params, pressures, folds, base) -> ModelFile:
+    def _fit(self, name, runs, params, pressures, folds, base, acknowledge) -> ModelFile:
         try:
             base_model = self.model(base)
         except PlanError as exc:
@@ -854,7 +855,7 @@ class Lab:
                                             self.store.samples(run_id)))
         return self.planning.fit(base_model, data, name=name,
                                  params=tuple(params) if params else None,
-                                 pressures=pressures, folds=folds)
+                                 pressures=pressures, folds=folds, acknowledge=acknowledge)
 
     # -- what the routes read ---------------------------------------------------------------
 

@@ -49,7 +49,9 @@ def make_planner(model, policy: str | None, force_policy: bool,
     if not isinstance(model, ModelFile):
         dirs = [Path(d) for d in directories] if directories else None
         model = load_model(model, directories=dirs)
-    planner = Planner(model.model, default_policy=policy, force_policy=force_policy)
+    planner = Planner(model.model, default_policy=policy, force_policy=force_policy,
+                      model_warnings=tuple(f"model {model.name}: {w}"
+                                           for w in (model.fit or {}).get("warnings", ())))
     planner.workspace(0.0)                 # the first plan is fast
     try:
         planner.policy()

@@ -169,6 +169,10 @@ class ModelRequest(_Strict):
     folds: int = Field(5, ge=0, le=20, description="k-fold held-out error (0: none; not 1)")
     base: ModelName | None = Field(None, description="the model to start from (default: the "
                                                      "model in use)")
+    acknowledge: bool = Field(False, description="keep a weak fit (every session at one load, "
+                                                 "or a parameter whose sd exceeds its value): "
+                                                 "its warnings go on its card and its plans; "
+                                                 "without, such a fit is a 422 at `acknowledge`")
 
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [
         {"name": "my-arm", "runs": [3]}]})

@@ -14,6 +14,7 @@ from br2lab.control.calibration import (
     FitRun,
     design,
     fit,
+    weak_fit_warnings,
 )
 from br2lab.physics.arm import Arm
 from br2lab.physics.model import RodModel
@@ -84,7 +85,7 @@ def test_the_controller_walks_the_design_in_order_even_through_repeated_poses():
 @pytest.fixture(scope="module")
 def twin_fit():
     data = synthesize(TWIN, design(36))
-    return data, fit(load_model(), [data], name="twin")
+    return data, fit(load_model(), [data], name="twin", acknowledge=True)
 
 
 def test_a_fit_recovers_the_parameters_of_a_twin_arm(twin_fit):
@@ -115,7 +116,7 @@ def test_the_fitted_model_predicts_poses_it_never_saw(twin_fit):
 @pytest.mark.slow
 def test_a_fit_on_noisy_data_reports_its_scatter(twin_fit):
     noisy = synthesize(TWIN, design(36), noise_m=3e-4, seed=2)
-    fitted = fit(load_model(), [noisy], name="noisy", folds=4)
+    fitted = fit(load_model(), [noisy], name="noisy", folds=4, acknowledge=True)
     report = fitted.fit
     assert 2e-4 < report["rms_m"] < 8e-4 and report["kfold_rms_m"] >= report["rms_m"]
     assert all(v > 0 for v in fitted.uncertainty.values())
@@ -210,5 +211,33 @@ def test_a_fit_needs_six_points_even_of_one_parameter():
     with pytest.raises(CalibrationError, match=f"runs: have 5 measured tips; fitting 1 "
                                                f"parameters needs at least {MIN_POINTS}"):
         fit(load_model(), [five], name="five", params=one, folds=0)
-    fitted = fit(load_model(), [six], name="six", params=one, folds=0)
+    fitted = fit(load_model(), [six], name="six", params=one, folds=0, acknowledge=True)
     assert fitted.fit["n_points"] == MIN_POINTS and fitted.fit["params"] == list(one)
+
+
+def test_a_one_load_fit_is_kept_only_when_acknowledged_and_says_why():
+    """Issue 22: a one-session fit was accepted silently (bend stiffness 0.059 ± 0.063 N m²,
+    where two sessions give 0.019), though one load cannot tell the stiffness from the tip's
+    mass. It is refused at ``acknowledge`` naming why; acknowledged, its warnings stay in the
+    fit; two loads give none."""
+    one = synthesize(TWIN, design(24), noise_m=3e-4, seed=5)
+    with pytest.raises(CalibrationError) as info:
+        fit(load_model(), [one], name="one", folds=0)
+    assert info.value.field == "acknowledge" and "0 g" in info.value.message
+    assert "stiffness from the tip's mass" in info.value.message
+    kept = fit(load_model(), [one], name="one", folds=0, acknowledge=True)
+    assert any("0 g" in w for w in kept.fit["warnings"])
+    loaded = synthesize(TWIN, design(12, seed=1000), load_g=12.0, noise_m=3e-4, seed=6, run_id=2)
+    both = fit(load_model(), [one, loaded], name="two", folds=0)
+    assert both.fit["warnings"] == []
+
+
+def test_a_parameter_within_its_sd_of_zero_is_a_weak_fit():
+    arm = load_model().arm
+    fitted = arm.with_params({"bend_stiffness_nm2": 0.059})
+    two = [FitRun(1, 0.0, *([np.zeros((1, 3))] * 2), *[np.zeros(0)] * 3),
+           FitRun(2, 12.0, *([np.zeros((1, 3))] * 2), *[np.zeros(0)] * 3)]
+    names = ("bend_stiffness_nm2", "bend_offset_kpa")
+    assert weak_fit_warnings(arm, names, fitted, [0.063, 5.0], two) == [
+        "bend_stiffness_nm2 = 0.059 ± 0.063: its sd exceeds its value"]    # an offset may be 0
+    assert weak_fit_warnings(arm, names, fitted, [0.005, 5.0], two) == []

@@ -234,3 +234,39 @@ def test_an_estop_or_abort_in_a_correction_stops_the_run_vented(manual, stop):
         assert wait_state(manual, run["id"], ("aborted",))["state"] == "aborted"
     rig = manual.get("/rig").json()
     assert rig["vented"] and all(v == 0.0 for v in rig["applied_kpa"].values())
+
+
+def test_a_one_load_fit_is_kept_only_acknowledged_and_its_plans_say_so(sim, fitted):
+    """Issue 22: a one-session fit freeing the tip's mass was kept silently. Over REST it is a
+    422 at ``acknowledge`` (nothing kept); acknowledged, its card carries the warning, and
+    so does every plan on it."""
+    run_id, _ = fitted
+    body = {"name": "one-load", "runs": [run_id], "fit": FIT + ["tip_mass_g"], "folds": 0}
+    reply = sim.post("/models", json=body, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    (detail,) = reply.json()["detail"]
+    assert detail["loc"][-1] == "acknowledge" and "every session at 0 g" in detail["msg"]
+    assert "one-load" not in {m["name"] for m in sim.get("/models").json()}
+    card = post(sim, "/models", body | {"acknowledge": True}, status=201)
+    assert any("every session at 0 g" in w for w in card["fit"]["warnings"])
+    plan = post(sim, "/plan", {"waypoints": PAPER_WAYPOINTS[:2], "method": "exact",
+                               "model": "one-load"}, status=200)
+    assert any(w.startswith("model one-load: every session at 0 g") for w in plan["warnings"])
+    adopted = post(sim, "/runs", {"plan": plan, "settle_s": 0.0})     # and when handed back in
+    stored = sim.get(f"/runs/{adopted['id']}").json()["plan"]
+    assert stored["warnings"] == plan["warnings"]
+    wait_state(sim, adopted["id"], ("done", "failed", "aborted"))
+
+
+def test_a_continuous_plan_handed_in_keeps_its_predictions_in_the_report(sim, fitted):
+    """Issue 22: Start run after a continuous plan (``POST /runs {plan: <the /plan reply>}``)
+    reported other predictions than the plan's (Table II at 12 g: 0.099 / 1.874 / 4.324 /
+    0.576 cm planned, 0.285 / 1.525 / 4.039 / 0.646 reported) and lost ``continuous``."""
+    plan = post(sim, "/plan", {"waypoints": PAPER_WAYPOINTS, "load_g": 12.0, "method": "exact",
+                               "continuous": True, "model": "arm5"}, status=200)
+    run = post(sim, "/runs", {"plan": plan, "settle_s": 0.0})
+    assert wait_state(sim, run["id"], ("done", "failed"))["state"] == "done"
+    assert sim.get(f"/runs/{run['id']}").json()["plan"]["meta"]["continuous"] is True
+    report = sim.get(f"/runs/{run['id']}/report").json()
+    assert [r["predicted_error_cm"] for r in report["waypoints"]] == pytest.approx(
+        [100 * w["predicted_error_m"] for w in plan["waypoints"]], abs=1e-3)

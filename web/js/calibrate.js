@@ -89,6 +89,7 @@ async function fit() {
   const params = $("#fit-params").value.split(/[\s,;]+/).filter(Boolean);
   if (params.length) body.fit = params;
   if ($("#fit-base").value) body.base = $("#fit-base").value;
+  if ($("#fit-acknowledge").checked) body.acknowledge = true;
   cal.fitting = true;
   $("#fit-button").disabled = true;
   const status = $("#fit-status");
@@ -132,7 +133,9 @@ function renderModels() {
     h("td", {}, h("input", { type: "radio", name: "model-choice", value: m.name, checked: m.name === chosen,
       attrs: { "aria-label": `plan and run with ${m.name}` } }), " ",
     m.in_use ? h("span", { className: "chip ok small", title: "the service's model in use" }, "in use") : null),
-    h("td", {}, h("a", { href: `#calibrate/${encodeURIComponent(m.name)}` }, m.name)), h("td", {}, p.kind || ""),
+    h("td", {}, h("a", { href: `#calibrate/${encodeURIComponent(m.name)}` }, m.name),
+      (f.warnings || []).length ? [" ", h("span", { className: "chip warn small", title: f.warnings.join("; ") }, "weak fit")] : null),
+    h("td", {}, p.kind || ""),
     h("td", { className: "mono" }, m.hash),
     h("td", { className: "num" }, mm(f.rms_m)), h("td", { className: "num" }, mm(f.kfold_rms_m)), h("td", { className: "num" }, f.n_points ?? ""),
     h("td", {}, (p.runs || []).join(", ")));
@@ -177,6 +180,8 @@ export async function showCard(name) {
     h("div", { className: "toolbar" }, h("h2", { id: "card-title" }, `Model ${m.name}`), h("span", { className: "muted mono" }, m.hash),
       h("span", { className: "spacer" }), use),
     h("p", {}, m.description),
+    (f.warnings || []).length ? h("ul", { className: "warnings", id: "card-warnings" },
+      f.warnings.map((w) => h("li", {}, `Weak fit (acknowledged): ${w}`))) : null,
     h("p", { className: "muted small" }, p.kind || "", p.base_model ? ` from ${p.base_model} (${p.base_hash || ""})` : "",
       p.runs ? ` · runs ${p.runs.join(", ")}` : "", p.created_utc ? ` · ${p.created_utc}` : ""),
     m.fit ? h("div", { className: "fit-figures", id: "card-fit" },

@@ -306,7 +306,8 @@ async function startRun() {
     return;
   }
   const p = plan.shown;
-  const misses = p.warnings && p.warnings.length ? p.warnings : p.waypoints.filter((w) => !w.on_target)
+  const said = (p.warnings || []).filter((w) => !w.startsWith("model "));   // not the model's
+  const misses = said.length ? said : p.waypoints.filter((w) => !w.on_target)
     .map((w) => `waypoint ${w.index + 1} misses by ${f2(100 * w.predicted_error_m)} cm`);
   if (misses.length && !(await confirmDialog("Run a plan that misses?",
     [`The plan misses ${plural(misses.length, "waypoint")} (tolerance ${f2(100 * p.tolerance_m)} cm):`, ...misses,

@@ -31,5 +31,6 @@ def fit_model(body: ModelRequest, lab: LabDep):
     rms, points, the base model, the runs. 422 naming the field for too few or degenerate
     points or a fit that does not converge (nothing is kept); 409 if the name exists."""
     fitted = lab.fit_model(name=body.name, runs=body.runs, params=body.fit,
-                           pressures=body.pressures, folds=body.folds, base=body.base)
+                           pressures=body.pressures, folds=body.folds, base=body.base,
+                           acknowledge=body.acknowledge)
     return lab.model_card(fitted.name)
