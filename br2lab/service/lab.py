@@ -128,6 +128,18 @@ def latch_key(latch: Latch | None, faults) -> str | None:
     return hashlib.sha256(";".join(parts).encode()).hexdigest()[:12] if parts else None
 
 
+def _unit_slip(tip, unit: str) -> str:
+    """A reading out of any arm's reach in words: the unit that would put it within a metre
+    of the base, the largest such (mm typed into a cm form reads 3 m: "typed in mm?")."""
+    from_base = float(np.linalg.norm(np.asarray(tip, dtype=float)))
+    fits = [u for u in sorted(UNITS_M, key=UNITS_M.get, reverse=True)
+            if u != unit and READING_BASE_RADIUS_M <= from_base * UNITS_M[u] <= 1.0]
+    if not fits:
+        return "wrong unit?"
+    return (f"typed in {fits[0]} with the unit {unit}? in {fits[0]} it is "
+            f"{from_base * UNITS_M[fits[0]]:.2f} m from the base")
+
+
 class Lab:
     def __init__(self, settings: Settings, store: RunStore | None = None):
         """``store``: the run store, opened already (``br2lab serve`` opens it before the app
@@ -664,7 +676,7 @@ class Lab:
         tip_m = self._reading_m(tip, unit, frame)
         if np.linalg.norm(tip_m) > 1.0:
             raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
-                                    "is 0.31 m long (wrong unit?)")
+                                    f"is 0.31 m long ({_unit_slip(tip, unit)})")
         executor = self.require_rig()
         with self._reading_lock:
             snapshot = executor.snapshot()

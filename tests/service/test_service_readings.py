@@ -202,3 +202,21 @@ def test_the_far_reading_distance_is_the_rig_files(tmp_path):
         assert "is 3.0 cm from" in msg and "more than the rig's 2 cm" in msg
         assert send(client, run_id, tip + [0.015, 0.0, 0.0], step).status_code == 201
         assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+
+
+def test_millimetres_typed_with_the_unit_cm_are_refused_naming_the_slip(manual):
+    """Issue 22: mm typed into the cm form (3 m from the base) was refused "wrong unit?" with
+    no word of which: the refusal names the unit that puts it within reach."""
+    run_id = start(manual)
+    step = awaited(manual, run_id)["step"]
+    tip_mm = (1000 * predicted_m(manual, run_id, step)).tolist()
+    reply = manual.post(f"/runs/{run_id}/samples", json={"tip": tip_mm, "step": step,
+                                                         "unit": "cm"}, headers=AUTH)
+    assert reply.status_code == 422, reply.text
+    (detail,) = reply.json()["detail"]
+    assert detail["loc"] == ["body", "tip"]
+    assert "typed in mm with the unit cm? in mm it is 0." in detail["msg"], detail["msg"]
+    assert manual.get(f"/runs/{run_id}").json()["n_samples"] == 0      # nothing kept
+    ok = send(manual, run_id, tip_mm, step, unit="mm")
+    assert ok.status_code == 201, ok.text
+    assert wait_state(manual, run_id, ("done", "failed"))["state"] == "done"
