@@ -213,7 +213,7 @@ function render() {
   for (const [, sp] of run.setpoints) if (sp.planStep !== null && sp.planStep !== undefined) applied.set(sp.planStep, sp.applied);
   const currentPlan = run.step !== null ? planStepOf(run, run.step) : null;
   renderPressureChart($("#run-chart"), plan, { limits: state.limits, applied, current: live ? currentPlan : null });
-  const events = run.events.slice(-80).reverse().map((e) => h("li", {}, h("b", {}, e.kind), ` ${eventText(e)}`));
+  const events = run.events.slice(-80).reverse().map((e) => h("li", {}, h("b", {}, e.kind), ` ${eventText(e, run)}`));
   fill($("#run-events"), events.length ? events : h("li", { className: "muted" }, "waiting for events…"));
   renderResult(run);
 }
@@ -381,12 +381,21 @@ async function loadEstimate(run) {
   }
 }
 
+/** The designed points measured so far (a calibration's poses): a sample at an approach
+ *  setpoint only fixes the side of the play, and is not one of them (issue 22: a 36-point
+ *  session said "88 points measured"). */
+function measuredPoints(run) {
+  const steps = (run.plan && run.plan.steps) || [];
+  const measured = new Set(steps.filter((s) => s.measure !== false && s.kind !== "approach" && s.kind !== "vent").map((s) => s.step));
+  return new Set(run.samples.filter((s) => measured.has(s.step)).map((s) => s.step)).size;
+}
+
 function renderResult(run) {
   const box = $("#run-result");
   const title = (text) => h("b", {}, text);
   if (run.kind === "calibration") {
     box.hidden = false;
-    fill(box, title("A calibration session"), ` (${f1(run.info.load_g)} g on the tip, ${plural(run.samples.length, "point")} measured). `,
+    fill(box, title("A calibration session"), ` (${f1(run.info.load_g)} g on the tip, ${plural(measuredPoints(run), "point")} measured). `,
       run.ended ? ["Fit a model from it in ", h("a", { href: "#calibrate" }, "Calibrate"), "."] : "Fit a model from it in Calibrate once it is done.");
     return;
   }
@@ -408,11 +417,15 @@ function renderResult(run) {
   use.addEventListener("click", () => emit("use-plan-input", { load_g: r.load_estimate_g }));
 }
 
-function eventText(e) {
+/** What a run's setpoints go to: waypoints of a plan, or the designed poses of a calibration
+ *  session or a load estimate (issue 22: they read "waypoint 2…7"). */
+export const goalWord = (kind) => (kind === "calibration" || kind === "load_estimate" ? "pose" : "wp");
+
+function eventText(e, run) {
   const d = e.data;
   switch (e.kind) {
     case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
-    case "setpoint": return `step ${d.step + 1} (wp ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
+    case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
     case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
     case "awaiting_sample": return `waiting for a reading at step ${d.step + 1}`;
     case "fault": return `${d.fault}: ${d.reason || d.error || ""}`;
