@@ -4,7 +4,13 @@ Per waypoint: the target, the planned pressures, the predicted tip and error, th
 (the digitizer samples stored against the waypoint's last step, averaged) and its error, and
 whether the waypoint was reachable (else the distance to the nearest reachable point, as Table
 III). Below: mean and standard deviation of the errors over the reachable waypoints that were
-measured, the paper's summary statistic. Errors are in centimetres, as the paper's tables.
+measured, the paper's summary statistic.
+
+Units, as everywhere in br2lab's JSON (``docs/formats.md``): SI, the unit the key's suffix
+(``_m``, ``_kpa``, ``_g``). The report's tables are read in centimetres, as the paper's, so each
+length is also given in cm under the same name with ``_cm`` (``predicted_error_cm`` beside
+``predicted_error_m``): the aliases the CSV, the Markdown, the web UI and scripts written
+before 0.3.0 read. Both are rounded to 10 µm.
 
 A feedback run's waypoints also carry the open-loop error (measured at the plan's last step for
 the waypoint), the error after each correction, and the corrections used; its measured tip is
@@ -35,7 +41,7 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
         by_step.setdefault(int(s["step"]), []).append(np.array([s["x_m"], s["y_m"], s["z_m"]]))
     kind = run.get("kind", "open_loop")
     if kind in ("calibration", "load_estimate"):
-        return _points_report(run, setpoints, by_step)
+        return _in_metres(_points_report(run, setpoints, by_step))
     # the run's steps of each waypoint's last plan step, and of its corrections, in order
     run_step_of = {sp["plan_step"]: sp["step"] for sp in setpoints
                    if sp.get("plan_step") is not None}
@@ -76,7 +82,7 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
             "corrections": len(corrected),
         })
     reachable = [r for r in rows if r["reachable"]]
-    return {
+    return _in_metres({
         **_meta(run), "policy": plan.get("policy", ""), "method": plan.get("method", ""),
         "policy_hash": plan.get("policy_hash", ""), "model_hash": plan.get("model_hash", ""),
         "tolerance_m": plan.get("tolerance_m"), "waypoints": rows,
@@ -90,7 +96,29 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
                                          if r["open_loop_error_cm"] is not None]),
             "corrections": sum(r["corrections"] for r in rows),
         },
-    }
+    })
+
+
+def _in_metres(report: dict[str, Any]) -> dict[str, Any]:
+    """The report with every ``<name>_cm`` length also as ``<name>_m`` (the JSON's unit)."""
+    def metres(v):
+        if v is None:
+            return None
+        return [metres(x) for x in v] if isinstance(v, list) else round(v / 100.0, 5)
+
+    def walk(v):
+        if isinstance(v, list):
+            return [walk(x) for x in v]
+        if not isinstance(v, dict):
+            return v
+        out = {}
+        for k, x in v.items():
+            out[k] = walk(x)
+            if k.endswith("_cm") and f"{k[:-3]}_m" not in v:
+                out[f"{k[:-3]}_m"] = metres(x)
+        return out
+
+    return walk(report)
 
 
 def _points_report(run: dict[str, Any], setpoints: list[dict[str, Any]],

@@ -270,3 +270,13 @@ def test_a_continuous_plan_handed_in_keeps_its_predictions_in_the_report(sim, fi
     report = sim.get(f"/runs/{run['id']}/report").json()
     assert [r["predicted_error_cm"] for r in report["waypoints"]] == pytest.approx(
         [100 * w["predicted_error_m"] for w in plan["waypoints"]], abs=1e-3)
+    # one convention (docs/formats.md): SI keys, the cm ones their aliases (issue 22: the
+    # report had predicted_error_cm where the plan had predicted_error_m)
+    for row, w in zip(report["waypoints"], plan["waypoints"]):
+        assert row["predicted_error_m"] == pytest.approx(w["predicted_error_m"], abs=1e-5)
+        assert row["target_m"] == pytest.approx(w["target_m"], abs=1e-5)
+        assert row["predicted_error_cm"] == pytest.approx(100 * row["predicted_error_m"])
+        assert row["measured_error_m"] == pytest.approx(row["measured_error_cm"] / 100)
+    summary = report["summary"]
+    assert summary["measured_error_mean_m"] == pytest.approx(
+        summary["measured_error_mean_cm"] / 100, abs=1e-5)
