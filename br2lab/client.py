@@ -274,13 +274,14 @@ def _given(**fields) -> dict[str, Any]:
     return {k: v for k, v in fields.items() if v is not None}
 
 
-def describe(kind: str, data: dict) -> str | None:
-    """One line a person reads for an event of a run's stream (None for ones not worth it)."""
+def describe(kind: str, data: dict, goal: str = "waypoint") -> str | None:
+    """One line a person reads for an event of a run's stream (None for ones not worth it);
+    ``goal``: what a setpoint's ``waypoint`` counts (a session's are designed poses)."""
     if kind == "state":
         return f"state {data['state']}" + (f": {data['reason']}" if data.get("reason") else "")
     if kind == "setpoint":
         kpa = " ".join(f"{k} {data[k + '_kpa']:.1f}" for k in ("bend", "rot1", "rot2"))
-        return (f"step {data['step'] + 1} (waypoint {data['waypoint'] + 1}, {data['kind']}): "
+        return (f"step {data['step'] + 1} ({goal} {data['waypoint'] + 1}, {data['kind']}): "
                 f"{kpa} kPa")
     if kind == "sample":
         x, y, z = (100 * v for v in data["tip_m"])
@@ -293,11 +294,30 @@ def describe(kind: str, data: dict) -> str | None:
     return None
 
 
-def print_progress(kind: str, data: dict) -> None:
+def print_progress(kind: str, data: dict, goal: str = "waypoint") -> None:
     """``wait(run_id, progress=print_progress)``: the run's events as readable lines."""
-    line = describe(kind, data)
+    line = describe(kind, data, goal)
     if line is not None:
         print(line, flush=True)
+
+
+EXIT_UNREACHABLE = 3
+"""``br2lab session``'s exit status when the service cannot be reached (down, wrong --url)."""
+EXIT_TOKEN_REFUSED = 4
+"""... and when it refuses the token (HTTP 401 or 403)."""
+
+
+def _unusable(exc: Exception, url: str) -> tuple[str, int] | None:
+    """What a command that talks to the service says, and exits with, when it cannot use it
+    (None: another error, reported as it is)."""
+    if isinstance(exc, httpx.TransportError):
+        return (f"cannot reach the service at {url} ({type(exc).__name__}): is `br2lab serve` "
+                "running there? (--url, $BR2LAB_URL)", EXIT_UNREACHABLE)
+    if isinstance(exc, ApiError) and exc.status in (401, 403):
+        return (f"the service at {url} refused the token (HTTP {exc.status}): give the one it "
+                "printed at start (--token, $BR2LAB_TOKEN, or --data-dir for its data "
+                "folder's)", EXIT_TOKEN_REFUSED)
+    return None
 
 
 # -- ``br2lab session``: the service's sessions from the shell -----------------------------------
@@ -321,19 +341,35 @@ def _token(args) -> str:
 
 
 def cmd_session(args) -> int:
-    """Start a calibration session or a load estimate on a running service and follow it."""
-    with Client(args.url, token=_token(args)) as lab:
-        try:
-            if args.session == "calibration":
-                run_id = lab.calibrate(args.load_g, points=args.points, settle_s=args.settle,
-                                       label=args.label)
-            else:
-                run_id = lab.start_load_estimate(model=args.model, points=args.points,
-                                                 settle_s=args.settle, label=args.label)
-            print(f"run {run_id} started ({args.url}/runs/{run_id})", flush=True)
-            run = lab.wait(run_id, progress=print_progress)
-        except ApiError as exc:
+    """Start a calibration session or a load estimate on a running service and follow it.
+
+    Exit status: 0 done, 1 the run ended otherwise, 2 bad input (named), 3 the service cannot
+    be reached, 4 it refused the token; each with one line, never a traceback."""
+    import sys
+
+    try:
+        return _session(args)
+    except (httpx.TransportError, ApiError) as exc:
+        unusable = _unusable(exc, args.url)
+        if unusable is None:
             raise ValueError(str(exc)) from None
+        print(f"br2lab session: error: {unusable[0]}", file=sys.stderr)
+        return unusable[1]
+
+
+def _session(args) -> int:
+    def progress(kind: str, data: dict) -> None:
+        print_progress(kind, data, goal="pose")
+
+    with Client(args.url, token=_token(args)) as lab:
+        if args.session == "calibration":
+            run_id = lab.calibrate(args.load_g, points=args.points, settle_s=args.settle,
+                                   label=args.label)
+        else:
+            run_id = lab.start_load_estimate(model=args.model, points=args.points,
+                                             settle_s=args.settle, label=args.label)
+        print(f"run {run_id} started ({args.url}/runs/{run_id})", flush=True)
+        run = lab.wait(run_id, progress=progress)
         if run["state"] != "done":
             print(f"run {run_id} {run['state']}: {run['reason']}")
             return 1

@@ -97,7 +97,7 @@ def test_session_command_runs_a_calibration_and_a_load_estimate(lab, capsys, tmp
     out = capsys.readouterr().out
     run_id = int(out.split("run ", 1)[1].split()[0])
     assert lab.get_run(run_id)["kind"] == "calibration" and lab.get_run(run_id)["label"] == "cli"
-    assert "step 1 (waypoint 1, calibration)" in out and f"--runs {run_id}" in out
+    assert "step 1 (pose 1, calibration)" in out and f"--runs {run_id}" in out   # not waypoints
 
     (tmp_path / "token").write_text(TOKEN + "\n")          # the token from the data folder
     monkeypatch.delenv("BR2LAB_TOKEN", raising=False)
@@ -112,6 +112,29 @@ def test_session_command_runs_a_calibration_and_a_load_estimate(lab, capsys, tmp
         main(["session", "calibration", "--load", "0", "--url", url,
               "--data-dir", str(tmp_path / "empty")])
     assert no_token.value.code == 2 and "--token" in capsys.readouterr().err
+
+    # issue 22: a refused token is one line and exit 4, not an ApiError's traceback
+    assert main(["session", "load-estimate", "--url", url, "--token", "not-the-token"]) == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "refused the token (HTTP 401)" in err, err
+
+
+def test_session_against_a_service_that_is_down_is_one_line_and_exit_3(capsys):
+    """Issue 22: ``br2lab session ...`` with no service ended in an httpx.ConnectError
+    traceback."""
+    import socket
+
+    from br2lab.cli import main
+
+    with socket.socket() as s:             # a port nothing listens on (bound, then closed)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"http://127.0.0.1:{port}"
+    for argv in (["calibration", "--load", "0"], ["load-estimate"]):
+        assert main(["session", *argv, "--url", url, "--token", TOKEN]) == 3
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"cannot reach the service at {url}" in err, err
+        assert "Traceback" not in err and "br2lab serve" in err
 
 
 def test_typed_readings_through_the_client(tmp_path):
