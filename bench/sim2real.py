@@ -53,7 +53,7 @@ def rehearse(config: dict) -> dict:
     from br2lab.control.calibration import Calibration, FitRun, fit
     from br2lab.control.controllers import OpenLoop
     from br2lab.control.feedback import Feedback, FeedbackSpec
-    from br2lab.control.load import LoadEstimate, estimate_load
+    from br2lab.control.load import LoadEstimate, estimate_load, model_error_m
     from br2lab.control.planner import Planner
     from br2lab.physics.arm import load_arm
     from br2lab.physics.arms import random_arm
@@ -140,7 +140,8 @@ def rehearse(config: dict) -> dict:
         probe = LoadEstimate(model_name=fitted.name, model_hash=fitted.hash)
         probe_id = run(probe, load, probe.plan_dict())
         estimate = estimate_load(fitted.model, FitRun.from_records(
-            store.get_run(probe_id), store.setpoints(probe_id), store.samples(probe_id)))
+            store.get_run(probe_id), store.setpoints(probe_id), store.samples(probe_id)),
+            model_error_m(fitted))
     finally:
         regulator.shutdown()
         store.close()
@@ -183,6 +184,7 @@ def summarise(results: list[dict]) -> dict:
         "fit_kfold_rms_mm": round(1000 * flat("fit_kfold_rms_m").mean(), 3),
         "load_abs_error_mean_g": round(float(load_error.mean()), 3),
         "load_abs_error_p95_g": round(float(np.percentile(load_error, 95)), 3),
+        "load_within_2sd": round(float(np.mean(load_error <= 2 * flat("load_estimate_sd_g"))), 3),
         "fit_seconds": round(float(flat("fit_seconds").mean()), 2),
         "fit_seconds_max": round(float(flat("fit_seconds").max()), 2),
     }
