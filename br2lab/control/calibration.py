@@ -19,6 +19,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -241,7 +242,8 @@ class _Problem:
 
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
-        folds: int = 5, seed: int = 0, acknowledge: bool = False) -> ModelFile:
+        folds: int = 5, seed: int = 0, acknowledge: bool = False,
+        progress: Callable[[str], None] | None = None) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
     ``params``: the parameters to free (public names), by default the arm's ``[fit].free``.
@@ -250,14 +252,15 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     is made of a fit that failed. A weak fit (``weak_fit_warnings``: one load only, or a
     parameter less than one sd from zero) is kept only with ``acknowledge``, its warnings in
     ``fit.warnings`` (the card, the UI, every plan on it); without, ``CalibrationError`` at
-    ``acknowledge`` says why."""
+    ``acknowledge`` says why. ``progress`` is told each solver evaluation and fold in words
+    (``br2lab calibrate`` prints them)."""
     start = time.perf_counter()
     check = _check_fit_input(base, runs, name, params, pressures, folds)
     names, n_points = check
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
     x0 = np.clip(np.array([base.arm.parameters[n] for n in names]) / problem.scale, low, high)
-    solution = _solve(problem, x0)
+    solution = _solve(problem, x0, progress=_stage(progress, "fit", start))
     jac = problem.jacobian(solution.x)
     _check_identifiable(jac, names)
     residual = solution.fun.reshape(-1, 3)
@@ -272,7 +275,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
                                               "it anyway only by acknowledging this")
     before = np.linalg.norm(_base_predictions(problem) - problem.measured, axis=1)
     after = np.linalg.norm(residual, axis=1)
-    held_out = _cross_validate(problem, solution.x, folds, seed)
+    held_out = _cross_validate(problem, solution.x, folds, seed, progress, start)
     seconds = time.perf_counter() - start
     points = []
     offset = 0
@@ -374,16 +377,32 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
     return names, n_points
 
 
-def _solve(problem: _Problem, x0: np.ndarray, max_evaluations: int = 100):
+def _stage(progress, stage: str, start: float):
+    """``_solve``'s progress for one stage of a fit: its words, with the time since ``start``."""
+    if progress is None:
+        return None
+    return lambda n, most, rms: progress(
+        f"{stage}: evaluation {n} (at most {most}), rms {1000 * rms:.2f} mm, "
+        f"{time.perf_counter() - start:.0f} s")
+
+
+def _solve(problem: _Problem, x0: np.ndarray, max_evaluations: int = 100, progress=None):
     """Trust-region least squares within the bounds (tight tolerances: looser ones stopped
-    on worse optima of the same data)."""
+    on worse optima of the same data); ``progress(n, most, rms)`` after each evaluation."""
     low, high = problem.bounds()
+    evaluations = 0
 
     def fun(x):
+        nonlocal evaluations
+        evaluations += 1
         try:
-            return problem.residuals(x)
+            r = problem.residuals(x)
         except RuntimeError:       # the rod solver did not converge at these parameters
             return np.full(int(problem.mask.sum()) * 3, 1.0)
+        if progress is not None:
+            progress(evaluations, max_evaluations,
+                     float(np.sqrt(np.mean(np.sum(r.reshape(-1, 3) ** 2, axis=1)))))
+        return r
 
     try:
         solution = least_squares(fun, x0, jac=lambda x: problem.jacobian(x), bounds=(low, high),
@@ -416,7 +435,8 @@ def _base_predictions(problem: _Problem) -> np.ndarray:
     return problem.predict([problem.base.arm])[0]
 
 
-def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> np.ndarray | None:
+def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int, progress=None,
+                    start: float = 0.0) -> np.ndarray | None:
     """Each point's error under a fit that did not see it (k folds), or None without folds."""
     if not folds:
         return None
@@ -427,7 +447,9 @@ def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> 
         train = _Problem(problem.base, problem.runs, problem.names, problem.pressures,
                          mask=fold != k)
         try:
-            solution = _solve(train, x, max_evaluations=30)    # from the full fit: near
+            solution = _solve(train, x, max_evaluations=30,    # from the full fit: near
+                              progress=_stage(progress, f"held out, fold {k + 1} of {folds}",
+                                              start))
         except CalibrationError:
             solution = None
         tips = train.predict([train.arm(solution.x if solution is not None else x)])[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sqlite3
+import sys
 from pathlib import Path
 
 from br2lab.cliargs import add_model_option, load_model_arg
@@ -99,8 +100,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     finally:
         store.close()
     params = tuple(p for p in args.fit.split(",") if p) if args.fit else None
+    n_points = sum(len(r.index) for r in runs)
+    print(f"fitting {base.name} to runs {', '.join(map(str, args.runs))} ({n_points} points, "
+          f"{args.folds} folds): a fit takes seconds to a minute", file=sys.stderr, flush=True)
     fitted = fit(base, runs, name=out.stem, params=params, pressures=args.pressures,
-                 folds=args.folds, acknowledge=args.acknowledge)
+                 folds=args.folds, acknowledge=args.acknowledge,
+                 progress=lambda line: print(f"  {line}", file=sys.stderr, flush=True))
     report = fitted.fit
     print(f"fitted {fitted.name} to runs {', '.join(map(str, args.runs))}: "
           f"{report['n_points']} points in {report['seconds']:.1f} s")

@@ -45,8 +45,29 @@ def test_calibrate_writes_a_model_file_from_a_recorded_session(recorded, tmp_pat
     fitted = load_model(out)
     assert fitted.name == "arm6" and fitted.provenance["runs"] == [run_id]
     assert fitted.fit["n_points"] == 16 and fitted.fit["rms_m"] < fitted.fit["rms_before_m"]
-    printed = capsys.readouterr().out
-    assert "bend_stiffness_nm2" in printed and f"wrote {out}" in printed
+    printed = capsys.readouterr()
+    assert "bend_stiffness_nm2" in printed.out and f"wrote {out}" in printed.out
+    # issue 22: it printed nothing for the 40 s a fit takes; now each evaluation, on stderr
+    progress = printed.err.splitlines()
+    assert progress[0].startswith(f"fitting nominal to runs {run_id} (16 points, 0 folds)")
+    evaluations = [line for line in progress if line.startswith("  fit: evaluation ")]
+    assert len(evaluations) >= 2 and "(at most 100), rms " in evaluations[-1]
+    assert fitted.fit["iterations"] == len(evaluations)
+
+
+def test_calibrate_acknowledges_a_one_load_fit_only_when_told(recorded, tmp_path, capsys):
+    """Issue 22: a fit of one session freeing the tip's mass was kept silently."""
+    folder, run_id, _ = recorded
+    args = ["calibrate", "--runs", str(run_id), "--data-dir", str(folder), "--fit",
+            "bend_stiffness_nm2,kappa_max_per_m,tau_max_rad_per_m,tip_mass_g", "--folds", "0"]
+    with pytest.raises(SystemExit) as refused:
+        main([*args, "--out", str(tmp_path / "weak.json")])
+    assert refused.value.code == 2
+    assert "acknowledge: every session at 0 g" in capsys.readouterr().err
+    assert not (tmp_path / "weak.json").exists()
+    assert main([*args, "--acknowledge", "--out", str(tmp_path / "weak.json")]) == 0
+    assert "warning (acknowledged): every session at 0 g" in capsys.readouterr().out
+    assert load_model(tmp_path / "weak.json").fit["warnings"]
 
 
 @pytest.mark.parametrize("args, message", [
