@@ -14,6 +14,15 @@ Everything ``RunStore.export_json`` holds, in arrays a reader opens without br2l
 Pressures in kPa, positions in metres, times in seconds (``t_wall`` since the epoch). Every
 export, JSON, CSV or HDF5, carries its ``format`` (``FORMAT``, docs/formats.md) and the
 version of br2lab that wrote it.
+
+The HDF5 file also describes itself, in NeXus's words, for a reader with h5py alone: every
+dataset has ``units`` (``UNITS``) and a ``long_name``, an (N, 3) one its ``columns``, a time
+its ``epoch``, a tip its ``frame``; the root is an ``NXroot`` whose ``default`` is ``/entry``
+(``NXentry``: ``program_name`` with its version, ``start_time``/``end_time``, the run's
+``title``), whose ``data`` (``NXdata``) plots the measured tip against the step (``signal``,
+``axes``; links to ``/samples``), whose ``setpoints`` (``NXdata``) plots the commanded
+pressures, and whose ``report`` (``NXcollection``) is the run's report (``br2lab.runs.report``):
+per waypoint the SI columns as datasets, the whole report as JSON text.
 """
 
 from __future__ import annotations
@@ -30,6 +39,36 @@ from br2lab.units import ACTUATORS
 
 FORMAT = "br2lab-run/2"
 """The exports' format: 2 since 0.3.0 (the version of br2lab in each, the CSV's ``#`` lines)."""
+
+XYZ, CHANNELS = "x, y, z", ", ".join(ACTUATORS)
+EPOCH = "1970-01-01T00:00:00Z (Unix time, the host's clock)"
+MONOTONIC = "the host's monotonic clock (only differences mean anything)"
+UNITS: dict[str, tuple[str, str, str | None]] = {
+    # dataset name: (units, long name, columns of an (N, 3) one)
+    "step": ("", "the run's step (from 0)", None),
+    "waypoint": ("", "the waypoint (or designed pose) of the step (from 0)", None),
+    "plan_step": ("", "the plan's step the setpoint carries out (-1: none, a correction)", None),
+    "kind": ("", "move, vent, hold, approach, correction, calibration, probe", None),
+    "kpa": ("kPa", "commanded pressure", CHANNELS),
+    "applied_kpa": ("kPa", "pressure the bridge applied", CHANNELS),
+    "measured_kpa": ("kPa", "pressure the regulators reported (NaN: none)", CHANNELS),
+    "tip_m": ("m", "measured tip, averaged", XYZ),
+    "raw_m": ("m", "raw digitizer samples (rows raw_first .. raw_first + raw_count)", XYZ),
+    "raw_first": ("", "first row of the sample's raw readings in raw_m", None),
+    "raw_count": ("", "raw readings averaged into the sample", None),
+    "n_averaged": ("", "readings averaged into the sample", None),
+    "source": ("", "where the tip came from (sim, microscribe, manual)", None),
+    "t_mono": ("s", "time, monotonic", None),
+    "t_wall": ("s", "time, wall clock", None),
+    "id": ("", "event id", None),
+    "data": ("", "the event's data, JSON text", None),
+}
+"""What each dataset of the file holds, in its attributes."""
+REPORT_COLUMNS = ("target_m", "predicted_tip_m", "predicted_error_m", "measured_tip_m",
+                  "measured_error_m", "measured_vs_predicted_m", "open_loop_error_m",
+                  "nearest_distance_m")
+"""The report's per-waypoint lengths kept as datasets of ``/entry/report`` (all of it, the
+errors after each correction too, is in its ``json`` attribute)."""
 
 
 def export_json(document: dict[str, Any]) -> dict[str, Any]:
@@ -63,8 +102,72 @@ def _text(values: list[str]) -> np.ndarray:
     return np.array([_str(v) for v in values], dtype=h5py.string_dtype())
 
 
-def export_hdf5(document: dict[str, Any]) -> bytes:
-    """``document`` is ``RunStore.export_json(run_id)``; returns the HDF5 file's bytes."""
+def _describe(group: h5py.Group) -> None:
+    """Each dataset's ``units``, ``long_name``, ``columns``, ``epoch`` and ``frame``."""
+    for name, dataset in group.items():
+        units, long_name, columns = UNITS[name]
+        dataset.attrs["units"] = units
+        dataset.attrs["long_name"] = long_name
+        if columns:
+            dataset.attrs["columns"] = columns
+        if name == "t_wall":
+            dataset.attrs["epoch"] = EPOCH
+        if name == "t_mono":
+            dataset.attrs["epoch"] = MONOTONIC
+        if name in ("tip_m", "raw_m"):
+            dataset.attrs["frame"] = "the arm's base frame (Z up, metres)"
+
+
+def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None) -> None:
+    """The NeXus view of the run: /entry with its default plot, the setpoints and the report."""
+    f.attrs["NX_class"] = "NXroot"
+    f.attrs["default"] = "entry"
+    f.attrs["creator"] = f"br2lab {__version__}"
+    entry = f.create_group("entry")
+    entry.attrs["NX_class"] = "NXentry"
+    entry.attrs["default"] = "data"
+    entry["title"] = _str(f"run {run['id']} ({run.get('kind', '')}): {run.get('label', '')}")
+    entry["program_name"] = "br2lab"
+    entry["program_name"].attrs["version"] = __version__
+    entry["definition"] = FORMAT
+    for key, name in (("started_at", "start_time"), ("ended_at", "end_time")):
+        if run.get(key) is not None:
+            entry[name] = _str(run[key])
+    for name, source, signal, axes in (("data", "samples", "tip_m", "step"),
+                                       ("setpoints", "setpoints", "kpa", "step")):
+        data = entry.create_group(name)
+        data.attrs["NX_class"] = "NXdata"
+        data.attrs["signal"] = signal
+        data.attrs["axes"] = [axes, "."]            # rows by step, the columns named
+        data.attrs[f"{axes}_indices"] = 0
+        data[signal] = f[f"{source}/{signal}"]      # hard links: one copy of the data
+        data[axes] = f[f"{source}/{axes}"]
+    if report is None:
+        return
+    group = entry.create_group("report")
+    group.attrs["NX_class"] = "NXcollection"
+    group.attrs["json"] = _str(json.dumps(report))
+    rows = report.get("waypoints") or []
+    for key in REPORT_COLUMNS:
+        values = [r.get(key) for r in rows]
+        known = next((v for v in values if v is not None), None)
+        if known is None:
+            continue
+        blank = np.full(np.shape(known), np.nan)
+        group[key] = np.array([blank if v is None else v for v in values], dtype=float)
+        group[key].attrs["units"] = "m"
+        if group[key].ndim == 2:
+            group[key].attrs["columns"] = XYZ
+            group[key].attrs["frame"] = "the arm's base frame (Z up, metres)"
+    if rows:
+        group["number"] = np.array([r["number"] for r in rows], dtype=np.int64)
+        group["number"].attrs["units"] = ""
+        group["number"].attrs["long_name"] = "waypoint, as the paper counts them (from 1)"
+
+
+def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) -> bytes:
+    """``document`` is ``RunStore.export_json(run_id)``, ``report`` the run's
+    (``br2lab.runs.report.build_report``; None: none in the file); the HDF5 file's bytes."""
     run, setpoints, samples = document["run"], document["setpoints"], document["samples"]
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
@@ -114,4 +217,7 @@ def export_hdf5(document: dict[str, Any]) -> bytes:
         ev["kind"] = _text([e["kind"] for e in events])
         ev["data"] = _text([json.dumps(e["data"]) for e in events])
         ev["t_wall"] = np.array([e["t_wall"] for e in events], dtype=float)
+        for group in (sp, sa, ev):
+            _describe(group)
+        _entry(f, run, report)
     return buffer.getvalue()

@@ -60,9 +60,13 @@ def _export_csv(store: RunStore, run_id: int) -> str:
 
 
 def _export_hdf5(store: RunStore, run_id: int) -> bytes:
+    """The run's HDF5 file, its report (Table II, or a session's points) inside."""
     from br2lab.runs.export import export_hdf5 as to_hdf5
+    from br2lab.runs.report import build_report
 
-    return to_hdf5(store.export_json(run_id))
+    document = store.export_json(run_id)
+    return to_hdf5(document, build_report(document["run"], document["setpoints"],
+                                          document["samples"]))
 
 
 def _reports(store: RunStore, run_ids: list[int]) -> list[tuple[dict, dict, Any]]:

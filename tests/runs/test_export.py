@@ -62,3 +62,56 @@ def test_an_operators_text_cannot_become_a_formula_or_break_a_table():
                        "measured_error_mean_cm": None, "measured_error_std_cm": None}],
              "waypoints": []}
     assert "run 1 (x \\| y)" in render_comparison(table, "md")
+
+
+def test_the_hdf5_export_describes_itself_to_a_reader_with_h5py_alone(rig, model):
+    """Issue 22: no dataset had an attribute; units only in names, the columns of (N, 3)
+    arrays and the epoch of t_wall only in export.py's docstring, no report in the file.
+    Read here with h5py only, by the names NeXus gives."""
+    from br2lab import __version__
+    from br2lab.runs.report import build_report
+
+    regulator, digitizer, store = rig
+    plan = Planner(model).plan(PAPER_WAYPOINTS[:2], 6.0, method="exact")
+    executor = Executor(regulator, digitizer, store, settle_s=0.03, samples_per_step=2,
+                        sample_rate_hz=100.0)
+    run_id = store.create_run(plan=plan.to_dict(), load_g=6.0, label="nexus")
+    executor.start(run_id, OpenLoop(plan))
+    assert executor.wait(60)
+    document = store.export_json(run_id)
+    report = build_report(document["run"], document["setpoints"], document["samples"])
+    with h5py.File(io.BytesIO(export_hdf5(document, report)), "r") as f:
+        assert f.attrs["NX_class"] == "NXroot" and f.attrs["default"] == "entry"
+        entry = f[f.attrs["default"]]
+        assert entry.attrs["NX_class"] == "NXentry"
+        assert entry["program_name"].asstr()[()] == "br2lab"
+        assert entry["program_name"].attrs["version"] == __version__
+        assert entry["definition"].asstr()[()] == FORMAT
+        data = entry[entry.attrs["default"]]
+        assert data.attrs["NX_class"] == "NXdata"
+        signal = data[data.attrs["signal"]]
+        assert signal.attrs["units"] == "m" and signal.attrs["columns"] == "x, y, z"
+        assert "base frame" in signal.attrs["frame"]
+        axis = data[data.attrs["axes"][0]]
+        assert axis.shape[0] == signal.shape[0] and data.attrs["step_indices"] == 0
+        assert np.array_equal(signal[:], f["samples/tip_m"][:])       # a link, not a copy
+        every = []
+        f.visititems(lambda name, obj: every.append((name, obj))
+                     if isinstance(obj, h5py.Dataset) else None)
+        for name, dataset in every:
+            if name.startswith(("setpoints/", "samples/", "events/")):
+                assert "units" in dataset.attrs and dataset.attrs["long_name"], name
+                if dataset.ndim == 2:
+                    assert dataset.attrs["columns"], name
+        assert f["setpoints/kpa"].attrs["units"] == "kPa"
+        assert f["setpoints/kpa"].attrs["columns"] == "bend, rot1, rot2"
+        assert f["samples/t_wall"].attrs["units"] == "s"
+        assert f["samples/t_wall"].attrs["epoch"].startswith("1970-01-01T00:00:00Z")
+        table = entry["report"]
+        assert table.attrs["NX_class"] == "NXcollection"
+        assert json.loads(table.attrs["json"]) == report
+        assert table["number"][:].tolist() == [1, 2]
+        assert table["predicted_error_m"].attrs["units"] == "m"
+        assert np.allclose(table["predicted_error_m"][:],
+                           [w.predicted_error_m for w in plan.waypoints], atol=1e-5)
+        assert table["measured_tip_m"].shape == (2, 3)
