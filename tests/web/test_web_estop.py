@@ -111,3 +111,37 @@ def test_the_token_travels_in_the_fragment_only(ui):
     expect(page.locator("#view-history")).to_be_visible()
     assert "token" not in page.url
     assert not [u for u in ui.requests if "token" in u]    # no request carried it
+
+
+CLICK_TO_BANNER_JS = """() => {
+  const button = document.querySelector('#estop'), banner = document.querySelector('#banner');
+  let clicked = null;
+  button.addEventListener('click', () => { clicked = performance.now(); }, { capture: true });
+  new MutationObserver((_, observer) => {
+    if (clicked !== null && !banner.hidden && banner.textContent.includes('E-STOP')) {
+      observer.disconnect();
+      window.__estopToBannerMs = performance.now() - clicked;
+    }
+  }).observe(banner, { childList: true, characterData: true, subtree: true, attributes: true });
+}"""
+
+
+def test_the_estop_banner_follows_the_click_at_once(ui):
+    """Issue 22: the banner came 1.99 s after the click during a run (the request itself took
+    88 ms). Measured in the page, from the click's event to the banner saying E-STOP (target
+    200 ms in Chromium; the bound here is generous: a loaded machine must not fail it)."""
+    page = ui.open("/#plan")
+    page.wait_for_function("() => document.body.dataset.ready === '1'")
+    page.click("#wp-example")
+    page.check("#method-exact")
+    page.fill("#settle", "0.5")
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"))
+    expect(page.locator("#run-progress")).not_to_have_attribute("data-applied", "0")
+    page.evaluate(CLICK_TO_BANNER_JS)
+    page.click("#estop")
+    ms = float(page.wait_for_function("() => window.__estopToBannerMs").json_value())
+    print(f"e-stop click to banner: {ms:.1f} ms")
+    assert ms < 1000.0, ms
+    expect(page.locator("#banner")).to_contain_text("every channel vented")
+    expect(page.locator("#rig-state")).to_have_text("FAULT")

@@ -9,7 +9,7 @@ import re
 
 import pytest
 
-from tests.web.webui import UI_CEILING_MS, Server, expect
+from tests.web.webui import TOKEN, UI_CEILING_MS, Server, expect
 
 pytestmark = pytest.mark.browser
 
@@ -139,3 +139,46 @@ def test_a_reading_the_service_finds_far_is_shown_and_sent_again_only_if_confirm
         + plan["waypoints"][0]["n_steps"] - 1
     assert last["tip"][0] == pytest.approx(predicted[0] + 8.0, abs=0.01)
     assert manual_server.api("GET", f"/runs/{run_id}")["n_samples"] == 1
+
+
+def test_a_run_waiting_for_a_reading_says_so_on_every_view_and_after_reopening(
+        ui, manual_server, playwright_browser):
+    """Issue 22: a run waiting for a typed reading was invisible after reopening the page (it
+    landed on Plan with "running · step 6")."""
+    ui.server = manual_server
+    page = ui.open("/#plan")
+    page.wait_for_function("() => document.body.dataset.ready === '1'", timeout=UI_CEILING_MS)
+    page.click("#wp-add")
+    for k, v in enumerate(("6.94", "-1.16", "-29.83")):
+        page.fill(f'#wp-body tr[data-row="0"] input[data-k="{k}"]', v)
+    page.check("#method-exact")
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"))
+    run_id = int(page.url.rsplit("/", 1)[1])
+    expect(page.locator("#manual-panel")).to_be_visible()
+    banner = page.locator("#reading-banner")
+    expect(banner).to_contain_text(f"Run {run_id} waits for a digitizer reading at step")
+    for view in ("plan", "history", "calibrate"):
+        page.click(f"#tabs a[data-view={view}]")
+        expect(banner).to_be_visible()
+        expect(page.locator("#reading-banner-link")).to_have_attribute("href", f"#run/{run_id}")
+
+    # the page closed and opened again, on Plan: the banner, and its link to the form
+    page.context.close()
+    context = playwright_browser.new_context()
+    context.set_default_timeout(UI_CEILING_MS)
+    again = context.new_page()
+    try:
+        again.goto(manual_server.url + f"/#plan&token={TOKEN}")
+        expect(again.locator("#reading-banner")).to_contain_text(f"Run {run_id} waits")
+        again.click("#reading-banner-link")
+        expect(again.locator("#manual-panel")).to_be_visible()
+        again.fill("#manual-x", "65.3")
+        again.fill("#manual-y", "-4.1")
+        again.fill("#manual-z", "-299.9")
+        again.select_option("#manual-unit", "mm")
+        again.click("#manual-submit")
+        expect(again.locator("#run-state")).to_have_text("done")
+        expect(again.locator("#reading-banner")).to_be_hidden()
+    finally:
+        context.close()

@@ -57,9 +57,24 @@ function renderRig(rig, error) {
   const a = rig.applied_kpa;
   $("#rig-kpa").textContent = a ? `${f1(a.bend)} · ${f1(a.rot1)} · ${f1(a.rot2)} kPa` : "";
   $("#clear-fault").hidden = !faulted;
+  renderWaiting(live ? ex.awaiting_sample : null, ex.run_id);
   document.title = `${faulted ? "FAULT · " : LIVE.has(ex.state) ? `${ex.state} · ` : ""}br2lab`;
   if (rig.bridge && rig.bridge.limits_kpa) state.limits = rig.bridge.limits_kpa;
   emit("rig", rig);
+}
+
+/** On every view, and after the page is reopened: a run that waits for a typed reading (a
+ *  manual digitizer) says so, with a link to its Run view, where the form is (issue 22: it
+ *  was invisible, the page landing on Plan with "running · step 6"). */
+function renderWaiting(awaiting, runId) {
+  const banner = $("#reading-banner");
+  banner.hidden = !awaiting;
+  if (!awaiting) return;
+  const here = location.hash === `#run/${runId}`;
+  fill(banner, `Run ${runId} waits for a digitizer reading at step ${awaiting.step + 1}`,
+    here ? ": type it in below." : [": ", h("a", { href: `#run/${runId}`, id: "reading-banner-link" }, "type it in its Run view"), "."]);
+  banner.dataset.run = String(runId);
+  banner.dataset.step = String(awaiting.step);
 }
 
 let polling = false;
@@ -79,6 +94,10 @@ async function estop() {
   // No token: the service vents for anyone, so this works in every tab, token or not.
   const button = $("#estop");
   button.classList.add("pressed");
+  // Said at once, before the reply (issue 22: the banner came 1.99 s after the click, behind
+  // the view's other requests): the operator sees the click was taken; the reply then says
+  // whether the rig confirmed venting.
+  showBanner("E-STOP sent: venting every channel…", "bad");
   try {
     const out = await request("POST", "/estop", { body: { reason: "e-stop from the web UI" } });
     showBanner(out.vented ? "E-STOP: every channel vented, fault latched. Clear the fault (top bar) once the arm is safe."
