@@ -85,7 +85,7 @@ def main() -> int:
     error = np.abs(np.array([r["estimate_g"] - r["load_g"] for r in rows]))
     sd = np.array([r["sd_g"] for r in rows])
     scatter = np.array([r["scatter_sd_g"] for r in rows])
-    figures = {"arms": arms, "noise_m": args.noise,
+    figures = {"quick": args.quick, "arms": arms, "noise_m": args.noise,
                "within_2sd": round(float(np.mean(error <= 2 * sd)), 3),
                "within_2sd_scatter_only": round(float(np.mean(error <= 2 * scatter)), 3),
                "abs_error_mean_g": round(float(error.mean()), 3),

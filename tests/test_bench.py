@@ -47,7 +47,9 @@ KEYS = {
               "per_task_ms", "ray_rss_mb"},
     "sim2real": {"quick", "arms", "waypoints", "nominal_open_loop_mean_cm",
                  "calibrated_open_loop_mean_cm", "closed_loop_mean_mm", "fit_rms_mm",
-                 "load_abs_error_mean_g", "fit_seconds"},
+                 "load_abs_error_mean_g", "load_within_2sd", "fit_seconds"},
+    "load_estimate": {"quick", "arms", "within_2sd", "within_2sd_scatter_only",
+                      "abs_error_mean_g", "sd_mean_g", "z_rms"},
 }
 """What each benchmark's ``--json`` line must hold (at least)."""
 
