@@ -143,5 +143,7 @@ def test_the_estop_banner_follows_the_click_at_once(ui):
     ms = float(page.wait_for_function("() => window.__estopToBannerMs").json_value())
     print(f"e-stop click to banner: {ms:.1f} ms")
     assert ms < 1000.0, ms
-    expect(page.locator("#banner")).to_contain_text("every channel vented")
+    # then the reply's words or the run's fault event's, whichever comes last: both say vented
+    expect(page.locator("#banner")).to_contain_text(re.compile(r"vented(: yes)?"))
+    expect(page.locator("#banner")).not_to_contain_text("E-STOP sent")
     expect(page.locator("#rig-state")).to_have_text("FAULT")
