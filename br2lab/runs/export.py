@@ -22,7 +22,9 @@ its ``epoch``, a tip its ``frame``; the root is an ``NXroot`` whose ``default`` 
 ``title``), whose ``data`` (``NXdata``) plots the measured tip against the step (``signal``,
 ``axes``; links to ``/samples``), whose ``setpoints`` (``NXdata``) plots the commanded
 pressures, and whose ``report`` (``NXcollection``) is the run's report (``br2lab.runs.report``):
-per waypoint the SI columns as datasets, the whole report as JSON text.
+per waypoint the SI columns as datasets, the whole report as JSON text; and whose
+``provenance`` (``NXcollection``) names br2lab's version, the rig, bridge and its calibration,
+the model, lattice and policy with their hashes, and the digitizer.
 """
 
 from __future__ import annotations
@@ -118,7 +120,26 @@ def _describe(group: h5py.Group) -> None:
             dataset.attrs["frame"] = "the arm's base frame (Z up, metres)"
 
 
-def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None) -> None:
+def _provenance(entry: h5py.Group, run: dict[str, Any], samples: list[dict]) -> None:
+    """Where the numbers came from, as the run recorded it, in attributes of their own (not
+    only inside the ``plan`` and ``meta`` JSON text): br2lab's version, the rig and bridge,
+    the model, lattice and policy by name and hash, the digitizer's sources."""
+    group = entry.create_group("provenance")
+    group.attrs["NX_class"] = "NXcollection"
+    plan, meta = run.get("plan") or {}, run.get("meta") or {}
+    values = {"br2lab": __version__, "rig": meta.get("rig"), "bridge": meta.get("bridge"),
+              "bridge_calibration": meta.get("cal_id"),
+              "model_hash": plan.get("model_hash") or meta.get("model_hash"),
+              "lattice_hash": plan.get("lattice_hash"), "method": run.get("method"),
+              "policy": run.get("policy"),
+              "policy_hash": plan.get("policy_hash") or meta.get("policy_hash"),
+              "digitizer": ", ".join(sorted({str(s["source"]) for s in samples}))}
+    for key, value in values.items():
+        group.attrs[key] = _str(value or "")
+
+
+def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None,
+           samples: list[dict]) -> None:
     """The NeXus view of the run: /entry with its default plot, the setpoints and the report."""
     f.attrs["NX_class"] = "NXroot"
     f.attrs["default"] = "entry"
@@ -142,6 +163,7 @@ def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None) -> 
         data.attrs[f"{axes}_indices"] = 0
         data[signal] = f[f"{source}/{signal}"]      # hard links: one copy of the data
         data[axes] = f[f"{source}/{axes}"]
+    _provenance(entry, run, samples)
     if report is None:
         return
     group = entry.create_group("report")
@@ -219,5 +241,5 @@ def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) 
         ev["t_wall"] = np.array([e["t_wall"] for e in events], dtype=float)
         for group in (sp, sa, ev):
             _describe(group)
-        _entry(f, run, report)
+        _entry(f, run, report, samples)
     return buffer.getvalue()

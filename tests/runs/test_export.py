@@ -75,7 +75,8 @@ def test_the_hdf5_export_describes_itself_to_a_reader_with_h5py_alone(rig, model
     plan = Planner(model).plan(PAPER_WAYPOINTS[:2], 6.0, method="exact")
     executor = Executor(regulator, digitizer, store, settle_s=0.03, samples_per_step=2,
                         sample_rate_hz=100.0)
-    run_id = store.create_run(plan=plan.to_dict(), load_g=6.0, label="nexus")
+    run_id = store.create_run(plan=plan.to_dict(), load_g=6.0, label="nexus", method="exact",
+                              meta={"rig": "sim", "bridge": "twin", "cal_id": "c1"})
     executor.start(run_id, OpenLoop(plan))
     assert executor.wait(60)
     document = store.export_json(run_id)
@@ -107,6 +108,12 @@ def test_the_hdf5_export_describes_itself_to_a_reader_with_h5py_alone(rig, model
         assert f["setpoints/kpa"].attrs["columns"] == "bend, rot1, rot2"
         assert f["samples/t_wall"].attrs["units"] == "s"
         assert f["samples/t_wall"].attrs["epoch"].startswith("1970-01-01T00:00:00Z")
+        source = entry["provenance"].attrs
+        assert source["NX_class"] == "NXcollection" and source["br2lab"] == __version__
+        assert (source["rig"], source["bridge"], source["bridge_calibration"]) == \
+            ("sim", "twin", "c1")
+        assert source["model_hash"] == model.hash() and source["method"] == "exact"
+        assert source["lattice_hash"] == plan.lattice_hash and source["digitizer"] == "sim"
         table = entry["report"]
         assert table.attrs["NX_class"] == "NXcollection"
         assert json.loads(table.attrs["json"]) == report
