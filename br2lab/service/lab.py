@@ -136,7 +136,7 @@ def _unit_slip(tip, unit: str) -> str:
             if u != unit and READING_BASE_RADIUS_M <= from_base * UNITS_M[u] <= 1.0]
     if not fits:
         return "wrong unit?"
-    return (f"typed in {fits[0]} with the unit {unit}? in {fits[0]} it is "
+    return (f"wrong unit: typed in {fits[0]} with the unit {unit}? in {fits[0]} it is "
             f"{from_base * UNITS_M[fits[0]]:.2f} m from the base")
 
 
