@@ -14,6 +14,8 @@ pytestmark = pytest.mark.browser
 
 def test_estop_during_run_then_clear_with_confirmation(ui):
     page = ui.open("/#plan")
+    # the page's inputs come with the schema: Start run before them is refused (at load 17)
+    page.wait_for_function("() => document.body.dataset.ready === '1'")
     page.click("#wp-example")                     # the paper's four waypoints: ~27 steps
     page.check("#method-exact")
     page.fill("#settle", "0.5")                   # slow enough to stop it half way
