@@ -164,3 +164,29 @@ def test_a_closed_loop_run_shows_its_corrections(ui, loop_server):
     expect(page.locator("#corrections thead")).to_contain_text("after 1")
     expect(page.locator("#run-progress")).to_contain_text("correction")
     ui.at_widths("run-feedback")
+
+
+def test_a_one_load_fit_is_kept_only_with_the_checkbox_and_shows_its_warning(ui, loop_server):
+    """Issue 22: a one-session fit was accepted silently. The Calibrate view shows the refusal
+    by its checkbox; ticked, the fit is kept and its card and the list say it is weak."""
+    ui.server = loop_server
+    page = ui.open("/#calibrate")
+    unloaded = next(r["id"] for r in loop_server.api("GET", "/runs")
+                    if r["kind"] == "calibration" and r["load_g"] == 0 and r["state"] == "done")
+    page.check(f'#cal-runs input[data-run="{unloaded}"]')
+    page.fill("#fit-name", "weak")
+    page.fill("#fit-params", FIT)
+    page.fill("#fit-folds", "0")
+    page.click("#fit-button")
+    status = page.locator("#fit-status")
+    expect(status).to_have_attribute("data-state", "refused")
+    expect(page.locator('#cal-fit-panel .field-error[data-field="acknowledge"]')).to_contain_text(
+        "every session at 0 g")
+    assert "weak" not in {m["name"] for m in loop_server.api("GET", "/models")}
+    page.check("#fit-acknowledge")
+    page.click("#fit-button")
+    expect(page).to_have_url(re.compile(r"#calibrate/weak$"))
+    assert ui.posted("/models")[-1]["acknowledge"] is True
+    expect(page.locator("#card-warnings")).to_contain_text("Weak fit (acknowledged): every "
+                                                           "session at 0 g")
+    expect(page.locator('#models-table tr[data-model="weak"]')).to_contain_text("weak fit")
