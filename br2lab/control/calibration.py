@@ -19,6 +19,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -241,20 +242,25 @@ class _Problem:
 
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
-        folds: int = 5, seed: int = 0) -> ModelFile:
+        folds: int = 5, seed: int = 0, acknowledge: bool = False,
+        progress: Callable[[str], None] | None = None) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
     ``params``: the parameters to free (public names), by default the arm's ``[fit].free``.
     Raises ``CalibrationError`` naming the field when the data cannot determine the model (too
     few points, parameters the points do not tell apart) or the fit does not converge: nothing
-    is made of a fit that failed."""
+    is made of a fit that failed. A weak fit (``weak_fit_warnings``: one load only, or a
+    parameter less than one sd from zero) is kept only with ``acknowledge``, its warnings in
+    ``fit.warnings`` (the card, the UI, every plan on it); without, ``CalibrationError`` at
+    ``acknowledge`` says why. ``progress`` is told each solver evaluation and fold in words
+    (``br2lab calibrate`` prints them)."""
     start = time.perf_counter()
     check = _check_fit_input(base, runs, name, params, pressures, folds)
     names, n_points = check
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
     x0 = np.clip(np.array([base.arm.parameters[n] for n in names]) / problem.scale, low, high)
-    solution = _solve(problem, x0)
+    solution = _solve(problem, x0, progress=_stage(progress, "fit", start))
     jac = problem.jacobian(solution.x)
     _check_identifiable(jac, names)
     residual = solution.fun.reshape(-1, 3)
@@ -263,9 +269,13 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     cov = sigma2 * np.linalg.pinv(jac.T @ jac)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0)) * problem.scale
     fitted = problem.arm(solution.x)
+    warnings = weak_fit_warnings(base.arm, names, fitted, sd, runs)
+    if warnings and not acknowledge:
+        raise CalibrationError("acknowledge", f"{'; '.join(warnings)}: nothing was kept; keep "
+                                              "it anyway only by acknowledging this")
     before = np.linalg.norm(_base_predictions(problem) - problem.measured, axis=1)
     after = np.linalg.norm(residual, axis=1)
-    held_out = _cross_validate(problem, solution.x, folds, seed)
+    held_out = _cross_validate(problem, solution.x, folds, seed, progress, start)
     seconds = time.perf_counter() - start
     points = []
     offset = 0
@@ -285,7 +295,7 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         "kfold_rms_m": None if held_out is None else _rms(held_out),
         "folds": folds if held_out is not None else 0, "max_m": float(after.max()),
         "iterations": int(solution.nfev), "seconds": round(seconds, 2),
-        "residuals": points}
+        "warnings": warnings, "residuals": points}
     return ModelFile(
         name=name, arm=fitted, n_steps=base.n_steps, tol=base.tol,
         description=f"{base.name} fitted to runs {', '.join(str(r.run_id) for r in runs)} "
@@ -296,6 +306,24 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
                     "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(
                         timespec="seconds")},
         uncertainty={n: float(v) for n, v in zip(names, sd)}, fit=report)
+
+
+def weak_fit_warnings(arm: Arm, names, fitted: Arm, sd, runs: list[FitRun]) -> list[str]:
+    """What makes a fit too weak to trust silently, in words: every session at one load (the
+    bundle's stiffness and the tip's mass then sag the arm alike: ``docs/sim-to-real.md`` asks
+    for a second session with a known load), and a scale parameter (one whose range excludes
+    zero) whose sd exceeds its value."""
+    out = []
+    loads = sorted({round(r.load_g, 1) for r in runs})
+    if len(loads) < 2 and "tip_mass_g" in names:
+        out.append(f"every session at {loads[0]:g} g: the fit cannot tell the bundle's "
+                   "stiffness from the tip's mass (add a session with a known load)")
+    for n, value in zip(names, sd):
+        low = arm.parameter_info[n].fit_bounds[0]
+        if low > 0 and value > abs(fitted.parameters[n]):
+            out.append(f"{n} = {fitted.parameters[n]:.3g} ± {value:.3g}: its sd exceeds its "
+                       "value")
+    return out
 
 
 def _check_fit_input(base, runs, name, params, pressures, folds):
@@ -349,16 +377,32 @@ def _check_fit_input(base, runs, name, params, pressures, folds):
     return names, n_points
 
 
-def _solve(problem: _Problem, x0: np.ndarray, max_evaluations: int = 100):
+def _stage(progress, stage: str, start: float):
+    """``_solve``'s progress for one stage of a fit: its words, with the time since ``start``."""
+    if progress is None:
+        return None
+    return lambda n, most, rms: progress(
+        f"{stage}: evaluation {n} (at most {most}), rms {1000 * rms:.2f} mm, "
+        f"{time.perf_counter() - start:.0f} s")
+
+
+def _solve(problem: _Problem, x0: np.ndarray, max_evaluations: int = 100, progress=None):
     """Trust-region least squares within the bounds (tight tolerances: looser ones stopped
-    on worse optima of the same data)."""
+    on worse optima of the same data); ``progress(n, most, rms)`` after each evaluation."""
     low, high = problem.bounds()
+    evaluations = 0
 
     def fun(x):
+        nonlocal evaluations
+        evaluations += 1
         try:
-            return problem.residuals(x)
+            r = problem.residuals(x)
         except RuntimeError:       # the rod solver did not converge at these parameters
             return np.full(int(problem.mask.sum()) * 3, 1.0)
+        if progress is not None:
+            progress(evaluations, max_evaluations,
+                     float(np.sqrt(np.mean(np.sum(r.reshape(-1, 3) ** 2, axis=1)))))
+        return r
 
     try:
         solution = least_squares(fun, x0, jac=lambda x: problem.jacobian(x), bounds=(low, high),
@@ -391,7 +435,8 @@ def _base_predictions(problem: _Problem) -> np.ndarray:
     return problem.predict([problem.base.arm])[0]
 
 
-def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> np.ndarray | None:
+def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int, progress=None,
+                    start: float = 0.0) -> np.ndarray | None:
     """Each point's error under a fit that did not see it (k folds), or None without folds."""
     if not folds:
         return None
@@ -402,7 +447,9 @@ def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int) -> 
         train = _Problem(problem.base, problem.runs, problem.names, problem.pressures,
                          mask=fold != k)
         try:
-            solution = _solve(train, x, max_evaluations=30)    # from the full fit: near
+            solution = _solve(train, x, max_evaluations=30,    # from the full fit: near
+                              progress=_stage(progress, f"held out, fold {k + 1} of {folds}",
+                                              start))
         except CalibrationError:
             solution = None
         tips = train.predict([train.arm(solution.x if solution is not None else x)])[0]

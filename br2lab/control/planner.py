@@ -227,10 +227,13 @@ class Planner:
 
     def __init__(self, model: RodModel, lattice: Lattice | None = None,
                  default_policy: str | None = None, force_policy: bool = False,
-                 policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = ()):
+                 policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = (),
+                 model_warnings: tuple[str, ...] = ()):
         """``policies`` and ``workspaces`` already loaded (evaluation plans with the policy it
-        evaluates, on the workspaces it holds) are used as they are."""
+        evaluates, on the workspaces it holds) are used as they are. ``model_warnings``: why
+        the model is weak (an acknowledged fit's ``fit.warnings``), repeated in every plan."""
         self.model = model
+        self.model_warnings = tuple(model_warnings)
         self.lattice = lattice or Lattice.from_arm(model.arm)
         """None for an arm without one: it plans with method continuous only."""
         self.default_policy = default_policy
@@ -340,7 +343,7 @@ class Planner:
             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
             waypoints=tuple(summaries), steps=tuple(steps),
             meta={"continuous": True} if continuous else {}, tolerance_m=tolerance_m,
-            warnings=_warnings(summaries, tolerance_m))
+            warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
         plan.check_limits(self.model.arm)
         return plan
 
@@ -403,7 +406,7 @@ class Planner:
             load_g=load_g, method="continuous", policy="", model_hash=self.model.hash(),
             lattice_hash="", waypoints=tuple(summaries), steps=tuple(steps),
             meta={"planner": "continuous"}, tolerance_m=tolerance_m,
-            warnings=_warnings(summaries, tolerance_m))
+            warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
         plan.check_limits(arm)
         return plan
 
@@ -434,7 +437,10 @@ class Planner:
             u = new
         command = np.where(u > 0.0, np.round(u + offset + play, 3), 0.0)
         command = np.clip(command, 0.0, limit)
-        tip = splines.tip(u[0], u[1], half)[0]
+        # the model's own tip there, not the splines' (a plan handed back in is predicted by
+        # the model: its figures must be the ones it was planned with)
+        tip = self.model.tip_positions(arm.vector(dict(zip(channels, command)), fill=0.0)[None],
+                                       load_g)[0]
 
         def step(values, i, kind, predicted):
             kpa = arm.vector(dict(zip(channels, values)), fill=0.0)
@@ -477,8 +483,10 @@ class Planner:
 
         Its load, targets and setpoints are kept once validated (any pressures within the
         limits, not only lattice points; steps numbered in order, every waypoint with at least
-        one); every prediction (tips, errors, reachability) is recomputed here, so a report
-        never scores a run against numbers the client made up. Its policy is a policy's name
+        one); every prediction (tips, errors, reachability) is recomputed here, the way ``plan``
+        makes them (along the path on a model with play), so a report never scores a run
+        against numbers the client made up, and a plan handed back keeps its figures and its
+        ``continuous`` and ``tolerance_m``. Its policy is a policy's name
         from the policy folder (never a path: a feedback run would load its weights), and its
         ``policy_hash`` that policy's card's. PlanError names what is wrong.
         """
@@ -529,7 +537,8 @@ class Planner:
             arm.check_pressures(pressures)
         except ValueError as exc:
             raise bad(str(exc)) from None
-        tips = self.model.tip_positions(pressures, load_g)
+        tips = (self.model.tip_path(pressures, load_g) if np.any(arm.plays_kpa)  # as ``plan``
+                else self.model.tip_positions(pressures, load_g))
         ws = self.workspace(load_g)
         mirrored, halves = to_rot1_half(targets)
         nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
@@ -569,8 +578,8 @@ class Planner:
                             policy_hash=policy_hash,
                             model_hash=self.model.hash(), lattice_hash=self.lattice.hash(),
                             waypoints=tuple(summaries), steps=plan_steps,
-                            meta={"adopted": True}, tolerance_m=tolerance_m,
-                            warnings=_warnings(summaries, tolerance_m))
+                            meta=_adopted_meta(data.get("meta")), tolerance_m=tolerance_m,
+                            warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
 
     def _step_pressures(self, i: int, step: Mapping[str, Any]) -> np.ndarray:
         """A handed-in step's pressures (C,): its ``pressures_kpa``, or (a plan of the first
@@ -608,6 +617,14 @@ class Planner:
         tips = ws.tip(idx, half)
         return [PlanStep(step=start + i, waypoint=waypoint, **_kpa_fields(self.model.arm, kpa[i]),
                          predicted_tip_m=_tuple3(tips[i]), kind=kind) for i in range(len(idx))]
+
+
+def _adopted_meta(meta) -> dict[str, Any]:
+    """A handed-in plan's meta: what it was planned with (``continuous``), and that it was
+    handed in; nothing else a client wrote."""
+    kept = {"continuous": True} if isinstance(meta, dict) and meta.get("continuous") is True \
+        else {}
+    return {**kept, "adopted": True}
 
 
 def check_tolerance_m(tolerance_m) -> float:

@@ -128,6 +128,18 @@ def latch_key(latch: Latch | None, faults) -> str | None:
     return hashlib.sha256(";".join(parts).encode()).hexdigest()[:12] if parts else None
 
 
+def _unit_slip(tip, unit: str) -> str:
+    """A reading out of any arm's reach in words: the unit that would put it within a metre
+    of the base, the largest such (mm typed into a cm form reads 3 m: "typed in mm?")."""
+    from_base = float(np.linalg.norm(np.asarray(tip, dtype=float)))
+    fits = [u for u in sorted(UNITS_M, key=UNITS_M.get, reverse=True)
+            if u != unit and READING_BASE_RADIUS_M <= from_base * UNITS_M[u] <= 1.0]
+    if not fits:
+        return "wrong unit?"
+    return (f"wrong unit: typed in {fits[0]} with the unit {unit}? in {fits[0]} it is "
+            f"{from_base * UNITS_M[fits[0]]:.2f} m from the base")
+
+
 class Lab:
     def __init__(self, settings: Settings, store: RunStore | None = None):
         """``store``: the run store, opened already (``br2lab serve`` opens it before the app
@@ -666,7 +678,7 @@ class Lab:
         tip_m = self._reading_m(tip, unit, frame)
         if np.linalg.norm(tip_m) > 1.0:
             raise FieldError("tip", f"is {np.linalg.norm(tip_m):.2f} m from the base; the arm "
-                                    "is 0.31 m long (wrong unit?)")
+                                    f"is 0.31 m long ({_unit_slip(tip, unit)})")
         executor = self.require_rig()
         with self._reading_lock:
             snapshot = executor.snapshot()
@@ -816,7 +828,8 @@ class Lab:
                            settle_s=settle_s, label=label, meta={"model_hash": mf.hash})
 
     def fit_model(self, *, name: str, runs: list[int], params: list[str] | None,
-                  pressures: str, folds: int, base: str | None) -> ModelFile:
+                  pressures: str, folds: int, base: str | None,
+                  acknowledge: bool = False) -> ModelFile:
         """Fit a model to runs of the store and keep it in the data folder's ``models/``; its
         name must be new (a model file is never overwritten: policies are bound to hashes)."""
         key = name.casefold()             # unique whatever the case: some file systems ignore it
@@ -829,7 +842,7 @@ class Lab:
             same = same_name(name, self.model_dirs())    # a file left out of the listing too
             if same:
                 raise RigBusy(f"a model named {same!r} exists already: choose another name")
-            fitted = self._fit(name, runs, params, pressures, folds, base)
+            fitted = self._fit(name, runs, params, pressures, folds, base, acknowledge)
             try:                          # never over a file, whoever wrote it meanwhile
                 save_model(fitted, self.settings.folder() / "models" / f"{name}.json",
                            exclusive=True)
@@ -842,7 +855,7 @@ class Lab:
                                                "runs": runs})
         return fitted
 
-    def _fit(self, name, runs, params, pressures, folds, base) -> ModelFile:
+    def _fit(self, name, runs, params, pressures, folds, base, acknowledge) -> ModelFile:
         try:
             base_model = self.model(base)
         except PlanError as exc:
@@ -856,7 +869,7 @@ class Lab:
                                             self.store.samples(run_id)))
         return self.planning.fit(base_model, data, name=name,
                                  params=tuple(params) if params else None,
-                                 pressures=pressures, folds=folds)
+                                 pressures=pressures, folds=folds, acknowledge=acknowledge)
 
     # -- what the routes read ---------------------------------------------------------------
 

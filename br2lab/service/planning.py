@@ -49,7 +49,9 @@ def make_planner(model, policy: str | None, force_policy: bool,
     if not isinstance(model, ModelFile):
         dirs = [Path(d) for d in directories] if directories else None
         model = load_model(model, directories=dirs)
-    planner = Planner(model.model, default_policy=policy, force_policy=force_policy)
+    planner = Planner(model.model, default_policy=policy, force_policy=force_policy,
+                      model_warnings=tuple(f"model {model.name}: {w}"
+                                           for w in (model.fit or {}).get("warnings", ())))
     if planner.lattice is None:            # continuous plans only: their starts at 0 g
         planner.sampled(0.0)
         return planner
@@ -135,9 +137,9 @@ def _fit(planners: Planners, base, runs, kwargs):
 
 
 def _estimate_load(planners: Planners, model, data):
-    from br2lab.control.load import estimate_load
+    from br2lab.control.load import estimate_load, model_error_m
 
-    return estimate_load(model.model, data)
+    return estimate_load(model.model, data, model_error_m(model))
 
 
 def _backbone(planners: Planners, model_file, kpa: dict, load_g: float) -> list:
