@@ -35,6 +35,13 @@ __all__ = ["Digitizer", "DigitizerDisconnected", "DigitizerError", "DigitizerInf
            "ManualDigitizer", "MicroScribeDigitizer", "SimDigitizer", "TipSample"]
 
 
+DIGITIZER_FAULTS = ("silent", "garbage")
+"""The faults the simulated digitizer takes (``SimDigitizer.inject``)."""
+
+GARBAGE_M = 5.0
+"""A garbage reading lies anywhere within this many metres of the base, per axis."""
+
+
 class DigitizerError(RuntimeError):
     """A digitizer that answered wrongly (bad packet, wrong product, protocol breach)."""
 
@@ -131,11 +138,15 @@ class SimDigitizer:
 
     The load: ``true_load_g`` pins what really hangs on the tip; None (the default) carries the
     load each run plans for (``carry``), so a 6 g run is measured on an arm carrying 6 g.
+
+    ``inject`` rehearses a knocked cable (``silent``: each read waits ``timeout_s`` and raises
+    ``DigitizerDisconnected``, as the MicroScribe driver does) or a corrupted stream
+    (``garbage``: tips metres away from any arm, ``GARBAGE_M``) for a while.
     """
 
     def __init__(self, regulator, model, *, true_load_g: float | None = None,
                  noise_m: float = 0.0003, offset_m: Sequence[float] = (0.0, 0.0, 0.0),
-                 seed: int = 0):
+                 seed: int = 0, timeout_s: float = 1.0):
         if true_load_g is not None:
             _check_load(true_load_g, "true_load_g")
         if not (math.isfinite(noise_m) and noise_m >= 0):
@@ -154,6 +165,23 @@ class SimDigitizer:
         self._seq = 0
         self._held = np.zeros(len(model.arm.channel_names))   # the play's state (kPa)
         self._tables: dict = {}
+        self.timeout_s = float(timeout_s)
+        self._faults: list[tuple[str, float, float]] = []     # (kind, start, end), monotonic
+
+    def inject(self, kind: str, *, after_s: float = 0.0, duration_s: float = 1.0) -> None:
+        """From ``after_s`` from now, for ``duration_s``: ``silent`` or ``garbage`` reads."""
+        if kind not in DIGITIZER_FAULTS:
+            raise ValueError(f"kind: {kind!r} is not a simulated digitizer fault (one of "
+                             f"{', '.join(DIGITIZER_FAULTS)})")
+        if not (after_s >= 0 and duration_s > 0):
+            raise ValueError(f"after_s must be >= 0 and duration_s > 0, got {after_s}, "
+                             f"{duration_s}")
+        start = time.monotonic() + after_s
+        self._faults.append((kind, start, start + duration_s))
+
+    def _fault_now(self) -> str | None:
+        now = time.monotonic()
+        return next((kind for kind, start, end in self._faults if start <= now < end), None)
 
     def connect(self) -> DigitizerInfo:
         self._splines(self.true_load_g)   # tabulate now, not during the first run's first step
@@ -216,6 +244,11 @@ class SimDigitizer:
         return self._tables["splines"]
 
     def read(self) -> TipSample:
+        fault = self._fault_now()
+        if fault == "silent":
+            time.sleep(self.timeout_s)
+            raise DigitizerDisconnected(f"simulated digitizer: no answer within "
+                                        f"{self.timeout_s:g} s")
         reading = self.regulator.read()
         truth = self._true_kpa() or reading.kpa
         names = self.model.arm.channel_names
@@ -224,6 +257,8 @@ class SimDigitizer:
         tip = self.tip_at(dict(zip(names, self._held))) + self.offset_m
         if self.noise_m:
             tip = tip + self._rng.normal(0.0, self.noise_m, 3)
+        if fault == "garbage":
+            tip = self._rng.uniform(-GARBAGE_M, GARBAGE_M, 3)
         self._seq += 1
         return TipSample(tip_m=tuple(float(x) for x in tip), t_host_s=time.monotonic(),
                          seq=self._seq, frame="base", source="sim",

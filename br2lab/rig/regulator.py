@@ -47,7 +47,7 @@ _LINK = TransportSpec()
 __all__ = ["Applied", "BridgeClient", "BridgeError", "BridgeInfo", "BridgeLostError",
            "BridgeProtocolError", "BridgeRestartedError", "Fault", "LimitError",
            "PressureReading", "Regulator", "RegulatorStatus", "RigError", "SerialRegulator",
-           "SimRegulator", "VentFailedError", "ZmqRegulator"]
+           "SIM_FAULTS", "SimRegulator", "VentFailedError", "ZmqRegulator"]
 
 
 # -- errors -----------------------------------------------------------------------------------
@@ -91,6 +91,9 @@ class VentFailedError(BridgeError):
 
 
 VENT_OPS = ("vent", "estop", "clear")
+
+SIM_FAULTS = ("supply_drop", "stuck_channel", "bridge_reboot", "link_stall")
+"""The faults the simulated rig takes (``SimRegulator.inject``)."""
 
 ESTOP_RETRY_BARE = (wire.ErrorCode.MALFORMED, wire.ErrorCode.BAD_FIELD, wire.ErrorCode.OVERSIZE)
 """Refusals of an ``estop`` that are about its fields: it is sent again with none."""
@@ -152,6 +155,7 @@ class PressureReading:
     commanded_kpa: dict[str, float]
     t_bridge_s: float
     t_host_s: float
+    supply_kpa: float | None = None  # the air supply, where the bridge has a sensor on it
 
 
 @dataclass(frozen=True)
@@ -171,6 +175,7 @@ class RegulatorStatus:
     t_host_s: float
     link_ok: bool = True
     vent_pending: bool = False       # a vent the DAC refused, being retried by the bridge
+    supply_kpa: float | None = None  # the air supply (None: no sensor, or an older bridge)
 
 
 @runtime_checkable
@@ -375,16 +380,43 @@ class _SerialLink:
 
 
 class _InProcessLink:
-    """Encoded JSON bytes into an in-process bridge (no socket, same messages)."""
+    """Encoded JSON bytes into an in-process bridge (no socket, same messages).
 
-    def __init__(self, server, endpoint: str = "inproc://sim"):
+    It can stall like a network link (``stall``): a request sent meanwhile waits for the stall
+    to end, within the ZeroMQ link's budget (``request_timeout_s`` x (``retries`` + 1)); past
+    that budget it is lost (``BridgeLostError``), as the Lazy Pirate host declares it."""
+
+    def __init__(self, server, endpoint: str = "inproc://sim", *,
+                 request_timeout_s: float = _LINK.request_timeout_s, retries: int = _LINK.retries,
+                 before=None):
         self.server = server
         self.endpoint = endpoint
+        self.budget_s = request_timeout_s * (retries + 1)
+        self.before = before          # called before each exchange (the twin's timed faults)
+        self._stalls: list[tuple[float, float]] = []   # (start, end), host monotonic clock
+
+    def stall(self, start: float, duration_s: float) -> None:
+        """No message crosses the link over [start, start + duration_s) (monotonic clock)."""
+        self._stalls.append((start, start + duration_s))
+
+    def _wait_out_stall(self, request: dict) -> None:
+        now = time.monotonic()
+        end = max([e for s, e in self._stalls if s <= now < e], default=None)
+        if end is None:
+            return
+        if end - now > self.budget_s:
+            time.sleep(self.budget_s)
+            raise BridgeLostError(f"bridge at {self.endpoint} did not answer within "
+                                  f"{self.budget_s:.2f} s (link stalled, op {request.get('op')})")
+        time.sleep(end - now)
 
     def open(self) -> None:
         pass
 
     def exchange(self, request: dict) -> dict:
+        self._wait_out_stall(request)
+        if self.before is not None:
+            self.before()
         data = self.server.request_json(wire.encode_json(request))
         try:
             return wire.decode_json(data, max_bytes=wire.MAX_REPLY_BYTES)
@@ -538,7 +570,8 @@ class BridgeClient:
     def read(self) -> PressureReading:
         s = self.status()
         return PressureReading(kpa=s.measured_kpa, commanded_kpa=s.applied_kpa,
-                               t_bridge_s=s.t_bridge_s, t_host_s=s.t_host_s)
+                               t_bridge_s=s.t_bridge_s, t_host_s=s.t_host_s,
+                               supply_kpa=s.supply_kpa)
 
     def heartbeat(self) -> None:
         self._call("heartbeat")
@@ -602,7 +635,8 @@ class BridgeClient:
             faults=faults, heartbeat_age_s=reply.get("heartbeat_age_s"),
             last_seq=int(reply.get("last_seq", 0)), t_bridge_s=reply["t_ms"] / 1000.0,
             t_host_s=t1, link_ok=self._lost is None,
-            vent_pending=bool(reply.get("vent_pending", False)))
+            vent_pending=bool(reply.get("vent_pending", False)),
+            supply_kpa=None if reply.get("supply_kpa") is None else float(reply["supply_kpa"]))
 
     def bridge_time_s(self) -> float:
         """The host's estimate of the bridge's monotonic clock now."""
@@ -724,7 +758,8 @@ class SimRegulator(BridgeClient):
     calibration spec (default nominal). ``twin`` is the rig file's ``[sim]`` table (a
     ``SimSpec``: time constant, hysteresis, noise, static error, seed, watchdog); keyword
     arguments named as its fields change those fields (``SimRegulator(noise_kpa=0.0)``).
-    ``backend`` and ``core`` are exposed for tests.
+    ``backend`` and ``core`` are exposed for tests; ``inject`` schedules the faults a lab
+    brings (``SIM_FAULTS``).
     """
 
     def __init__(self, *, twin: SimSpec | None = None, limits: ChannelLimits | None = None,
@@ -751,12 +786,15 @@ class SimRegulator(BridgeClient):
         self.backend = SimBackend([c.name for c in channels],
                                   {c.name: c.volts_max for c in channels}, tau_s=twin.tau_s,
                                   hysteresis_kpa=twin.hysteresis_kpa, noise_kpa=twin.noise_kpa,
-                                  accuracy_fs=twin.accuracy_fs, seed=twin.seed)
+                                  accuracy_fs=twin.accuracy_fs, seed=twin.seed,
+                                  supply_kpa=twin.supply_kpa)
+        self._log_path = log_path
         self.core = BridgeCore(config, self.backend, log=SetpointLog(log_path))
         self.server = InProcessServer(self.core)
         self.server.start()  # boots vented, as the bridge process does before it listens
         self.server.pause()  # the ticker (watchdog, ramps) runs while a host is connected
-        super().__init__(_InProcessLink(self.server), limits=limits,
+        self._reboots: list[float] = []                   # when the bridge restarts (monotonic)
+        super().__init__(_InProcessLink(self.server, before=self._due_reboots), limits=limits,
                          heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
                          expected_cal_id=expected_cal_id)
 
@@ -775,3 +813,41 @@ class SimRegulator(BridgeClient):
         """Close and stop the in-process bridge (it vents, as the process does on exit)."""
         self.close()
         self.server.stop()
+
+    def inject(self, kind: str, *, after_s: float = 0.0, duration_s: float = 1.0,
+               channel: str | None = None, kpa: float = 0.0) -> None:
+        """Schedule a fault ``after_s`` from now (``SIM_FAULTS``): ``supply_drop`` (the supply
+        at ``kpa`` for ``duration_s``), ``stuck_channel`` (``channel`` stops following for
+        ``duration_s``), ``bridge_reboot`` (a new bridge process: vented, disarmed, a new boot
+        id), ``link_stall`` (no message crosses for ``duration_s``)."""
+        if kind not in SIM_FAULTS:
+            raise ValueError(f"kind: {kind!r} is not a simulated fault (one of "
+                             f"{', '.join(SIM_FAULTS)})")
+        if not (after_s >= 0 and duration_s > 0):
+            raise ValueError(f"after_s must be >= 0 and duration_s > 0, got {after_s}, "
+                             f"{duration_s}")
+        start = time.monotonic() + after_s
+        if kind == "supply_drop":
+            self.backend.drop_supply(start, duration_s, kpa)
+        elif kind == "stuck_channel":
+            self.backend.stick(channel, start, duration_s)
+        elif kind == "bridge_reboot":
+            self._reboots.append(start)
+        else:
+            self._link.stall(start, duration_s)
+
+    def _due_reboots(self) -> None:
+        """Restart the in-process bridge if a reboot fell due: the old core shuts down (vents),
+        a new one boots with a new boot id and sequence 0, as after a power cycle."""
+        now = time.monotonic()
+        if not any(t <= now for t in self._reboots):
+            return
+        from br2bridge.core import BridgeCore, SetpointLog
+
+        self._reboots = [t for t in self._reboots if t > now]
+        with self.server.lock:
+            old = self.core
+            old.shutdown("reboot")
+            self.core = BridgeCore(old.config, self.backend, log=SetpointLog(self._log_path))
+            self.core.start()
+            self.server.core = self.core

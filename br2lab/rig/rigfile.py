@@ -182,6 +182,8 @@ class SimSpec(_Table):
     seed: int = Field(0, ge=0)
     heartbeat_timeout_s: Seconds = Field(1.0, ge=0.05, le=60)
     """the in-process bridge's watchdog"""
+    supply_kpa: float = Field(600.0, allow_inf_nan=False, ge=0, le=1000)
+    """the air supply the regulators share (the ITV0050 takes up to 1.0 MPa)"""
 
 
 def _mstip(d: Any) -> tuple[float, float, float]:

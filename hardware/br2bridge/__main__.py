@@ -43,8 +43,8 @@ CONFIG_KEYS = {"format", "channels", "heartbeat_timeout_s", "backend", "sim", "n
                "pub", "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority",
                "allow_nominal_calibration"}
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
-SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed"}
-NIFPGA_KEYS = {"bitfile", "resource"}
+SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed", "supply_kpa"}
+NIFPGA_KEYS = {"bitfile", "resource", "supply", "supply_full_scale_kpa"}
 
 
 _TERMINATING_SIGNAL_NAMES = (

@@ -291,10 +291,13 @@ class BridgeCore:
 
     def _op_status(self, req, now):
         measured = self.backend.read_kpa(now)
+        read_supply = getattr(self.backend, "read_supply_kpa", None)
+        supply = None if read_supply is None else read_supply(now)
         age = None if self.last_hb is None else round(now - self.last_hb, 6)
         return self._ok(req, now, last_seq=self.last_seq, target_kpa=dict(self._target),
                         applied_kpa=dict(self._applied), volts=dict(self._volts),
                         measured_kpa=measured if measured is not None else {},
+                        supply_kpa=None if supply is None else round(supply, 3),
                         heartbeat_age_s=age, faults=list(self.faults),
                         vent_pending=self.vent_pending, log_errors=self.log_errors)
 

@@ -129,7 +129,8 @@ REPLY_FIELDS = {
     "max_message_bytes": INT, "max_reply_bytes": INT, "last_seq": INT,
     # set / status
     "seq": INT, "duplicate": BOOL, "target_kpa": MAP, "applied_kpa": MAP, "volts": MAP,
-    "measured_kpa": MAP, "heartbeat_age_s": OPT_FLOAT, "faults": FAULTS,
+    "measured_kpa": MAP, "supply_kpa": OPT_FLOAT, "heartbeat_age_s": OPT_FLOAT,
+    "faults": FAULTS,
     "vent_pending": BOOL, "log_errors": INT, "faults_truncated": BOOL,
 }
 
