@@ -264,6 +264,51 @@ class RunSpec(_Table):
     sample_rate_hz: float = Field(50.0, allow_inf_nan=False, ge=0.1, le=1000.0)
 
 
+SUSPENDER_WATCHES = ("setpoint", "supply", "digitizer", "bridge")
+"""What a suspender can watch: a channel short of its setpoint (kPa), the supply (kPa), the
+digitizer's tip distance from the base (m; silent counts as infinitely far), a bridge reboot."""
+
+FLOOR_WATCHES = ("supply",)
+"""Watches whose reading is bad when *below* ``suspend`` (the others: above it)."""
+
+
+class SuspenderSpec(_Table):
+    """One ``[[suspenders]]`` entry (bluesky's SuspendFloor/SuspendCeil): a run is suspended
+    once ``watch`` is past ``suspend`` for ``hold_s``, and resumes by itself once it is back past
+    ``resume`` (hysteresis: on the safe side of ``suspend``) for ``sleep_s``, from the start of
+    the waypoint it was taking, approached from below. ``bridge`` takes no thresholds."""
+
+    watch: Literal["setpoint", "supply", "digitizer", "bridge"]
+    suspend: float | None = Field(None, allow_inf_nan=False, ge=0)
+    """setpoint: kPa short of the command (above); supply: kPa (below); digitizer: m (above)"""
+    resume: float | None = Field(None, allow_inf_nan=False, ge=0)
+    """the band's other edge; default ``suspend``"""
+    hold_s: Seconds = Field(0.0, ge=0.0, le=60.0)
+    sleep_s: Seconds = Field(1.0, ge=0.0, le=600.0)
+    while_suspended: Literal["hold", "vent"] = "hold"
+
+    @model_validator(mode="after")
+    def _band(self) -> SuspenderSpec:
+        if self.watch == "bridge":
+            if self.suspend is not None or self.resume is not None:
+                raise ValueError("a bridge suspender watches the boot id: no suspend or resume")
+            return self
+        if self.suspend is None:
+            raise ValueError(f"suspend: a {self.watch} suspender needs its threshold")
+        resume = self.suspend if self.resume is None else self.resume
+        floor = self.watch in FLOOR_WATCHES
+        if (resume < self.suspend) if floor else (resume > self.suspend):
+            raise ValueError(f"resume = {resume:g} must be {'>=' if floor else '<='} suspend = "
+                             f"{self.suspend:g} (a {self.watch} suspender suspends "
+                             f"{'below' if floor else 'above'} it)")
+        return self
+
+    @property
+    def resume_at(self) -> float | None:
+        """The band's resume edge: ``resume``, or ``suspend`` when none is given."""
+        return self.suspend if self.resume is None else self.resume
+
+
 class ArmSpec(BaseModel):
     """The simulated arm's truth (the sim digitizer only): ``random = SEED`` draws an arm
     (``br2lab.physics.arms``) around the model's arm's own description, and any of its
@@ -349,6 +394,7 @@ class RigConfig(_Table):
     run: RunSpec = Field(default_factory=RunSpec)
     arm: ArmSpec | None = None
     calibration: CalibrationSpec = Field(default_factory=CalibrationSpec)
+    suspenders: tuple[SuspenderSpec, ...] = ()
     source: str = "<default sim rig>"
 
     @model_validator(mode="before")
@@ -369,6 +415,16 @@ class RigConfig(_Table):
         channels = [({"name": name, "limit_kpa": MAX_KPA[name]} | ch) if isinstance(ch, dict)
                     else ch for name, ch in table.items()]
         return data | {"channels": tuple(channels)}
+
+    @field_validator("suspenders", mode="before")
+    @classmethod
+    def _suspender_list(cls, value: Any) -> Any:
+        """``[[suspenders]]`` is a TOML array of tables."""
+        if isinstance(value, list):
+            return tuple(value)
+        if not isinstance(value, tuple):
+            raise ValueError("must be an array of [[suspenders]] tables")
+        return value
 
     @field_validator("format")
     @classmethod

@@ -11,7 +11,8 @@ sent, from 0 (for an open-loop run, the plan's step numbers).
 
 States (``Executor.state``)::
 
-    idle -> running <-> paused
+    idle -> running <-> paused          (the operator's)
+               |  <-> suspended      (a suspender tripped: rewinds and measures again)
                |-> aborting -> failed (reason "aborted: ...")
                |-> done      (every step applied; regulators vented)
                |-> failed    (any error, a lost bridge included: vented, reason stored)
@@ -28,6 +29,15 @@ ends it (the bridge refusing a set with ``FAULTED`` after the vent, a lost link,
 itself) ends it ``estopped``: its thread waits for ``estop`` and stores that outcome with its
 reason, so the e-stop's record always comes before the run's end. Were the executor told only
 after the vent, a set refused by the vented bridge would end the run ``failed`` first.
+
+Suspenders (the rig file's ``[[suspenders]]``, ``br2lab.runs.suspenders``) are read while a
+waypoint is measured: the supply and the digitizer at every sample, the setpoint's shortfall
+once the window has settled (before the sample is stored, so no tip is kept at a pose the arm
+did not reach), a bridge reboot whenever it shows. A tripped one suspends the run (stored as
+``suspended`` with its reason, an event ``suspended``), holds the last setpoint or vents, waits
+until every tripped one has cleared for its sleep, then rewinds: the waypoint's channels to
+0 kPa, settle, the setpoint again (approached from below, as the FREEs' play wants), and the
+measurement is taken again (event ``resumed``). An e-stop ends a suspended run at once.
 """
 
 from __future__ import annotations
@@ -40,12 +50,18 @@ from collections import deque
 import numpy as np
 
 from br2lab.control.controllers import Controller, Measurement, Setpoint
+from br2lab.rig.digitizer import DigitizerError
+from br2lab.rig.regulator import BridgeRestartedError, RigError
 from br2lab.runs.store import RunStore, StoreFault
+from br2lab.runs.suspenders import Suspender
 
 log = logging.getLogger("br2lab.runs.executor")
 
-EXECUTOR_STATES = ("idle", "running", "paused", "aborting", "estopping", "done", "failed",
-                   "faulted")
+EXECUTOR_STATES = ("idle", "running", "paused", "suspended", "aborting", "estopping", "done",
+                   "failed", "faulted")
+
+SUSPENDED_POLL_S = 0.1
+"""How often a suspended run reads what suspended it."""
 
 ESTOP_RECORD_WAIT_S = 30.0
 """How long a run ended by an e-stop waits for ``estop`` (the e-stop recorded) before storing
@@ -60,13 +76,18 @@ class _Stop(Exception):
     """Raised inside the run loop when abort or e-stop was requested."""
 
 
+class _Suspend(Exception):
+    """Raised inside a waypoint's measurement when a suspender tripped (its reason)."""
+
+
 class Executor:
     """Runs one plan at a time on a connected regulator (and digitizer, if any)."""
 
     def __init__(self, regulator, digitizer, store: RunStore, *, settle_s: float,
                  samples_per_step: int, sample_rate_hz: float, manual: bool = False,
-                 manual_timeout_s: float | None = None):
-        """The timing is the rig file's ``[run]`` table (``RunSpec``), where its defaults are."""
+                 manual_timeout_s: float | None = None, suspenders=()):
+        """The timing is the rig file's ``[run]`` table (``RunSpec``), where its defaults are;
+        ``suspenders`` its ``[[suspenders]]`` (``SuspenderSpec``s)."""
         if not (settle_s >= 0 and np.isfinite(settle_s)):
             raise ValueError(f"settle_s must be >= 0, got {settle_s}")
         if samples_per_step < 1:
@@ -81,6 +102,8 @@ class Executor:
         self.sample_rate_hz = float(sample_rate_hz)
         self.manual = manual
         self.manual_timeout_s = manual_timeout_s
+        self._suspenders = [Suspender(spec) for spec in suspenders]
+        self._suspension: str | None = None            # why the run is suspended now
         self._cond = threading.Condition()
         self._state = "idle"
         self._run_id: int | None = None
@@ -106,11 +129,12 @@ class Executor:
 
     @property
     def busy(self) -> bool:
-        return self._state in ("running", "paused", "aborting", "estopping")
+        return self._state in ("running", "paused", "suspended", "aborting", "estopping")
 
     def snapshot(self) -> dict:
         with self._cond:
             return {"state": self._state, "run_id": self._run_id, "step": self._step,
+                    "suspended": self._suspension,
                     "awaiting_sample": None if self._awaiting is None else
                     {"step": self._awaiting[0], "waypoint": self._awaiting[1]}}
 
@@ -126,7 +150,9 @@ class Executor:
             self.store.set_state(run_id, "running")   # before the thread: an abort comes after
             self._state, self._run_id, self._step = "running", run_id, None
             self._paused, self._stop_reason, self._awaiting = False, None, None
-            self._estop_pending = None
+            self._estop_pending, self._suspension = None, None
+            for suspender in self._suspenders:
+                suspender.reset()
             self._waypoint_of, self._typed = {}, {}
             self._thread = threading.Thread(target=self._run, args=(run_id, controller),
                                             name=f"run-{run_id}", daemon=True)
@@ -259,6 +285,7 @@ class Executor:
 
     def _run(self, run_id: int, controller: Controller) -> None:
         try:
+            self._check_watchable()
             self.regulator.arm()
             setpoint, step = controller.first(), 0
             while setpoint is not None:
@@ -271,11 +298,14 @@ class Executor:
                     run_id, step=step, waypoint=setpoint.waypoint, bend_kpa=kpa["bend"],
                     rot1_kpa=kpa["rot1"], rot2_kpa=kpa["rot2"], kind=setpoint.kind,
                     plan_step=setpoint.plan_step)
-                applied = self.regulator.set(kpa)
+                try:
+                    applied = self.regulator.set(kpa)
+                except BridgeRestartedError as exc:
+                    applied = self._wait_out(run_id, step, setpoint, kpa, self._tripped_by(exc))
                 self.store.confirm_setpoint(sent, {
                     "seq": applied.seq, "applied_kpa": applied.applied_kpa,
                     "rtt_ms": round(applied.rtt_s * 1000.0, 3), "t_host_s": applied.t_host_s})
-                measurement = self._measure(run_id, step, setpoint)
+                measurement = self._take(run_id, step, setpoint, kpa)
                 setpoint, step = controller.next(setpoint, measurement), step + 1
             self._check(run_id)
             self.regulator.vent()
@@ -286,6 +316,110 @@ class Executor:
         except Exception as exc:  # noqa: BLE001 - any failure must vent and be recorded
             self._vent_quietly()
             self._finish(run_id, "failed", self._stop_reason or f"{type(exc).__name__}: {exc}")
+
+    # -- suspenders ---------------------------------------------------------------------------
+
+    def _watching(self, watch: str) -> list[Suspender]:
+        return [s for s in self._suspenders if s.watch == watch]
+
+    def _check_watchable(self) -> None:
+        """A suspender on a reading this rig does not give would never trip: refuse the run."""
+        if self._watching("supply") and self.regulator.read().supply_kpa is None:
+            raise RuntimeError("suspenders: a supply suspender needs the bridge's supply_kpa, "
+                               "and this bridge reports none (no sensor wired, or a bridge "
+                               "before 0.4: hardware/PROTOCOL.md section 10.1)")
+        if self._watching("digitizer") and (self.digitizer is None or self.manual):
+            raise RuntimeError("suspenders: a digitizer suspender needs a digitizer that is "
+                               "sampled (this rig has none, or it is typed in)")
+
+    def _observe(self, watch: str, value: float) -> None:
+        """Feed one reading to the suspenders on ``watch``; _Suspend if one tripped."""
+        now = time.monotonic()
+        for suspender in self._watching(watch):
+            if suspender.observe(value, now):
+                raise _Suspend(suspender.reason)
+
+    def _tripped_by(self, exc: BridgeRestartedError) -> str:
+        """The reason a bridge reboot suspends the run; without a bridge suspender it fails."""
+        try:
+            self._observe("bridge", 1.0)
+        except _Suspend as suspension:
+            return str(suspension)
+        raise exc
+
+    def _shortfall(self, applied: dict, measured: dict) -> float:
+        """How far the channel furthest from its setpoint is short of it, kPa."""
+        return max([applied[ch] - measured.get(ch, 0.0) for ch in applied], default=0.0)
+
+    def _take(self, run_id: int, step: int, setpoint: Setpoint, kpa: dict) -> Measurement | None:
+        """Settle and measure; while a suspender trips, wait it out and take the waypoint
+        again from below."""
+        while True:
+            try:
+                try:
+                    return self._measure(run_id, step, setpoint)
+                except BridgeRestartedError as exc:
+                    raise _Suspend(self._tripped_by(exc)) from exc
+            except _Suspend as suspension:
+                self._wait_out(run_id, step, setpoint, kpa, str(suspension))
+
+    def _wait_out(self, run_id: int, step: int, setpoint: Setpoint, kpa: dict, reason: str):
+        """Suspended: hold or vent, read what tripped until it has cleared for its sleep, then
+        rewind (channels to 0 kPa, settle, the setpoint again). Returns that set's Applied."""
+        tripped = [s for s in self._suspenders if s.reason is not None]
+        t0 = time.monotonic()
+        with self._cond:
+            self._state, self._suspension = "suspended", reason
+        self.store.set_state(run_id, "suspended", reason)
+        self.store.record_event(run_id, "suspended", {"step": step, "waypoint": setpoint.waypoint,
+                                                      "reason": reason})
+        vented = any(s.spec.while_suspended == "vent" for s in tripped)
+        if vented:
+            self._vent_quietly()
+        while not all(s.cleared(time.monotonic()) for s in tripped):
+            self._sleep(SUSPENDED_POLL_S)
+            with self._cond:
+                if self._stopping():
+                    raise _Stop(self._stop_reason or f"e-stop: {self._estop_pending}")
+            self._read_while_suspended(tripped)
+        for suspender in tripped:
+            suspender.reset()
+        if vented or any(s.watch == "bridge" for s in tripped):
+            self.regulator.arm()
+        self.regulator.set({ch: 0.0 for ch in kpa})
+        self._sleep(self.settle_s)
+        self._check(run_id)
+        applied = self.regulator.set(kpa)
+        self.store.record_event(run_id, "resumed", {
+            "step": step, "waypoint": setpoint.waypoint, "reason": reason,
+            "suspended_s": round(time.monotonic() - t0, 3)})
+        with self._cond:
+            self._suspension = None
+            if not self._stopping():
+                self._state = "running"
+        self.store.set_state(run_id, "running")
+        return applied
+
+    def _read_while_suspended(self, tripped: list[Suspender]) -> None:
+        """One reading of each tripped suspender's signal (a reboot: connect again)."""
+        now = time.monotonic()
+        for suspender in tripped:
+            if suspender.watch == "bridge":
+                if self.regulator.lost is not None:
+                    try:
+                        self.regulator.connect()
+                    except RigError as exc:
+                        log.info("bridge not back yet: %s", exc)
+                suspender.observe(0.0 if self.regulator.lost is None else 1.0, now)
+            elif suspender.watch == "digitizer":
+                try:
+                    suspender.observe(float(np.linalg.norm(self.digitizer.read().tip_m)), now)
+                except DigitizerError:
+                    suspender.observe(float("inf"), now)
+            else:
+                reading = self.regulator.read()
+                suspender.observe(reading.supply_kpa if suspender.watch == "supply" else
+                                  self._shortfall(reading.commanded_kpa, reading.kpa), now)
 
     def _allowed(self, kpa: dict[str, float]) -> dict[str, float]:
         """What any controller's setpoint must be before it is stored and sent: within the
@@ -323,10 +457,19 @@ class Executor:
         period = 1.0 / self.sample_rate_hz
         end = time.monotonic() + self.settle_s
         while True:
-            sample = self.digitizer.read()
+            try:
+                sample = self.digitizer.read()
+            except DigitizerError:
+                if not self._watching("digitizer"):
+                    raise
+                self._observe("digitizer", float("inf"))
+                continue                # silent, not yet for its hold time: read again
             if sample.frame != "base":
                 raise RuntimeError("the digitizer reports tips in its own frame: register it to "
                                    "the arm's base first (br2lab rig register)")
+            self._observe("digitizer", float(np.linalg.norm(sample.tip_m)))
+            if self._watching("supply"):
+                self._observe("supply", self.regulator.read().supply_kpa)
             window.append(sample.tip_m)
             now = time.monotonic()
             if now >= end:
@@ -336,6 +479,7 @@ class Executor:
         self._check(run_id)         # a reading taken after an e-stop is not this step's tip
         tip = tuple(float(v) for v in np.mean(np.asarray(window), axis=0))
         applied, measured = self._pressures()
+        self._observe("setpoint", self._shortfall(applied, measured))
         self.store.record_sample(run_id, step=step, waypoint=waypoint, tip_m=tip,
                                  source=sample.source, n_averaged=len(window), raw=list(window),
                                  applied_kpa=applied, measured_kpa=measured)

@@ -54,7 +54,7 @@ from typing import Any
 
 log = logging.getLogger("br2lab.runs.store")
 
-LIVE_STATES = ("running", "paused", "aborting")
+LIVE_STATES = ("running", "paused", "suspended", "aborting")
 """Run states that hold the rig."""
 
 END_STATES = ("done", "aborted", "estopped", "failed", "interrupted")

@@ -218,7 +218,8 @@ class Lab:
             executor = Executor(self.regulator, None if manual else self.digitizer,
                                 self.store, settle_s=self.settle_s,
                                 samples_per_step=self.rig.run.samples_per_step,
-                                sample_rate_hz=self.rig.run.sample_rate_hz, manual=manual)
+                                sample_rate_hz=self.rig.run.sample_rate_hz, manual=manual,
+                                suspenders=self.rig.suspenders)
             with self._latch_lock:     # an e-stop latches either this executor or the old one
                 self.executor = executor
                 if self._latch is not None:   # the latch outlives a lost or restarted bridge
