@@ -238,8 +238,8 @@ class Client:
     def abort(self, run_id: int) -> dict:
         return self._call("POST", f"/runs/{run_id}/abort")
 
-    def pause(self, run_id: int) -> dict:
-        return self._call("POST", f"/runs/{run_id}/pause")
+    def pause(self, run_id: int, reason: str = "") -> dict:
+        return self._call("POST", f"/runs/{run_id}/pause", json={"reason": reason})
 
     def resume(self, run_id: int) -> dict:
         return self._call("POST", f"/runs/{run_id}/resume")

@@ -110,6 +110,7 @@ class Executor:
         self._step: int | None = None
         self._awaiting: tuple[int, int] | None = None   # (step, waypoint) waiting for a reading
         self._paused = False
+        self._pause_reason = ""
         self._stop_reason: str | None = None
         self._estop_pending: str | None = None        # an e-stop begun, not yet recorded
         self._faulted = False
@@ -164,10 +165,11 @@ class Executor:
             raise RuntimeError(f"run {run_id} is not live (the executor is {self._state}"
                                + (f" with run {self._run_id})" if self._run_id else ")"))
 
-    def pause(self, run_id: int) -> None:
+    def pause(self, run_id: int, reason: str = "") -> None:
+        """The operator's pause, stored with its reason (a state apart from a suspension)."""
         with self._cond:
             self._require_run(run_id)
-            self._paused = True
+            self._paused, self._pause_reason = True, reason or "by the operator"
             self._cond.notify_all()
 
     def resume(self, run_id: int) -> None:
@@ -269,7 +271,7 @@ class Executor:
         with self._cond:
             if self._paused and not self._stopping():
                 self._state = "paused"
-                self.store.set_state(run_id, "paused")
+                self.store.set_state(run_id, "paused", self._pause_reason)
                 while self._paused and not self._stopping():
                     self._cond.wait(0.5)
                 if not self._stopping():

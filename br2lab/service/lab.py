@@ -637,11 +637,13 @@ class Lab:
         if latch is not None:
             raise RigBusy(f"the rig is faulted (e-stop: {latch.reason}): clear the fault first")
 
-    def control(self, run_id: int, action: str) -> dict[str, Any]:
-        """``abort``, ``pause`` or ``resume`` the live run ``run_id``."""
+    def control(self, run_id: int, action: str, reason: str = "") -> dict[str, Any]:
+        """``abort``, ``pause`` (with the operator's ``reason``) or ``resume`` the live run."""
         self.store.get_run(run_id)   # RunNotFound (404) first
         executor = self.require_rig()
-        act = {"abort": executor.abort, "pause": executor.pause, "resume": executor.resume}[action]
+        act = {"abort": executor.abort,
+               "pause": lambda run: executor.pause(run, clean_reason(reason)),
+               "resume": executor.resume}[action]
         try:
             act(run_id)
         except RuntimeError as exc:

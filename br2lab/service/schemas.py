@@ -224,6 +224,10 @@ class ModelCard(_Open):
     in_use: bool = False
 
 
+class PauseRequest(_Strict):
+    reason: str = Field("", max_length=200, description="why the operator paused the run")
+
+
 class SampleRequest(_Strict):
     tip: Annotated[list[Finite], Field(min_length=3, max_length=3)] = Field(
         description="the measured tip [x, y, z] in `unit`, base frame (Z up)")

@@ -149,6 +149,22 @@ def test_pause_and_resume(client):
     assert client.post(f"/runs/{run_id}/pause", headers=AUTH).status_code == 409
 
 
+def test_the_operators_pause_takes_a_reason_and_shows_it_apart(client):
+    run_id = start_run(client, settle_s=0.05)
+    too_long = client.post(f"/runs/{run_id}/pause", json={"reason": "x" * 201}, headers=AUTH)
+    assert too_long.status_code == 422 and too_long.json()["detail"][0]["loc"][-1] == "reason"
+    reply = client.post(f"/runs/{run_id}/pause", json={"reason": "hanging the 6 g load"},
+                        headers=AUTH)
+    assert reply.status_code == 200
+    run = wait_state(client, run_id, ("paused",))
+    assert run["reason"] == "hanging the 6 g load"
+    assert client.post(f"/runs/{run_id}/resume", headers=AUTH).status_code == 200
+    assert wait_state(client, run_id, ("done", "failed"))["state"] == "done"
+    paused = [d["reason"] for _, k, d in read_events(client, run_id)
+              if k == "state" and d["state"] == "paused"]
+    assert paused == ["hanging the 6 g load"]
+
+
 def test_estop_during_a_run_vents_latches_and_ends_the_run_estopped(client):
     run_id = start_run(client, settle_s=5.0)       # live until stopped, however slow the machine
     wait_state(client, run_id, ("running",))

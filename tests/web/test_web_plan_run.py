@@ -160,8 +160,10 @@ def test_pause_resume_abort(ui):
     expect(state).to_have_text("running")
     expect(page.locator("#run-resume")).to_be_disabled()
 
+    page.fill("#run-pause-reason", "hanging the 6 g load")
     page.click("#run-pause")
     expect(state).to_have_text("paused")
+    expect(page.locator("#run-reason")).to_have_text("paused by the operator: hanging the 6 g load")
     expect(page.locator("#rig-exec")).to_contain_text("paused")
     expect(page.locator("#run-pause")).to_be_disabled()
     held = page.locator("#run-progress").get_attribute("data-applied")

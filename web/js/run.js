@@ -195,7 +195,7 @@ function render() {
   badge.textContent = run.state || "…";
   badge.className = `badge state-${run.state}`;
   badge.dataset.state = run.state;
-  $("#run-reason").textContent = run.reason;
+  $("#run-reason").textContent = reasonText(run);
   $("#run-pause").disabled = !(live && run.state === "running");
   $("#run-resume").disabled = !(live && run.state === "paused");
   $("#run-abort").disabled = !live || run.state === "aborting";
@@ -408,9 +408,19 @@ function renderResult(run) {
   use.addEventListener("click", () => emit("use-plan-input", { load_g: r.load_estimate_g }));
 }
 
+// Operator pause, suspension and e-stop are three states, each told in its own words.
+function reasonText(run) {
+  if (!run.reason) return run.state === "paused" ? "paused by the operator" : "";
+  if (run.state === "paused") return `paused by the operator: ${run.reason}`;
+  if (run.state === "suspended") return `suspended, resumes by itself once clear: ${run.reason}`;
+  return run.reason;
+}
+
 function eventText(e) {
   const d = e.data;
   switch (e.kind) {
+    case "suspended": return `suspended at step ${d.step + 1} (wp ${d.waypoint + 1}): ${d.reason}`;
+    case "resumed": return `resumed after ${f1(d.suspended_s)} s: wp ${d.waypoint + 1} again from below`;
     case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
     case "setpoint": return `step ${d.step + 1} (wp ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
     case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
@@ -428,7 +438,8 @@ async function runControl(action) {
   $("#err-control").textContent = "";
   try {
     // The state comes from the event stream, in order; the response's may already be older.
-    await authed("POST", `/runs/${run.id}/${action}`);
+    const body = action === "pause" ? { reason: $("#run-pause-reason").value.trim() } : undefined;
+    await authed("POST", `/runs/${run.id}/${action}`, body);
     render();
   } catch (err) {
     showApiError(err, $("#err-control"));

@@ -14,7 +14,7 @@ export const $ = (sel, root = document) => root.querySelector(sel);
 export const $$ = (sel, root = document) => [...root.querySelectorAll(sel)];
 
 /** Run states that hold the rig (GET /runs, the event stream). */
-export const LIVE = new Set(["pending", "running", "paused", "aborting"]);
+export const LIVE = new Set(["pending", "running", "paused", "suspended", "aborting"]);
 export const AXES = ["x", "y", "z"];
 
 export const state = {

@@ -18,6 +18,7 @@ from br2lab.service.schemas import (
     PLAN_CARRIES,
     CalibrationRequest,
     LoadEstimateRequest,
+    PauseRequest,
     ReportOut,
     RunCreated,
     RunOut,
@@ -154,8 +155,10 @@ def abort_run(run_id: RunId, lab: LabDep):
 
 
 @router.post("/runs/{run_id}/pause", summary="Pause a live run", **CONTROL)
-def pause_run(run_id: RunId, lab: LabDep):
-    return lab.control(run_id, "pause")
+def pause_run(run_id: RunId, lab: LabDep, body: PauseRequest | None = None):
+    """The operator's pause, with the reason the run shows while paused (``reason``; stored
+    as the run's reason and in its ``state`` event). A suspension and an e-stop are apart."""
+    return lab.control(run_id, "pause", body.reason if body else "")
 
 
 @router.post("/runs/{run_id}/resume", summary="Resume a paused run", **CONTROL)
