@@ -15,7 +15,8 @@ States (``Executor.state``)::
                |  <-> suspended      (a suspender tripped: rewinds and measures again)
                |-> aborting -> failed (reason "aborted: ...")
                |-> done      (every step applied; regulators vented)
-               |-> failed    (any error, a lost bridge included: vented, reason stored)
+               |-> failed    (any error, a lost bridge included: vented, reason stored;
+               |              stored interrupted, resumable, when the bridge restarted)
                '-> estopping -> faulted (e-stop: vented and latched until cleared)
 
 The store's run states mirror these as outcomes: done, aborted, estopped (faulted), failed. The
@@ -141,8 +142,10 @@ class Executor:
 
     # -- control -----------------------------------------------------------------------------
 
-    def start(self, run_id: int, controller: Controller) -> threading.Thread:
-        """Start ``controller`` as run ``run_id`` in a thread of its own; RigBusy if busy."""
+    def start(self, run_id: int, controller: Controller, *,
+              resume_at: tuple[int, Setpoint | None] | None = None) -> threading.Thread:
+        """Start ``controller`` as run ``run_id`` in a thread of its own; RigBusy if busy.
+        ``resume_at`` = (first step, first setpoint) continues an interrupted run there."""
         with self._cond:
             if self.busy:
                 raise RigBusy(f"run {self._run_id} holds the rig ({self._state})")
@@ -155,7 +158,8 @@ class Executor:
             for suspender in self._suspenders:
                 suspender.reset()
             self._waypoint_of, self._typed = {}, {}
-            self._thread = threading.Thread(target=self._run, args=(run_id, controller),
+            self._thread = threading.Thread(target=self._run, args=(run_id, controller,
+                                                                    resume_at),
                                             name=f"run-{run_id}", daemon=True)
             self._thread.start()
             return self._thread
@@ -285,11 +289,11 @@ class Executor:
         with self._cond:
             self._cond.wait_for(self._stopping, timeout=seconds)
 
-    def _run(self, run_id: int, controller: Controller) -> None:
+    def _run(self, run_id: int, controller: Controller, resume_at=None) -> None:
         try:
             self._check_watchable()
             self.regulator.arm()
-            setpoint, step = controller.first(), 0
+            step, setpoint = resume_at if resume_at is not None else (0, controller.first())
             while setpoint is not None:
                 self._check(run_id)
                 with self._cond:
@@ -317,7 +321,8 @@ class Executor:
             self._finish(run_id, "failed", str(stop))
         except Exception as exc:  # noqa: BLE001 - any failure must vent and be recorded
             self._vent_quietly()
-            self._finish(run_id, "failed", self._stop_reason or f"{type(exc).__name__}: {exc}")
+            self._finish(run_id, "failed", self._stop_reason or f"{type(exc).__name__}: {exc}",
+                         resumable=isinstance(exc, BridgeRestartedError))
 
     # -- suspenders ---------------------------------------------------------------------------
 
@@ -512,9 +517,11 @@ class Executor:
         except Exception as exc:  # noqa: BLE001 - the bridge vents by itself when the host
             log.warning("could not vent after a failed run: %s", exc)  # goes quiet
 
-    def _finish(self, run_id: int, state: str, reason: str) -> None:
+    def _finish(self, run_id: int, state: str, reason: str, resumable: bool = False) -> None:
         """Store the run's outcome: done, estopped (an e-stop began before it ended, whatever
-        raised first), aborted (stopped by the operator), or failed (anything else)."""
+        raised first), aborted (stopped by the operator), interrupted (``resumable``: a bridge
+        that restarted under it, with no suspender to wait it out), or failed (anything
+        else)."""
         if state != "done":
             with self._cond:
                 if self._faulted:         # set before the e-stop's vent: it is the outcome
@@ -524,7 +531,8 @@ class Executor:
                     reason = self._stop_reason if self._estop_pending is None else \
                         f"e-stop: {self._estop_pending}"
         stored = {"done": "done", "faulted": "estopped"}.get(state) or (
-            "aborted" if reason.startswith("aborted:") else "failed")
+            "aborted" if reason.startswith("aborted:") else
+            "interrupted" if resumable else "failed")
         try:
             self.store.set_state(run_id, stored, reason)
         except StoreFault as exc:           # kept by the store, written once it can

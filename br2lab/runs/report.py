@@ -117,7 +117,8 @@ def _meta(run: dict[str, Any]) -> dict[str, Any]:
             "state": run["state"], "reason": run.get("reason", ""), "load_g": run["load_g"],
             "true_load_g": meta.get("true_load_g"), "rig": meta.get("rig", ""),
             "settle_s": run.get("settle_s"), "created_at": run.get("created_at"),
-            "warnings": list(meta.get("warnings", []))}
+            "warnings": list(meta.get("warnings", [])),
+            "resumed": list(meta.get("resumed", []))}
 
 
 def _cm(v) -> list[float]:
@@ -234,6 +235,9 @@ def render_markdown(report: dict[str, Any]) -> str:
     ]
     if report.get("reason"):
         lines += ["", f"Reason: {_md(report['reason'])}"]
+    lines += [f"\nResumed after an interruption at waypoint {r['waypoint'] + 1} (its first "
+              f"plan step {r['plan_step']}, run step {r['step']}), {r['kept_samples']} samples "
+              "kept." for r in report.get("resumed", [])]
     lines += [f"\nWarning: {w}" for w in report.get("warnings", [])]
     return "\n".join(lines) + "\n"
 

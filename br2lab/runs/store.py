@@ -568,8 +568,8 @@ class RunStore:
                 db.execute("UPDATE runs SET state=?, reason=? WHERE id=?",
                            (state, reason, run_id))
                 if state == "running":
-                    db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?) WHERE id=?",
-                               (now, run_id))
+                    db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?), "
+                               "ended_at=NULL WHERE id=?", (now, run_id))   # NULL: resumed
                 if state in END_STATES:
                     db.execute("UPDATE runs SET ended_at=? WHERE id=?", (now, run_id))
                 data = {"state": state, **({"reason": reason} if reason else {})}
@@ -645,6 +645,15 @@ class RunStore:
                 self._kept.append(("event", run_id, kind, data, time.time()))
             log.error("%s event kept until the store writes: %s", kind, exc)
             return None
+
+    def record_resume(self, run_id: int, where: dict) -> Event:
+        """An interrupted run resumed: ``where`` (waypoint, plan step, first new step) goes to
+        its ``meta.resumed`` list, for its report, and to a ``resumed_after_restart`` event."""
+        with self._transaction() as db:
+            meta = json.loads(self._require(db, run_id)["meta"])
+            meta["resumed"] = [*meta.get("resumed", []), where]
+            db.execute("UPDATE runs SET meta=? WHERE id=?", (json.dumps(meta), run_id))
+            return self._insert_event(db, run_id, "resumed_after_restart", where)
 
     def _insert_event(self, db, run_id, kind, data, t_wall: float | None = None) -> Event:
         now = time.time() if t_wall is None else t_wall

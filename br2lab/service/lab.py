@@ -564,14 +564,7 @@ class Lab:
         latch, the bridge's faults and the run lock are checked the same way for all."""
         self._refuse_if_latched()
         executor = self.require_rig()
-        try:
-            faults = executor.regulator.status().faults
-        except RigError as exc:
-            raise RigUnavailable(f"the rig '{self.rig.name}' did not answer: {exc}") from None
-        if faults:
-            raise RigBusy("the bridge has latched fault(s) " + "; ".join(
-                f"{f.code} ({f.message})" for f in faults) + ": clear them first "
-                "(POST /rig/clear with the latch of GET /rig)")
+        self._refuse_if_bridge_faulted(executor)
         self.store.recover()        # StoreFault (503): no run while the store cannot write
         with self._start_lock, self._latch_lock:    # an e-stop either sees this run or stops it
             self._refuse_if_latched()
@@ -595,6 +588,16 @@ class Lab:
                 self.store.set_state(run_id, "failed", f"not started: {exc}")
                 raise
             return run_id
+
+    def _refuse_if_bridge_faulted(self, executor) -> None:
+        try:
+            faults = executor.regulator.status().faults
+        except RigError as exc:
+            raise RigUnavailable(f"the rig '{self.rig.name}' did not answer: {exc}") from None
+        if faults:
+            raise RigBusy("the bridge has latched fault(s) " + "; ".join(
+                f"{f.code} ({f.message})" for f in faults) + ": clear them first "
+                "(POST /rig/clear with the latch of GET /rig)")
 
     def _settle_warnings(self, settle_s: float) -> list[str]:
         """A settle time too short for the regulators: the run goes on (a lab may want it),
@@ -648,6 +651,45 @@ class Lab:
             act(run_id)
         except RuntimeError as exc:
             raise RigBusy(str(exc)) from None
+        return self.store.get_run(run_id) | {"executor": executor.snapshot()}
+
+    def resume(self, run_id: int) -> dict[str, Any]:
+        """Resume run ``run_id``: a paused live run goes on; an interrupted open-loop run (the
+        service stopped, or the bridge restarted under it) starts again at the first plan step
+        of the waypoint after its last completed one, its setpoints and samples kept and its
+        new steps numbered after them. Anything else is a 409 saying why."""
+        run = self.store.get_run(run_id)
+        if run["state"] != "interrupted":
+            return self.control(run_id, "resume")
+        if run["kind"] != "open_loop":
+            raise RigBusy(f"run {run_id} is a {run['kind']} run: only an open-loop run resumes "
+                          "after an interruption (start the session again)")
+        controller = OpenLoop(PressurePlan.from_dict(run["plan"]))
+        setpoints, samples = self.store.setpoints(run_id), self.store.samples(run_id)
+        plan_step_of = {sp["step"]: sp["plan_step"] for sp in setpoints}
+        ends = {w.last_step: w.index for w in controller.plan.waypoints}
+        completed = [ends[plan_step_of[s["step"]]] for s in samples
+                     if plan_step_of.get(s["step"]) in ends]
+        waypoint = max(completed, default=-1) + 1
+        plan_step = next((i for i, st in enumerate(controller.plan.steps)
+                          if st.waypoint == waypoint), len(controller.plan.steps))
+        step = max((sp["step"] for sp in setpoints), default=-1) + 1
+        self._refuse_if_latched()
+        executor = self.require_rig()
+        self._refuse_if_bridge_faulted(executor)
+        self.store.recover()
+        with self._start_lock, self._latch_lock:
+            self._refuse_if_latched()
+            self._refuse_if_busy(executor)
+            live = self.store.live_runs()
+            if live:
+                raise RigBusy(f"run {live[0]} is live in the run store: it must end first")
+            self._carry(run["load_g"])
+            self.store.record_resume(run_id, {"waypoint": waypoint, "plan_step": plan_step,
+                                              "step": step, "kept_samples": len(samples)})
+            executor.settle_s = run["settle_s"]
+            executor.start(run_id, controller,
+                           resume_at=(step, controller.setpoint(plan_step)))
         return self.store.get_run(run_id) | {"executor": executor.snapshot()}
 
     def submit_sample(self, run_id: int, tip, unit: str, step: int, frame: str = "base",

@@ -96,14 +96,14 @@ def test_a_bridge_reboot_suspends_reconnects_and_ends_done(rig, model):
     assert_done_once_a_step(store, run_id, plan)
 
 
-def test_without_a_bridge_suspender_a_reboot_fails_the_run(rig, model):
+def test_without_a_bridge_suspender_a_reboot_interrupts_the_run(rig, model):
     regulator, _, store = rig
     executor, run_id, plan = start(rig, model)
     regulator.inject("bridge_reboot", after_s=0.15)
     executor.start(run_id, OpenLoop(plan))
     assert executor.wait(120)
     run = store.get_run(run_id)
-    assert run["state"] == "failed" and "restarted" in run["reason"]
+    assert run["state"] == "interrupted" and "restarted" in run["reason"]
 
 
 def test_the_estop_ends_a_suspended_run_for_good(rig, model):

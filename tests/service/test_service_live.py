@@ -160,3 +160,56 @@ def test_estop_mid_run_over_zeromq_vents_the_bridge_process(tmp_path, rig_file, 
             observer.close(vent=False)
     finally:
         server.stop()
+
+
+def test_a_run_interrupted_by_a_restart_resumes_from_its_last_completed_waypoint(
+        tmp_path, rig_file, bridge):
+    server = Server(rig_file, tmp_path)
+    try:
+        with Client(server.url, token=TOKEN) as lab:
+            plan = lab.plan(PAPER_WAYPOINTS, method="exact")
+            first = plan["waypoints"][0]["n_steps"]
+            run_id = lab.run(plan=plan, settle_s=0.15)
+            end = time.monotonic() + 60
+            while lab.get_run(run_id)["n_samples"] <= first:   # waypoint 1 measured, 2 begun
+                assert time.monotonic() < end, "the run never got going"
+                time.sleep(0.02)
+            server.kill()
+    finally:
+        server.stop()
+    restarted = Server(rig_file, tmp_path)
+    try:
+        with Client(restarted.url, token=TOKEN) as lab:
+            before = httpx.get(f"{restarted.url}/runs/{run_id}/export").json()
+            assert before["run"]["state"] == "interrupted"
+            end = time.monotonic() + 30     # the bridge vented when the dead host fell silent
+            while not (rig := lab.rig())["faults"]:
+                assert time.monotonic() < end, rig
+                time.sleep(0.1)
+            with pytest.raises(ApiError) as faulted:
+                lab.resume(run_id)                               # not over a latched fault
+            assert faulted.value.status == 409 and "clear them first" in faulted.value.detail
+            lab.clear_fault(rig["latch"])
+            lab.resume(run_id)
+            run = lab.wait(run_id)
+            assert run["state"] == "done", run["reason"]
+            after = httpx.get(f"{restarted.url}/runs/{run_id}/export").json()
+            steps = [s["step"] for s in after["setpoints"]]
+            assert steps == sorted(set(steps))                   # none duplicated
+            kept = len(before["setpoints"])
+            assert after["setpoints"][:kept] == before["setpoints"]   # none lost
+            assert after["samples"][:len(before["samples"])] == before["samples"]
+            resumed = lab.report(run_id)["resumed"]
+            assert len(resumed) == 1 and resumed[0]["step"] == steps[kept]
+            done = {s["waypoint"] for s in before["samples"]
+                    if s["step"] == plan["waypoints"][s["waypoint"]]["first_step"]
+                    + plan["waypoints"][s["waypoint"]]["n_steps"] - 1}
+            assert resumed[0]["waypoint"] == max(done) + 1
+            assert after["setpoints"][kept]["plan_step"] == \
+                plan["waypoints"][resumed[0]["waypoint"]]["first_step"]
+            assert lab.report(run_id)["summary"]["n_measured"] == 4
+            with pytest.raises(ApiError) as again:
+                lab.resume(run_id)                               # done: nothing to resume
+            assert again.value.status == 409
+    finally:
+        restarted.stop()

@@ -161,9 +161,12 @@ def pause_run(run_id: RunId, lab: LabDep, body: PauseRequest | None = None):
     return lab.control(run_id, "pause", body.reason if body else "")
 
 
-@router.post("/runs/{run_id}/resume", summary="Resume a paused run", **CONTROL)
+@router.post("/runs/{run_id}/resume", summary="Resume a paused or an interrupted run", **CONTROL)
 def resume_run(run_id: RunId, lab: LabDep):
-    return lab.control(run_id, "resume")
+    """A paused run goes on. An interrupted open-loop run (the service stopped, the bridge
+    restarted) starts again at the waypoint after its last completed one, keeping every
+    setpoint and sample it has; its report says where (``resumed``)."""
+    return lab.resume(run_id)
 
 
 @router.post("/runs/{run_id}/samples", status_code=201, dependencies=AUTH,
