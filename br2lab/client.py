@@ -347,6 +347,29 @@ def cmd_session(args) -> int:
     return 0
 
 
+def cmd_resume(args) -> int:
+    """Resume a paused run, or an interrupted open-loop run from the waypoint after its last
+    completed one (its setpoints and samples kept), on a running service, and follow it."""
+    with Client(args.url, token=_token(args)) as lab:
+        try:
+            lab.resume(args.run_id)
+            print(f"run {args.run_id} resumed ({args.url}/runs/{args.run_id})", flush=True)
+            run = lab.wait(args.run_id, progress=print_progress)
+        except ApiError as exc:
+            raise ValueError(str(exc)) from None
+        except httpx.TransportError as exc:
+            raise ValueError(f"--url: the service at {args.url} did not answer ({exc})") from None
+    print(f"run {args.run_id} {run['state']}" + (f": {run['reason']}" if run["reason"] else ""))
+    return 0 if run["state"] == "done" else 1
+
+
+def _service_args(q, os) -> None:
+    q.add_argument("--url", default=os.environ.get("BR2LAB_URL", "http://127.0.0.1:8000"),
+                   help="the service (default $BR2LAB_URL or http://127.0.0.1:8000)")
+    q.add_argument("--token", help="its token (default $BR2LAB_TOKEN, else the data folder's)")
+    q.add_argument("--data-dir", metavar="DIR", help="the service's data folder, for its token")
+
+
 def add_commands(sub) -> None:
     import os
 
@@ -365,10 +388,11 @@ def add_commands(sub) -> None:
         q.add_argument("--settle", type=float, help="seconds after each setpoint (default: the "
                                                     "rig file's)")
         q.add_argument("--label", default="", help="the run's label")
-        q.add_argument("--url", default=os.environ.get("BR2LAB_URL", "http://127.0.0.1:8000"),
-                       help="the service (default $BR2LAB_URL or http://127.0.0.1:8000)")
-        q.add_argument("--token", help="its token (default $BR2LAB_TOKEN, else the data "
-                                       "folder's)")
-        q.add_argument("--data-dir", metavar="DIR", help="the service's data folder, for its "
-                                                         "token")
+        _service_args(q, os)
         q.set_defaults(func=cmd_session)
+    r = sub.add_parser("resume", help="resume a paused or an interrupted run on a running "
+                                      "service, following its progress",
+                       description=cmd_resume.__doc__)
+    r.add_argument("run_id", type=int, help="the run")
+    _service_args(r, os)
+    r.set_defaults(func=cmd_resume)

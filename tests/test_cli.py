@@ -33,3 +33,12 @@ def test_every_option_of_every_command_has_help():
     missing = [f"{path} {action.option_strings[0]}" for path, action in _options(build_parser())
                if not action.help]
     assert missing == []
+
+
+def test_resume_without_a_service_is_a_clear_error(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["resume", "7", "--url", "http://127.0.0.1:9", "--token", "t"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--url: the service at http://127.0.0.1:9 did not answer" in err
+    assert "Traceback" not in err

@@ -10,6 +10,7 @@ from pathlib import Path
 import httpx
 import pytest
 
+from br2lab.cli import main
 from br2lab.client import ApiError, Client
 from br2lab.rig.harness import BridgeProcess
 from br2lab.service.process import ServiceProcess
@@ -190,8 +191,8 @@ def test_a_run_interrupted_by_a_restart_resumes_from_its_last_completed_waypoint
                 lab.resume(run_id)                               # not over a latched fault
             assert faulted.value.status == 409 and "clear them first" in faulted.value.detail
             lab.clear_fault(rig["latch"])
-            lab.resume(run_id)
-            run = lab.wait(run_id)
+            assert main(["resume", str(run_id), "--url", restarted.url, "--token", TOKEN]) == 0
+            run = lab.get_run(run_id)
             assert run["state"] == "done", run["reason"]
             after = httpx.get(f"{restarted.url}/runs/{run_id}/export").json()
             steps = [s["step"] for s in after["setpoints"]]

@@ -197,7 +197,9 @@ function render() {
   badge.dataset.state = run.state;
   $("#run-reason").textContent = reasonText(run);
   $("#run-pause").disabled = !(live && run.state === "running");
-  $("#run-resume").disabled = !(live && run.state === "paused");
+  // a paused run goes on; an interrupted open-loop one resumes from its last completed waypoint
+  $("#run-resume").disabled = !((live && run.state === "paused")
+    || (run.state === "interrupted" && run.kind === "open_loop"));
   $("#run-abort").disabled = !live || run.state === "aborting";
   $("#run-report-link").href = `#history/${run.id}`;
   $("#run-report-link").classList.toggle("primary", !live);
@@ -440,6 +442,11 @@ async function runControl(action) {
     // The state comes from the event stream, in order; the response's may already be older.
     const body = action === "pause" ? { reason: $("#run-pause-reason").value.trim() } : undefined;
     await authed("POST", `/runs/${run.id}/${action}`, body);
+    if (run.ended) {                      // an interrupted run resumed: follow it again
+      state.run = null;
+      await openRun(run.id);
+      return;
+    }
     render();
   } catch (err) {
     showApiError(err, $("#err-control"));
