@@ -45,6 +45,9 @@ KEYS = {
                           "load_average_1min", "targets_met"},
     "sweep": {"quick", "tasks", "import_seconds", "init_seconds", "first_task_seconds",
               "per_task_ms", "ray_rss_mb"},
+    "faults": {"quick", "runs", "faults_injected", "runs_done", "samples_lost",
+               "samples_duplicated", "setpoints_over_limit", "estop_p99_ms", "mean_resume_s",
+               "load_average_1min", "targets_met"},
     "sim2real": {"quick", "arms", "waypoints", "nominal_open_loop_mean_cm",
                  "calibrated_open_loop_mean_cm", "closed_loop_mean_mm", "fit_rms_mm",
                  "load_abs_error_mean_g", "fit_seconds"},
@@ -111,6 +114,11 @@ def _last_point(f):
         assert all(0.0 <= v["plan_success_rate"] <= 1.0 for v in loads.values())
 
 
+def _faults(f):
+    assert f["runs"] == f["faults_injected"] == 4 and f["runs_done"] == 4, f
+    assert f["samples_lost"] == f["samples_duplicated"] == f["setpoints_over_limit"] == 0, f
+
+
 def _rig(f):
     assert f["lost_setpoints"] == 0 and f["vent_trials"] == 3, f
 
@@ -138,4 +146,4 @@ def _second_wave(f):
 
 CHECKS = {"rod": _rod, "policy": _policy, "policy_ablation": _ablation,
           "policy_last_point": _last_point, "rig": _rig, "service": _service,
-          "estop": _estop, "estop_second_wave": _second_wave}
+          "estop": _estop, "estop_second_wave": _second_wave, "faults": _faults}

@@ -314,7 +314,12 @@ class Executor:
                 measurement = self._take(run_id, step, setpoint, kpa)
                 setpoint, step = controller.next(setpoint, measurement), step + 1
             self._check(run_id)
-            self.regulator.vent()
+            try:
+                self.regulator.vent()
+            except BridgeRestartedError:
+                if not self._watching("bridge"):
+                    raise
+                # every step is done and a bridge boots vented: the vent happened anyway
             self._finish(run_id, "done", "")
         except _Stop as stop:
             self._vent_quietly()
@@ -372,7 +377,16 @@ class Executor:
 
     def _wait_out(self, run_id: int, step: int, setpoint: Setpoint, kpa: dict, reason: str):
         """Suspended: hold or vent, read what tripped until it has cleared for its sleep, then
-        rewind (channels to 0 kPa, settle, the setpoint again). Returns that set's Applied."""
+        rewind (channels to 0 kPa, settle, the setpoint again). Returns that set's Applied.
+        A bridge that reboots meanwhile is one more suspension, waited out the same way."""
+        while True:
+            try:
+                return self._wait_out_once(run_id, step, setpoint, kpa, reason)
+            except BridgeRestartedError as exc:
+                reason = self._tripped_by(exc)
+
+    def _wait_out_once(self, run_id: int, step: int, setpoint: Setpoint, kpa: dict,
+                       reason: str):
         tripped = [s for s in self._suspenders if s.reason is not None]
         t0 = time.monotonic()
         with self._cond:
