@@ -422,9 +422,10 @@ class Executor:
         return applied
 
     def _read_while_suspended(self, tripped: list[Suspender]) -> None:
-        """One reading of each tripped suspender's signal (a reboot: connect again)."""
+        """One reading of each tripped suspender's signal (a reboot first: connect again; the
+        other readings need the bridge back)."""
         now = time.monotonic()
-        for suspender in tripped:
+        for suspender in sorted(tripped, key=lambda s: s.watch != "bridge"):
             if suspender.watch == "bridge":
                 if self.regulator.lost is not None:
                     try:
@@ -432,6 +433,8 @@ class Executor:
                     except RigError as exc:
                         log.info("bridge not back yet: %s", exc)
                 suspender.observe(0.0 if self.regulator.lost is None else 1.0, now)
+                if self.regulator.lost is not None:
+                    return
             elif suspender.watch == "digitizer":
                 try:
                     suspender.observe(float(np.linalg.norm(self.digitizer.read().tip_m)), now)

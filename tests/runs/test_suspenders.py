@@ -96,6 +96,19 @@ def test_a_bridge_reboot_suspends_reconnects_and_ends_done(rig, model):
     assert_done_once_a_step(store, run_id, plan)
 
 
+def test_a_reboot_while_suspended_is_waited_out_too(rig, model):
+    regulator, _, store = rig
+    executor, run_id, plan = start(rig, model, SUPPLY, BRIDGE)
+    regulator.inject("supply_drop", duration_s=1.5, kpa=5.0)
+    executor.start(run_id, OpenLoop(plan))
+    wait_for(lambda: executor.state == "suspended")
+    regulator.inject("bridge_reboot")
+    assert executor.wait(120)
+    assert_done_once_a_step(store, run_id, plan)
+    reasons = [e.data["reason"] for e in store.events(run_id) if e.kind == "suspended"]
+    assert any(r.startswith("bridge:") for r in reasons), reasons
+
+
 def test_without_a_bridge_suspender_a_reboot_interrupts_the_run(rig, model):
     regulator, _, store = rig
     executor, run_id, plan = start(rig, model)
