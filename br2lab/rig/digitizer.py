@@ -45,6 +45,9 @@ GARBAGE_M = 5.0
 class DigitizerError(RuntimeError):
     """A digitizer that answered wrongly (bad packet, wrong product, protocol breach)."""
 
+    suspends = "digitizer"
+    """The suspender watch it trips (the executor asks the error, not the rig's classes)."""
+
 
 class DigitizerDisconnected(DigitizerError):
     """The digitizer is gone: port closed / unplugged, or no answer within the timeout."""

@@ -66,6 +66,9 @@ class BridgeLostError(RigError):
 class BridgeRestartedError(BridgeLostError):
     """The bridge answered with a new boot id: it restarted (vented, disarmed) mid-session."""
 
+    suspends = "bridge"
+    """The suspender watch it trips (the executor asks the error, not the rig's classes)."""
+
 
 class BridgeProtocolError(RigError):
     """The bridge's reply could not be read (not JSON, oversize, not a reply line): a bridge of

@@ -304,6 +304,11 @@ class SuspenderSpec(_Table):
         return self
 
     @property
+    def floor(self) -> bool:
+        """True when the reading is bad below ``suspend`` (the others: above it)."""
+        return self.watch in FLOOR_WATCHES
+
+    @property
     def resume_at(self) -> float | None:
         """The band's resume edge: ``resume``, or ``suspend`` when none is given."""
         return self.suspend if self.resume is None else self.resume

@@ -51,8 +51,6 @@ from collections import deque
 import numpy as np
 
 from br2lab.control.controllers import Controller, Measurement, Setpoint
-from br2lab.rig.digitizer import DigitizerError
-from br2lab.rig.regulator import BridgeRestartedError, RigError
 from br2lab.runs.store import RunStore, StoreFault
 from br2lab.runs.suspenders import Suspender
 
@@ -79,6 +77,12 @@ class _Stop(Exception):
 
 class _Suspend(Exception):
     """Raised inside a waypoint's measurement when a suspender tripped (its reason)."""
+
+
+def _suspends(exc: BaseException, watch: str) -> bool:
+    """Whether a driver's error is one a ``watch`` suspender waits out: the rig's errors say so
+    themselves (``suspends``), so the executor needs none of the rig's classes."""
+    return getattr(exc, "suspends", None) == watch
 
 
 class Executor:
@@ -306,7 +310,9 @@ class Executor:
                     plan_step=setpoint.plan_step)
                 try:
                     applied = self.regulator.set(kpa)
-                except BridgeRestartedError as exc:
+                except Exception as exc:  # noqa: BLE001 - a reboot is waited out, else raised
+                    if not _suspends(exc, "bridge"):
+                        raise
                     applied = self._wait_out(run_id, step, setpoint, kpa, self._tripped_by(exc))
                 self.store.confirm_setpoint(sent, {
                     "seq": applied.seq, "applied_kpa": applied.applied_kpa,
@@ -316,8 +322,8 @@ class Executor:
             self._check(run_id)
             try:
                 self.regulator.vent()
-            except BridgeRestartedError:
-                if not self._watching("bridge"):
+            except Exception as exc:  # noqa: BLE001 - a rebooted bridge is vented
+                if not (_suspends(exc, "bridge") and self._watching("bridge")):
                     raise
                 # every step is done and a bridge boots vented: the vent happened anyway
             self._finish(run_id, "done", "")
@@ -327,7 +333,7 @@ class Executor:
         except Exception as exc:  # noqa: BLE001 - any failure must vent and be recorded
             self._vent_quietly()
             self._finish(run_id, "failed", self._stop_reason or f"{type(exc).__name__}: {exc}",
-                         resumable=isinstance(exc, BridgeRestartedError))
+                         resumable=_suspends(exc, "bridge"))
 
     # -- suspenders ---------------------------------------------------------------------------
 
@@ -351,7 +357,7 @@ class Executor:
             if suspender.observe(value, now):
                 raise _Suspend(suspender.reason)
 
-    def _tripped_by(self, exc: BridgeRestartedError) -> str:
+    def _tripped_by(self, exc: Exception) -> str:
         """The reason a bridge reboot suspends the run; without a bridge suspender it fails."""
         try:
             self._observe("bridge", 1.0)
@@ -370,7 +376,9 @@ class Executor:
             try:
                 try:
                     return self._measure(run_id, step, setpoint)
-                except BridgeRestartedError as exc:
+                except Exception as exc:  # noqa: BLE001 - a reboot is waited out, else raised
+                    if not _suspends(exc, "bridge"):
+                        raise
                     raise _Suspend(self._tripped_by(exc)) from exc
             except _Suspend as suspension:
                 self._wait_out(run_id, step, setpoint, kpa, str(suspension))
@@ -382,7 +390,9 @@ class Executor:
         while True:
             try:
                 return self._wait_out_once(run_id, step, setpoint, kpa, reason)
-            except BridgeRestartedError as exc:
+            except Exception as exc:  # noqa: BLE001 - a reboot is waited out, else raised
+                if not _suspends(exc, "bridge"):
+                    raise
                 reason = self._tripped_by(exc)
 
     def _wait_out_once(self, run_id: int, step: int, setpoint: Setpoint, kpa: dict,
@@ -430,7 +440,7 @@ class Executor:
                 if self.regulator.lost is not None:
                     try:
                         self.regulator.connect()
-                    except RigError as exc:
+                    except Exception as exc:  # noqa: BLE001 - not back yet: read it again
                         log.info("bridge not back yet: %s", exc)
                 suspender.observe(0.0 if self.regulator.lost is None else 1.0, now)
                 if self.regulator.lost is not None:
@@ -438,7 +448,9 @@ class Executor:
             elif suspender.watch == "digitizer":
                 try:
                     suspender.observe(float(np.linalg.norm(self.digitizer.read().tip_m)), now)
-                except DigitizerError:
+                except Exception as exc:  # noqa: BLE001 - a digitizer fault is a bad reading
+                    if not _suspends(exc, "digitizer"):
+                        raise
                     suspender.observe(float("inf"), now)
             else:
                 reading = self.regulator.read()
@@ -483,8 +495,8 @@ class Executor:
         while True:
             try:
                 sample = self.digitizer.read()
-            except DigitizerError:
-                if not self._watching("digitizer"):
+            except Exception as exc:  # noqa: BLE001 - a digitizer fault may be waited out
+                if not (_suspends(exc, "digitizer") and self._watching("digitizer")):
                     raise
                 self._observe("digitizer", float("inf"))
                 continue                # silent, not yet for its hold time: read again

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import math
 
-from br2lab.rig.rigfile import FLOOR_WATCHES, SuspenderSpec
-
 UNITS = {"setpoint": "kPa short", "supply": "kPa", "digitizer": "m from the base",
          "bridge": "reboots"}
 
@@ -19,9 +17,10 @@ UNITS = {"setpoint": "kPa short", "supply": "kPa", "digitizer": "m from the base
 class Suspender:
     """One watched reading's band, hold and sleep (``observe`` it; read ``reason``)."""
 
-    def __init__(self, spec: SuspenderSpec):
+    def __init__(self, spec):
+        """``spec``: a rig file ``SuspenderSpec`` (handed in by the caller, as the drivers)."""
         self.spec = spec
-        self.floor = spec.watch in FLOOR_WATCHES
+        self.floor = spec.floor
         # a bridge suspender counts reboots not yet recovered from: 1 is bad, 0 is good
         self.suspend = 0.5 if spec.watch == "bridge" else spec.suspend
         self.resume = 0.5 if spec.watch == "bridge" else spec.resume_at
