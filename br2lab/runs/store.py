@@ -56,7 +56,7 @@ from br2lab.physics.arm import ALIAS_SUFFIX, LEGACY_ARM, load_arm, pressure_alia
 
 log = logging.getLogger("br2lab.runs.store")
 
-LIVE_STATES = ("running", "paused", "aborting")
+LIVE_STATES = ("running", "paused", "suspended", "aborting")
 """Run states that hold the rig."""
 
 END_STATES = ("done", "aborted", "estopped", "failed", "interrupted")
@@ -592,8 +592,8 @@ class RunStore:
                 db.execute("UPDATE runs SET state=?, reason=? WHERE id=?",
                            (state, reason, run_id))
                 if state == "running":
-                    db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?) WHERE id=?",
-                               (now, run_id))
+                    db.execute("UPDATE runs SET started_at=COALESCE(started_at, ?), "
+                               "ended_at=NULL WHERE id=?", (now, run_id))   # NULL: resumed
                 if state in END_STATES:
                     db.execute("UPDATE runs SET ended_at=? WHERE id=?", (now, run_id))
                 data = {"state": state, **({"reason": reason} if reason else {})}
@@ -670,6 +670,15 @@ class RunStore:
                 self._kept.append(("event", run_id, kind, data, time.time()))
             log.error("%s event kept until the store writes: %s", kind, exc)
             return None
+
+    def record_resume(self, run_id: int, where: dict) -> Event:
+        """An interrupted run resumed: ``where`` (waypoint, plan step, first new step) goes to
+        its ``meta.resumed`` list, for its report, and to a ``resumed_after_restart`` event."""
+        with self._transaction() as db:
+            meta = json.loads(self._require(db, run_id)["meta"])
+            meta["resumed"] = [*meta.get("resumed", []), where]
+            db.execute("UPDATE runs SET meta=? WHERE id=?", (json.dumps(meta), run_id))
+            return self._insert_event(db, run_id, "resumed_after_restart", where)
 
     def _insert_event(self, db, run_id, kind, data, t_wall: float | None = None) -> Event:
         now = time.time() if t_wall is None else t_wall

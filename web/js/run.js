@@ -195,9 +195,11 @@ function render() {
   badge.textContent = run.state || "…";
   badge.className = `badge state-${run.state}`;
   badge.dataset.state = run.state;
-  $("#run-reason").textContent = run.reason;
+  $("#run-reason").textContent = reasonText(run);
   $("#run-pause").disabled = !(live && run.state === "running");
-  $("#run-resume").disabled = !(live && run.state === "paused");
+  // a paused run goes on; an interrupted open-loop one resumes from its last completed waypoint
+  $("#run-resume").disabled = !((live && run.state === "paused")
+    || (run.state === "interrupted" && run.kind === "open_loop"));
   $("#run-abort").disabled = !live || run.state === "aborting";
   $("#run-report-link").href = `#history/${run.id}`;
   $("#run-report-link").classList.toggle("primary", !live);
@@ -421,9 +423,19 @@ function renderResult(run) {
  *  session or a load estimate (issue 22: they read "waypoint 2…7"). */
 export const goalWord = (kind) => (kind === "calibration" || kind === "load_estimate" ? "pose" : "wp");
 
+// Operator pause, suspension and e-stop are three states, each told in its own words.
+function reasonText(run) {
+  if (!run.reason) return run.state === "paused" ? "paused by the operator" : "";
+  if (run.state === "paused") return `paused by the operator: ${run.reason}`;
+  if (run.state === "suspended") return `suspended, resumes by itself once clear: ${run.reason}`;
+  return run.reason;
+}
+
 function eventText(e, run) {
   const d = e.data;
   switch (e.kind) {
+    case "suspended": return `suspended at step ${d.step + 1} (wp ${d.waypoint + 1}): ${d.reason}`;
+    case "resumed": return `resumed after ${f1(d.suspended_s)} s: wp ${d.waypoint + 1} again from below`;
     case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
     case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
     case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
@@ -441,7 +453,13 @@ async function runControl(action) {
   $("#err-control").textContent = "";
   try {
     // The state comes from the event stream, in order; the response's may already be older.
-    await authed("POST", `/runs/${run.id}/${action}`);
+    const body = action === "pause" ? { reason: $("#run-pause-reason").value.trim() } : undefined;
+    await authed("POST", `/runs/${run.id}/${action}`, body);
+    if (run.ended) {                      // an interrupted run resumed: follow it again
+      state.run = null;
+      await openRun(run.id);
+      return;
+    }
     render();
   } catch (err) {
     showApiError(err, $("#err-control"));
