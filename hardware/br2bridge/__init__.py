@@ -6,5 +6,5 @@ latched faults. Standard library plus pyzmq or pyserial only; Python >= 3.7.
 Run: ``python -m br2bridge --backend sim --zmq tcp://127.0.0.1:5555``.
 """
 
-__version__ = "0.4.0"
+__version__ = "0.3.0"
 """Released with br2lab, whose wheel carries this package too: the same number (tests/deploy)."""

@@ -186,12 +186,18 @@ class Browser:
         return [u for u in self.requests if urllib.parse.urlsplit(u).scheme not in ("data", "blob")
                 and urllib.parse.urlsplit(u).hostname != "127.0.0.1"]
 
-    def open(self, path: str = "/", token: bool = True):
-        """Open ``path``, with the token in the fragment as ``br2lab serve`` prints it."""
+    def open(self, path: str = "/", token: bool = True, ready: bool = True):
+        """Open ``path``, with the token in the fragment as ``br2lab serve`` prints it, and
+        (``ready``) wait until the app has the service's limits and defaults: a click before
+        then sends a form without them (at load 16-20 a plan was refused for its empty
+        tolerance, in three tests)."""
         url = self.server.url + path
         if token:
             url += ("&" if "#" in path else "#") + f"token={TOKEN}"
         self.page.goto(url)
+        if ready:
+            self.page.wait_for_function("() => document.body.dataset.ready === '1'",
+                                        timeout=UI_CEILING_MS)
         return self.page
 
     def screenshot(self, name: str) -> Path:
