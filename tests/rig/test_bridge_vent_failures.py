@@ -7,6 +7,7 @@ FPGA error); the clock is the test's. What the DAC really holds is ``backend.vol
 from __future__ import annotations
 
 import json
+import threading
 
 import pytest
 
@@ -140,17 +141,20 @@ def test_shutdown_retries_a_failed_vent():
 
 
 def test_host_raises_when_the_bridge_could_not_vent():
+    """While the DAC refuses every write, each vent and e-stop raises; once it takes writes
+    again, the e-stop goes through. (Failing a counted number of writes raced the bridge's
+    tick, which retries a pending vent on its own: in CI the tick took the second failure.)"""
     reg = SimRegulator(noise_kpa=0.0)
     try:
         reg.connect()
         reg.arm()
         reg.set({"bend": 100.0})
         orig = reg.backend.write_volts
-        fails = [2]
+        failing = threading.Event()
+        failing.set()
 
         def flaky(volts, now=None):
-            if fails[0]:
-                fails[0] -= 1
+            if failing.is_set():
                 raise BackendError("transient FPGA error")
             return orig(volts, now)
 
@@ -160,7 +164,8 @@ def test_host_raises_when_the_bridge_could_not_vent():
         assert isinstance(err.value, BridgeError) and err.value.code == "BACKEND"
         with pytest.raises(VentFailedError):
             reg.estop("button")
-        assert reg.estop("button").state == "FAULT"  # the third write went through
+        failing.clear()
+        assert reg.estop("button").state == "FAULT"
         assert reg.backend.volts()["bend"] == 0.0
     finally:
         reg.shutdown()
