@@ -159,7 +159,10 @@ def test_a_closed_loop_run_shows_its_corrections(ui, loop_server):
     for i, w in enumerate(report["waypoints"]):
         expect(rows.nth(i).locator("td").first).to_have_text(str(i + 1))
         expect(rows.nth(i).locator("td.corrections-used")).to_have_text(str(w["corrections"]))
-        expect(rows.nth(i).locator("td").nth(1)).to_have_text(f"{w['open_loop_error_cm']:.2f}")
+        shown = float(rows.nth(i).locator("td").nth(1).inner_text())   # cm, 2 places
+        # the view rounds the report's metres, the report's cm key is rounded to 10 µm first:
+        # a value at a half (1.165) shows either way
+        assert abs(shown - w["open_loop_error_cm"]) <= 0.0051, (shown, w)
     assert sum(w["corrections"] for w in report["waypoints"]) >= 1, report["waypoints"]
     expect(page.locator("#corrections thead")).to_contain_text("after 1")
     expect(page.locator("#run-progress")).to_contain_text("correction")
