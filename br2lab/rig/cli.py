@@ -5,6 +5,11 @@
         to) connect the digitizer and take one sample. Exit 0 when all is well, 1 when the rig
         is unreachable or faulted, 2 when the rig file is bad (the message names the field).
 
+    br2lab rig bridge-config [RIGFILE] --arm NAME|FILE [--out br2bridge.json] [--backend B]
+        The bridge's configuration (``br2bridge-config/1``) for the arm's channels: names,
+        limits (the rig file's, never above the arm's), outputs, monitors, slews and
+        calibrations; the bridge runs it without br2lab (``python -m br2bridge --config``).
+
     br2lab rig register POINTS.csv
         Least-squares rigid fit of digitizer coordinates to the arm's base frame from three or
         more touched reference points (CSV columns dx,dy,dz,bx,by,bz in metres); prints the
@@ -34,6 +39,18 @@ def add_commands(subparsers) -> None:
     add_model_option(check)
     check.set_defaults(func=cmd_rig_check)
 
+    bridge = sub.add_parser("bridge-config", help="write the bridge's configuration for the arm")
+    bridge.add_argument("rigfile", nargs="?", default=None,
+                        help="rig file (TOML) or a shipped rig's name; default: the arm's "
+                             "simulated rig (every channel at the arm's limits and outputs)")
+    bridge.add_argument("--out", metavar="PATH", default=None,
+                        help="write the JSON here (default: print it)")
+    bridge.add_argument("--backend", choices=("sim", "nifpga"), default=None,
+                        help="the bridge's DAC backend to write (default: none, the bridge's "
+                             "own default, sim)")
+    add_model_option(bridge)
+    bridge.set_defaults(func=cmd_rig_bridge_config)
+
     reg = sub.add_parser("register", help="fit digitizer -> base frame from reference points")
     reg.add_argument("points", help="CSV with columns dx,dy,dz,bx,by,bz (metres), >= 3 rows")
     reg.set_defaults(func=cmd_rig_register)
@@ -46,8 +63,8 @@ def _fmt_map(values: dict, digits: int = 2) -> str:
 def cmd_rig_check(args: argparse.Namespace) -> int:
     from br2lab.rig import RigError, load_rig
 
-    rig = load_rig(args.rigfile)  # RigFileError (a ValueError): exit 2 via br2lab.cli.main
-    model = load_model_arg(args).model   # the simulated digitizer's arm
+    model = load_model_arg(args).model   # the arm (--arm, --model): the simulated digitizer's
+    rig = load_rig(args.rigfile, arm=model.arm)  # RigFileError (a ValueError): exit 2 via main
     rig.check_arm(model.arm)             # the rig drives that arm's channels: exit 2 if not
     report: dict = {"rig": rig.name, "source": rig.source, "transport": rig.transport.kind,
                     "ok": False}
@@ -132,6 +149,34 @@ def _check_digitizer(rig, regulator, model, report: dict, say) -> bool:
 def _emit(args: argparse.Namespace, report: dict) -> None:
     if args.json:
         print(json.dumps(report, sort_keys=True), flush=True)
+
+
+def cmd_rig_bridge_config(args: argparse.Namespace) -> int:
+    """The bridge's configuration of the arm's channels, checked as the bridge checks it."""
+    from pathlib import Path
+
+    from br2bridge.__main__ import ConfigError, bridge_config
+    from br2lab.rig import load_rig
+
+    arm = load_model_arg(args).model.arm
+    rig = load_rig(args.rigfile, arm=arm)
+    rig.check_arm(arm)
+    try:                       # what the bridge would refuse at start is refused here (exit 2)
+        bridge_config({**rig.bridge_config(), "backend": args.backend or "sim"})
+    except ConfigError as exc:
+        raise ValueError(f"bridge-config: {exc}") from None
+    out = Path(args.out) if args.out else None
+    config = rig.bridge_config(out.resolve().parent if out else None)
+    if args.backend:
+        config["backend"] = args.backend
+    text = json.dumps(config, indent=2) + "\n"
+    if out is None:
+        print(text, end="")
+    else:
+        out.write_text(text)
+        print(f"wrote {out}: arm {arm.name}, channels {', '.join(rig.driven_arm.channel_names)}",
+              file=sys.stderr)
+    return 0
 
 
 def cmd_rig_register(args: argparse.Namespace) -> int:

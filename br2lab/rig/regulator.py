@@ -459,6 +459,9 @@ class BridgeClient:
         self._offsets: collections.deque = collections.deque(maxlen=32)  # (rtt_s, offset_s)
         self._last_feed = 0.0
         self._lost: BridgeLostError | None = None
+        self._held_kpa: dict[str, float] = {}
+        """What the bridge applied at the last set (the exclusive groups are checked on the
+        pressures after the next one: a set leaves the channels it does not name alone)."""
         self._hb_thread: threading.Thread | None = None
         self._hb_stop = threading.Event()
 
@@ -554,7 +557,7 @@ class BridgeClient:
     def set(self, setpoints_kpa: Mapping[str, float], *, ttl_s: float | None = None) -> Applied:
         """Send setpoints (kPa per channel; unnamed channels keep theirs); returns what the
         bridge applied. LimitError before sending; BridgeError if the bridge refuses."""
-        kpa = self.limits.check(setpoints_kpa)
+        kpa = self.limits.check(setpoints_kpa, self._held_kpa)
         ttl = self.ttl_s if ttl_s is None else float(ttl_s)
         if not ttl > 0:
             raise ValueError(f"ttl_s must be > 0, got {ttl_s}")
@@ -565,6 +568,7 @@ class BridgeClient:
             deadline_ms = (time.monotonic() + self._offset_s() + ttl) * 1000.0
             reply, (t0, t1) = self._call_locked("set", seq=seq, kpa=kpa, ttl_ms=ttl * 1000.0,
                                                 deadline_ms=round(deadline_ms, 3))
+        self._held_kpa = dict(reply["applied_kpa"])
         return Applied(seq=reply["seq"], target_kpa=dict(reply["target_kpa"]),
                        applied_kpa=dict(reply["applied_kpa"]), volts=dict(reply["volts"]),
                        t_bridge_s=reply["t_ms"] / 1000.0, t_host_s=t1, rtt_s=t1 - t0,
@@ -628,6 +632,7 @@ class BridgeClient:
 
     def status(self) -> RegulatorStatus:
         reply, (_, t1) = self._call("status")
+        self._held_kpa = dict(reply.get("applied_kpa") or {})
         faults = tuple(Fault(f.get("code", "?"), f.get("message", ""),
                              float(f.get("t_ms", 0.0)) / 1000.0) for f in reply.get("faults", []))
         return RegulatorStatus(

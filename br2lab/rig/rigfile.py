@@ -5,15 +5,23 @@ over the USB LAN, or over a serial cable by changing one file. With no file the 
 is used (``default_rig()``, the same as ``rigs/sim.toml``); a shipped rig file may be named
 alone (``--rig compose-sim``).
 
+A rig file drives one arm (``arms/<name>.toml``, the model's: ``load_rig(path, arm)``, the
+BR²'s when none is given). Its ``[channels.<name>]`` tables name that arm's channels; each
+channel's limit, AO and monitor default to the arm's, and a limit may be lowered, never
+raised; a rig file without ``[channels]`` drives every channel of the arm at the arm's limits.
+The arm's exclusive groups come with it into the limits (``ChannelLimits``).
+
 Each table is a pydantic model: bounds stand in ``Field``, unknown keys are refused, and every
 default stands here and nowhere else (the drivers and the executor take their defaults from
 these models). Every problem is a ``RigFileError`` naming the file and the dotted field, e.g.
-``rigs/x.toml: channels.bend.limit_kpa = 200 exceeds the arm's limit 172.36 kPa``.
+``rigs/x.toml: channels.prox_bend.limit_kpa = 200 exceeds the arm's limit 172.36 kPa (arm
+br2-two-segment)``.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -23,6 +31,7 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationError,
     ValidationInfo,
     field_validator,
@@ -31,9 +40,8 @@ from pydantic import (
 
 from br2lab.resources import RIGS_DIR, FileRefused, read_regular_file
 from br2lab.rig.registration import RigidTransform
-from br2lab.rig.safety import ChannelLimits
+from br2lab.rig.safety import ChannelLimits, default_arm
 from br2lab.tomlfile import TomlFileError, load_toml
-from br2lab.units import ACTUATORS, MAX_KPA
 
 RIG_FORMAT = "br2lab-rig/1"
 """A rig file's ``format`` (optional: a file without one is of this format; docs/formats.md)."""
@@ -74,6 +82,12 @@ Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_vec3)]
 Seconds = Annotated[float, Field(allow_inf_nan=False)]
 
 
+def _context_arm(info: ValidationInfo):
+    """The arm the rig file is read for (``load_rig``'s ``arm``), the BR²'s by default."""
+    arm = (info.context or {}).get("arm")
+    return arm if arm is not None else default_arm()
+
+
 class ChannelSpec(_Table):
     """One actuator's channel: its limit, calibration (for the sim bridge), slew, myRIO AO."""
 
@@ -90,9 +104,11 @@ class ChannelSpec(_Table):
     def _within_the_arm(cls, limit: float, info: ValidationInfo) -> float:
         if limit <= 0:
             raise ValueError("must be > 0")
-        arm = MAX_KPA[info.data["name"]]
-        if limit > arm:
-            raise ValueError(f"= {limit:g} exceeds the arm's limit {arm} kPa")
+        arm = _context_arm(info)
+        ceiling = arm.channels[arm.index(info.data["name"])].limit_kpa
+        if limit > ceiling:
+            raise ValueError(f"= {limit:g} exceeds the arm's limit {ceiling:g} kPa "
+                             f"(arm {arm.name})")
         return limit
 
     @field_validator("slew_kpa_s")
@@ -131,8 +147,14 @@ class ChannelSpec(_Table):
                          "list of [volts, kPa] pairs")
 
 
+def _arm_channel(channel) -> dict:
+    """A channel's rig-file defaults from its arm: the arm's limit, AO and monitor."""
+    return {"name": channel.name, "limit_kpa": channel.limit_kpa,
+            **{k: v for k in ("ao", "monitor") if (v := getattr(channel, k)) is not None}}
+
+
 def _default_channels() -> tuple[ChannelSpec, ...]:
-    return tuple(ChannelSpec(name=n, limit_kpa=MAX_KPA[n]) for n in ACTUATORS)
+    return tuple(ChannelSpec(**_arm_channel(c)) for c in default_arm().channels)
 
 
 class TransportSpec(_Table):
@@ -319,17 +341,17 @@ class ArmSpec(BaseModel):
     (``br2lab.physics.arms``) around the model's arm's own description, and any of its
     parameters set here overrides it, within the arm's plausible ranges (its file's
     ``[plausible]``, ``Arm.check_plausible``: an arm outside them loaded, then failed every
-    simulated reading); checked against the BR²'s when the file is read, against the model's
-    arm when the digitizer is made. Without an ``[arm]`` table the simulated arm is the model
-    in use."""
+    simulated reading); checked against the rig's arm when the file is read, against the
+    model's arm when the digitizer is made. Without an ``[arm]`` table the simulated arm is
+    the model in use."""
 
     model_config = ConfigDict(extra="allow", frozen=True)
 
     random: int | None = Field(None, ge=0, strict=True)
 
     @model_validator(mode="after")
-    def _known_parameters(self) -> ArmSpec:
-        self.arm()
+    def _known_parameters(self, info: ValidationInfo) -> ArmSpec:
+        self.arm(_context_arm(info))
         return self
 
     @property
@@ -392,6 +414,9 @@ class RigConfig(_Table):
 
     format: str = RIG_FORMAT
     name: str = Field("sim", min_length=1)
+    for_arm: str | None = Field(None, min_length=1)
+    """The arm this rig is wired for (an arm's name, ``arms/<name>.toml``); absent: the arm
+    in use (the model's), whichever it is."""
     channels: tuple[ChannelSpec, ...] = Field(default_factory=_default_channels)
     transport: TransportSpec = Field(default_factory=TransportSpec)
     sim: SimSpec = Field(default_factory=SimSpec)
@@ -401,25 +426,37 @@ class RigConfig(_Table):
     calibration: CalibrationSpec = Field(default_factory=CalibrationSpec)
     suspenders: tuple[SuspenderSpec, ...] = ()
     source: str = "<default sim rig>"
+    _driven_arm: Any = PrivateAttr(None)
 
     @model_validator(mode="before")
     @classmethod
-    def _channels_by_name(cls, data: Any) -> Any:
-        """``[channels.<actuator>]`` tables become ChannelSpecs named by their key."""
-        if not isinstance(data, dict) or "channels" not in data:
+    def _channels_by_name(cls, data: Any, info: ValidationInfo) -> Any:
+        """``[channels.<name>]`` tables become ChannelSpecs named by their key, each with the
+        arm's limit, AO and monitor unless the table sets them; no ``[channels]``: every
+        channel of the arm."""
+        arm = _context_arm(info)
+        if not isinstance(data, dict):
             return data
+        if "channels" not in data:
+            return data | {"channels": tuple(_arm_channel(c) for c in arm.channels)}
         table = data["channels"]
         if isinstance(table, tuple):
             return data
         if not isinstance(table, dict) or not table:
             raise ValueError("channels must be a table of [channels.<name>] tables")
         for name in table:
-            if name not in ACTUATORS:
-                raise ValueError(f"channels.{name} is not an actuator (actuators: "
-                                 f"{', '.join(ACTUATORS)})")
-        channels = [({"name": name, "limit_kpa": MAX_KPA[name]} | ch) if isinstance(ch, dict)
+            if name not in arm.channel_names:
+                raise ValueError(f"channels.{name} is not a channel of arm {arm.name} "
+                                 f"(channels: {', '.join(arm.channel_names)}): a rig file of "
+                                 "another arm, or choose its arm (--arm, --model)")
+        channels = [(_arm_channel(arm.channels[arm.index(name)]) | ch) if isinstance(ch, dict)
                     else ch for name, ch in table.items()]
         return data | {"channels": tuple(channels)}
+
+    @model_validator(mode="after")
+    def _remember_the_arm(self, info: ValidationInfo) -> RigConfig:
+        self._driven_arm = _context_arm(info)
+        return self
 
     @field_validator("suspenders", mode="before")
     @classmethod
@@ -455,8 +492,33 @@ class RigConfig(_Table):
     def calibration_id(self) -> str | None:
         return self.calibration.id
 
+    @property
+    def driven_arm(self):
+        """The arm this rig file was read for (its channels, limits and exclusive groups)."""
+        return self._driven_arm if self._driven_arm is not None else default_arm()
+
     def limits(self) -> ChannelLimits:
-        return ChannelLimits({c.name: c.limit_kpa for c in self.channels})
+        """The rig's limits per channel with the arm's exclusive groups."""
+        return ChannelLimits({c.name: c.limit_kpa for c in self.channels}, self.driven_arm)
+
+    def bridge_config(self, out_dir: str | Path | None = None) -> dict:
+        """The bridge's configuration (``br2bridge-config/1``, hardware/README.md) that drives
+        this rig's channels: their names, limits (the rig file's, never above the arm's),
+        outputs and monitors, slews and calibrations; a calibration CSV is named relative to
+        ``out_dir``, the folder of the written file (the bridge reads it from there)."""
+        from br2bridge.__main__ import CONFIG_FORMAT
+
+        def calibration(spec):
+            if isinstance(spec, str) and not spec.startswith("nominal") and out_dir is not None:
+                return os.path.relpath(spec, out_dir)
+            return spec
+
+        channels = [{"name": c.name, "limit_kpa": c.limit_kpa,
+                     **({"calibration": calibration(c.calibration)}
+                        if c.calibration != "nominal" else {}),
+                     **{k: v for k in ("slew_kpa_s", "ao", "monitor")
+                        if (v := getattr(c, k)) is not None}} for c in self.channels]
+        return {"format": CONFIG_FORMAT, "channels": channels}
 
     def check_arm(self, arm) -> None:
         """RigFileError unless this rig drives exactly the arm's channels (in any order): a
@@ -525,9 +587,10 @@ MAX_RIG_FILE_BYTES = 256 * 1024
 channel are a few KB: refused past this before it is parsed."""
 
 
-def default_rig() -> RigConfig:
-    """The simulated rig (what ``rigs/sim.toml`` spells out)."""
-    return RigConfig()
+def default_rig(arm=None) -> RigConfig:
+    """The simulated rig of ``arm`` (default the BR²: what ``rigs/sim.toml`` spells out)."""
+    arm = arm if arm is not None else default_arm()
+    return RigConfig.model_validate({"for_arm": arm.name}, context={"arm": arm})
 
 
 def shipped_rigs() -> list[str]:
@@ -535,12 +598,12 @@ def shipped_rigs() -> list[str]:
     return sorted(p.stem for p in RIGS_DIR.glob("*.toml"))
 
 
-def load_rig(path: str | Path | None = None) -> RigConfig:
-    """Read and validate a rig file; ``None`` gives the default simulated rig. A bare name
-    with no such file here (``compose-sim``) is the shipped rig file of that name, so an
-    installed br2lab finds its rigs from any folder."""
+def load_rig(path: str | Path | None = None, arm=None) -> RigConfig:
+    """Read and validate a rig file for ``arm`` (an ``Arm``; default the BR²); ``None`` gives
+    the arm's default simulated rig. A bare name with no such file here (``compose-sim``) is
+    the shipped rig file of that name, so an installed br2lab finds its rigs from any folder."""
     if path is None:
-        return default_rig()
+        return default_rig(arm)
     path, source = Path(path), str(path)
     if not path.exists() and str(path) in shipped_rigs():
         path, source = RIGS_DIR / f"{path}.toml", f"rigs/{path}.toml"
@@ -552,19 +615,42 @@ def load_rig(path: str | Path | None = None) -> RigConfig:
             message = (f"{source}: no such rig file (shipped rig files, by name: "
                        f"{', '.join(shipped_rigs())})")
         raise RigFileError(message) from None
-    return parse_rig(data, source=source, base_dir=path.parent)
+    return parse_rig(data, source=source, base_dir=path.parent, arm=arm)
 
 
-def parse_rig(data: dict, *, source: str = "<rig>", base_dir: Path | None = None) -> RigConfig:
-    """Validate a decoded rig file; the first problem is a RigFileError naming the field."""
+def parse_rig(data: dict, *, source: str = "<rig>", base_dir: Path | None = None,
+              arm=None) -> RigConfig:
+    """Validate a decoded rig file for ``arm`` (default the BR²); the first problem is a
+    RigFileError naming the field."""
     if isinstance(data, dict) and "source" in data:
         raise RigFileError(f"{source}: source is not a known field")
+    arm = _arm_for(data, arm, source)
     try:
         return RigConfig.model_validate({**data, "source": source},
-                                        context={"base_dir": base_dir})
+                                        context={"base_dir": base_dir, "arm": arm})
     except ValidationError as exc:
         channels = list(data.get("channels") or {}) if isinstance(data, dict) else []
         raise RigFileError(f"{source}: {_describe(exc.errors()[0], channels)}") from None
+
+
+def _arm_for(data: Any, arm, source: str):
+    """The arm a rig file is read for: ``arm`` (the one in use), which must be the file's
+    ``for_arm`` when it names one; else the arm it names; else the BR²."""
+    wanted = data.get("for_arm") if isinstance(data, dict) else None
+    if not isinstance(wanted, str) or not wanted:
+        return arm                                  # a bad for_arm: pydantic names it
+    if arm is not None:
+        if arm.name != wanted:
+            raise RigFileError(f"{source}: for_arm = {wanted!r}: this rig is wired for arm "
+                               f"{wanted}, but the arm in use is {arm.name} (channels "
+                               f"{', '.join(arm.channel_names)}): use that arm (--arm "
+                               f"{wanted}), or choose a rig file of {arm.name}")
+        return arm
+    from br2lab.physics.arm import ArmError, load_arm
+    try:
+        return load_arm(wanted)
+    except ArmError as exc:
+        raise RigFileError(f"{source}: for_arm = {wanted!r}: {exc}") from None
 
 
 _BOUNDS = {"greater_than_equal": ">=", "greater_than": ">", "less_than_equal": "<=",

@@ -457,15 +457,17 @@ class Executor:
                                   self._shortfall(reading.commanded_kpa, reading.kpa), now)
 
     def _allowed(self, kpa: dict[str, float]) -> dict[str, float]:
-        """What any controller's setpoint must be before it is stored and sent: within the
-        limits the driver enforces, finite, and one rotating FREE at a time (the two twist
-        the arm against itself). A ValueError (the driver's LimitError is one) fails the run,
-        which vents."""
-        checked = getattr(self.regulator, "limits", None)
-        checked = checked.check(kpa) if checked is not None else dict(kpa)
-        if checked.get("rot1", 0.0) > 0.0 and checked.get("rot2", 0.0) > 0.0:
-            raise ValueError(f"rot1_kpa = {checked['rot1']:g} and rot2_kpa = "
-                             f"{checked['rot2']:g}: rot1 and rot2 are never pressurised at once")
+        """What any controller's setpoint must be before it is stored and sent: every channel
+        the rig drives, within the limits the driver enforces (the arm's, lowered by the rig
+        file and the bridge), finite, and never two channels of one of the arm's exclusive
+        groups at once (two rotating FREEs of a module twist it against itself). A ValueError
+        (the driver's LimitError is one) fails the run, which vents."""
+        limits = self.regulator.limits
+        missing = [c for c in limits.channels if c not in kpa]
+        if missing:
+            raise ValueError(f"{missing[0]}_kpa: missing from the setpoint (the rig drives "
+                             f"{', '.join(limits.channels)})")
+        limits.check(kpa)
         return kpa
 
     def _measure(self, run_id: int, step: int, setpoint: Setpoint) -> Measurement | None:

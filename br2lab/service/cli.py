@@ -103,9 +103,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         folder = hold_data_folder(settings.folder())     # before anything else
     except DataFolderBusy as exc:
         raise ValueError(str(exc)) from None
-    rig = load_rig(settings.rig_path)   # a bad rig file is exit 2 with the field, before binding
-    model = load_model(settings.model, arm=settings.arm,     # and an unknown model or arm
-                       directories=settings.model_dirs())
+    model = load_model(settings.model, arm=settings.arm,     # an unknown model or arm is
+                       directories=settings.model_dirs())   # exit 2 before binding,
+    rig = load_rig(settings.rig_path, arm=model.arm)   # and a bad rig file (naming the field),
     rig.check_arm(model.arm)      # and a rig of another arm's channels
     check_policy(settings)        # and an unknown policy
     if os.environ.get("BR2LAB_TOKEN"):

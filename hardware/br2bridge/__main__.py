@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pkgutil
 import signal
 import sys
 import threading
@@ -29,13 +30,20 @@ from .backends import NiFpgaBackend, SimBackend
 from .calibration import CalibrationError, NominalCalibration, load_calibration
 from .core import BridgeConfig, BridgeCore, ChannelConfig, SetpointLog
 
-DEFAULT_CHANNELS = [
-    # The paper's limits (br2lab.units.MAX_KPA; duplicated here because the bridge is deployed
-    # without br2lab, and checked equal by tests/rig).
-    {"name": "bend", "limit_kpa": 172.36, "ao": "A_0", "monitor": "A_0"},
-    {"name": "rot1", "limit_kpa": 193.05, "ao": "A_1", "monitor": "A_1"},
-    {"name": "rot2", "limit_kpa": 193.05, "ao": "B_0", "monitor": "B_0"},
-]
+DEFAULT_CONFIG = "default-channels.json"
+"""The channels a bridge without ``channels`` in its configuration drives: the paper's BR²
+(its limits and wiring, arms/br2.toml; shipped beside this file because the bridge is deployed
+without br2lab, and checked equal to the arm file by tests/rig). Another arm's configuration
+is generated from its arm file: ``br2lab rig bridge-config --arm NAME``."""
+
+
+def default_channels() -> list:
+    """The channels of ``DEFAULT_CONFIG`` (a fresh list of dicts)."""
+    data = pkgutil.get_data(__package__ or "br2bridge", DEFAULT_CONFIG)
+    return json.loads(data.decode("utf-8"))["channels"]
+
+
+DEFAULT_CHANNELS = default_channels()
 
 CONFIG_FORMAT = "br2bridge-config/1"
 """The configuration file's ``format`` (optional: a file without one is of this format)."""

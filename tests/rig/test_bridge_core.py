@@ -52,9 +52,12 @@ def req(core, op, **fields):
     return json.loads(core.handle_json(wire.encode_json(wire.request(op, id=1, **fields))))
 
 
-def test_bridge_defaults_are_the_arms_limits():
-    # the bridge is deployed without br2lab, so it carries its own copy of the limits
-    assert {c["name"]: c["limit_kpa"] for c in DEFAULT_CHANNELS} == MAX_KPA
+def test_bridge_defaults_are_the_br2_arm_s_channels_limits_and_wiring():
+    # the bridge is deployed without br2lab, so it carries its own copy of the BR²'s channels
+    from br2lab.physics.arm import load_arm
+    arm = load_arm("br2")
+    assert DEFAULT_CHANNELS == [{"name": c.name, "limit_kpa": c.limit_kpa, "ao": c.ao,
+                                 "monitor": c.monitor} for c in arm.channels]
 
 
 def test_boots_vented_and_disarmed():

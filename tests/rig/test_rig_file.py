@@ -24,7 +24,6 @@ from br2lab.rig import (
     load_rig,
 )
 from br2lab.rig.harness import BridgeProcess
-from br2lab.units import MAX_KPA
 from tests.br2 import br2_arm, br2_model
 
 RIGS = Path(__file__).resolve().parents[2] / "rigs"
@@ -33,7 +32,8 @@ RIGS = Path(__file__).resolve().parents[2] / "rigs"
 def test_sim_toml_is_the_default_rig():
     rig = load_rig(RIGS / "sim.toml")
     assert rig.model_copy(update={"source": default_rig().source}) == default_rig()
-    assert rig.limits().limits_kpa == MAX_KPA
+    assert rig.limits().limits_kpa == dict(zip(rig.driven_arm.channel_names,
+                                               rig.driven_arm.limits_kpa))
     assert (rig.run.settle_s, rig.run.samples_per_step, rig.run.sample_rate_hz) == (0.3, 5, 50.0)
 
 
@@ -71,7 +71,8 @@ def write(tmp_path, text: str) -> Path:
      "channels.bend.limit_kpa = 200 exceeds the arm's limit 172.36 kPa"),
     ("[channels.bend]\nlimit_kpa = -5\n", "channels.bend.limit_kpa = -5 must be >= 0"),
     ("[channels.bend]\nlimit_kpa = \"high\"\n", "channels.bend.limit_kpa = 'high' must be a"),
-    ("[channels.elbow]\nlimit_kpa = 10\n", "channels.elbow is not an actuator"),
+    ("[channels.elbow]\nlimit_kpa = 10\n",
+     "channels.elbow is not a channel of arm br2 (channels: bend, rot1, rot2)"),
     ("[channels.bend]\nlimt_kpa = 10\n", "channels.bend.limt_kpa is not a known field"),
     ("[channels.bend]\ncalibration = \"nope.csv\"\n", "channels.bend.calibration = 'nope.csv'"),
     ("[transport]\nkind = \"zmq\"\n", "transport.endpoint is required"),
@@ -159,8 +160,8 @@ def test_rig_check_refuses_an_arm_whose_channels_the_rig_does_not_drive(
         main(["rig", "check", str(RIGS / "sim.toml"), *args])
     assert exit_.value.code == 2
     err = capsys.readouterr().err
-    assert "rig sim drives channels bend, rot1, rot2, but arm br2-two-segment has channels " \
-           "prox_bend, prox_rot1" in err
+    assert "sim.toml: for_arm = 'br2': this rig is wired for arm br2, but the arm in use is " \
+           "br2-two-segment (channels prox_bend, prox_rot1" in err
     monkeypatch.setenv("BR2LAB_ARM", "br2")                  # the rig's own arm: checked, ok
     assert main(["rig", "check", str(RIGS / "sim.toml"), "--no-digitizer"]) == 0
 
@@ -213,7 +214,7 @@ def test_rig_register_prints_the_table(tmp_path, capsys):
 @pytest.mark.parametrize("path", sorted(RIGS.glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_rig_file_loads(path):
     rig = load_rig(path)
-    assert rig.limits().limits_kpa.keys() <= MAX_KPA.keys()
+    assert rig.limits().limits_kpa.keys() <= set(rig.driven_arm.channel_names)
     reg = rig.make_regulator()
     assert reg.channels == tuple(c.name for c in rig.channels)
     if isinstance(reg, SimRegulator):
