@@ -87,8 +87,10 @@ class OpenLoop:
 
     kind = "open_loop"
 
-    def __init__(self, plan: PressurePlan):
-        plan.check_limits()
+    def __init__(self, plan: PressurePlan, arm=None):
+        """``arm``: the plan's model's arm (its limits and exclusive groups; the BR²'s by
+        default, as ``PressurePlan.check_limits``)."""
+        plan.check_limits(arm)
         self.plan = plan
         self._ends = {w.last_step for w in plan.waypoints}
 

@@ -196,6 +196,20 @@ class PressurePlan:
         arm.check_pressures(np.array([arm.vector(s.kpa) for s in self.steps]))
 
 
+def _off_lattice(arm, w: int, target, idx, pressures, tips) -> WaypointPlan:
+    """A handed-in waypoint on an arm without a lattice, summarised as the continuous planner
+    summarises its own (its sheet: the exclusive channels it holds up; no optimum to count)."""
+    last = idx[-1]
+    error = float(np.linalg.norm(tips[last] - target))
+    chosen = [c for group in arm.exclusive for c in group if pressures[last][arm.index(c)] > 0]
+    return WaypointPlan(
+        index=w, target_m=_tuple3(target), half="+".join(chosen) or "all",
+        first_step=int(idx[0]), n_steps=int(idx.size), **_kpa_fields(arm, pressures[last]),
+        predicted_tip_m=_tuple3(tips[last]), predicted_error_m=error,
+        reachable=error <= REACH_TOL_M, nearest_reachable_m=_tuple3(tips[last]),
+        nearest_distance_m=error, optimal_steps=0, exact_steps=0)
+
+
 def _tuple3(v) -> tuple[float, float, float]:
     return tuple(float(x) for x in np.asarray(v, dtype=float).reshape(3))
 
@@ -493,10 +507,6 @@ class Planner:
         def bad(message: str) -> PlanError:
             return PlanError("plan", message)
 
-        if self.lattice is None:
-            raise bad(f"a plan handed in is scored on the arm's lattice, and arm "
-                      f"{self.model.arm.name} has none: give the run its waypoints instead")
-
         try:
             load_g = check_load_g(data["load_g"])
             method, policy = str(data["method"]), str(data.get("policy") or "")
@@ -539,13 +549,26 @@ class Planner:
             raise bad(str(exc)) from None
         tips = (self.model.tip_path(pressures, load_g) if np.any(arm.plays_kpa)  # as ``plan``
                 else self.model.tip_positions(pressures, load_g))
-        ws = self.workspace(load_g)
-        mirrored, halves = to_rot1_half(targets)
-        nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
+        try:
+            tolerance_m = check_tolerance_m(data.get("tolerance_m", DEFAULT_TOLERANCE_M))
+        except PlanError as exc:
+            raise bad(f"tolerance_m {exc.message}") from None
         plan_steps = tuple(
             PlanStep(step=i, waypoint=int(waypoint_of[i]), **_kpa_fields(arm, p),
                      predicted_tip_m=_tuple3(tips[i]), kind=kinds[i])
             for i, p in enumerate(pressures))
+        if self.lattice is None:           # scored as the continuous planner scores its own
+            summaries = _judged([_off_lattice(arm, w, target, np.flatnonzero(waypoint_of == w),
+                                              pressures, tips)
+                                 for w, target in enumerate(targets)], tolerance_m)
+            return PressurePlan(load_g=load_g, method=method, policy=policy,
+                                policy_hash=policy_hash, model_hash=self.model.hash(),
+                                lattice_hash="", waypoints=tuple(summaries), steps=plan_steps,
+                                meta=_adopted_meta(data.get("meta")), tolerance_m=tolerance_m,
+                                warnings=_warnings(summaries, tolerance_m) + self.model_warnings)
+        ws = self.workspace(load_g)
+        mirrored, halves = to_rot1_half(targets)
+        nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
         summaries = []
         previous, previous_half = (0, 0), 0
         for w, target in enumerate(targets):
@@ -569,10 +592,6 @@ class Planner:
                                                      REACH_TOL_M)[0]),
                 exact_steps=len(exact_plan(ws, previous, mirrored[w]).actions)))
             previous = self._nearest_index(pressures[last])
-        try:
-            tolerance_m = check_tolerance_m(data.get("tolerance_m", DEFAULT_TOLERANCE_M))
-        except PlanError as exc:
-            raise bad(f"tolerance_m {exc.message}") from None
         summaries = _judged(summaries, tolerance_m)
         return PressurePlan(load_g=load_g, method=method, policy=policy,
                             policy_hash=policy_hash,

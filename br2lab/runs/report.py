@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from br2lab.physics.arm import alias_pressures, pressure_aliases
+
 FORMATS = ("json", "csv", "md")
 
 
@@ -64,8 +66,7 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
             "number": w["index"] + 1,
             "target_cm": _cm(target),
             "half": w["half"],
-            "bend_kpa": round(w["bend_kpa"], 2), "rot1_kpa": round(w["rot1_kpa"], 2),
-            "rot2_kpa": round(w["rot2_kpa"], 2), "steps": w["n_steps"],
+            **_pressures(w), "steps": w["n_steps"],
             "on_target": bool(w.get("on_target", True)),
             "predicted_tip_cm": _cm(w["predicted_tip_m"]),
             "predicted_error_cm": round(100.0 * w["predicted_error_m"], 3),
@@ -130,11 +131,22 @@ def _points_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
         if not measured or sp.get("kind") == "approach":
             continue
         points.append({"step": sp["step"], "kind": sp.get("kind", ""),
-                       "bend_kpa": round(sp["bend_kpa"], 2), "rot1_kpa": round(sp["rot1_kpa"], 2),
-                       "rot2_kpa": round(sp["rot2_kpa"], 2),
-                       "measured_tip_cm": _cm(np.mean(measured, axis=0))})
+                       **_pressures(sp), "measured_tip_cm": _cm(np.mean(measured, axis=0))})
     return {**_meta(run), "model_hash": run["plan"].get("model_hash", ""), "waypoints": [],
             "points": points, "summary": {"n_points": len(points)}}
+
+
+def _pressures(row: dict[str, Any]) -> dict[str, Any]:
+    """A plan waypoint's or a setpoint's pressures to 0.01 kPa: ``pressures_kpa`` by channel
+    and the generated ``<channel>_kpa`` aliases beside it (docs/formats.md)."""
+    kpa = row.get("pressures_kpa") or alias_pressures(row)
+    kpa = {c: round(float(v), 2) for c, v in kpa.items()}
+    return {"pressures_kpa": kpa, **pressure_aliases(kpa)}
+
+
+def _channels(rows: list[dict[str, Any]]) -> list[str]:
+    """The channels of a report's rows (its arm's, in order)."""
+    return list(rows[0]["pressures_kpa"]) if rows else []
 
 
 def _meta(run: dict[str, Any]) -> dict[str, Any]:
@@ -163,12 +175,14 @@ def _stats(name: str, values: list[float]) -> dict[str, float | None]:
     return {f"{name}_mean_cm": round(float(a.mean()), 3), f"{name}_std_cm": std}
 
 
-CSV_COLUMNS = ("waypoint", "target_x_cm", "target_y_cm", "target_z_cm", "half", "bend_kpa",
-               "rot1_kpa", "rot2_kpa", "steps", "predicted_error_cm", "measured_x_cm",
-               "measured_y_cm", "measured_z_cm", "measured_error_cm", "measured_vs_predicted_cm",
-               "open_loop_error_cm", "corrections", "n_samples", "on_target", "reachable",
-               "nearest_distance_cm")
-"""One row per waypoint (numbered from 1); kPa to 0.01, cm to 0.01 (0.1 mm)."""
+def csv_columns(channels) -> tuple[str, ...]:
+    """One row per waypoint (numbered from 1), a ``<channel>_kpa`` column per channel of the
+    run's arm; kPa to 0.01, cm to 0.01 (0.1 mm)."""
+    return ("waypoint", "target_x_cm", "target_y_cm", "target_z_cm", "half",
+            *(f"{c}_kpa" for c in channels), "steps", "predicted_error_cm", "measured_x_cm",
+            "measured_y_cm", "measured_z_cm", "measured_error_cm", "measured_vs_predicted_cm",
+            "open_loop_error_cm", "corrections", "n_samples", "on_target", "reachable",
+            "nearest_distance_cm")
 
 META_KEYS = ("run_id", "label", "kind", "state", "reason", "load_g", "true_load_g", "method",
              "policy", "policy_hash", "model_hash", "rig", "settle_s", "tolerance_m")
@@ -201,11 +215,12 @@ def render_csv(report: dict[str, Any]) -> str:
     for warning in report.get("warnings", []):
         out.write(f"# warning: {warning}\n")
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
+    channels = _channels(report["waypoints"])
+    writer.writerow(csv_columns(channels))
     for r in report["waypoints"]:
         measured = r["measured_tip_cm"] or [None] * 3
         writer.writerow([_cell(v) for v in (
-            r["number"], *r["target_cm"], r["half"], r["bend_kpa"], r["rot1_kpa"], r["rot2_kpa"],
+            r["number"], *r["target_cm"], r["half"], *(r["pressures_kpa"][c] for c in channels),
             r["steps"], r["predicted_error_cm"], *measured, r["measured_error_cm"],
             r["measured_vs_predicted_cm"], r["open_loop_error_cm"], r["corrections"],
             r["n_samples"], r["on_target"], r["reachable"], r["nearest_distance_cm"])])
@@ -235,7 +250,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         + f", {report['method']}{' (' + report['policy'] + ')' if report['policy'] else ''}"
         + (", closed loop" if feedback else ""),
         "",
-        "| waypoint | target (cm) | bend / rot1 / rot2 (kPa) | steps | predicted error (cm) "
+        f"| waypoint | target (cm) | {' / '.join(_channels(report['waypoints']))} (kPa) | steps "
+        "| predicted error (cm) "
         + ("| open-loop error (cm) | corrections " if feedback else "")
         + "| measured error (cm) | reachable |",
         "|---:|---|---|---:|---:|" + ("---:|---:|" if feedback else "") + "---:|---|",
@@ -245,8 +261,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         reach = "yes" if r["reachable"] else f"no ({r['nearest_distance_cm']:.2f} cm away)"
         predicted = _fmt(r["predicted_error_cm"]) + ("" if r["on_target"] else " (miss)")
         extra = (f"| {_fmt(r['open_loop_error_cm'])} | {r['corrections']} " if feedback else "")
-        lines.append(f"| {r['number']} | ({target}) | {r['bend_kpa']:.2f} / {r['rot1_kpa']:.2f}"
-                     f" / {r['rot2_kpa']:.2f} | {r['steps']} | {predicted} {extra}"
+        kpa = " / ".join(f"{v:.2f}" for v in r["pressures_kpa"].values())
+        lines.append(f"| {r['number']} | ({target}) | {kpa} | {r['steps']} | {predicted} {extra}"
                      f"| {_fmt(r['measured_error_cm'])} | {reach} |")
     lines += [
         "",
@@ -285,11 +301,12 @@ def _points_markdown(report: dict[str, Any]) -> str:
                   f"{1000 * fit['rms_m']:.2f} mm after, held out "
                   + (f"{1000 * held:.2f} mm" if held is not None else "–")
                   + f" ({fit['n_points']} points).", ""]
-    lines += ["| step | bend / rot1 / rot2 (kPa) | measured tip (cm) |", "|---:|---|---|"]
+    lines += [f"| step | {' / '.join(_channels(report['points']))} (kPa) | measured tip (cm) |",
+              "|---:|---|---|"]
     for p in report["points"]:
         tip = ", ".join(f"{v:.2f}" for v in p["measured_tip_cm"])
-        lines.append(f"| {p['step']} | {p['bend_kpa']:.2f} / {p['rot1_kpa']:.2f} / "
-                     f"{p['rot2_kpa']:.2f} | ({tip}) |")
+        kpa = " / ".join(f"{v:.2f}" for v in p["pressures_kpa"].values())
+        lines.append(f"| {p['step']} | {kpa} | ({tip}) |")
     return "\n".join(lines) + "\n"
 
 

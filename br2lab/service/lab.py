@@ -68,7 +68,6 @@ from br2lab.service.estop import PENDING_REASON, EStopLine, clean_reason
 from br2lab.service.planning import Planning
 from br2lab.service.reading import Reading
 from br2lab.service.settings import Settings
-from br2lab.units import ACTUATORS
 
 log = logging.getLogger("br2lab.service")
 
@@ -145,10 +144,11 @@ class Lab:
         """``store``: the run store, opened already (``br2lab serve`` opens it before the app
         starts, so that a damaged one is refused with its name); else it is opened here."""
         self.settings = settings
-        self.rig = load_rig(settings.rig_path)
         self.model_file = load_model(settings.model, arm=settings.arm,
                                      directories=self.model_dirs())
         """The model in use: the planner, the policy loader and the simulated arm all get it."""
+        self.rig = load_rig(settings.rig_path, arm=self.model_file.arm)
+        """The rig file, read for the model's arm (its channels, limits, exclusive groups)."""
         self.rig.check_arm(self.model_file.arm)
         self.policy_names = tuple(card["name"] for card in list_policies())
         """The policies a request may name (never a path)."""
@@ -517,14 +517,14 @@ class Lab:
             raise PlanError(field, f"unknown policy {policy!r}; this service knows "
                                    f"{', '.join(self.policy_names) or '(none)'}")
 
-    def plan(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan(self, waypoints, load_g: float, method: str | None, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
         self._known_policy(policy)
         return self.planning.plan(waypoints, load_g, method, policy, self._model_name(model),
                                   continuous, tolerance_m)
 
-    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan_json(self, waypoints, load_g: float, method: str | None, policy: str | None,
                   model: str | None = None, continuous: bool = False,
                   tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
         """``plan`` as the JSON ``POST /plan`` answers, encoded where it was computed."""
@@ -555,7 +555,7 @@ class Lab:
                 raise PlanError("plan", f"step {step.step}: {exc} on rig '{self.rig.name}'") \
                     from None
         if feedback is None:
-            controller = OpenLoop(plan)
+            controller = OpenLoop(plan, self.model_for_hash(plan.model_hash).arm)
         else:
             self._require_digitizer("feedback", "closing the loop")
             model = self.model_for_hash(plan.model_hash)
@@ -678,7 +678,8 @@ class Lab:
         if run["kind"] != "open_loop":
             raise RigBusy(f"run {run_id} is a {run['kind']} run: only an open-loop run resumes "
                           "after an interruption (start the session again)")
-        controller = OpenLoop(PressurePlan.from_dict(run["plan"]))
+        plan = PressurePlan.from_dict(run["plan"])
+        controller = OpenLoop(plan, self.model_for_hash(plan.model_hash).arm)
         setpoints, samples = self.store.setpoints(run_id), self.store.samples(run_id)
         plan_step_of = {sp["step"]: sp["plan_step"] for sp in setpoints}
         ends = {w.last_step: w.index for w in controller.plan.waypoints}
@@ -766,7 +767,7 @@ class Lab:
         what it measures, the tips at every load from 0 to ``LOAD_MAX_G`` (k, 3). And the words
         for it. Solved where plans are (a model file may take seconds a point)."""
         setpoint = next(s for s in self.store.setpoints(run["id"]) if s["step"] == step)
-        kpa = {k: float(setpoint[f"{k}_kpa"]) for k in ACTUATORS}
+        kpa = {k: float(v) for k, v in setpoint["pressures_kpa"].items()}
         model_hash = (run.get("plan") or {}).get("model_hash") or \
             (run.get("meta") or {}).get("model_hash", "")
         try:
@@ -777,7 +778,7 @@ class Lab:
         loads = np.linspace(0.0, LOAD_MAX_G, 11) if estimate else [float(run["load_g"])]
         tips = np.array([self.planning.backbone(model, kpa, float(load))[-1] for load in loads])
         words = (f"the tip model {model.name!r} predicts at step {step + 1}'s pressures ("
-                 + ", ".join(f"{kpa[k]:.1f}" for k in ACTUATORS) + " kPa)"
+                 + ", ".join(f"{v:.1f}" for v in kpa.values()) + " kPa)"
                  + (f" under any load from 0 to {LOAD_MAX_G:g} g" if estimate
                     else f" at {float(run['load_g']):g} g"))
         return tips, words

@@ -98,8 +98,15 @@ class Planners:
 
 def _plan(planners: Planners, waypoints, load_g, method, policy, model=None,
           continuous=False, tolerance_m=DEFAULT_TOLERANCE_M) -> PressurePlan:
-    return planners.get(model).plan(waypoints, load_g, method=method, policy=policy,
-                                    continuous=continuous, tolerance_m=tolerance_m)
+    planner = planners.get(model)
+    return planner.plan(waypoints, load_g, method=method or default_method(planner),
+                        policy=policy, continuous=continuous, tolerance_m=tolerance_m)
+
+
+def default_method(planner) -> str:
+    """A plan's method when the request names none: the policy on an arm with a lattice (the
+    paper's), the continuous planner on one without."""
+    return "continuous" if planner.lattice is None else "policy"
 
 
 def _plan_json(planners: Planners, *args) -> bytes:
@@ -206,13 +213,13 @@ class Planning:
             raise CalibrationError(*value)
         return value
 
-    def plan(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan(self, waypoints, load_g: float, method: str | None, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
         return self._call(_plan, waypoints, load_g, method, policy, model, continuous,
                           tolerance_m, model=model)
 
-    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan_json(self, waypoints, load_g: float, method: str | None, policy: str | None,
                   model: str | None = None, continuous: bool = False,
                   tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
         """``plan``'s reply to ``POST /plan``, encoded where it is computed: the service's

@@ -63,11 +63,15 @@ class FeedbackRequest(_Strict):
                               "policy: the Q-network on the measured tip (lattice steps)")
 
 
+METHOD_DEFAULT = ("policy, exact or continuous; default: policy on an arm with a pressure "
+                  "lattice, continuous on one without (GET /arm's lattice is null)")
+
+
 class PlanRequest(_Strict):
     waypoints: list[Point] = Field(min_length=1, max_length=MAX_WAYPOINTS)
     load_g: Load = 0.0
     policy: PolicyName | None = None
-    method: Method = "policy"
+    method: Method | None = Field(None, description=METHOD_DEFAULT)
     model: ModelName | None = None
     continuous: bool = Field(False, description="finish each waypoint off the lattice, at the "
                                                 "pressures whose model tip is nearest it")
@@ -120,7 +124,7 @@ class RunRequest(_Strict):
     load_g: Load | None = Field(None, description="the tip load planned for: required with "
                                                   "waypoints (the arm moves: no silent 0 g)")
     policy: PolicyName | None = None
-    method: Method = "policy"
+    method: Method | None = Field(None, description=METHOD_DEFAULT)
     model: ModelName | None = None
     continuous: bool = False
     tolerance_m: Tolerance = DEFAULT_TOLERANCE_M

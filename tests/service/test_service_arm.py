@@ -14,7 +14,7 @@ from br2lab.physics.arm import LEGACY_ARM, load_arm
 from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import load_model, nominal_model_file, save_model
 from br2lab.service.schemas import MAX_TIPS, PAPER_WAYPOINTS
-from tests.service.svc import AUTH, FAST, make_client, wait_state
+from tests.service.svc import AUTH, FAST, fast_rig, make_client, wait_state
 
 TWO = "br2-two-segment"
 
@@ -151,7 +151,8 @@ def test_a_plan_of_the_two_segment_arm_is_continuous_and_by_its_channels(two_cli
     arm = load_arm(TWO)
     setpoint = {"prox_bend": 120.0, "prox_rot2": 40.0, "dist_bend": 80.0, "dist_rot1": 60.0}
     target = RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0].tolist()
-    refused = two_client.post("/plan", json={"waypoints": [target], "model": "two"})
+    refused = two_client.post("/plan", json={"waypoints": [target], "model": "two",
+                                             "method": "policy"})
     assert refused.status_code == 422 and "use method continuous" in refused.text
     assert refused.json()["detail"][0]["loc"] == ["body", "method"]
     reply = two_client.post("/plan", json={"waypoints": [target], "model": "two",
@@ -210,3 +211,62 @@ def test_a_third_arm_written_only_as_a_file_plans_and_solves_through_rest(tmp_pa
         assert set(plan["steps"][-1]["pressures_kpa"]) == set(arm.channel_names)
         arm.check_pressures([arm.vector(s["pressures_kpa"]) for s in plan["steps"]])
         assert all(s["upper_bend_kpa"] <= 150.0 for s in plan["steps"])
+
+
+def _target(arm, setpoint) -> list[float]:
+    return RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0].tolist()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rig", ["fast", "sim-two-segment"])
+def test_the_two_segment_arm_runs_open_loop_on_the_simulated_rig(tmp_path, rig):
+    """On the shipped rig file of the arm, and on a rig file that names no channel (it drives
+    the arm in use) whose twins settle at once: there the tips are the model's. (The simulated
+    digitizer of an arm without a lattice solves the rod at each reading, ~0.1 s on a loaded
+    machine: the shipped rig's window of 5 samples then reaches back before the regulators
+    settled.)"""
+    if rig == "fast":
+        rig = str(fast_rig(tmp_path, "fast", settle_s=1.0))
+    arm = load_arm(TWO)
+    channels = list(arm.channel_names)
+    targets = [_target(arm, {"prox_bend": 120.0, "prox_rot2": 40.0, "dist_bend": 80.0,
+                             "dist_rot1": 60.0}),
+               _target(arm, {"prox_bend": 60.0, "prox_rot1": 90.0, "dist_rot2": 50.0})]
+    with make_client(tmp_path, arm=TWO, rig_path=rig) as client:
+        assert list(client.get("/health").json()["limits_kpa"]) == channels
+        plan = client.post("/plan", json={"waypoints": targets, "tolerance_m": 0.001}).json()
+        assert plan["method"] == "continuous", plan      # no lattice: the default method
+        reply = client.post("/runs", json={"waypoints": targets, "load_g": 0,
+                                           "tolerance_m": 0.001}, headers=AUTH)
+        assert reply.status_code == 202, reply.text
+        run = wait_state(client, reply.json()["id"], ("done", "failed"))
+        assert run["state"] == "done", run["reason"]
+        export = client.get(f"/runs/{run['id']}/export").json()     # stored per channel
+        setpoints = export["setpoints"]
+        assert setpoints and all(list(sp["pressures_kpa"]) == channels for sp in setpoints)
+        for sp in setpoints:                 # every setpoint within the arm's limits and groups
+            arm.check_pressures(arm.vector(sp["pressures_kpa"]))
+        report = client.get(f"/runs/{run['id']}/report").json()
+        assert [list(w["pressures_kpa"]) for w in report["waypoints"]] == [channels] * 2
+        assert report["summary"]["n_measured"] == 2
+        if "fast" in rig:                     # the twin is the model: on target within noise
+            assert report["summary"]["measured_error_mean_cm"] < 0.2
+        csv = client.get(f"/runs/{run['id']}/report", params={"format": "csv"}).text
+        header = next(line for line in csv.splitlines() if not line.startswith("#"))
+        assert [f"{c}_kpa" for c in channels] == [h for h in header.split(",")
+                                                   if h.endswith("_kpa")]
+        # a plan handed in on an arm without a lattice runs, scored as the continuous planner
+        handed = client.post("/runs", json={"plan": plan, "settle_s": FAST}, headers=AUTH)
+        assert handed.status_code == 202, handed.text
+        again = wait_state(client, handed.json()["id"], ("done", "failed"))
+        assert again["state"] == "done", again["reason"]
+        assert [w["predicted_error_m"] for w in again["plan"]["waypoints"]] == \
+            pytest.approx([w["predicted_error_m"] for w in plan["waypoints"]], abs=1e-6)
+        # and a handed-in step that pressurises both of a module's rotating FREEs is refused
+        both = {**plan, "steps": [dict(s) for s in plan["steps"]]}
+        last = both["steps"][-1]
+        last["pressures_kpa"] = {**last["pressures_kpa"], "dist_rot1": 10.0, "dist_rot2": 10.0}
+        for c in ("dist_rot1", "dist_rot2"):
+            last[f"{c}_kpa"] = 10.0
+        refused = client.post("/runs", json={"plan": both, "settle_s": FAST}, headers=AUTH)
+        assert refused.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in refused.text
