@@ -127,24 +127,27 @@ class Client:
     def workspace(self, load_g: float = 0.0, model: str | None = None) -> dict:
         return self._call("GET", "/workspace", params=_given(load_g=load_g, model=model))
 
-    def backbone(self, bend_kpa: float, rot1_kpa: float = 0.0, rot2_kpa: float = 0.0,
-                 load_g: float = 0.0, model: str | None = None) -> dict:
-        return self._call("GET", "/backbone", params=_given(
-            bend_kpa=bend_kpa, rot1_kpa=rot1_kpa, rot2_kpa=rot2_kpa, load_g=load_g, model=model))
+    def backbone(self, pressures_kpa: dict[str, float] | None = None, load_g: float = 0.0,
+                 model: str | None = None, **channel_kpa: float) -> dict:
+        """The arm's centreline at one setpoint: ``{channel: kPa}`` (a channel not named is
+        vented), or the channels as ``<channel>_kpa`` keywords (``bend_kpa=100`` on the
+        BR²)."""
+        given = {f"{c}_kpa": float(v) for c, v in (pressures_kpa or {}).items()} | channel_kpa
+        return self._call("GET", "/backbone", params=given | _given(load_g=load_g, model=model))
 
     # -- planning and running ----------------------------------------------------------------
 
-    def plan(self, waypoints_m, load_g: float = 0.0, *, method: str = "policy",
+    def plan(self, waypoints_m, load_g: float = 0.0, *, method: str | None = None,
              policy: str | None = None, model: str | None = None, continuous: bool = False,
              tolerance_m: float | None = None) -> dict:
         """A dry run; each waypoint says whether it is ``on_target`` within ``tolerance_m``."""
-        body = {"waypoints": _points(waypoints_m), "load_g": load_g, "method": method,
-                "continuous": continuous} | _given(policy=policy, model=model,
+        body = {"waypoints": _points(waypoints_m), "load_g": load_g,
+                "continuous": continuous} | _given(method=method, policy=policy, model=model,
                                                    tolerance_m=tolerance_m)
         return self._call("POST", "/plan", json=body)
 
     def run(self, waypoints_m=None, load_g: float | None = None, *, plan: dict | None = None,
-            method: str = "policy", policy: str | None = None, model: str | None = None,
+            method: str | None = None, policy: str | None = None, model: str | None = None,
             continuous: bool = False, tolerance_m: float | None = None,
             feedback: dict | None = None, settle_s: float | None = None,
             label: str = "") -> int:
@@ -158,9 +161,9 @@ class Client:
         if plan is not None:          # a plan carries its own load, method, policy and model
             body["plan"] = plan
         else:
-            body |= {"waypoints": _points(waypoints_m), "load_g": load_g, "method": method,
-                     "continuous": continuous} | _given(policy=policy, model=model,
-                                                        tolerance_m=tolerance_m)
+            body |= {"waypoints": _points(waypoints_m), "load_g": load_g,
+                     "continuous": continuous} | _given(method=method, policy=policy,
+                                                        model=model, tolerance_m=tolerance_m)
         return int(self._call("POST", "/runs", json=body)["id"])
 
     def calibrate(self, load_g: float, *, points: int | None = None,
@@ -286,13 +289,22 @@ def _given(**fields) -> dict[str, Any]:
     return {k: v for k, v in fields.items() if v is not None}
 
 
+def _setpoint_kpa(data: dict) -> dict[str, float]:
+    """A setpoint event's pressures by channel: its ``pressures_kpa``, or (a service of the
+    first waves) its ``<channel>_kpa`` fields."""
+    if isinstance(data.get("pressures_kpa"), dict):
+        return data["pressures_kpa"]
+    return {k.removesuffix("_kpa"): v for k, v in data.items()
+            if k.endswith("_kpa") and isinstance(v, (int, float))}
+
+
 def describe(kind: str, data: dict, goal: str = "waypoint") -> str | None:
     """One line a person reads for an event of a run's stream (None for ones not worth it);
     ``goal``: what a setpoint's ``waypoint`` counts (a session's are designed poses)."""
     if kind == "state":
         return f"state {data['state']}" + (f": {data['reason']}" if data.get("reason") else "")
     if kind == "setpoint":
-        kpa = " ".join(f"{k} {data[k + '_kpa']:.1f}" for k in ("bend", "rot1", "rot2"))
+        kpa = " ".join(f"{k} {v:.1f}" for k, v in _setpoint_kpa(data).items())
         return (f"step {data['step'] + 1} ({goal} {data['waypoint'] + 1}, {data['kind']}): "
                 f"{kpa} kPa")
     if kind == "sample":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -83,6 +84,10 @@ def add_commands(subparsers) -> None:
     sw.add_argument("--episodes", type=cliargs.positive_int,
                     help="override the preset's episode count")
     sw.add_argument("--model", metavar="NAME|FILE", help="the rod model (default: nominal)")
+    sw.add_argument("--arm", metavar="NAME|FILE", default=None,
+                    help="the arm (default $BR2LAB_ARM, else the BR²): the DQN learns on its "
+                         "pressure lattice, so an arm without one is refused; another arm "
+                         "than the BR² needs --model, a model file of it")
     sw.add_argument("--loads", type=cliargs.parse_loads,
                     help="evaluation loads in grams (default 0,6,9,12,18)")
     sw.add_argument("--trajectories", type=cliargs.positive_int,
@@ -158,6 +163,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     given = {key: getattr(args, flag[2:]) for key, flag in SWEEP_FLAGS.items()
              if getattr(args, flag[2:]) is not None}
+    _check_sweep_arm(args)
     if args.file is not None:
         if given:
             raise SweepError(f"give the sweep in {args.file} or with "
@@ -190,6 +196,41 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(format_summary(result["summary"]))
     print(f"wrote {out} and {result['figure']}")
     return 0
+
+
+def _check_sweep_arm(args: argparse.Namespace) -> None:
+    """``--arm`` (or ``$BR2LAB_ARM``): a ``SweepError`` (exit 2) for an arm without a pressure
+    lattice, naming the size one over its channels would have, and for another arm than the
+    BR² without a model file of it (the sweep's models are named, and a name is the BR²'s)."""
+    import math
+
+    from br2lab.learning.sweep import SweepError
+    from br2lab.physics.arm import LATTICE_MAX_POINTS, LEGACY_ARM, ArmError, load_arm
+    from br2lab.physics.modelfile import ModelFileError, load_model
+
+    name = args.arm or os.environ.get("BR2LAB_ARM") or None
+    if name is None:
+        return
+    try:
+        arm = load_arm(name)
+    except ArmError as exc:
+        raise SweepError(f"--arm: {exc}") from None
+    if arm.lattice_spec is None:
+        n = len(arm.channel_names)
+        steps = math.floor(LATTICE_MAX_POINTS ** (1.0 / n)) + 1
+        raise SweepError(
+            f"--arm {arm.name}: the DQN learns on a pressure lattice and this arm has none: a "
+            f"lattice over its {n} channels of as few as {steps} steps each would hold "
+            f"{steps ** n:,} points, more than the {LATTICE_MAX_POINTS:,} an arm's lattice may "
+            "(plan it with the continuous planner: POST /plan, method continuous)")
+    if arm.name != LEGACY_ARM:
+        if args.model is None or args.file is not None:
+            raise SweepError(f"--arm {arm.name}: give --model, a model file of this arm (the "
+                             "sweep names its models, and a bare name is the BR²'s)")
+        try:
+            load_model(args.model, arm=arm.name)
+        except (ModelFileError, ArmError) as exc:
+            raise SweepError(f"--model: {exc}") from None
 
 
 def run_evaluation(policy, model, workspaces: dict, n: int, seed: int) -> dict:

@@ -62,6 +62,11 @@ def _query_names(dependant) -> set[str]:
     return found
 
 
+CHANNELS_IN_QUERY = "x-channels-in-query"
+"""A route's ``openapi_extra`` flag: it takes ``<channel>_kpa`` query parameters for the
+channels of the arm (``GET /backbone``), which it checks against the arm itself."""
+
+
 async def known_query_only(request: Request) -> None:
     """422 for a query parameter the route does not declare (nothing hidden is reachable)."""
     route = request.scope.get("route")
@@ -69,6 +74,8 @@ async def known_query_only(request: Request) -> None:
         return            # the web UI's files: a query there reaches nothing; the e-stop: any
     allowed = _query_names(route.dependant)
     unknown = sorted(set(request.query_params) - allowed)
+    if (route.openapi_extra or {}).get(CHANNELS_IN_QUERY):   # the route checks them itself
+        unknown = [k for k in unknown if not k.endswith("_kpa")]
     if unknown:
         takes = ", ".join(sorted(allowed)) or "none"
         raise RequestValidationError([{

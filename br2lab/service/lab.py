@@ -947,11 +947,18 @@ class Lab:
         ~1 ms of solver on the nominal model, seconds on a model file of 1 000 RK4 steps, and
         in this interpreter a flood of them held up the e-stop for as long."""
         mf = self.model(model)
+        arm = mf.arm
+        unknown = [c for c in kpa if c not in arm.channel_names]
+        if unknown:
+            raise FieldError(f"{unknown[0]}_kpa", f"not a channel of arm {arm.name} (its "
+                                                  f"channels: {', '.join(arm.channel_names)})")
         try:
-            path = self.planning.backbone(mf, kpa, load_g)
-        except ModelInputError as exc:            # both rotating FREEs: the model refuses it
-            raise FieldError("rot2_kpa", str(exc)) from None
-        return {"model": mf.name, "model_hash": mf.hash, "kpa": kpa, "load_g": load_g,
+            arm.check_pressures(arm.vector(kpa, fill=0.0), load_g)
+        except ModelInputError as exc:            # past a limit, or two of a group at once
+            raise FieldError(str(exc).split(" ", 1)[0].rstrip(":"), str(exc)) from None
+        path = self.planning.backbone(mf, kpa, load_g)
+        return {"model": mf.name, "model_hash": mf.hash,
+                "kpa": arm.mapping(arm.vector(kpa, fill=0.0)), "load_g": load_g,
                 "points_m": path}
 
     def arm(self) -> dict[str, Any]:

@@ -65,7 +65,8 @@ def test_the_second_wave_through_the_client(lab, capsys):
     with h5py.File(io.BytesIO(lab.export(run_id, format="hdf5"))) as f:
         assert len(f["samples"]["tip_m"]) >= report["summary"]["n_measured"]
 
-    points = np.array(lab.backbone(100.0, 60.0, load_g=6.0, model="arm")["points_m"])
+    points = np.array(lab.backbone({"bend": 100.0, "rot1": 60.0}, load_g=6.0,
+                                   model="arm")["points_m"])
     assert points.shape[1] == 3 and np.allclose(points[0], 0.0, atol=1e-6)
     assert len(lab.workspace(6.0, model="arm")) > 0
 

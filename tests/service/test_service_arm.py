@@ -213,6 +213,31 @@ def test_a_third_arm_written_only_as_a_file_plans_and_solves_through_rest(tmp_pa
         assert all(s["upper_bend_kpa"] <= 150.0 for s in plan["steps"])
 
 
+@pytest.mark.slow
+def test_a_third_arm_written_only_as_a_file_runs_open_loop_on_the_simulated_rig(
+        tmp_path, monkeypatch):
+    arms = tmp_path / "arms"
+    arms.mkdir()
+    (arms / "third.toml").write_text(third_arm_text())
+    monkeypatch.setenv("BR2LAB_ARM_DIR", str(arms))
+    arm = load_arm("third")
+    target = _target(arm, {"lower_bend": 140.0, "lower_rot1": 50.0, "upper_bend": 90.0,
+                           "upper_rot2": 70.0})
+    rig = fast_rig(tmp_path, "fast", settle_s=1.0)       # a rig file naming no channel
+    with make_client(tmp_path / "data", arm=str(arms / "third.toml"), rig_path=str(rig)) \
+            as client:
+        assert client.get("/arm").json()["name"] == "third"
+        assert client.get("/health").json()["limits_kpa"]["upper_bend"] == 150.0
+        reply = client.post("/runs", json={"waypoints": [target], "load_g": 0,
+                                           "tolerance_m": 0.001}, headers=AUTH)
+        assert reply.status_code == 202, reply.text
+        run = wait_state(client, reply.json()["id"], ("done", "failed"))
+        assert run["state"] == "done", run["reason"]
+        report = client.get(f"/runs/{run['id']}/report").json()
+        assert list(report["waypoints"][0]["pressures_kpa"]) == list(arm.channel_names)
+        assert report["summary"]["measured_error_mean_cm"] < 0.2
+
+
 def _target(arm, setpoint) -> list[float]:
     return RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0].tolist()
 
@@ -236,6 +261,13 @@ def test_the_two_segment_arm_runs_open_loop_on_the_simulated_rig(tmp_path, rig):
         assert list(client.get("/health").json()["limits_kpa"]) == channels
         plan = client.post("/plan", json={"waypoints": targets, "tolerance_m": 0.001}).json()
         assert plan["method"] == "continuous", plan      # no lattice: the default method
+        line = client.get("/backbone", params={"dist_bend_kpa": 80, "prox_rot1_kpa": 30})
+        assert line.status_code == 200, line.text
+        assert list(line.json()["kpa"]) == channels and line.json()["kpa"]["dist_bend"] == 80
+        refused = client.get("/backbone", params={"bend_kpa": 80})
+        assert refused.status_code == 422 and "bend_kpa" in refused.text and TWO in refused.text
+        both = client.get("/backbone", params={"dist_rot1_kpa": 5, "dist_rot2_kpa": 5})
+        assert both.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in both.text
         reply = client.post("/runs", json={"waypoints": targets, "load_g": 0,
                                            "tolerance_m": 0.001}, headers=AUTH)
         assert reply.status_code == 202, reply.text
