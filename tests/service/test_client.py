@@ -195,3 +195,35 @@ def test_typed_readings_through_the_client(tmp_path):
             assert [r["n_samples"] for r in lab.report(run_id)["waypoints"]] == [1, 1]
     finally:
         server.stop()
+
+
+def test_the_two_segment_arm_through_br2lab_serve_and_the_client(tmp_path, capsys):
+    """``br2lab serve --arm br2-two-segment --rig`` (a rig file naming no channel: it drives
+    the arm's six, its twins settling at once) and the client: GET /arm, a plan by the
+    default method (continuous: the arm has no lattice), an open-loop run and its report."""
+    from br2lab.physics.arm import load_arm
+    from br2lab.physics.model import RodModel
+    from tests.service.svc import fast_rig
+
+    arm = load_arm("br2-two-segment")
+    setpoint = {"prox_bend": 100.0, "prox_rot1": 60.0, "dist_bend": 90.0, "dist_rot2": 40.0}
+    target = RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))[0].tolist()
+    server = ServiceProcess(tmp_path / "data", rig=fast_rig(tmp_path, "fast", settle_s=1.0),
+                            token=TOKEN, extra_args=("--arm", "br2-two-segment"))
+    try:
+        with Client(server.url, token=TOKEN) as client:
+            assert [c["name"] for c in client.arm()["channels"]] == list(arm.channel_names)
+            plan = client.plan([target], 0.0, tolerance_m=0.001)
+            assert plan["method"] == "continuous" and plan["waypoints"][0]["on_target"]
+            run_id = client.run([target], 0.0, tolerance_m=0.001, label="two segments")
+            run = client.wait(run_id, progress=print_progress)
+            assert run["state"] == "done", run["reason"]
+            out = capsys.readouterr().out
+            assert "prox_bend " in out and "dist_rot2 " in out   # the progress lines' channels
+            report = client.report(run_id)
+            assert list(report["waypoints"][0]["pressures_kpa"]) == list(arm.channel_names)
+            assert report["waypoints"][0]["measured_error_cm"] < 0.3
+            line = client.backbone({"dist_bend": 90.0})
+            assert line["kpa"]["dist_bend"] == 90.0
+    finally:
+        server.stop()
