@@ -129,7 +129,8 @@ class Listed:
 
 @pytest.mark.parametrize("bad, why", [((60.0, 40.0, 30.0), "rot1 and rot2"),
                                       ((float("nan"), 0.0, 0.0), "not finite"),
-                                      ((60.0, 500.0, 0.0), "outside the limit")])
+                                      ((60.0, 500.0, 0.0), "outside the limit"),
+                                      ((60.0, 0.0), "rot2_kpa: missing from the setpoint")])
 def test_a_setpoint_no_controller_may_make_is_refused_before_it_is_stored_or_sent(
         rig, bad, why):
     """The controllers keep to the limits and pressurise one rotating FREE at a time; the
