@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
+from br2lab.physics.arm import ALIAS_SUFFIX
 from br2lab.service.workers import WorkerDied, WorkerPool
 
 log = logging.getLogger("br2lab.service")
@@ -129,11 +130,12 @@ def _tip_table(planners: Planners, load_g: float, model=None):
 def _workspace(planners: Planners, load_g: float, model=None) -> dict:
     ws = planners.get(model).workspace(load_g)
     low, high = ws.bounding_box()
-    return {"load_g": ws.load_g, "shape": list(ws.lattice.shape),
-            "bend_kpa": ws.lattice.axes[0].values_kpa.round(3).tolist(),
-            "rot_kpa": ws.lattice.axes[1].values_kpa.round(3).tolist(),
-            "rot1": np.round(ws.tips_m[0], 5).tolist(),
-            "rot2": np.round(ws.tips_m[1], 5).tolist(),
+    lattice = ws.lattice           # keys from the arm's lattice: its axes' pressures, by
+    return {"load_g": ws.load_g, "shape": list(lattice.shape),     # name, and each sheet's
+            **{f"{axis.name}{ALIAS_SUFFIX}": axis.values_kpa.round(3).tolist()   # tips, by label
+               for axis in lattice.axes},
+            **{lattice.sheet_label(s): np.round(ws.tips_m[s], 5).tolist()
+               for s in range(lattice.n_sheets)},
             "bounding_box_m": [low.tolist(), high.tolist()]}
 
 
