@@ -219,10 +219,16 @@ def check_port(ctx: Context) -> list[Check]:
 
 
 def check_rig(ctx: Context) -> list[Check]:
+    from br2lab.physics.modelfile import ModelFileError, load_model
     from br2lab.rig.rigfile import RigFileError, load_rig
 
+    try:                         # the rig file is read for the model's arm, as serve reads it
+        arm = load_model(ctx.settings.model, arm=ctx.settings.arm,
+                         directories=ctx.settings.model_dirs()).arm
+    except (ModelFileError, ValueError):
+        arm = None               # (the model's own check says why)
     try:
-        ctx.rig = load_rig(ctx.settings.rig_path)
+        ctx.rig = load_rig(ctx.settings.rig_path, arm=arm)
     except RigFileError as exc:
         return [Check("rig file", False, str(exc), "fix the field it names (the shipped "
                       "rigs/sim.toml says what each field means)")]
