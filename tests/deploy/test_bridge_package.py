@@ -187,6 +187,7 @@ def test_the_bridge_wheel_holds_the_bridge_and_says_what_it_needs(bridge_wheel):
     assert {n.split("/")[0] for n in names} == {"br2bridge",
                                                 f"br2bridge-{br2bridge.__version__}.dist-info"}
     assert "br2bridge/init/br2bridge.sysv" in names and "br2bridge/init/br2bridge.service" in names
+    assert "br2bridge/default-channels.json" in names        # the BR²'s, read at start
     meta = email.message_from_string(archive.read(
         f"br2bridge-{br2bridge.__version__}.dist-info/METADATA").decode())
     assert meta["Requires-Python"] == ">=3.7"
