@@ -195,16 +195,17 @@ def test_the_port_is_bound_before_the_store_is_opened(tmp_path):
     (("--policy", "../policies/paper"), "policy: unknown policy"),
     (("--max-connections", "10"), "max_connections must be >="),
     (("--new-token",), "--new-token: BR2LAB_TOKEN is set"),
-    (("--arm", "br2-two-segment"), "rig sim drives channels bend, rot1, rot2, but arm "
-                                   "br2-two-segment has channels prox_bend,"),
+    (("--arm", "br2-two-segment", "--rig", "sim"),   # (without --rig: the arm's own sim rig)
+     "for_arm = 'br2': this rig is wired for arm br2, but the arm in use is br2-two-segment "
+     "(channels prox_bend,"),
     (("--arm", "nope"), "arm 'nope'"),
     (("--arm", "br2-two-segment", "--model",
       str(Path(__file__).resolve().parents[2] / "models" / "nominal.json")),
      "not of arm br2-two-segment"),
-    ((), "but arm bend-twist has channels"),               # BR2LAB_ARM, below
+    (("--rig", "sim"), "but the arm in use is bend-twist (channels"),   # BR2LAB_ARM, below
 ])
 def test_bad_options_are_refused_at_start(tmp_path, args, message):
-    env = {"BR2LAB_ARM": "bend-twist"} if not args else None
+    env = {"BR2LAB_ARM": "bend-twist"} if args == ("--rig", "sim") else None
     proc = serve(tmp_path, *args, token=TOKEN, env_extra=env)
     out = proc.communicate(timeout=120)[1]
     assert proc.returncode == 2 and message in out, out
