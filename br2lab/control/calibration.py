@@ -20,7 +20,7 @@ import datetime as _dt
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -29,9 +29,8 @@ from scipy.stats import qmc
 
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
-from br2lab.physics.arm import Arm
+from br2lab.physics.arm import LEGACY_ARM, Arm, alias_pressures, load_arm, pressure_aliases
 from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
-from br2lab.units import ACTUATORS, MAX_KPA
 
 DEFAULT_POINTS = 36
 """Measured setpoints of a session by default: 18 poses, each from below and from above."""
@@ -50,30 +49,38 @@ class CalibrationError(FieldError):
 
 # -- the session -----------------------------------------------------------------------------
 
-def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None = None,
-           seed: int = 0) -> list[Setpoint]:
-    """The setpoints of a session with ``points`` measured ones: the vented arm first (it
-    shows the tilt and the tip's mass), then poses over both halves, each approached from below
-    then from above; the other rotating FREE is vented before a half is switched, so rot1 and
-    rot2 are never pressurised together. Every setpoint lies within ``limits_kpa``."""
+def design(points: int = DEFAULT_POINTS, *, arm: Arm | None = None,
+           limits_kpa: dict[str, float] | None = None, seed: int = 0) -> list[Setpoint]:
+    """The setpoints of a session with ``points`` measured ones on ``arm`` (the BR² by
+    default): the vented arm first (it shows the tilt and the tip's mass), then poses spread
+    by a scrambled Sobol sequence over every choice of one channel per exclusive group (pose
+    ``i`` takes each group's ``i``-th member in turn), each approached from below then from
+    above; a group's other members are vented before its chosen one rises, so no group has two
+    channels pressurised together. Every setpoint lies within ``limits_kpa``."""
     if isinstance(points, bool) or not isinstance(points, int) or not \
             MIN_POINTS <= points <= 200:
         raise CalibrationError("points", f"must be an integer from {MIN_POINTS} to 200, "
                                          f"got {points!r}")
-    limits = {**MAX_KPA, **(limits_kpa or {})}
+    arm = load_arm(LEGACY_ARM) if arm is None else arm
+    limits = {**arm.mapping(arm.limits_kpa), **(limits_kpa or {})}
+    slots = _sobol_slots(arm)
     poses = points // 2           # the vented arm, then two sides a pose; cut at ``points``
-    unit = qmc.Sobol(d=2, scramble=True, seed=seed).random(max(2, 1 << (poses - 1).bit_length()))
-    unit = unit[:poses]
-    out = [Setpoint(kpa={"bend": 0.0, "rot1": 0.0, "rot2": 0.0}, waypoint=0,
-                    kind="calibration", measure=True)]
-    current = {"bend": 0.0, "rot1": 0.0, "rot2": 0.0}
-    for i, (u_bend, u_rot) in enumerate(unit):
-        half = "rot1" if i % 2 == 0 else "rot2"
-        other = "rot2" if half == "rot1" else "rot1"
-        pose = {"bend": round(float(limits["bend"] * (0.06 + 0.9 * u_bend)), 2),
-                half: round(float(limits[half] * 0.95 * u_rot), 2), other: 0.0}
-        if current[other] > 0.0:                    # vent the other rotating FREE first
-            current = {**current, other: 0.0}
+    unit = qmc.Sobol(d=max(len(slots), 2), scramble=True, seed=seed).random(
+        max(2, 1 << (poses - 1).bit_length()))[:poses]
+    vented = dict.fromkeys(arm.channel_names, 0.0)
+    out = [Setpoint(kpa=dict(vented), waypoint=0, kind="calibration", measure=True)]
+    current = dict(vented)
+    for i, u in enumerate(unit):
+        leaving: dict[str, float] = {}
+        pose = dict(vented)
+        for column, channels in enumerate(slots):
+            channel = channels[i % len(channels)]
+            floor = 0.06 if arm.channels[arm.index(channel)].kind == "bending" else 0.0
+            pose[channel] = round(float(limits[channel] * (floor + (0.9 if floor else 0.95)
+                                                           * u[column])), 2)
+            leaving.update({c: 0.0 for c in channels if c != channel and current[c] > 0.0})
+        if leaving:                              # vent a group's other members first
+            current = {**current, **leaving}
             out.append(Setpoint(kpa=dict(current), waypoint=i + 1, kind="approach"))
         for side in (-1.0, 1.0):
             approach = {k: (min(max(v + side * APPROACH_KPA, 0.0), limits[k]) if v > 0 else 0.0)
@@ -83,6 +90,18 @@ def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None 
                                 measure=True))
         current = dict(pose)
     return out[:_length_for(points, out)]
+
+
+def _sobol_slots(arm: Arm) -> list[tuple[str, ...]]:
+    """One Sobol coordinate per channel of no group and per exclusive group (its members
+    take turns), in channel order: a bending channel is never vented in a pose (a straight
+    segment does not show what its twist does), the others span from 0."""
+    slots: list[tuple[str, ...]] = []
+    for name in arm.channel_names:
+        group = next((g for g in arm.exclusive if name in g), (name,))
+        if group not in slots:
+            slots.append(tuple(group))
+    return slots
 
 
 def _length_for(points: int, setpoints: list[Setpoint]) -> int:
@@ -101,10 +120,10 @@ class Calibration(Designed):
 
     kind = "calibration"
 
-    def __init__(self, points: int = DEFAULT_POINTS, *, limits_kpa: dict | None = None,
-                 seed: int = 0):
+    def __init__(self, points: int = DEFAULT_POINTS, *, arm: Arm | None = None,
+                 limits_kpa: dict | None = None, seed: int = 0):
         self.points, self.seed = points, seed
-        self.setpoints = design(points, limits_kpa=limits_kpa, seed=seed)
+        self.setpoints = design(points, arm=arm, limits_kpa=limits_kpa, seed=seed)
 
     def settings(self) -> dict[str, Any]:
         return {"points": self.points, "seed": self.seed, "approach_kpa": APPROACH_KPA,
@@ -113,10 +132,15 @@ class Calibration(Designed):
     def plan_dict(self, load_g: float, model_hash: str) -> dict[str, Any]:
         """What the run store keeps as the run's plan: the designed setpoints."""
         return {"kind": "calibration", "load_g": load_g, "model_hash": model_hash,
-                "steps": [{"step": i, "waypoint": sp.waypoint, "kind": sp.kind,
-                           "measure": sp.measure, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
-                          for i, sp in enumerate(self.setpoints)],
-                "waypoints": []}
+                "steps": designed_steps(self.setpoints), "waypoints": []}
+
+
+def designed_steps(setpoints: list[Setpoint]) -> list[dict[str, Any]]:
+    """A designed run's setpoints as its stored plan's steps: ``pressures_kpa``, its
+    ``<channel>_kpa`` aliases beside it (as a plan's steps)."""
+    return [{"step": i, "waypoint": sp.waypoint, "kind": sp.kind, "measure": sp.measure,
+             "pressures_kpa": dict(sp.kpa), **pressure_aliases(sp.kpa)}
+            for i, sp in enumerate(setpoints)]
 
 
 # -- the data a fit sees ---------------------------------------------------------------------
@@ -129,9 +153,10 @@ class FitRun:
     run_id: int
     load_g: float
     path_kpa: np.ndarray
-    """(T, 3) commanded bend, rot1, rot2 of every setpoint, in the order applied."""
+    """(T, C) commanded pressures of every setpoint in the arm's channel order, in the order
+    applied."""
     reached_kpa: np.ndarray
-    """(T, 3) what the regulators reported at the sample of each setpoint (commanded where
+    """(T, C) what the regulators reported at the sample of each setpoint (commanded where
     nothing was reported; 0 where 0 was commanded: a venting FREE's last kPa, or a reading a
     little below 0, is not a pressurised FREE)."""
     index: np.ndarray
@@ -140,14 +165,27 @@ class FitRun:
     """(M, 3) measured tips, base frame."""
     steps: np.ndarray
     """(M,) the run's step of each measured tip."""
+    channels: tuple[str, ...] = ()
+    """The channels of the pressures' columns (empty: the arm's, in its order)."""
 
     @classmethod
-    def from_records(cls, run: dict, setpoints: list[dict], samples: list[dict]) -> FitRun:
-        """From the run store's rows (``RunStore.get_run``, ``.setpoints``, ``.samples``).
-        Tips at approach setpoints are not data: they only fix the side of the play."""
+    def from_records(cls, run: dict, setpoints: list[dict], samples: list[dict],
+                     channels: tuple[str, ...] | None = None) -> FitRun:
+        """From the run store's rows (``RunStore.get_run``, ``.setpoints``, ``.samples``),
+        its columns ``channels`` (by default the first setpoint's, which the store writes for
+        every channel of the arm in its order). Tips at approach setpoints are not data: they
+        only fix the side of the play."""
+        pressures = [sp.get("pressures_kpa") or alias_pressures(sp) for sp in setpoints]
+        if channels is None:
+            channels = tuple(pressures[0]) if pressures else ()
+        channels = tuple(channels)
         order = {sp["step"]: t for t, sp in enumerate(setpoints)}
-        path = np.array([[sp[f"{k}_kpa"] for k in ACTUATORS] for sp in setpoints],
-                        dtype=float).reshape(-1, 3)
+        try:
+            path = np.array([[p[c] for c in channels] for p in pressures],
+                            dtype=float).reshape(-1, len(channels))
+        except KeyError as exc:
+            raise CalibrationError("runs", f"run {run['id']}: a setpoint has no pressure of "
+                                           f"channel {exc.args[0]}") from None
         reached = path.copy()
         kinds = {sp["step"]: sp.get("kind", "move") for sp in setpoints}
         index, tips, steps = [], [], []
@@ -158,7 +196,7 @@ class FitRun:
             measured = s.get("measured_kpa") or {}
             if measured:             # a FREE commanded to 0 is vented, whatever it reads
                 reached[t] = [max(float(measured.get(k, path[t, j])), 0.0) if path[t, j] > 0
-                              else 0.0 for j, k in enumerate(ACTUATORS)]
+                              else 0.0 for j, k in enumerate(channels)]
             if kinds.get(s["step"]) in ("approach", "vent"):
                 continue
             index.append(t)
@@ -167,12 +205,29 @@ class FitRun:
         return cls(run_id=int(run["id"]), load_g=float(run["load_g"]), path_kpa=path,
                    reached_kpa=reached, index=np.array(index, dtype=np.int64),
                    tips_m=np.array(tips, dtype=float).reshape(-1, 3),
-                   steps=np.array(steps, dtype=np.int64))
+                   steps=np.array(steps, dtype=np.int64), channels=channels)
+
+    def on(self, arm: Arm) -> FitRun:
+        """This run with its columns in ``arm``'s channel order; ``CalibrationError`` at
+        ``runs`` when its channels are not the arm's."""
+        if not self.channels or self.channels == arm.channel_names:
+            if self.path_kpa.shape[1:] != (len(arm.channel_names),):
+                raise CalibrationError("runs", f"run {self.run_id} has {self.path_kpa.shape[-1]} "
+                                               f"channels, arm {arm.name} has "
+                                               f"{len(arm.channel_names)}")
+            return self
+        if sorted(self.channels) != sorted(arm.channel_names):
+            raise CalibrationError("runs", f"run {self.run_id} drove channels "
+                                           f"{', '.join(self.channels)}; arm {arm.name} has "
+                                           f"{', '.join(arm.channel_names)}")
+        columns = [self.channels.index(c) for c in arm.channel_names]
+        return replace(self, path_kpa=self.path_kpa[:, columns],
+                       reached_kpa=self.reached_kpa[:, columns], channels=arm.channel_names)
 
 
 def play_many(path_kpa: np.ndarray, half_widths: np.ndarray) -> np.ndarray:
-    """The play operator along one path (T, 3) for S sets of half-widths (S, 3): (S, T, 3)."""
-    r = np.asarray(half_widths, dtype=float).reshape(-1, 3)
+    """The play operator along one path (T, C) for S sets of half-widths (S, C): (S, T, C)."""
+    r = np.asarray(half_widths, dtype=float).reshape(-1, path_kpa.shape[-1])
     out = np.empty((r.shape[0],) + path_kpa.shape)
     state = np.zeros_like(r)
     for t, x in enumerate(path_kpa):
@@ -255,8 +310,8 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     ``acknowledge`` says why. ``progress`` is told each solver evaluation and fold in words
     (``br2lab calibrate`` prints them)."""
     start = time.perf_counter()
-    check = _check_fit_input(base, runs, name, params, pressures, folds)
-    names, n_points = check
+    names, n_points = _check_fit_input(base, runs, name, params, pressures, folds)
+    runs = [r.on(base.arm) for r in runs]
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
     x0 = np.clip(np.array([base.arm.parameters[n] for n in names]) / problem.scale, low, high)

@@ -6,13 +6,14 @@ every limit), measuring after each, up to ``max_corrections``; then it goes on t
 waypoint. Two ways to correct:
 
 - ``newton`` (the default): a Gauss-Newton step with the model's Jacobian of the tip in the
-  (bend, rotating) pressures, refined from each measurement by Broyden's update, so a model
-  that is off still converges. Hysteresis is compensated twice over: every correction holds
-  its FREEs from below (a FREE to be lowered, or last moved down, is first taken below the new
-  value by an unmeasured ``approach`` setpoint and brought up), and the step is solved in the
-  pressures the FREEs hold, the command minus the model's play from below, plus it from above
-  (a fitted model knows its play; the nominal one has none and the update absorbs what the
-  arm has).
+  pressures of the waypoint's channels (every channel of no exclusive group, and of each group
+  the member the plan chose: the BR²'s bend and one rotating FREE), refined from each
+  measurement by Broyden's update, so a model that is off still converges. Hysteresis is
+  compensated twice over: every correction holds its FREEs from below (a FREE to be lowered,
+  or last moved down, is first taken below the new value by an unmeasured ``approach``
+  setpoint and brought up), and the step is solved in the pressures the FREEs hold, the
+  command minus the model's play from below, plus it from above (a fitted model knows its
+  play; the nominal one has none and the update absorbs what the arm has).
 - ``policy``: the paper's future work, the Q-network driven by the measured tip instead of the
   model's table: each correction is one lattice action chosen from the measured error. Its
   accuracy is the lattice's (a few millimetres): it reaches 1 cm where the model misses, not a
@@ -32,7 +33,6 @@ from br2lab.control.planner import PressurePlan
 from br2lab.control.policy import QPolicy
 from br2lab.physics.model import RodModel
 from br2lab.physics.workspace import Workspace
-from br2lab.units import MAX_KPA
 
 APPROACH_KPA = 15.0
 """How far below its new value a FREE is taken before a correction brings it up: wider than
@@ -77,7 +77,10 @@ class Feedback:
         if self.spec.method == "policy" and (policy is None or workspace is None):
             raise ValueError("method 'policy' needs the policy and the plan's workspace")
         self.plan, self.model = plan, model
-        self.limits = {**MAX_KPA, **(limits_kpa or {})}
+        arm = model.arm
+        self.channels = arm.channel_names
+        self.limits = {**arm.mapping(arm.limits_kpa), **(limits_kpa or {})}
+        self.plays = arm.mapping(arm.plays_kpa)
         self.policy, self.workspace = policy, workspace
         self._open = OpenLoop(plan)
         self._last_plan_step = {w.index: w.last_step for w in plan.waypoints}
@@ -89,8 +92,8 @@ class Feedback:
     def first(self) -> Setpoint | None:
         self._pending: list[Setpoint] = []
         self._waypoint: dict[str, Any] | None = None
-        self._last = {"bend": 0.0, "rot1": 0.0, "rot2": 0.0}
-        self._rising = {"bend": True, "rot1": True, "rot2": True}   # from vented: from below
+        self._last = dict.fromkeys(self.channels, 0.0)
+        self._rising = dict.fromkeys(self.channels, True)       # from vented: from below
         return self._track(self._open.first())
 
     def next(self, done: Setpoint, measurement: Measurement | None) -> Setpoint | None:
@@ -105,12 +108,11 @@ class Feedback:
                 self._last[k] = v
         return setpoint
 
-    def _held(self, kpa: dict[str, float], half: str) -> np.ndarray:
-        """(bend, rot) the FREEs hold after the command ``kpa``: minus the model's play when
-        approached from below, plus it from above."""
-        plays = self.model.arm.mapping(self.model.arm.plays_kpa)
-        return np.array([kpa[k] - plays[k] if self._rising[k] else kpa[k] + plays[k]
-                         if kpa[k] > 0 else 0.0 for k in ("bend", half)])
+    def _held(self, kpa: dict[str, float], active: tuple[str, ...]) -> np.ndarray:
+        """The pressures the ``active`` channels hold after the command ``kpa``: minus the
+        model's play when approached from below, plus it from above."""
+        return np.array([kpa[k] - self.plays[k] if self._rising[k] else kpa[k] + self.plays[k]
+                         if kpa[k] > 0 else 0.0 for k in active])
 
     def _next(self, done: Setpoint, measurement: Measurement | None) -> Setpoint | None:
         if self._pending:                                    # an approach before a correction
@@ -146,13 +148,14 @@ class Feedback:
         tip = np.asarray(m.tip_m, dtype=float)
         if self._waypoint is None or self._waypoint["index"] != w:
             wp = self.plan.waypoints[w]
-            half = "rot1" if wp.half == "rot1" else "rot2"
-            self._waypoint = {"index": w, "target": np.asarray(wp.target_m), "half": half,
+            active = self._active(wp)
+            self._waypoint = {"index": w, "target": np.asarray(wp.target_m), "active": active,
                               "corrections": 0, "errors_m": [], "jacobian": None,
                               "previous": None, "best": None, "radius": MAX_STEP_KPA,
-                              "lattice": self._lattice_index(done.kpa, half)}
+                              "sheet": self._sheet(wp)}
+            self._waypoint["lattice"] = self._lattice_index(done.kpa, self._waypoint["sheet"])
         state = self._waypoint
-        held = self._held(done.kpa, state["half"])
+        held = self._held(done.kpa, state["active"])
         if state["previous"] is not None and state["jacobian"] is not None:
             du = held - state["previous"][0]
             dy = tip - state["previous"][1]
@@ -170,88 +173,106 @@ class Feedback:
             state["radius"] /= 2.0
         return state
 
+    def _active(self, wp) -> tuple[str, ...]:
+        """The channels corrections at a waypoint move, in channel order: every channel of no
+        exclusive group, and of each group the member the plan chose (named in the waypoint's
+        ``half``, else the one it pressurises, else the first); the others stay vented."""
+        named = set(wp.half.split("+"))
+        idle: set[str] = set()
+        for group in self.model.arm.exclusive:
+            chosen = ([c for c in group if c in named]
+                      or [c for c in group if wp.pressures_kpa.get(c, 0.0) > 0] or [group[0]])
+            idle |= set(group) - {chosen[0]}
+        return tuple(c for c in self.channels if c not in idle)
+
     def _leave(self, done: Setpoint) -> Setpoint | None:
         """On to the next waypoint's open-loop steps (from the pressures we are at)."""
         return self._open.setpoint(self._last_plan_step[done.waypoint] + 1)
 
-    @staticmethod
-    def _u(kpa: dict[str, float], half: str) -> np.ndarray:
-        return np.array([kpa["bend"], kpa[half]])
-
-    def _kpa(self, u: np.ndarray, half: str) -> dict[str, float]:
-        other = "rot2" if half == "rot1" else "rot1"
-        return {"bend": float(u[0]), half: float(u[1]), other: 0.0}
+    def _kpa(self, u: np.ndarray, active: tuple[str, ...]) -> dict[str, float]:
+        """Every channel's setpoint: the active ones at ``u``, the others vented."""
+        values = dict(zip(active, (float(v) for v in u)))
+        return {c: values.get(c, 0.0) for c in self.channels}
 
     # -- Newton --------------------------------------------------------------------------------
 
-    def _model_jacobian(self, held: np.ndarray, half: str) -> np.ndarray:
-        """d tip / d (bend, rot) of the model at the held pressures, central differences in
-        one batch."""
+    def _model_jacobian(self, held: np.ndarray, active: tuple[str, ...]) -> np.ndarray:
+        """d tip / d (active pressures) of the model at the held pressures, central
+        differences in one batch."""
         h = 1.0
-        top = np.array([self.limits["bend"], self.limits[half]])
+        top = np.array([self.limits[k] for k in active])
         lo, hi = np.maximum(held - h, 0.0), np.minimum(held + h, top)
-        points = np.array([[lo[0], held[1]], [hi[0], held[1]], [held[0], lo[1]],
-                           [held[0], hi[1]]])
         arm = self.model.arm
-        kpa = np.zeros((4, len(arm.channel_names)))
-        kpa[:, arm.index("bend")], kpa[:, arm.index(half)] = points[:, 0], points[:, 1]
+        columns = [arm.index(k) for k in active]
+        kpa = np.zeros((2 * len(active), len(self.channels)))
+        kpa[:, columns] = held
+        for j, column in enumerate(columns):
+            kpa[2 * j, column], kpa[2 * j + 1, column] = lo[j], hi[j]
         tips = self.model.tip_positions(kpa, self.plan.load_g)
         width = np.maximum(hi - lo, 1e-9)
-        return np.stack([(tips[1] - tips[0]) / width[0], (tips[3] - tips[2]) / width[1]],
-                        axis=1)
+        return np.stack([(tips[2 * j + 1] - tips[2 * j]) / width[j]
+                         for j in range(len(active))], axis=1)
 
     def _newton(self, state: dict[str, Any], done: Setpoint) -> list[Setpoint]:
         """A step in the held pressures, commanded so it is held from below: command = the
         held pressure plus the model's play, each FREE approached from under it."""
-        half, w = state["half"], state["index"]
+        active, w = state["active"], state["index"]
         held, tip, _ = state["best"]                         # from the best point so far
         if state["jacobian"] is None:
-            state["jacobian"] = self._model_jacobian(np.maximum(held, 0.0), half)
+            state["jacobian"] = self._model_jacobian(np.maximum(held, 0.0), active)
         dh, *_ = np.linalg.lstsq(state["jacobian"], state["target"] - tip, rcond=None)
         dh = dh * min(1.0, state["radius"] / max(float(np.abs(dh).max()), 1e-12))
-        plays = self.model.arm.mapping(self.model.arm.plays_kpa)
-        play = np.array([plays["bend"], plays[half]])
-        top = np.array([self.limits["bend"], self.limits[half]])
+        play = np.array([self.plays[k] for k in active])
+        top = np.array([self.limits[k] for k in active])
         command = np.clip(np.round(held + dh + play, 3), 0.0, top)
-        current = self._u(done.kpa, half)
+        current = np.array([done.kpa[k] for k in active])
         if np.allclose(command, current, atol=1e-3):
             return []                       # at a limit, or no step the model can suggest
-        correction = Setpoint(kpa=self._kpa(command, half), waypoint=w, kind="correction",
+        correction = Setpoint(kpa=self._kpa(command, active), waypoint=w, kind="correction",
                               measure=True)
-        names = ("bend", half)
-        lower = [command[i] < current[i] or not self._rising[k] for i, k in enumerate(names)]
+        lower = [command[i] < current[i] or not self._rising[k] for i, k in enumerate(active)]
         if not any(lower):
             return [correction]
         below = np.array([max(command[i] - APPROACH_KPA, 0.0) if lower[i] else
-                          min(command[i], current[i]) for i in range(2)])
-        return [Setpoint(kpa=self._kpa(np.round(below, 3), half), waypoint=w, kind="approach"),
-                correction]
+                          min(command[i], current[i]) for i in range(len(active))])
+        return [Setpoint(kpa=self._kpa(np.round(below, 3), active), waypoint=w,
+                         kind="approach"), correction]
 
     # -- the Q-network on the measured tip -----------------------------------------------------
 
-    def _lattice_index(self, kpa: dict[str, float], half: str) -> tuple[int, int]:
-        """The lattice point nearest a setpoint (the policy method's state)."""
+    def _sheet(self, wp) -> int:
+        """The lattice sheet a waypoint was planned on (the policy method's), 0 without one."""
+        if self.workspace is None:
+            return 0
+        lat = self.workspace.lattice
+        labels = [lat.sheet_label(s) for s in range(lat.n_sheets)]
+        return labels.index(wp.half) if wp.half in labels else 0
+
+    def _lattice_index(self, kpa: dict[str, float], sheet: int) -> tuple[int, ...]:
+        """The lattice point nearest a setpoint on ``sheet`` (the policy method's state)."""
         if self.workspace is None:
             return (0, 0)
         lat = self.workspace.lattice
-        return (int(round(kpa["bend"] / lat.axes[0].step_kpa)),
-                int(round(kpa[half] / lat.axes[1].step_kpa)))
+        return tuple(int(round(kpa[c] / axis.step_kpa))
+                     for c, axis in zip(lat.sheet_channels(sheet), lat.axes))
 
     def _policy_step(self, state: dict[str, Any], done: Setpoint) -> list[Setpoint]:
         """One greedy action of the Q-network, observing the measured tip minus the target (on
-        the policy's half: a rot2 target is mirrored, as the planner does)."""
-        lat, half = self.workspace.lattice, state["half"]
+        the policy's sheet: a target of a mirrored sheet is mirrored, as the planner does)."""
+        lat, sheet = self.workspace.lattice, state["sheet"]
         ib, ir = state["lattice"]
         target, tip = state["target"].copy(), state["tip"].copy()
-        if half == "rot2":
-            target[1], tip[1] = -target[1], -tip[1]
+        if sheet and lat.mirror is not None:
+            axis = 1 if lat.mirror.plane == "xz" else 0
+            target[axis], tip[axis] = -target[axis], -tip[axis]
         table = self.workspace.tips_m[0].copy()
         table[ib, ir] = tip                  # observe the measured tip, not the model's
         obs = self.policy.observe(table, np.array([ib]), np.array([ir]), target[None])
         mask = valid_actions(np.array([ib]), np.array([ir]), lat)
         # and within this rig's limits, which may be below the lattice's (the arm's)
-        mask &= ((ib + ACTION_STEPS[:, 0]) * lat.axes[0].step_kpa <= self.limits["bend"] + 1e-9) \
-            & ((ir + ACTION_STEPS[:, 1]) * lat.axes[1].step_kpa <= self.limits[half] + 1e-9)
+        first, second = lat.sheet_channels(sheet)
+        mask &= ((ib + ACTION_STEPS[:, 0]) * lat.axes[0].step_kpa <= self.limits[first] + 1e-9) \
+            & ((ir + ACTION_STEPS[:, 1]) * lat.axes[1].step_kpa <= self.limits[second] + 1e-9)
         if not mask.any():
             return []
         action = self.policy.greedy_actions(obs, mask)
@@ -259,6 +280,6 @@ class Feedback:
         if not valid[0]:
             return []
         state["lattice"] = (int(nb[0]), int(nr[0]))
-        kpa = lat.pressures(np.stack([nb, nr], axis=-1), 0 if half == "rot1" else 1)[0]
+        kpa = lat.pressures(np.stack([nb, nr], axis=-1), sheet)[0]
         return [Setpoint(kpa=self.model.arm.mapping(kpa), waypoint=state["index"],
                          kind="correction", measure=True)]

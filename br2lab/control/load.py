@@ -1,7 +1,8 @@
 """Load estimation: what hangs on the tip, from how far the arm sags under it.
 
-A short run over a few informative setpoints (``LoadEstimate``: strongly bent poses on both
-halves, where a gram moves the tip most, each approached from below), then a one-parameter least
+A short run over a few informative setpoints (``LoadEstimate``: strongly bent poses on every
+choice of the exclusive groups, the BR²'s two halves, where a gram moves the tip most, each
+approached from below), then a one-parameter least
 squares of the measured tips against the model in use (``estimate_load``). The model's own
 ``tip_mass_g`` (a stylus) is part of the arm, so the estimate is the load on top of it.
 
@@ -22,34 +23,43 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from br2lab.control.calibration import FitRun, play_many
+from br2lab.control.calibration import FitRun, designed_steps, play_many
 from br2lab.control.controllers import Designed, Setpoint
+from br2lab.physics.arm import LEGACY_ARM, Arm, load_arm
 from br2lab.physics.model import LOAD_MAX_G, RodModel
-from br2lab.units import ACTUATORS, MAX_KPA
 
 POSES = ((0.95, 0.0), (0.95, 0.5), (0.85, 0.9), (0.75, 0.3))
-"""(bend, rot) as fractions of their limits; each on both halves but the first (rot 0)."""
+"""(bending, other) as fractions of their channels' limits: every bending channel at the
+first, every other channel at the second (per exclusive group its members in turn: the BR²'s
+two halves), each pose once per choice but the first (the others vented)."""
 
 DEFAULT_POINTS = 7
+MAX_POINTS = 7
 APPROACH_KPA = 15.0
 
 
-def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None = None
-           ) -> list[Setpoint]:
-    """``points`` measured poses (2 to 7), each approached from below from the vented arm."""
-    if isinstance(points, bool) or not isinstance(points, int) or not 2 <= points <= 7:
-        raise ValueError(f"points must be an integer from 2 to 7, got {points!r}")
-    limits = {**MAX_KPA, **(limits_kpa or {})}
+def design(points: int = DEFAULT_POINTS, *, arm: Arm | None = None,
+           limits_kpa: dict[str, float] | None = None) -> list[Setpoint]:
+    """``points`` measured poses (2 to 7) on ``arm`` (the BR² by default), each approached
+    from below from the vented arm."""
+    if isinstance(points, bool) or not isinstance(points, int) or \
+            not 2 <= points <= MAX_POINTS:
+        raise ValueError(f"points must be an integer from 2 to {MAX_POINTS}, got {points!r}")
+    arm = load_arm(LEGACY_ARM) if arm is None else arm
+    limits = {**arm.mapping(arm.limits_kpa), **(limits_kpa or {})}
+    choices = max([len(g) for g in arm.exclusive] or [1])
+    vented = dict.fromkeys(arm.channel_names, 0.0)
     poses = []
-    for bend, rot in POSES:
-        for half in (("rot1", "rot2") if rot else ("rot1",)):
-            poses.append({"bend": round(bend * limits["bend"], 2), "rot1": 0.0, "rot2": 0.0,
-                          half: round(rot * limits[half], 2)})
+    for bent, other in POSES:
+        for choice in range(choices if other else 1):
+            idle = {c for g in arm.exclusive for j, c in enumerate(g) if j != choice % len(g)}
+            poses.append({c: 0.0 if c in idle else round(
+                (bent if arm.channels[arm.index(c)].kind == "bending" else other) * limits[c], 2)
+                for c in arm.channel_names})
     out = []
     for i, pose in enumerate(poses[:points]):
         approach = {k: max(v - APPROACH_KPA, 0.0) if v > 0 else 0.0 for k, v in pose.items()}
-        out.append(Setpoint(kpa={"bend": 0.0, "rot1": 0.0, "rot2": 0.0}, waypoint=i,
-                            kind="approach"))
+        out.append(Setpoint(kpa=dict(vented), waypoint=i, kind="approach"))
         out.append(Setpoint(kpa=approach, waypoint=i, kind="approach"))
         out.append(Setpoint(kpa=pose, waypoint=i, kind="probe", measure=True))
     return out
@@ -61,18 +71,16 @@ class LoadEstimate(Designed):
     kind = "load_estimate"
 
     def __init__(self, points: int = DEFAULT_POINTS, *, model_name: str, model_hash: str,
-                 limits_kpa: dict[str, float] | None = None):
+                 arm: Arm | None = None, limits_kpa: dict[str, float] | None = None):
         self.points, self.model_name, self.model_hash = points, model_name, model_hash
-        self.setpoints = design(points, limits_kpa=limits_kpa)
+        self.setpoints = design(points, arm=arm, limits_kpa=limits_kpa)
 
     def settings(self) -> dict[str, Any]:
         return {"points": self.points, "model": self.model_name, "model_hash": self.model_hash}
 
     def plan_dict(self) -> dict[str, Any]:
         return {"kind": "load_estimate", "model_hash": self.model_hash, "waypoints": [],
-                "steps": [{"step": i, "waypoint": sp.waypoint, "kind": sp.kind,
-                           "measure": sp.measure, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
-                          for i, sp in enumerate(self.setpoints)]}
+                "steps": designed_steps(self.setpoints)}
 
 
 def estimate_load(model: RodModel, data: FitRun, model_error_m: float | None = None
@@ -83,6 +91,7 @@ def estimate_load(model: RodModel, data: FitRun, model_error_m: float | None = N
     n = len(data.index)
     if n < 2:
         raise ValueError(f"tips: a load estimate needs at least 2 measured tips, the run has {n}")
+    data = data.on(model.arm)
     held = play_many(data.path_kpa, np.array([model.arm.plays_kpa]))[0][data.index]
     held = np.clip(held, 0.0, model.arm.limits_kpa)
 

@@ -854,7 +854,8 @@ class Lab:
         """A calibration session: an ordinary run over the designed setpoints."""
         self._require_digitizer("points", "a calibration session (a tip measured at every "
                                           "point)")
-        session = Calibration(points, limits_kpa=self.limits().limits_kpa, seed=seed)
+        session = Calibration(points, arm=self.model_file.arm,
+                              limits_kpa=self.limits().limits_kpa, seed=seed)
         return self._start(session, plan=session.plan_dict(load_g, self.model_file.hash),
                            load_g=load_g, settle_s=settle_s, label=label,
                            meta={"model_hash": self.model_file.hash})
@@ -867,7 +868,7 @@ class Lab:
         self._require_digitizer("points", "a load estimate (a tip measured at every probe "
                                           "pose)")
         mf = self.model(model)
-        probe = LoadEstimate(points, model_name=mf.name, model_hash=mf.hash,
+        probe = LoadEstimate(points, model_name=mf.name, model_hash=mf.hash, arm=mf.arm,
                              limits_kpa=self.limits().limits_kpa)
         return self._start(probe, plan=probe.plan_dict(), load_g=load_g or 0.0,
                            settle_s=settle_s, label=label, meta={"model_hash": mf.hash})
