@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from br2lab.control.planner import PressurePlan
+from br2lab.physics.arm import Arm
 
 SETPOINT_KINDS = ("move", "vent", "hold", "correction", "calibration", "probe", "approach")
 """move/vent/hold: a plan's steps; correction: feedback; calibration and probe: the designed
@@ -87,8 +88,8 @@ class OpenLoop:
 
     kind = "open_loop"
 
-    def __init__(self, plan: PressurePlan):
-        plan.check_limits()
+    def __init__(self, plan: PressurePlan, arm: Arm | None = None):
+        plan.check_limits(arm)           # the arm the plan is for (the BR²'s by default)
         self.plan = plan
         self._ends = {w.last_step for w in plan.waypoints}
 

@@ -82,7 +82,7 @@ class Feedback:
         self.limits = {**arm.mapping(arm.limits_kpa), **(limits_kpa or {})}
         self.plays = arm.mapping(arm.plays_kpa)
         self.policy, self.workspace = policy, workspace
-        self._open = OpenLoop(plan)
+        self._open = OpenLoop(plan, model.arm)
         self._last_plan_step = {w.index: w.last_step for w in plan.waypoints}
 
     def settings(self) -> dict[str, Any]:
