@@ -42,6 +42,18 @@ with five), and nothing stops a fit once it runs."""
 APPROACH_KPA = 15.0
 """How far below or above a pose its approach setpoint lies: wider than any play, so the
 approach fixes the side the FREE holds from."""
+DIGITIZER_NOISE_M = 3e-4
+"""The digitizer's noise per axis by default (a MicroScribe's, the simulated digitizer's):
+a fit that explains everything but that noise has a 3-D residual of about sqrt(3) times it."""
+MAX_NOISE_M = 0.01
+"""A digitizer noisier than a centimetre per axis is no digitizer for this work."""
+MISSES_FACTOR = 2.0
+"""A residual more than this many times the digitizer's (3-D) noise says the model family
+misses something the arm does (``diagnose``)."""
+PRESSURE_BINS = 4
+"""Bins of each channel's pressures above 0 kPa in the residual map (vented points apart)."""
+WORKSPACE_BINS = 4
+"""Bins of the measured tips' reach and height in the residual map (by quantile)."""
 
 class CalibrationError(FieldError):
     """A session or a fit br2lab refuses; ``field`` names what was wrong (HTTP 422)."""
@@ -298,6 +310,7 @@ class _Problem:
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
         folds: int = 5, seed: int = 0, acknowledge: bool = False,
+        noise_m: float = DIGITIZER_NOISE_M,
         progress: Callable[[str], None] | None = None) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
@@ -307,10 +320,16 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     is made of a fit that failed. A weak fit (``weak_fit_warnings``: one load only, or a
     parameter less than one sd from zero) is kept only with ``acknowledge``, its warnings in
     ``fit.warnings`` (the card, the UI, every plan on it); without, ``CalibrationError`` at
-    ``acknowledge`` says why. ``progress`` is told each solver evaluation and fold in words
+    ``acknowledge`` says why. The report's ``diagnosis`` judges the residual against the
+    digitizer's noise ``noise_m`` (per axis) and maps it over the channels and the workspace
+    (``diagnose``). ``progress`` is told each solver evaluation and fold in words
     (``br2lab calibrate`` prints them)."""
     start = time.perf_counter()
     names, n_points = _check_fit_input(base, runs, name, params, pressures, folds)
+    if isinstance(noise_m, bool) or not isinstance(noise_m, (int, float)) or \
+            not 0.0 < noise_m <= MAX_NOISE_M:
+        raise CalibrationError("noise_m", f"must be a number in (0, {MAX_NOISE_M}] m (the "
+                                          f"digitizer's noise per axis), got {noise_m!r}")
     runs = [r.on(base.arm) for r in runs]
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
@@ -350,7 +369,8 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         "kfold_rms_m": None if held_out is None else _rms(held_out),
         "folds": folds if held_out is not None else 0, "max_m": float(after.max()),
         "iterations": int(solution.nfev), "seconds": round(seconds, 2),
-        "warnings": warnings, "residuals": points}
+        "warnings": warnings,
+        "diagnosis": diagnose(problem, residual, held_out, noise_m), "residuals": points}
     return ModelFile(
         name=name, arm=fitted, n_steps=base.n_steps, tol=base.tol,
         description=f"{base.name} fitted to runs {', '.join(str(r.run_id) for r in runs)} "
@@ -510,6 +530,65 @@ def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int, pro
         tips = train.predict([train.arm(solution.x if solution is not None else x)])[0]
         held_out[fold == k] = np.linalg.norm(tips - problem.measured, axis=1)[fold == k]
     return held_out
+
+
+def diagnose(problem: _Problem, residual: np.ndarray, held_out: np.ndarray | None,
+             noise_m: float) -> dict[str, Any]:
+    """Whether the fit explains the arm down to the digitizer's noise, and where it does not:
+    the residual (held out where there are folds) against each channel's pressure and along
+    the workspace (the measured tips' reach from the base axis and their height). Per bin its
+    points, rms and bias (the norm of the mean signed training residual: a bias well above
+    the rms over the square root of the points is a systematic miss, not noise)."""
+    errors = np.linalg.norm(residual, axis=1) if held_out is None else held_out
+    rms = _rms(errors)
+    expected = math.sqrt(3.0) * float(noise_m)
+    misses = rms > MISSES_FACTOR * expected
+    arm = problem.base.arm
+    pressures = np.concatenate([
+        (r.path_kpa if problem.pressures == "commanded" else r.reached_kpa)[r.index]
+        for r in problem.runs])
+
+    def summary(select: np.ndarray, low: float, high: float) -> dict[str, Any]:
+        return {"low": round(float(low), 6), "high": round(float(high), 6),
+                "points": int(select.sum()),
+                "rms_m": round(_rms(errors[select]), 6) if select.any() else None,
+                "bias_m": round(float(np.linalg.norm(residual[select].mean(axis=0))), 6)
+                if select.any() else None}
+
+    by_channel = []
+    for j, channel in enumerate(arm.channel_names):
+        p = pressures[:, j]
+        top = float(arm.limits_kpa[j])
+        bins = [summary(p <= 0.0, 0.0, 0.0)]
+        edges = np.linspace(0.0, top, PRESSURE_BINS + 1)
+        for k, (low, high) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == PRESSURE_BINS - 1
+            bins.append(summary((p > low) & ((p <= high) if last else (p < high)), low, high))
+        by_channel.append({"channel": channel, "bins": bins})
+    measured = problem.measured
+    along = []
+    for axis, value in (("reach_m", np.hypot(measured[:, 0], measured[:, 1])),
+                        ("height_m", measured[:, 2])):
+        edges = np.quantile(value, np.linspace(0.0, 1.0, WORKSPACE_BINS + 1))
+        bins = []
+        for k, (low, high) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == WORKSPACE_BINS - 1
+            bins.append(summary((value >= low) & ((value <= high) if last else (value < high)),
+                                low, high))
+        along.append({"axis": axis, "bins": bins})
+    which = "held-out" if held_out is not None else "training"
+    message = None
+    if misses:
+        message = (f"the {which} rms {1000 * rms:.2f} mm is {rms / expected:.1f} times the "
+                   f"digitizer's noise ({1000 * expected:.2f} mm in 3-D): the model family "
+                   "misses something this arm does; where the residual grows (by channel, "
+                   "along the workspace) says what to add: an offset, a play, the arm's length "
+                   "or stretch, an end cap, the registration (docs/sim-to-real.md)")
+    return {"noise_m": float(noise_m), "expected_rms_m": round(expected, 6),
+            "rms_m": round(rms, 6), "rms_of": which,
+            "ratio": round(rms / expected, 3) if expected > 0 else None,
+            "misses": bool(misses), "message": message, "by_channel": by_channel,
+            "along_workspace": along}
 
 
 def _rms(errors: np.ndarray) -> float:

@@ -195,6 +195,41 @@ class _Residual(TypedDict):
     held_out_m: NotRequired[NonNegative | None]
 
 
+class _Bin(_Schema):
+    """One bin of a fit's residual map: its range, its points, their rms and bias."""
+
+    low: Finite
+    high: Finite
+    points: Count
+    rms_m: NonNegative | None = None
+    bias_m: NonNegative | None = None
+
+
+class _ChannelResiduals(_Schema):
+    channel: Annotated[str, Field(strict=True, max_length=32)]
+    bins: list[_Bin] = Field(max_length=16)
+
+
+class _WorkspaceResiduals(_Schema):
+    axis: Literal["reach_m", "height_m"]
+    bins: list[_Bin] = Field(max_length=16)
+
+
+class _Diagnosis(_Schema):
+    """Whether a fit explains the arm down to the digitizer's noise, and where it does not
+    (``br2lab.control.calibration.diagnose``; ``docs/formats.md``)."""
+
+    noise_m: NonNegative
+    expected_rms_m: NonNegative
+    rms_m: NonNegative
+    rms_of: Literal["held-out", "training"]
+    ratio: NonNegative | None = None
+    misses: bool
+    message: Annotated[str, Field(strict=True, max_length=600)] | None = None
+    by_channel: list[_ChannelResiduals] = Field(default_factory=list, max_length=MAX_PARAMS)
+    along_workspace: list[_WorkspaceResiduals] = Field(default_factory=list, max_length=4)
+
+
 class _Fit(_Schema):
     params: list[ParamName] = Field(default_factory=list, max_length=MAX_PARAMS)
     pressures: Literal["commanded", "measured"] | None = None
@@ -210,6 +245,7 @@ class _Fit(_Schema):
         default_factory=list, max_length=40)
     """Why the fit is weak (one load only, a parameter within its sd of zero): kept only when
     acknowledged (``br2lab.control.calibration.weak_fit_warnings``)."""
+    diagnosis: _Diagnosis | None = None
     residuals: list[_Residual] = Field(default_factory=list, max_length=MAX_RESIDUALS)
 
 
