@@ -7,7 +7,9 @@ its lattice planners.
 Each plan's waypoints are tips the model reaches (a seeded sample of feasible pressures, one
 member of each exclusive group on), so the error it reports is the planner's own, not the
 arm's reach. Times a plan on a warm planner (its sampled workspace at 0 g built once, first, and
-reported apart) and prints p50 / max latency and the mean / worst predicted error. ``--quick``
+reported apart) and prints p50 / max latency, the p50 of the CPU time the plan took (what a
+quiet core would take: on a shared machine the wall time is several times it) and the mean /
+worst predicted error. ``--quick``
 (what CI runs): 2 plans of 2 waypoints on the two-segment arm, 1 on the BR². With ``--json`` the
 last line is one JSON object of the figures. The target (issue 20) is 5 waypoints of the
 two-segment arm in ≤ 0.5 s; the load average is printed beside the figures.
@@ -44,18 +46,20 @@ def bench_arm(name: str, plans: int, waypoints: int, seed: int = 1) -> dict:
     warmup = time.perf_counter() - start
     pool = sample_pressures(arm, 256, seed=seed)[1:]
     rng = np.random.default_rng(seed)
-    seconds, errors = [], []
+    seconds, cpu, errors = [], [], []
     for _ in range(plans):
         kpa = pool[rng.choice(len(pool), waypoints, replace=False)]
         targets = model.tip_positions(kpa)
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         plan = planner.plan(targets, 0.0, method="continuous", tolerance_m=0.001)
         seconds.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
         errors += [w.predicted_error_m for w in plan.waypoints]
     return {"arm": name, "channels": len(arm.channel_names), "plans": plans,
             "waypoints": waypoints, "sampled_workspace_s": round(warmup, 3),
             "plan_p50_s": round(float(np.median(seconds)), 4),
             "plan_max_s": round(float(np.max(seconds)), 4),
+            "plan_cpu_p50_s": round(float(np.median(cpu)), 4),
             "error_mean_mm": round(1000 * float(np.mean(errors)), 5),
             "error_max_mm": round(1000 * float(np.max(errors)), 5)}
 
@@ -73,13 +77,15 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0]
     for r in rows:
         print(f"{r['arm']:<16} {r['channels']} channels, {r['plans']} plans of {r['waypoints']} "
-              f"waypoints: p50 {r['plan_p50_s']:.3f} s, max {r['plan_max_s']:.3f} s; "
+              f"waypoints: p50 {r['plan_p50_s']:.3f} s, max {r['plan_max_s']:.3f} s "
+              f"(CPU p50 {r['plan_cpu_p50_s']:.3f} s); "
               f"error mean {r['error_mean_mm']:.4f} mm, max {r['error_max_mm']:.4f} mm "
               f"(sampled workspace {r['sampled_workspace_s']:.2f} s, once)")
     two = rows[0]
     met = two["waypoints"] == 5 and two["plan_p50_s"] <= TARGET_S
     print(f"target: 5 waypoints of the two-segment arm in <= {TARGET_S} s: "
-          f"{'met' if met else 'not met'} (load average {load:.2f})")
+          f"{'met' if met else 'not met'} (load average {load:.2f}; the CPU time is what one "
+          "quiet core would take)")
     if args.json:
         print(json.dumps({"quick": args.quick, "arms": rows, "load_average_1min": load,
                           "target_s": TARGET_S, "targets_met": met}))

@@ -7,7 +7,8 @@ feasible pressures per choice of one channel in every exclusive group) give ``ST
 pressures; each start keeps its choice (the other members of its groups stay at 0) and is
 refined by bounded Gauss-Newton on the model, every start of every target in one batch per
 iteration: a forward-difference Jacobian first, then Broyden's rank-one updates (one model
-solve per start per iteration). The start whose tip lands nearest wins.
+solve per start per iteration); a target's starts stop once one of them lands within
+``TIP_TOL_M``. The start whose tip lands nearest wins.
 
 What the solution holds is the pressure the FREEs feel after their play; each channel's upper
 bound is its limit less its play, so the command (the held pressure plus the play, reached
@@ -30,7 +31,7 @@ STARTS = 3
 """Starting points per target (the nearest samples of distinct exclusivity choices first)."""
 ITERATIONS = 12
 """Gauss-Newton iterations at most (a start stops early once its step is below ``STEP_TOL_KPA``
-or its tip within ``TIP_TOL_M``)."""
+or a start of its target lands within ``TIP_TOL_M``)."""
 FD_STEP_KPA = 0.5
 STEP_TOL_KPA = 1e-3
 TIP_TOL_M = 2e-6
@@ -120,7 +121,8 @@ def solve_targets(model: RodModel, targets, load_g: float, sampled: SampledWorks
     live = np.ones(n, dtype=bool)
     for _ in range(iterations):
         residual = tip - goal
-        live &= np.linalg.norm(residual, axis=1) > TIP_TOL_M
+        landed = np.linalg.norm(residual, axis=1) <= TIP_TOL_M
+        live &= ~np.repeat(landed.reshape(-1, starts).any(axis=1), starts)  # its target's done
         if not live.any():
             break
         idx = np.flatnonzero(live)
