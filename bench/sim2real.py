@@ -2,6 +2,7 @@
 
     python bench/sim2real.py [--arms 20] [--targets 5] [--points 36] [--known-load 12]
                              [--settle 0.12] [--address ADDR] [--store DIR] [--quick] [--json]
+                             [--arm NAME|FILE] [--twin] [--outside] [--noise 0.0003]
 
 Each arm is a seeded random BR² arm (``br2lab.physics.arms``: softer or stiffer, bending late
 and not linearly, unequal rotating FREEs, stiffening, a tilted base, play in every FREE, a
@@ -21,6 +22,14 @@ executor, store and controllers as the service:
 4. closed loop on the fitted model from the continuous plan (Gauss-Newton/Broyden, tolerance
    1 mm, at most 3 corrections a waypoint);
 5. a load estimate with the fitted model.
+
+``--arm`` another arm than the BR² (``br2-two-segment``), ``--twin`` or ``--outside`` rehearse
+at the model level (``rehearse_twin``: the simulated rig does not run other arms yet): the
+random twin's tips along every path of pressures with the digitizer's noise (``--noise`` per
+axis) in place of the rig, continuous plans in place of the lattice, the same controllers and
+fit; per arm the fit's ratio to the noise (``fit.diagnosis``) too. ``--outside`` makes each
+twin one outside the model's family (``outside``: stretching, a 2 cm end cap, the registration
+a degree and 2 mm off) and frees those terms in the fit (``family_terms``).
 
 Arms run as tasks on ``br2lab.learning.runner`` (Ray: embedded on this machine, or a cluster by
 ``--address``), so a cluster rehearses more arms in the same time. With ``--json`` the last line
