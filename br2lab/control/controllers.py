@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from br2lab.control.planner import PressurePlan
-from br2lab.physics.arm import Arm
 
 SETPOINT_KINDS = ("move", "vent", "hold", "correction", "calibration", "probe", "approach")
 """move/vent/hold: a plan's steps; correction: feedback; calibration and probe: the designed
@@ -88,8 +87,10 @@ class OpenLoop:
 
     kind = "open_loop"
 
-    def __init__(self, plan: PressurePlan, arm: Arm | None = None):
-        plan.check_limits(arm)           # the arm the plan is for (the BR²'s by default)
+    def __init__(self, plan: PressurePlan, arm=None):
+        """``arm``: the plan's model's arm (its limits and exclusive groups; the BR²'s by
+        default, as ``PressurePlan.check_limits``)."""
+        plan.check_limits(arm)
         self.plan = plan
         self._ends = {w.last_step for w in plan.waypoints}
 
