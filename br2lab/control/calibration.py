@@ -20,7 +20,7 @@ import datetime as _dt
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -29,9 +29,8 @@ from scipy.stats import qmc
 
 from br2lab.control.controllers import Designed, Setpoint
 from br2lab.errors import FieldError
-from br2lab.physics.arm import Arm
+from br2lab.physics.arm import LEGACY_ARM, Arm, alias_pressures, load_arm, pressure_aliases
 from br2lab.physics.modelfile import NOMINAL, ModelFile, check_name
-from br2lab.units import ACTUATORS, MAX_KPA
 
 DEFAULT_POINTS = 36
 """Measured setpoints of a session by default: 18 poses, each from below and from above."""
@@ -43,6 +42,18 @@ with five), and nothing stops a fit once it runs."""
 APPROACH_KPA = 15.0
 """How far below or above a pose its approach setpoint lies: wider than any play, so the
 approach fixes the side the FREE holds from."""
+DIGITIZER_NOISE_M = 3e-4
+"""The digitizer's noise per axis by default (a MicroScribe's, the simulated digitizer's):
+a fit that explains everything but that noise has a 3-D residual of about sqrt(3) times it."""
+MAX_NOISE_M = 0.01
+"""A digitizer noisier than a centimetre per axis is no digitizer for this work."""
+MISSES_FACTOR = 2.0
+"""A residual more than this many times the digitizer's (3-D) noise says the model family
+misses something the arm does (``diagnose``)."""
+PRESSURE_BINS = 4
+"""Bins of each channel's pressures above 0 kPa in the residual map (vented points apart)."""
+WORKSPACE_BINS = 4
+"""Bins of the measured tips' reach and height in the residual map (by quantile)."""
 
 class CalibrationError(FieldError):
     """A session or a fit br2lab refuses; ``field`` names what was wrong (HTTP 422)."""
@@ -50,30 +61,38 @@ class CalibrationError(FieldError):
 
 # -- the session -----------------------------------------------------------------------------
 
-def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None = None,
-           seed: int = 0) -> list[Setpoint]:
-    """The setpoints of a session with ``points`` measured ones: the vented arm first (it
-    shows the tilt and the tip's mass), then poses over both halves, each approached from below
-    then from above; the other rotating FREE is vented before a half is switched, so rot1 and
-    rot2 are never pressurised together. Every setpoint lies within ``limits_kpa``."""
+def design(points: int = DEFAULT_POINTS, *, arm: Arm | None = None,
+           limits_kpa: dict[str, float] | None = None, seed: int = 0) -> list[Setpoint]:
+    """The setpoints of a session with ``points`` measured ones on ``arm`` (the BR² by
+    default): the vented arm first (it shows the tilt and the tip's mass), then poses spread
+    by a scrambled Sobol sequence over every choice of one channel per exclusive group (pose
+    ``i`` takes each group's ``i``-th member in turn), each approached from below then from
+    above; a group's other members are vented before its chosen one rises, so no group has two
+    channels pressurised together. Every setpoint lies within ``limits_kpa``."""
     if isinstance(points, bool) or not isinstance(points, int) or not \
             MIN_POINTS <= points <= 200:
         raise CalibrationError("points", f"must be an integer from {MIN_POINTS} to 200, "
                                          f"got {points!r}")
-    limits = {**MAX_KPA, **(limits_kpa or {})}
+    arm = load_arm(LEGACY_ARM) if arm is None else arm
+    limits = {**arm.mapping(arm.limits_kpa), **(limits_kpa or {})}
+    slots = _sobol_slots(arm)
     poses = points // 2           # the vented arm, then two sides a pose; cut at ``points``
-    unit = qmc.Sobol(d=2, scramble=True, seed=seed).random(max(2, 1 << (poses - 1).bit_length()))
-    unit = unit[:poses]
-    out = [Setpoint(kpa={"bend": 0.0, "rot1": 0.0, "rot2": 0.0}, waypoint=0,
-                    kind="calibration", measure=True)]
-    current = {"bend": 0.0, "rot1": 0.0, "rot2": 0.0}
-    for i, (u_bend, u_rot) in enumerate(unit):
-        half = "rot1" if i % 2 == 0 else "rot2"
-        other = "rot2" if half == "rot1" else "rot1"
-        pose = {"bend": round(float(limits["bend"] * (0.06 + 0.9 * u_bend)), 2),
-                half: round(float(limits[half] * 0.95 * u_rot), 2), other: 0.0}
-        if current[other] > 0.0:                    # vent the other rotating FREE first
-            current = {**current, other: 0.0}
+    unit = qmc.Sobol(d=max(len(slots), 2), scramble=True, seed=seed).random(
+        max(2, 1 << (poses - 1).bit_length()))[:poses]
+    vented = dict.fromkeys(arm.channel_names, 0.0)
+    out = [Setpoint(kpa=dict(vented), waypoint=0, kind="calibration", measure=True)]
+    current = dict(vented)
+    for i, u in enumerate(unit):
+        leaving: dict[str, float] = {}
+        pose = dict(vented)
+        for column, channels in enumerate(slots):
+            channel = channels[i % len(channels)]
+            floor = 0.06 if arm.channels[arm.index(channel)].kind == "bending" else 0.0
+            pose[channel] = round(float(limits[channel] * (floor + (0.9 if floor else 0.95)
+                                                           * u[column])), 2)
+            leaving.update({c: 0.0 for c in channels if c != channel and current[c] > 0.0})
+        if leaving:                              # vent a group's other members first
+            current = {**current, **leaving}
             out.append(Setpoint(kpa=dict(current), waypoint=i + 1, kind="approach"))
         for side in (-1.0, 1.0):
             approach = {k: (min(max(v + side * APPROACH_KPA, 0.0), limits[k]) if v > 0 else 0.0)
@@ -83,6 +102,18 @@ def design(points: int = DEFAULT_POINTS, *, limits_kpa: dict[str, float] | None 
                                 measure=True))
         current = dict(pose)
     return out[:_length_for(points, out)]
+
+
+def _sobol_slots(arm: Arm) -> list[tuple[str, ...]]:
+    """One Sobol coordinate per channel of no group and per exclusive group (its members
+    take turns), in channel order: a bending channel is never vented in a pose (a straight
+    segment does not show what its twist does), the others span from 0."""
+    slots: list[tuple[str, ...]] = []
+    for name in arm.channel_names:
+        group = next((g for g in arm.exclusive if name in g), (name,))
+        if group not in slots:
+            slots.append(tuple(group))
+    return slots
 
 
 def _length_for(points: int, setpoints: list[Setpoint]) -> int:
@@ -101,10 +132,10 @@ class Calibration(Designed):
 
     kind = "calibration"
 
-    def __init__(self, points: int = DEFAULT_POINTS, *, limits_kpa: dict | None = None,
-                 seed: int = 0):
+    def __init__(self, points: int = DEFAULT_POINTS, *, arm: Arm | None = None,
+                 limits_kpa: dict | None = None, seed: int = 0):
         self.points, self.seed = points, seed
-        self.setpoints = design(points, limits_kpa=limits_kpa, seed=seed)
+        self.setpoints = design(points, arm=arm, limits_kpa=limits_kpa, seed=seed)
 
     def settings(self) -> dict[str, Any]:
         return {"points": self.points, "seed": self.seed, "approach_kpa": APPROACH_KPA,
@@ -113,10 +144,15 @@ class Calibration(Designed):
     def plan_dict(self, load_g: float, model_hash: str) -> dict[str, Any]:
         """What the run store keeps as the run's plan: the designed setpoints."""
         return {"kind": "calibration", "load_g": load_g, "model_hash": model_hash,
-                "steps": [{"step": i, "waypoint": sp.waypoint, "kind": sp.kind,
-                           "measure": sp.measure, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
-                          for i, sp in enumerate(self.setpoints)],
-                "waypoints": []}
+                "steps": designed_steps(self.setpoints), "waypoints": []}
+
+
+def designed_steps(setpoints: list[Setpoint]) -> list[dict[str, Any]]:
+    """A designed run's setpoints as its stored plan's steps: ``pressures_kpa``, its
+    ``<channel>_kpa`` aliases beside it (as a plan's steps)."""
+    return [{"step": i, "waypoint": sp.waypoint, "kind": sp.kind, "measure": sp.measure,
+             "pressures_kpa": dict(sp.kpa), **pressure_aliases(sp.kpa)}
+            for i, sp in enumerate(setpoints)]
 
 
 # -- the data a fit sees ---------------------------------------------------------------------
@@ -129,9 +165,10 @@ class FitRun:
     run_id: int
     load_g: float
     path_kpa: np.ndarray
-    """(T, 3) commanded bend, rot1, rot2 of every setpoint, in the order applied."""
+    """(T, C) commanded pressures of every setpoint in the arm's channel order, in the order
+    applied."""
     reached_kpa: np.ndarray
-    """(T, 3) what the regulators reported at the sample of each setpoint (commanded where
+    """(T, C) what the regulators reported at the sample of each setpoint (commanded where
     nothing was reported; 0 where 0 was commanded: a venting FREE's last kPa, or a reading a
     little below 0, is not a pressurised FREE)."""
     index: np.ndarray
@@ -140,14 +177,27 @@ class FitRun:
     """(M, 3) measured tips, base frame."""
     steps: np.ndarray
     """(M,) the run's step of each measured tip."""
+    channels: tuple[str, ...] = ()
+    """The channels of the pressures' columns (empty: the arm's, in its order)."""
 
     @classmethod
-    def from_records(cls, run: dict, setpoints: list[dict], samples: list[dict]) -> FitRun:
-        """From the run store's rows (``RunStore.get_run``, ``.setpoints``, ``.samples``).
-        Tips at approach setpoints are not data: they only fix the side of the play."""
+    def from_records(cls, run: dict, setpoints: list[dict], samples: list[dict],
+                     channels: tuple[str, ...] | None = None) -> FitRun:
+        """From the run store's rows (``RunStore.get_run``, ``.setpoints``, ``.samples``),
+        its columns ``channels`` (by default the first setpoint's, which the store writes for
+        every channel of the arm in its order). Tips at approach setpoints are not data: they
+        only fix the side of the play."""
+        pressures = [sp.get("pressures_kpa") or alias_pressures(sp) for sp in setpoints]
+        if channels is None:
+            channels = tuple(pressures[0]) if pressures else ()
+        channels = tuple(channels)
         order = {sp["step"]: t for t, sp in enumerate(setpoints)}
-        path = np.array([[sp[f"{k}_kpa"] for k in ACTUATORS] for sp in setpoints],
-                        dtype=float).reshape(-1, 3)
+        try:
+            path = np.array([[p[c] for c in channels] for p in pressures],
+                            dtype=float).reshape(-1, len(channels))
+        except KeyError as exc:
+            raise CalibrationError("runs", f"run {run['id']}: a setpoint has no pressure of "
+                                           f"channel {exc.args[0]}") from None
         reached = path.copy()
         kinds = {sp["step"]: sp.get("kind", "move") for sp in setpoints}
         index, tips, steps = [], [], []
@@ -158,7 +208,7 @@ class FitRun:
             measured = s.get("measured_kpa") or {}
             if measured:             # a FREE commanded to 0 is vented, whatever it reads
                 reached[t] = [max(float(measured.get(k, path[t, j])), 0.0) if path[t, j] > 0
-                              else 0.0 for j, k in enumerate(ACTUATORS)]
+                              else 0.0 for j, k in enumerate(channels)]
             if kinds.get(s["step"]) in ("approach", "vent"):
                 continue
             index.append(t)
@@ -167,12 +217,29 @@ class FitRun:
         return cls(run_id=int(run["id"]), load_g=float(run["load_g"]), path_kpa=path,
                    reached_kpa=reached, index=np.array(index, dtype=np.int64),
                    tips_m=np.array(tips, dtype=float).reshape(-1, 3),
-                   steps=np.array(steps, dtype=np.int64))
+                   steps=np.array(steps, dtype=np.int64), channels=channels)
+
+    def on(self, arm: Arm) -> FitRun:
+        """This run with its columns in ``arm``'s channel order; ``CalibrationError`` at
+        ``runs`` when its channels are not the arm's."""
+        if not self.channels or self.channels == arm.channel_names:
+            if self.path_kpa.shape[1:] != (len(arm.channel_names),):
+                raise CalibrationError("runs", f"run {self.run_id} has {self.path_kpa.shape[-1]} "
+                                               f"channels, arm {arm.name} has "
+                                               f"{len(arm.channel_names)}")
+            return self
+        if sorted(self.channels) != sorted(arm.channel_names):
+            raise CalibrationError("runs", f"run {self.run_id} drove channels "
+                                           f"{', '.join(self.channels)}; arm {arm.name} has "
+                                           f"{', '.join(arm.channel_names)}")
+        columns = [self.channels.index(c) for c in arm.channel_names]
+        return replace(self, path_kpa=self.path_kpa[:, columns],
+                       reached_kpa=self.reached_kpa[:, columns], channels=arm.channel_names)
 
 
 def play_many(path_kpa: np.ndarray, half_widths: np.ndarray) -> np.ndarray:
-    """The play operator along one path (T, 3) for S sets of half-widths (S, 3): (S, T, 3)."""
-    r = np.asarray(half_widths, dtype=float).reshape(-1, 3)
+    """The play operator along one path (T, C) for S sets of half-widths (S, C): (S, T, C)."""
+    r = np.asarray(half_widths, dtype=float).reshape(-1, path_kpa.shape[-1])
     out = np.empty((r.shape[0],) + path_kpa.shape)
     state = np.zeros_like(r)
     for t, x in enumerate(path_kpa):
@@ -243,6 +310,7 @@ class _Problem:
 def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         params: tuple[str, ...] | list[str] | None = None, pressures: str = "commanded",
         folds: int = 5, seed: int = 0, acknowledge: bool = False,
+        noise_m: float = DIGITIZER_NOISE_M,
         progress: Callable[[str], None] | None = None) -> ModelFile:
     """The model that best explains the runs' measured tips, as a model file (``name``).
 
@@ -252,11 +320,17 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
     is made of a fit that failed. A weak fit (``weak_fit_warnings``: one load only, or a
     parameter less than one sd from zero) is kept only with ``acknowledge``, its warnings in
     ``fit.warnings`` (the card, the UI, every plan on it); without, ``CalibrationError`` at
-    ``acknowledge`` says why. ``progress`` is told each solver evaluation and fold in words
+    ``acknowledge`` says why. The report's ``diagnosis`` judges the residual against the
+    digitizer's noise ``noise_m`` (per axis) and maps it over the channels and the workspace
+    (``diagnose``). ``progress`` is told each solver evaluation and fold in words
     (``br2lab calibrate`` prints them)."""
     start = time.perf_counter()
-    check = _check_fit_input(base, runs, name, params, pressures, folds)
-    names, n_points = check
+    names, n_points = _check_fit_input(base, runs, name, params, pressures, folds)
+    if isinstance(noise_m, bool) or not isinstance(noise_m, (int, float)) or \
+            not 0.0 < noise_m <= MAX_NOISE_M:
+        raise CalibrationError("noise_m", f"must be a number in (0, {MAX_NOISE_M}] m (the "
+                                          f"digitizer's noise per axis), got {noise_m!r}")
+    runs = [r.on(base.arm) for r in runs]
     problem = _Problem(base, runs, names, pressures)
     low, high = problem.bounds()
     x0 = np.clip(np.array([base.arm.parameters[n] for n in names]) / problem.scale, low, high)
@@ -295,7 +369,8 @@ def fit(base: ModelFile, runs: list[FitRun], *, name: str,
         "kfold_rms_m": None if held_out is None else _rms(held_out),
         "folds": folds if held_out is not None else 0, "max_m": float(after.max()),
         "iterations": int(solution.nfev), "seconds": round(seconds, 2),
-        "warnings": warnings, "residuals": points}
+        "warnings": warnings,
+        "diagnosis": diagnose(problem, residual, held_out, noise_m), "residuals": points}
     return ModelFile(
         name=name, arm=fitted, n_steps=base.n_steps, tol=base.tol,
         description=f"{base.name} fitted to runs {', '.join(str(r.run_id) for r in runs)} "
@@ -455,6 +530,65 @@ def _cross_validate(problem: _Problem, x: np.ndarray, folds: int, seed: int, pro
         tips = train.predict([train.arm(solution.x if solution is not None else x)])[0]
         held_out[fold == k] = np.linalg.norm(tips - problem.measured, axis=1)[fold == k]
     return held_out
+
+
+def diagnose(problem: _Problem, residual: np.ndarray, held_out: np.ndarray | None,
+             noise_m: float) -> dict[str, Any]:
+    """Whether the fit explains the arm down to the digitizer's noise, and where it does not:
+    the residual (held out where there are folds) against each channel's pressure and along
+    the workspace (the measured tips' reach from the base axis and their height). Per bin its
+    points, rms and bias (the norm of the mean signed training residual: a bias well above
+    the rms over the square root of the points is a systematic miss, not noise)."""
+    errors = np.linalg.norm(residual, axis=1) if held_out is None else held_out
+    rms = _rms(errors)
+    expected = math.sqrt(3.0) * float(noise_m)
+    misses = rms > MISSES_FACTOR * expected
+    arm = problem.base.arm
+    pressures = np.concatenate([
+        (r.path_kpa if problem.pressures == "commanded" else r.reached_kpa)[r.index]
+        for r in problem.runs])
+
+    def summary(select: np.ndarray, low: float, high: float) -> dict[str, Any]:
+        return {"low": round(float(low), 6), "high": round(float(high), 6),
+                "points": int(select.sum()),
+                "rms_m": round(_rms(errors[select]), 6) if select.any() else None,
+                "bias_m": round(float(np.linalg.norm(residual[select].mean(axis=0))), 6)
+                if select.any() else None}
+
+    by_channel = []
+    for j, channel in enumerate(arm.channel_names):
+        p = pressures[:, j]
+        top = float(arm.limits_kpa[j])
+        bins = [summary(p <= 0.0, 0.0, 0.0)]
+        edges = np.linspace(0.0, top, PRESSURE_BINS + 1)
+        for k, (low, high) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == PRESSURE_BINS - 1
+            bins.append(summary((p > low) & ((p <= high) if last else (p < high)), low, high))
+        by_channel.append({"channel": channel, "bins": bins})
+    measured = problem.measured
+    along = []
+    for axis, value in (("reach_m", np.hypot(measured[:, 0], measured[:, 1])),
+                        ("height_m", measured[:, 2])):
+        edges = np.quantile(value, np.linspace(0.0, 1.0, WORKSPACE_BINS + 1))
+        bins = []
+        for k, (low, high) in enumerate(zip(edges[:-1], edges[1:])):
+            last = k == WORKSPACE_BINS - 1
+            bins.append(summary((value >= low) & ((value <= high) if last else (value < high)),
+                                low, high))
+        along.append({"axis": axis, "bins": bins})
+    which = "held-out" if held_out is not None else "training"
+    message = None
+    if misses:
+        message = (f"the {which} rms {1000 * rms:.2f} mm is {rms / expected:.1f} times the "
+                   f"digitizer's noise ({1000 * expected:.2f} mm in 3-D): the model family "
+                   "misses something this arm does; where the residual grows (by channel, "
+                   "along the workspace) says what to add: an offset, a play, the arm's length "
+                   "or stretch, an end cap, the registration (docs/sim-to-real.md)")
+    return {"noise_m": float(noise_m), "expected_rms_m": round(expected, 6),
+            "rms_m": round(rms, 6), "rms_of": which,
+            "ratio": round(rms / expected, 3) if expected > 0 else None,
+            "misses": bool(misses), "message": message, "by_channel": by_channel,
+            "along_workspace": along}
 
 
 def _rms(errors: np.ndarray) -> float:
