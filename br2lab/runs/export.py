@@ -4,10 +4,11 @@ Everything ``RunStore.export_json`` holds, in arrays a reader opens without br2l
 
     /                attributes: the run (id, label, kind, state, reason, load_g, policy,
                      method, settle_s, times) and, as JSON text, meta, controller and plan
-    /setpoints       step, waypoint, plan_step (-1: none), kind, kpa (N, 3: bend, rot1, rot2),
-                     applied_kpa (N, 3: what the bridge applied), t_mono, t_wall
+    /setpoints       step, waypoint, plan_step (-1: none), kind, kpa (N, C: the run's
+                     channels in its arm's order, named in ``columns``; the BR²'s bend, rot1,
+                     rot2), applied_kpa (N, C: what the bridge applied), t_mono, t_wall
     /samples         step, waypoint, tip_m (M, 3), source, n_averaged, applied_kpa and
-                     measured_kpa (M, 3; NaN where not reported), t_mono, t_wall, and the raw
+                     measured_kpa (M, C; NaN where not reported), t_mono, t_wall, and the raw
                      samples averaged: raw_m (K, 3) with raw_first (M,) and raw_count (M,)
     /events          id, kind, data (JSON text), t_wall
 
@@ -22,7 +23,8 @@ its ``epoch``, a tip its ``frame``; the root is an ``NXroot`` whose ``default`` 
 ``title``), whose ``data`` (``NXdata``) plots the measured tip against the step (``signal``,
 ``axes``; links to ``/samples``), whose ``setpoints`` (``NXdata``) plots the commanded
 pressures, and whose ``report`` (``NXcollection``) is the run's report (``br2lab.runs.report``):
-per waypoint the SI columns as datasets, the whole report as JSON text; and whose
+per waypoint the SI columns and the planned ``pressures_kpa`` (N, C) as datasets, the whole
+report as JSON text; and whose
 ``provenance`` (``NXcollection``) names br2lab's version, the rig, bridge and its calibration,
 the model, lattice and policy with their hashes, and the digitizer.
 """
@@ -37,23 +39,25 @@ import h5py
 import numpy as np
 
 from br2lab import __version__
-from br2lab.units import ACTUATORS
+from br2lab.runs.report import pressures_of, run_channels
 
 FORMAT = "br2lab-run/2"
 """The exports' format: 2 since 0.3.0 (the version of br2lab in each, the CSV's ``#`` lines)."""
 
-XYZ, CHANNELS = "x, y, z", ", ".join(ACTUATORS)
+XYZ = "x, y, z"
+PRESSURES = "the run's channels"
+"""``columns`` of a pressure dataset: the file names them (``_describe``), per run."""
 EPOCH = "1970-01-01T00:00:00Z (Unix time, the host's clock)"
 MONOTONIC = "the host's monotonic clock (only differences mean anything)"
 UNITS: dict[str, tuple[str, str, str | None]] = {
-    # dataset name: (units, long name, columns of an (N, 3) one)
+    # dataset name: (units, long name, columns of an (N, 3) or (N, C) one)
     "step": ("", "the run's step (from 0)", None),
     "waypoint": ("", "the waypoint (or designed pose) of the step (from 0)", None),
     "plan_step": ("", "the plan's step the setpoint carries out (-1: none, a correction)", None),
     "kind": ("", "move, vent, hold, approach, correction, calibration, probe", None),
-    "kpa": ("kPa", "commanded pressure", CHANNELS),
-    "applied_kpa": ("kPa", "pressure the bridge applied", CHANNELS),
-    "measured_kpa": ("kPa", "pressure the regulators reported (NaN: none)", CHANNELS),
+    "kpa": ("kPa", "commanded pressure", PRESSURES),
+    "applied_kpa": ("kPa", "pressure the bridge applied", PRESSURES),
+    "measured_kpa": ("kPa", "pressure the regulators reported (NaN: none)", PRESSURES),
     "tip_m": ("m", "measured tip, averaged", XYZ),
     "raw_m": ("m", "raw digitizer samples (rows raw_first .. raw_first + raw_count)", XYZ),
     "raw_first": ("", "first row of the sample's raw readings in raw_m", None),
@@ -83,14 +87,13 @@ def export_csv(table: str) -> str:
     return f"# format: {FORMAT}\n# br2lab: {__version__}\n{table}"
 
 
-def _kpa(rows: list[dict], key: str | None = None) -> np.ndarray:
-    out = np.full((len(rows), 3), np.nan)
-    for i, row in enumerate(rows):
-        values = row if key is None else row.get(key) or {}
-        for j, name in enumerate(ACTUATORS):
-            v = values.get(f"{name}_kpa", values.get(name)) if key is None else values.get(name)
-            if v is not None:
-                out[i, j] = float(v)
+def _kpa(values: list[dict], channels: tuple[str, ...]) -> np.ndarray:
+    """(N, C) pressures from ``{channel: kPa}`` dicts; NaN where a channel is not given."""
+    out = np.full((len(values), len(channels)), np.nan)
+    for i, kpa in enumerate(values):
+        for j, name in enumerate(channels):
+            if (kpa or {}).get(name) is not None:
+                out[i, j] = float(kpa[name])
     return out
 
 
@@ -104,14 +107,14 @@ def _text(values: list[str]) -> np.ndarray:
     return np.array([_str(v) for v in values], dtype=h5py.string_dtype())
 
 
-def _describe(group: h5py.Group) -> None:
+def _describe(group: h5py.Group, channels: tuple[str, ...]) -> None:
     """Each dataset's ``units``, ``long_name``, ``columns``, ``epoch`` and ``frame``."""
     for name, dataset in group.items():
         units, long_name, columns = UNITS[name]
         dataset.attrs["units"] = units
         dataset.attrs["long_name"] = long_name
         if columns:
-            dataset.attrs["columns"] = columns
+            dataset.attrs["columns"] = ", ".join(channels) if columns == PRESSURES else columns
         if name == "t_wall":
             dataset.attrs["epoch"] = EPOCH
         if name == "t_mono":
@@ -139,7 +142,7 @@ def _provenance(entry: h5py.Group, run: dict[str, Any], samples: list[dict]) -> 
 
 
 def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None,
-           samples: list[dict]) -> None:
+           samples: list[dict], channels: tuple[str, ...]) -> None:
     """The NeXus view of the run: /entry with its default plot, the setpoints and the report."""
     f.attrs["NX_class"] = "NXroot"
     f.attrs["default"] = "entry"
@@ -182,6 +185,10 @@ def _entry(f: h5py.File, run: dict[str, Any], report: dict[str, Any] | None,
             group[key].attrs["columns"] = XYZ
             group[key].attrs["frame"] = "the arm's base frame (Z up, metres)"
     if rows:
+        group["pressures_kpa"] = _kpa([r["pressures_kpa"] for r in rows], channels)
+        group["pressures_kpa"].attrs["units"] = "kPa"
+        group["pressures_kpa"].attrs["columns"] = ", ".join(channels)
+        group["pressures_kpa"].attrs["long_name"] = "planned pressure at the waypoint"
         group["number"] = np.array([r["number"] for r in rows], dtype=np.int64)
         group["number"].attrs["units"] = ""
         group["number"].attrs["long_name"] = "waypoint, as the paper counts them (from 1)"
@@ -191,6 +198,7 @@ def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) 
     """``document`` is ``RunStore.export_json(run_id)``, ``report`` the run's
     (``br2lab.runs.report.build_report``; None: none in the file); the HDF5 file's bytes."""
     run, setpoints, samples = document["run"], document["setpoints"], document["samples"]
+    channels = run_channels(run.get("plan") or {}, setpoints)
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
         f.attrs["format"] = FORMAT
@@ -209,9 +217,9 @@ def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) 
         sp["plan_step"] = np.array([-1 if s.get("plan_step") is None else s["plan_step"]
                                     for s in setpoints], dtype=np.int64)
         sp["kind"] = _text([s.get("kind", "move") for s in setpoints])
-        sp["kpa"] = _kpa(setpoints).reshape(-1, 3)
-        sp["applied_kpa"] = _kpa([s.get("applied", {}) for s in setpoints],
-                                 "applied_kpa").reshape(-1, 3)
+        sp["kpa"] = _kpa([pressures_of(s) for s in setpoints], channels)
+        sp["applied_kpa"] = _kpa([(s.get("applied") or {}).get("applied_kpa")
+                                  for s in setpoints], channels)
         sp["t_mono"] = np.array([s["t_mono"] for s in setpoints], dtype=float)
         sp["t_wall"] = np.array([s["t_wall"] for s in setpoints], dtype=float)
 
@@ -222,8 +230,8 @@ def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) 
                                dtype=float).reshape(-1, 3)
         sa["source"] = _text([s["source"] for s in samples])
         sa["n_averaged"] = np.array([s["n_averaged"] for s in samples], dtype=np.int64)
-        sa["applied_kpa"] = _kpa(samples, "applied_kpa").reshape(-1, 3)
-        sa["measured_kpa"] = _kpa(samples, "measured_kpa").reshape(-1, 3)
+        sa["applied_kpa"] = _kpa([s.get("applied_kpa") for s in samples], channels)
+        sa["measured_kpa"] = _kpa([s.get("measured_kpa") for s in samples], channels)
         sa["t_mono"] = np.array([s["t_mono"] for s in samples], dtype=float)
         sa["t_wall"] = np.array([s["t_wall"] for s in samples], dtype=float)
         raw = [np.asarray(s.get("raw") or [], dtype=float).reshape(-1, 3) for s in samples]
@@ -240,6 +248,6 @@ def export_hdf5(document: dict[str, Any], report: dict[str, Any] | None = None) 
         ev["data"] = _text([json.dumps(e["data"]) for e in events])
         ev["t_wall"] = np.array([e["t_wall"] for e in events], dtype=float)
         for group in (sp, sa, ev):
-            _describe(group)
-        _entry(f, run, report, samples)
+            _describe(group, channels)
+        _entry(f, run, report, samples, channels)
     return buffer.getvalue()

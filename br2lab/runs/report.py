@@ -17,6 +17,11 @@ the waypoint), the error after each correction, and the corrections used; its me
 the final one. A calibration or load-estimation run has no waypoints but its measured points
 (``points``); the service adds what was fitted from them.
 
+Pressures are the run's arm's, per channel: each row's ``pressures_kpa`` {channel: kPa} in
+the arm's order, and beside it the generated ``<channel>_kpa`` aliases (the BR²'s ``bend_kpa``,
+``rot1_kpa``, ``rot2_kpa`` that scripts read); the report's ``channels`` names them in order,
+from the plan (a plan stored before plans carried ``pressures_kpa`` gives its aliases).
+
 Rendered as JSON (the data), CSV (one row per waypoint) or Markdown (for a lab notebook).
 """
 
@@ -29,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from br2lab.physics.arm import ALIAS_SUFFIX, alias_pressures, pressure_aliases
+
 FORMATS = ("json", "csv", "md")
 
 
@@ -39,9 +46,10 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
     by_step: dict[int, list[np.ndarray]] = {}
     for s in samples:
         by_step.setdefault(int(s["step"]), []).append(np.array([s["x_m"], s["y_m"], s["z_m"]]))
+    channels = run_channels(plan, setpoints)
     kind = run.get("kind", "open_loop")
     if kind in ("calibration", "load_estimate"):
-        return _in_metres(_points_report(run, setpoints, by_step))
+        return _in_metres(_points_report(run, setpoints, by_step, channels))
     # the run's steps of each waypoint's last plan step, and of its corrections, in order
     run_step_of = {sp["plan_step"]: sp["step"] for sp in setpoints
                    if sp.get("plan_step") is not None}
@@ -64,8 +72,7 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
             "number": w["index"] + 1,
             "target_cm": _cm(target),
             "half": w["half"],
-            "bend_kpa": round(w["bend_kpa"], 2), "rot1_kpa": round(w["rot1_kpa"], 2),
-            "rot2_kpa": round(w["rot2_kpa"], 2), "steps": w["n_steps"],
+            **_kpa_keys(pressures_of(w), channels), "steps": w["n_steps"],
             "on_target": bool(w.get("on_target", True)),
             "predicted_tip_cm": _cm(w["predicted_tip_m"]),
             "predicted_error_cm": round(100.0 * w["predicted_error_m"], 3),
@@ -85,7 +92,7 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
     return _in_metres({
         **_meta(run), "policy": plan.get("policy", ""), "method": plan.get("method", ""),
         "policy_hash": plan.get("policy_hash", ""), "model_hash": plan.get("model_hash", ""),
-        "tolerance_m": plan.get("tolerance_m"), "waypoints": rows,
+        "tolerance_m": plan.get("tolerance_m"), "channels": list(channels), "waypoints": rows,
         "summary": {
             "n_waypoints": len(rows), "n_reachable": len(reachable),
             "n_measured": sum(r["measured_error_cm"] is not None for r in reachable),
@@ -97,6 +104,29 @@ def build_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
             "corrections": sum(r["corrections"] for r in rows),
         },
     })
+
+
+def pressures_of(row: dict[str, Any]) -> dict[str, float]:
+    """A waypoint's, step's or setpoint's pressures {channel: kPa}: its ``pressures_kpa``, or
+    (stored before plans carried them) its ``<channel>_kpa`` aliases."""
+    pressures = row.get("pressures_kpa")
+    return dict(pressures) if isinstance(pressures, dict) else alias_pressures(row)
+
+
+def run_channels(plan: dict[str, Any], setpoints: list[dict[str, Any]]) -> tuple[str, ...]:
+    """The run's channels in its arm's order: those of its plan's steps and waypoints, then
+    any only its setpoints name (a calibration's plan has no steps)."""
+    names: dict[str, None] = {}
+    for row in [*plan.get("steps", ()), *plan.get("waypoints", ()), *setpoints]:
+        names.update(dict.fromkeys(pressures_of(row)))
+    return tuple(names)
+
+
+def _kpa_keys(pressures: dict[str, float], channels) -> dict[str, Any]:
+    """A row's pressures to 0.01 kPa as ``pressures_kpa`` and its ``<channel>_kpa`` aliases,
+    every channel of the run (one the row lacks is vented: 0)."""
+    kpa = {c: round(float(pressures.get(c, 0.0)), 2) for c in channels}
+    return {"pressures_kpa": kpa, **pressure_aliases(kpa)}
 
 
 def _in_metres(report: dict[str, Any]) -> dict[str, Any]:
@@ -122,7 +152,7 @@ def _in_metres(report: dict[str, Any]) -> dict[str, Any]:
 
 
 def _points_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
-                   by_step: dict[int, list[np.ndarray]]) -> dict[str, Any]:
+                   by_step: dict[int, list[np.ndarray]], channels) -> dict[str, Any]:
     """A calibration or load-estimation run: its measured setpoints and what was measured."""
     points = []
     for sp in setpoints:
@@ -130,11 +160,11 @@ def _points_report(run: dict[str, Any], setpoints: list[dict[str, Any]],
         if not measured or sp.get("kind") == "approach":
             continue
         points.append({"step": sp["step"], "kind": sp.get("kind", ""),
-                       "bend_kpa": round(sp["bend_kpa"], 2), "rot1_kpa": round(sp["rot1_kpa"], 2),
-                       "rot2_kpa": round(sp["rot2_kpa"], 2),
+                       **_kpa_keys(pressures_of(sp), channels),
                        "measured_tip_cm": _cm(np.mean(measured, axis=0))})
-    return {**_meta(run), "model_hash": run["plan"].get("model_hash", ""), "waypoints": [],
-            "points": points, "summary": {"n_points": len(points)}}
+    return {**_meta(run), "model_hash": run["plan"].get("model_hash", ""),
+            "channels": list(channels), "waypoints": [], "points": points,
+            "summary": {"n_points": len(points)}}
 
 
 def _meta(run: dict[str, Any]) -> dict[str, Any]:
@@ -163,12 +193,14 @@ def _stats(name: str, values: list[float]) -> dict[str, float | None]:
     return {f"{name}_mean_cm": round(float(a.mean()), 3), f"{name}_std_cm": std}
 
 
-CSV_COLUMNS = ("waypoint", "target_x_cm", "target_y_cm", "target_z_cm", "half", "bend_kpa",
-               "rot1_kpa", "rot2_kpa", "steps", "predicted_error_cm", "measured_x_cm",
-               "measured_y_cm", "measured_z_cm", "measured_error_cm", "measured_vs_predicted_cm",
-               "open_loop_error_cm", "corrections", "n_samples", "on_target", "reachable",
-               "nearest_distance_cm")
-"""One row per waypoint (numbered from 1); kPa to 0.01, cm to 0.01 (0.1 mm)."""
+def csv_columns(channels) -> tuple[str, ...]:
+    """One row per waypoint (numbered from 1), a ``<channel>_kpa`` column per channel of the
+    run (the BR²'s ``bend_kpa, rot1_kpa, rot2_kpa``); kPa to 0.01, cm to 0.01 (0.1 mm)."""
+    return ("waypoint", "target_x_cm", "target_y_cm", "target_z_cm", "half",
+            *(f"{c}{ALIAS_SUFFIX}" for c in channels), "steps", "predicted_error_cm",
+            "measured_x_cm", "measured_y_cm", "measured_z_cm", "measured_error_cm",
+            "measured_vs_predicted_cm", "open_loop_error_cm", "corrections", "n_samples",
+            "on_target", "reachable", "nearest_distance_cm")
 
 META_KEYS = ("run_id", "label", "kind", "state", "reason", "load_g", "true_load_g", "method",
              "policy", "policy_hash", "model_hash", "rig", "settle_s", "tolerance_m")
@@ -201,11 +233,12 @@ def render_csv(report: dict[str, Any]) -> str:
     for warning in report.get("warnings", []):
         out.write(f"# warning: {warning}\n")
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
+    channels = report["channels"]
+    writer.writerow(csv_columns(channels))
     for r in report["waypoints"]:
         measured = r["measured_tip_cm"] or [None] * 3
         writer.writerow([_cell(v) for v in (
-            r["number"], *r["target_cm"], r["half"], r["bend_kpa"], r["rot1_kpa"], r["rot2_kpa"],
+            r["number"], *r["target_cm"], r["half"], *(r["pressures_kpa"][c] for c in channels),
             r["steps"], r["predicted_error_cm"], *measured, r["measured_error_cm"],
             r["measured_vs_predicted_cm"], r["open_loop_error_cm"], r["corrections"],
             r["n_samples"], r["on_target"], r["reachable"], r["nearest_distance_cm"])])
@@ -218,6 +251,14 @@ def _fmt(v, digits: int = 2) -> str:
     return f"{v:.{digits}f}"
 
 
+def _kpa_head(channels) -> str:
+    return f"{' / '.join(channels)} (kPa)"
+
+
+def _kpa_cell(pressures: dict[str, float], channels) -> str:
+    return " / ".join(f"{pressures[c]:.2f}" for c in channels)
+
+
 def _mean_sd(mean, sd) -> str:
     return f"{_fmt(mean)} ± {_fmt(sd)}" if sd is not None else _fmt(mean)
 
@@ -227,6 +268,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         return _points_markdown(report)
     s = report["summary"]
     feedback = report.get("kind") == "feedback"
+    channels = report["channels"]
     lines = [
         f"### Run {report['run_id']}{' — ' + _md(report['label']) if report['label'] else ''}: "
         f"{report['state']}, load {report['load_g']:g} g"
@@ -235,7 +277,7 @@ def render_markdown(report: dict[str, Any]) -> str:
         + f", {report['method']}{' (' + report['policy'] + ')' if report['policy'] else ''}"
         + (", closed loop" if feedback else ""),
         "",
-        "| waypoint | target (cm) | bend / rot1 / rot2 (kPa) | steps | predicted error (cm) "
+        f"| waypoint | target (cm) | {_kpa_head(channels)} | steps | predicted error (cm) "
         + ("| open-loop error (cm) | corrections " if feedback else "")
         + "| measured error (cm) | reachable |",
         "|---:|---|---|---:|---:|" + ("---:|---:|" if feedback else "") + "---:|---|",
@@ -245,8 +287,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         reach = "yes" if r["reachable"] else f"no ({r['nearest_distance_cm']:.2f} cm away)"
         predicted = _fmt(r["predicted_error_cm"]) + ("" if r["on_target"] else " (miss)")
         extra = (f"| {_fmt(r['open_loop_error_cm'])} | {r['corrections']} " if feedback else "")
-        lines.append(f"| {r['number']} | ({target}) | {r['bend_kpa']:.2f} / {r['rot1_kpa']:.2f}"
-                     f" / {r['rot2_kpa']:.2f} | {r['steps']} | {predicted} {extra}"
+        lines.append(f"| {r['number']} | ({target}) | {_kpa_cell(r['pressures_kpa'], channels)}"
+                     f" | {r['steps']} | {predicted} {extra}"
                      f"| {_fmt(r['measured_error_cm'])} | {reach} |")
     lines += [
         "",
@@ -285,11 +327,11 @@ def _points_markdown(report: dict[str, Any]) -> str:
                   f"{1000 * fit['rms_m']:.2f} mm after, held out "
                   + (f"{1000 * held:.2f} mm" if held is not None else "–")
                   + f" ({fit['n_points']} points).", ""]
-    lines += ["| step | bend / rot1 / rot2 (kPa) | measured tip (cm) |", "|---:|---|---|"]
+    channels = report["channels"]
+    lines += [f"| step | {_kpa_head(channels)} | measured tip (cm) |", "|---:|---|---|"]
     for p in report["points"]:
         tip = ", ".join(f"{v:.2f}" for v in p["measured_tip_cm"])
-        lines.append(f"| {p['step']} | {p['bend_kpa']:.2f} / {p['rot1_kpa']:.2f} / "
-                     f"{p['rot2_kpa']:.2f} | ({tip}) |")
+        lines.append(f"| {p['step']} | {_kpa_cell(p['pressures_kpa'], channels)} | ({tip}) |")
     return "\n".join(lines) + "\n"
 
 
@@ -297,7 +339,9 @@ def _points_markdown(report: dict[str, Any]) -> str:
 
 def compare_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
     """Reports of several runs (e.g. one per load) as one table: per waypoint number, each
-    run's pressures and errors; per run, its summary."""
+    run's pressures and errors; per run, its summary. ``channels``: every run's, in order of
+    first appearance (runs of one arm share them)."""
+    channels = list(dict.fromkeys(c for rep in reports for c in rep.get("channels", ())))
     numbers = sorted({r["number"] for rep in reports for r in rep["waypoints"]})
     rows = []
     for n in numbers:
@@ -305,36 +349,37 @@ def compare_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
         for rep in reports:
             row = next((r for r in rep["waypoints"] if r["number"] == n), None)
             cells.append(None if row is None else {
-                k: row[k] for k in ("bend_kpa", "rot1_kpa", "rot2_kpa", "predicted_error_cm",
-                                    "measured_error_cm", "reachable", "on_target",
-                                    "nearest_distance_cm", "corrections")})
+                **_kpa_keys(row["pressures_kpa"], channels), **{k: row[k] for k in (
+                    "predicted_error_cm", "measured_error_cm", "reachable", "on_target",
+                    "nearest_distance_cm", "corrections")}})
         rows.append({"number": n, "runs": cells})
     runs = [{k: rep.get(k) for k in ("run_id", "label", "state", "kind", "load_g",
                                      "true_load_g", "method", "policy", "model_hash")}
             | {k: rep["summary"].get(k) for k in (
                 "n_reachable", "n_measured", "predicted_error_mean_cm", "predicted_error_std_cm",
                 "measured_error_mean_cm", "measured_error_std_cm")} for rep in reports]
-    return {"runs": runs, "waypoints": rows}
+    return {"channels": channels, "runs": runs, "waypoints": rows}
 
 
 def render_comparison(table: dict[str, Any], fmt: str) -> str:
-    runs, rows = table["runs"], table["waypoints"]
+    runs, rows, channels = table["runs"], table["waypoints"], table.get("channels", [])
     if fmt == "csv":
         out = io.StringIO()
         writer = csv.writer(out, lineterminator="\n")
-        writer.writerow(["waypoint", "run_id", "load_g", "label", "bend_kpa", "rot1_kpa",
-                         "rot2_kpa", "predicted_error_cm", "measured_error_cm", "reachable"])
+        writer.writerow(["waypoint", "run_id", "load_g", "label",
+                         *(f"{c}{ALIAS_SUFFIX}" for c in channels), "predicted_error_cm",
+                         "measured_error_cm", "reachable"])
         for row in rows:
             for run, cell in zip(runs, row["runs"]):
                 if cell is not None:
                     writer.writerow([_cell(v) for v in (
                         row["number"], run["run_id"], run["load_g"], run["label"],
-                        cell["bend_kpa"], cell["rot1_kpa"], cell["rot2_kpa"],
+                        *(cell["pressures_kpa"][c] for c in channels),
                         cell["predicted_error_cm"], cell["measured_error_cm"],
                         cell["reachable"])])
         return out.getvalue()
     head = "| waypoint | " + " | ".join(
-        f"run {r['run_id']}, {r['load_g']:g} g: kPa (bend, rot) · predicted / measured cm"
+        f"run {r['run_id']}, {r['load_g']:g} g: {_kpa_head(channels)} · predicted / measured cm"
         for r in runs) + " |"
     lines = ["### Table II: " + ", ".join(
         f"run {r['run_id']}" + (f" ({_md(r['label'])})" if r["label"] else "") for r in runs),
@@ -346,9 +391,8 @@ def render_comparison(table: dict[str, Any], fmt: str) -> str:
             if cell is None:
                 cells.append("")
                 continue
-            rot = cell["rot1_kpa"] or cell["rot2_kpa"]
             mark = "" if cell["reachable"] else " *"
-            cells.append(f"({cell['bend_kpa']:.2f}, {rot:.2f}) · "
+            cells.append(f"{_kpa_cell(cell['pressures_kpa'], channels)} · "
                          f"{_fmt(cell['predicted_error_cm'])} / "
                          f"{_fmt(cell['measured_error_cm'])}{mark}")
         lines.append(f"| {row['number']} | " + " | ".join(cells) + " |")
