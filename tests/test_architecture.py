@@ -123,10 +123,8 @@ LEGACY_NAMES = {"ACTUATORS", "MAX_KPA", "BEND_MAX_KPA", "ROT_MAX_KPA"}
 NOT_YET_CHANNEL_FREE = {
     "br2lab/client.py", "br2lab/control/calibration.py", "br2lab/control/feedback.py",
     "br2lab/control/load.py", "br2lab/rig/digitizer.py", "br2lab/rig/rigfile.py",
-    "br2lab/rig/safety.py", "br2lab/runs/executor.py", "br2lab/service/lab.py", "br2lab/service/planning.py",
-    "br2lab/service/routers/plans.py", "br2lab/units.py", "hardware/br2bridge/__main__.py",
-    "web/js/chart.js", "web/js/history.js", "web/js/plan.js", "web/js/rig.js", "web/js/run.js",
-    "web/js/state.js", "web/js/view3d.js",
+    "br2lab/rig/safety.py", "br2lab/runs/executor.py", "br2lab/service/lab.py",
+    "br2lab/units.py", "hardware/br2bridge/__main__.py",
 }
 """Core files that still name the BR²'s channels, each to be made generic (issue 20's layers
 not done yet). The list only shrinks: a file on it that names none fails too."""

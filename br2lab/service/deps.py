@@ -14,6 +14,7 @@ from fastapi import Depends, HTTPException, Path, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
+from br2lab.physics.arm import ALIAS_SUFFIX
 from br2lab.service.guard import is_estop
 from br2lab.service.lab import Lab
 from br2lab.service.schemas import ErrorReply, ValidationReply
@@ -62,13 +63,22 @@ def _query_names(dependant) -> set[str]:
     return found
 
 
+def takes_pressures(endpoint):
+    """Mark a route that takes the arm's ``<channel>_kpa`` query fields, which no signature can
+    declare (the channels are the arm's): it checks them itself (GET /backbone)."""
+    endpoint.takes_pressures = True
+    return endpoint
+
+
 async def known_query_only(request: Request) -> None:
     """422 for a query parameter the route does not declare (nothing hidden is reachable)."""
     route = request.scope.get("route")
     if route is None or not route.include_in_schema or is_estop(request.scope):
         return            # the web UI's files: a query there reaches nothing; the e-stop: any
     allowed = _query_names(route.dependant)
-    unknown = sorted(set(request.query_params) - allowed)
+    unknown = sorted(k for k in set(request.query_params) - allowed
+                     if not (getattr(route.endpoint, "takes_pressures", False)
+                             and k.endswith(ALIAS_SUFFIX)))
     if unknown:
         takes = ", ".join(sorted(allowed)) or "none"
         raise RequestValidationError([{

@@ -120,13 +120,17 @@ def _tip_table(planners: Planners, load_g: float, model=None):
 
 
 def _workspace(planners: Planners, load_g: float, model=None) -> dict:
+    """GET /workspace: per lattice axis its pressures (``<axis>_kpa``), per sheet its tips
+    under the sheet's name (``Lattice.sheet_label``); ``axes`` and ``sheets`` name them in
+    order. The BR²'s keys are those of the first waves: bend_kpa, rot_kpa, rot1, rot2."""
     ws = planners.get(model).workspace(load_g)
     low, high = ws.bounding_box()
-    return {"load_g": ws.load_g, "shape": list(ws.lattice.shape),
-            "bend_kpa": ws.lattice.axes[0].values_kpa.round(3).tolist(),
-            "rot_kpa": ws.lattice.axes[1].values_kpa.round(3).tolist(),
-            "rot1": np.round(ws.tips_m[0], 5).tolist(),
-            "rot2": np.round(ws.tips_m[1], 5).tolist(),
+    lattice = ws.lattice
+    sheets = [lattice.sheet_label(s) for s in range(lattice.n_sheets)]
+    return {"load_g": ws.load_g, "shape": list(lattice.shape),
+            "axes": [a.name for a in lattice.axes], "sheets": sheets,
+            **{f"{a.name}_kpa": a.values_kpa.round(3).tolist() for a in lattice.axes},
+            **{name: np.round(ws.tips_m[s], 5).tolist() for s, name in enumerate(sheets)},
             "bounding_box_m": [low.tolist(), high.tolist()]}
 
 

@@ -146,6 +146,38 @@ def test_tips_of_another_arms_model_use_its_channels(two_client):
     assert both.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in both.text
 
 
+def test_the_backbone_of_another_arms_model_takes_its_channels_and_refuses_the_rest(two_client):
+    """GET /backbone takes a ``<channel>_kpa`` field per channel of the model's arm (the web
+    UI draws any arm with it); another arm's field, a value past the limit, an exclusive
+    group's two members and a field of no kind are refused naming the field."""
+    arm = load_arm(TWO)
+    setpoint = {"prox_bend": 120.0, "dist_bend": 80.0, "dist_rot1": 60.0}
+    query = "&".join(f"{c}_kpa={v}" for c, v in setpoint.items())
+    reply = two_client.get(f"/backbone?{query}&model=two")
+    assert reply.status_code == 200, reply.text
+    expected = RodModel(arm).tip_positions(arm.vector(setpoint, fill=0.0))
+    assert np.allclose(reply.json()["points_m"][-1], expected, atol=1e-5)
+    limit = arm.channels[arm.index("dist_bend")].limit_kpa
+
+    def field_of(path):
+        refused = two_client.get(path)
+        assert refused.status_code == 422, (path, refused.text)
+        return refused.json()["detail"][0]["loc"][-1], refused.text
+
+    where, text = field_of("/backbone?bend_kpa=10&model=two")
+    assert where == "bend_kpa" and f"not a channel of arm {TWO}" in text
+    where, text = field_of(f"/backbone?dist_bend_kpa={limit + 1}&model=two")
+    assert where == "dist_bend_kpa" and str(limit) in text
+    where, _ = field_of("/backbone?dist_rot1_kpa=1&dist_rot2_kpa=1&model=two")
+    assert where == "dist_rot2_kpa"
+    where, _ = field_of("/backbone?prox_bend_kpa=ten&model=two")
+    assert where == "prox_bend_kpa"
+    where, _ = field_of("/backbone?prox_bend=10&model=two")        # not a pressure field
+    assert where == "prox_bend"
+    bent = two_client.get("/backbone?bend_kpa=100&rot1_kpa=60").json()["points_m"]   # the BR²'s
+    assert np.linalg.norm(np.asarray(bent[-1])[:2]) > 0.01
+
+
 @pytest.mark.slow
 def test_a_plan_of_the_two_segment_arm_is_continuous_and_by_its_channels(two_client):
     arm = load_arm(TWO)

@@ -8,12 +8,10 @@
 // count them; the scales come from the data and the limits the caller passes (the service's).
 
 import { fill, h, svg as svgElement } from "./dom.js";
+import { channelColour, channels, f1, kpaOf, pressuresOf } from "./state.js";
 
-export const CHANNELS = [
-  { key: "bend_kpa", name: "bend", colour: "#9f1239" },
-  { key: "rot1_kpa", name: "rot1", colour: "#2563eb" },
-  { key: "rot2_kpa", name: "rot2", colour: "#ea820c" },
-];
+/** A line per channel of the arm (GET /arm), in its order and colour. */
+const series = () => channels().map((name) => ({ name, colour: channelColour(name) }));
 
 const el = svgElement;
 
@@ -36,7 +34,9 @@ export function renderPressureChart(host, plan, opts = {}) {
   const W = Math.max(480, host.clientWidth || 800), H = 230;
   const m = { l: 46, r: 12, t: 10, b: 34 };
   const n = steps.length;
-  const top = Math.max(...Object.values(limits), ...steps.map((s) => Math.max(s.bend_kpa, s.rot1_kpa, s.rot2_kpa)), 1);
+  const CHANNELS = series();
+  const kpa = steps.map((s) => pressuresOf(s));
+  const top = Math.max(...Object.values(limits), ...kpa.flatMap((p) => Object.values(p)), 1);
   const yMax = 50 * Math.ceil(top / 50);
   const X = (s) => m.l + (s / n) * (W - m.l - m.r);
   const Y = (v) => H - m.b - (v / yMax) * (H - m.t - m.b);
@@ -79,9 +79,9 @@ export function renderPressureChart(host, plan, opts = {}) {
   // the planned pressures, held one step each
   for (const c of CHANNELS) {
     const pts = [];
-    for (const s of steps) pts.push(`${X(s.step)},${Y(s[c.key])}`, `${X(s.step + 1)},${Y(s[c.key])}`);
+    steps.forEach((s, i) => pts.push(`${X(s.step)},${Y(kpa[i][c.name])}`, `${X(s.step + 1)},${Y(kpa[i][c.name])}`));
     el("polyline", { points: pts.join(" "), fill: "none", stroke: c.colour, "stroke-width": 2,
-      class: `series ${c.name}`, "data-steps": n }, svg);
+      class: `series ${c.name}`, "data-channel": c.name, "data-steps": n }, svg);
   }
 
   // the applied pressures (a run)
@@ -91,7 +91,7 @@ export function renderPressureChart(host, plan, opts = {}) {
         const v = kpa[c.name];
         if (v === undefined) continue;
         el("circle", { cx: (X(step) + X(step + 1)) / 2, cy: Y(v), r: 2.6, fill: c.colour,
-          class: `applied ${c.name}` }, svg);
+          class: `applied ${c.name}`, "data-channel": c.name }, svg);
       }
     }
   }
@@ -101,9 +101,9 @@ export function renderPressureChart(host, plan, opts = {}) {
     const r = el("rect", { x: X(s.step), y: m.t, width: X(1) - X(0), height: H - m.t - m.b,
       fill: "transparent", class: "hover" }, svg);
     const a = opts.applied && opts.applied.get(s.step);
-    el("title", {}, r).textContent = `step ${s.step + 1}, waypoint ${s.waypoint + 1} (${s.kind}): bend `
-      + `${s.bend_kpa.toFixed(1)}, rot1 ${s.rot1_kpa.toFixed(1)}, rot2 ${s.rot2_kpa.toFixed(1)} kPa`
-      + (a ? `; applied ${a.bend.toFixed(1)}, ${a.rot1.toFixed(1)}, ${a.rot2.toFixed(1)}` : "");
+    el("title", {}, r).textContent = `step ${s.step + 1}, waypoint ${s.waypoint + 1} (${s.kind}): `
+      + CHANNELS.map((c) => `${c.name} ${f1(pressuresOf(s)[c.name])}`).join(", ") + " kPa"
+      + (a ? `; applied ${kpaOf(a).replaceAll(" / ", ", ")}` : "");
   }
 
   // legend

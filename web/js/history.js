@@ -11,8 +11,11 @@ import { get } from "./api.js";
 import { renderWaypointErrors } from "./chart.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, $$, LIVE, cmList, emit, f1, f2, fmt, meanSd, on, plural, when,
+  $, $$, LIVE, channels, cmList, emit, f1, f2, fmt, kpaHead, kpaOf, meanSd, on, plural, when,
 } from "./state.js";
+
+/** A report's channels (the run's arm's), or the arm's for a report from before it said. */
+const channelsOf = (rep) => rep.channels || channels();
 
 const POLL_MS = 3000;
 const hist = { reportId: null, compare: null, live: false, selected: new Set() };
@@ -109,7 +112,7 @@ function tableII(rep) {
   const fb = rep.kind === "feedback";
   const rows = rep.waypoints.map((r) => h("tr", { className: `${r.reachable ? "" : "unreachable"}${r.on_target ? "" : " miss"}` },
     cell(r.number, "num"), cell(cmList(r.target_cm), "mono"), cell(r.half),
-    cell(`${f2(r.bend_kpa)} / ${f2(r.rot1_kpa)} / ${f2(r.rot2_kpa)}`, "mono"), cell(r.steps, "num"),
+    cell(kpaOf(r, 2, channelsOf(rep)), "mono"), cell(r.steps, "num"),
     h("td", { className: `num${r.on_target ? "" : " bad"}`, title: r.on_target ? "" : "beyond the plan's tolerance: a miss" }, f2(r.predicted_error_cm)),
     cell(cmList(r.measured_tip_cm), "mono"), cell(f2(r.measured_error_cm), "num"), cell(f2(r.measured_vs_predicted_cm), "num"),
     fb ? [cell(f2(r.open_loop_error_cm), "num"),
@@ -118,7 +121,7 @@ function tableII(rep) {
   const n = (text, title) => [text, { className: "num", title }];
   return [h("h3", {}, "Table II: measured against predicted"),
     h("div", { className: "table-wrap", id: "report-wrap" }, table({ className: "data report", id: "report-table" },
-      [n("#"), "target (cm)", "half", "bend / rot1 / rot2 (kPa)", n("steps"), n("predicted error (cm)"), "measured tip (cm)",
+      [n("#"), "target (cm)", "half", kpaHead(channelsOf(rep)), n("steps"), n("predicted error (cm)"), "measured tip (cm)",
         n("measured error (cm)"), n("measured − predicted (cm)"), ...(fb ? [n("open-loop error (cm)"), n("corr.", "corrections")] : []),
         n("n", "samples averaged"), "reachable"], rows)),
     h("p", { id: "report-summary" }, `Reachable waypoints: ${s.n_reachable} of ${s.n_waypoints} (${s.n_measured} measured). Predicted error `,
@@ -138,10 +141,10 @@ function pointsReport(rep) {
     ? h("p", {}, "Load estimate ", h("b", {}, `${meanSd(rep.load_estimate_g, rep.load_estimate_sd_g)} g`), ` on model ${rep.model}. `,
       h("button", { className: "small", id: "report-use-load", type: "button" }, "Use as the plan's load")) : null;
   const rows = rep.points.map((p, i) => h("tr", {}, cell(i + 1, "num"), cell(p.step + 1, "num"),
-    cell(`${f2(p.bend_kpa)} / ${f2(p.rot1_kpa)} / ${f2(p.rot2_kpa)}`, "mono"), cell(cmList(p.measured_tip_cm), "mono")));
+    cell(kpaOf(p, 2, channelsOf(rep)), "mono"), cell(cmList(p.measured_tip_cm), "mono")));
   return [estimate, fits.length ? [h("h3", {}, "Models fitted to it"), h("ul", {}, fits)] : null,
     h("h3", {}, "Measured points"), h("div", { className: "table-wrap scroll" }, table({ className: "data", id: "report-table" },
-      [["#", { className: "num" }], ["step", { className: "num" }], "bend / rot1 / rot2 (kPa)", "measured tip (cm)"], rows))];
+      [["#", { className: "num" }], ["step", { className: "num" }], kpaHead(channelsOf(rep)), "measured tip (cm)"], rows))];
 }
 
 // -- several runs side by side ----------------------------------------------------------------
@@ -166,14 +169,15 @@ export async function showComparison(ids) {
   }
   if (hist.compare !== ids) return;
   const runs = table_.runs;
+  const names = channelsOf(table_);
   const head1 = runs.map((r) => h("th", { colSpan: 3, className: "group", dataset: { run: r.run_id } },
     `run ${r.run_id}${r.label ? ` — ${r.label}` : ""}`, h("br"),
     h("span", { className: "muted" }, loadText(r.load_g, r.true_load_g), ` g · ${r.method || r.kind}${r.policy ? ` (${r.policy})` : ""}`)));
-  const head2 = runs.flatMap(() => [h("th", { className: "group-start" }, "bend / rot (kPa)"),
+  const head2 = runs.flatMap(() => [h("th", { className: "group-start" }, kpaHead(names)),
     h("th", { className: "num" }, "predicted (cm)"), h("th", { className: "num" }, "measured (cm)")]);
   const rows = table_.waypoints.map((w) => h("tr", {}, cell(w.number, "num"), w.runs.map((c) => (c === null
     ? [cell("", "group-start"), cell(""), cell("")]
-    : [cell(`${f2(c.bend_kpa)} / ${f2(c.rot1_kpa || c.rot2_kpa)}`, "mono group-start"),
+    : [cell(kpaOf(c, 2, names), "mono group-start"),
       cell(f2(c.predicted_error_cm), `num${c.on_target ? "" : " bad"}`),
       cell(`${f2(c.measured_error_cm)}${c.reachable ? "" : " *"}`, "num")]))));
   const summary = h("tr", { className: "summary" }, cell("mean ± sd"), runs.map((r) => [cell(`${r.n_reachable} reachable`, "group-start muted"),
@@ -185,7 +189,7 @@ export async function showComparison(ids) {
     h("div", { className: "table-wrap", id: "compare-wrap" }, h("table", { className: "data report", id: "compare-table" },
       h("thead", {}, h("tr", {}, h("th", { rowSpan: 2, className: "num" }, "#"), head1), h("tr", {}, head2)),
       h("tbody", {}, rows, summary))),
-    muted("Per waypoint, each run's planned pressures (bend and the rotating FREE in use) and its predicted and measured "
+    muted("Per waypoint, each run's planned pressures (every channel of the arm) and its predicted and measured "
       + "errors; * unreachable; red: beyond the plan's tolerance. Mean ± sample sd over the reachable waypoints (the sd only where there are two or more).", true),
     h("p", { className: "downloads" }, "Download: ", download(`/reports?runs=${q}&format=csv`, `${files}.csv`, "CSV", "dl-compare-csv"), " · ",
       download(`/reports?runs=${q}&format=md`, `${files}.md`, "Markdown", "dl-compare-md")));

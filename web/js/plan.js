@@ -14,7 +14,7 @@ import { authed, clearErrors, confirmDialog, showApiError, showFieldError } from
 import { pollRig } from "./rig.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, $$, backbone, cmOf, emit, f1, f2, field, fieldDefault, fmt, modelName, on, parseNumber, plural, state,
+  $, $$, backbone, cmOf, emit, f1, f2, field, fieldDefault, fmt, kpaHead, kpaOf, modelName, on, parseNumber, plural, state,
 } from "./state.js";
 import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
 import { addWaypointM, initWaypoints, renderWaypointTable, setWaypoints, typedCm, waypointsM } from "./waypoints.js";
@@ -143,14 +143,14 @@ function planTable(p) {
   const rows = p.waypoints.map((w) => h("tr", { className: `${w.on_target ? "" : "miss"}${w.index === plan.selected ? " selected" : ""}`,
     dataset: { wp: w.index }, tabIndex: 0 },
   cell(w.index + 1, "num"), cell(cmOf(w.target_m), "mono"), cell(w.half),
-  cell(`${f1(w.bend_kpa)} / ${f1(w.rot1_kpa)} / ${f1(w.rot2_kpa)}`, "mono"),
+  cell(kpaOf(w), "mono"),
   cell([`${w.n_steps} `, h("span", { className: "muted" }, `(${w.first_step + 1}–${w.first_step + w.n_steps})`)], "num"),
   cell(w.optimal_steps ?? "–", "num"), cell(w.exact_steps ?? "–", "num"), cell(cmOf(w.predicted_tip_m), "mono"),
   cell(f2(100 * w.predicted_error_m), "num predicted"),
   cell(w.on_target ? "yes" : h("b", {}, `misses by ${f2(100 * w.predicted_error_m)} cm`), w.on_target ? "ok" : "bad"),
   cell(w.reachable ? "yes" : [h("b", {}, "no"), `: nearest ${cmOf(w.nearest_reachable_m)}, ${f2(100 * w.nearest_distance_m)} cm away`])));
   return [h("div", { className: "table-wrap" }, table({ className: "data report clickable", id: "plan-waypoints" }, ["#", "target (cm)", "half",
-    "bend / rot1 / rot2 (kPa)", ["steps", { title: "the steps this plan takes to the waypoint (venting included), and which" }],
+    kpaHead(), ["steps", { title: "the steps this plan takes to the waypoint (venting included), and which" }],
     ["optimum (Table I)", { title: "Table I's optimum: the fewest actions from where the leg starts to any lattice point within 1 cm of the target (venting excluded)" }],
     ["exact planner", { title: "the exact planner's actions to the nearest lattice point (it goes all the way, not to 1 cm)" }],
     "predicted tip (cm)", "predicted error (cm)", `within ${f2(100 * p.tolerance_m)} cm`, "reachable"], rows)),
@@ -172,9 +172,22 @@ function render3d() {
   const w = plan.shown.waypoints[plan.selected ?? plan.shown.waypoints.length - 1];
   if (!w) return;
   const key = plan.key;
-  backbone({ bend: w.bend_kpa, rot1: w.rot1_kpa, rot2: w.rot2_kpa }, plan.shown.load_g, modelName())
+  backbone(w, plan.shown.load_g, modelName())
     .then((b) => { if (plan.key === key && planIsFresh()) plan.view.setLayers({ backbone: { points: b.points_m, label: `the arm at waypoint ${w.index + 1}` } }); })
     .catch(() => {});
+}
+
+/** The legend and a show/hide toggle per lattice sheet (GET /workspace's, the BR²'s rot1 and
+ *  rot2 halves), made again for each workspace: the arm says what there is to show. */
+function renderWorkspaceKeys() {
+  fill($("#plan-legend"), legend("lattice", "marks"),
+    h("span", { className: "muted" }, "axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom at the cursor · double-click: reset"));
+  const sheets = (plan.ws && plan.ws.sheets) || [];
+  fill($("#sheet-toggles"), sheets.map((name) => {
+    const box = h("input", { type: "checkbox", id: `show-${name}`, checked: plan.view.show[name] !== false });
+    box.addEventListener("change", (e) => plan.view.setHalfVisible(name, e.target.checked));
+    return h("label", { className: "toggle" }, box, ` ${name} half`);
+  }));
 }
 
 async function loadWorkspace() {
@@ -192,7 +205,8 @@ async function loadWorkspace() {
     plan.ws = ws;
     state.ws = ws;
     plan.view.setWorkspace(ws);
-    $("#ws-caption").textContent = `load ${ws.load_g} g · ${ws.shape[0]} × ${ws.shape[1]} lattice per half${model ? ` · model ${model}` : ""}`;
+    renderWorkspaceKeys();
+    $("#ws-caption").textContent = `load ${ws.load_g} g · ${ws.shape.join(" × ")} lattice per half${model ? ` · model ${model}` : ""}`;
     $("#view-plan").dataset.workspaceLoad = String(ws.load_g);
     emit("workspace", ws);
   } catch (err) {
@@ -380,11 +394,8 @@ export function initPlan() {
     },
   });
   initWaypoints({ changed: inputsChanged, rendered: renderPlanCells, enter: doPlan });
-  fill($("#plan-legend"), legend("lattice", "marks"),
-    h("span", { className: "muted" }, "axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom at the cursor · double-click: reset"));
+  renderWorkspaceKeys();
   for (const b of $$("#view-plan [data-preset]")) b.addEventListener("click", () => plan.view.preset(b.dataset.preset));
-  $("#show-rot1").addEventListener("change", (e) => plan.view.setHalfVisible("rot1", e.target.checked));
-  $("#show-rot2").addEventListener("change", (e) => plan.view.setHalfVisible("rot2", e.target.checked));
   $("#pick-toggle").addEventListener("change", (e) => $("#view-plan .view3d-panel").classList.toggle("picking", e.target.checked));
   $("#wp-example").addEventListener("click", () => setWaypoints(PAPER_CM));
 

@@ -10,10 +10,9 @@
 import { get, request } from "./api.js";
 import { authed, confirmDialog } from "./forms.js";
 import { fill, h } from "./dom.js";
-import { $, LIVE, emit, f1, showBanner, state } from "./state.js";
+import { $, LIVE, channelColour, channels, emit, exclusiveText, f1, kpaOf, limitOf, showBanner, state } from "./state.js";
 
 const RIG_POLL_MS = 1000;
-const CHANNELS = ["bend", "rot1", "rot2"];
 
 function chip(el, text, kind, title = "") {
   el.textContent = text;
@@ -55,7 +54,7 @@ function renderRig(rig, error) {
   chip($("#rig-exec"), ex.state ? (live ? `${ex.state} · run ${ex.run_id}${stepText}` : ex.state) : "no executor",
     ex.state === "faulted" ? "bad" : LIVE.has(ex.state) ? "warn" : "");
   const a = rig.applied_kpa;
-  $("#rig-kpa").textContent = a ? `${f1(a.bend)} · ${f1(a.rot1)} · ${f1(a.rot2)} kPa` : "";
+  $("#rig-kpa").textContent = a ? `${kpaOf(a).replaceAll(" / ", " · ")} kPa` : "";
   $("#clear-fault").hidden = !faulted;
   renderWaiting(live ? ex.awaiting_sample : null, ex.run_id);
   document.title = `${faulted ? "FAULT · " : LIVE.has(ex.state) ? `${ex.state} · ` : ""}br2lab`;
@@ -131,23 +130,23 @@ async function clearFault() {
 }
 
 /**
- * The gauges: per actuator, what the bridge applies now (the bar) and what the regulator
- * measures (the tick), from GET /rig; `setpoint` ({bend, rot1, rot2}) is what a live run last
- * asked for, shown beside them while it holds the rig.
+ * The gauges: per channel of the arm (GET /arm), what the bridge applies now (the bar, full at
+ * the channel's limit) and what the regulator measures (the tick), from GET /rig; `setpoint`
+ * ({channel: kPa}) is what a live run last asked for, shown beside them while it holds the rig.
  */
 export function renderGauges(host, setpoint = null) {
   const rig = state.rig;
-  const limits = state.limits || {};
   const applied = rig && rig.connected ? rig.applied_kpa : null;
   const measured = rig && rig.connected ? rig.measured_kpa : null;
-  const gauges = CHANNELS.map((c) => {
-    const v = applied ? applied[c] : null;
+  const exclusive = exclusiveText();
+  const gauges = channels().map((c) => {
+    const v = applied && Number.isFinite(applied[c]) ? applied[c] : null;
     const m = measured && Number.isFinite(measured[c]) ? measured[c] : null;
-    const lim = limits[c];
+    const lim = limitOf(c);
     const pct = (x) => (lim ? Math.min(100, Math.max(0, (100 * x) / lim)) : 0);
-    return h("div", { className: "gauge", dataset: { channel: c, kpa: v === null ? "" : f1(v) } },
-      h("span", { className: "name" }, c),
-      h("span", { className: "bar" }, h("i", { className: c, style: { width: `${v === null ? 0 : pct(v)}%` } }),
+    return h("div", { className: "gauge", dataset: { channel: c, kpa: v === null ? "" : f1(v), limit: f1(lim) } },
+      h("span", { className: "name", title: `limit ${f1(lim)} kPa` }, c),
+      h("span", { className: "bar" }, h("i", { style: { background: channelColour(c), width: `${v === null ? 0 : pct(v)}%` } }),
         m === null ? null : h("b", { className: "measured", style: { left: `${pct(m)}%` }, title: `measured ${f1(m)} kPa` })),
       h("span", { className: "mono val" }, v === null ? "–" : `${f1(v)} kPa`,
         m === null ? null : [" ", h("span", { className: "muted" }, `(${f1(m)})`)],
@@ -155,7 +154,7 @@ export function renderGauges(host, setpoint = null) {
   });
   fill(host, gauges, h("p", { className: "muted small" }, `${rig && rig.connected ? (rig.vented ? "Vented: " : "") : "Rig not connected. "}`
     + `what the bridge applies now, in brackets and as a tick what the regulators measure${setpoint ? ", after the arrow the run's setpoint" : ""} `
-    + `(limits ${CHANNELS.map((c) => f1(limits[c])).join(" / ")} kPa)`));
+    + `(limits ${channels().map((c) => f1(limitOf(c))).join(" / ")} kPa)${exclusive ? `. Exclusive: ${exclusive}.` : ""}`));
 }
 
 export function initRig() {

@@ -16,7 +16,7 @@ import { initReading, renderReading } from "./reading.js";
 import { pollRig, renderGauges } from "./rig.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, LIVE, backbone, cmOf, dist, duration, emit, f1, f2, modelOfHash, on, plural, showBanner, state,
+  $, LIVE, backbone, cmOf, dist, duration, emit, f1, f2, kpaOf, modelOfHash, on, plural, pressuresOf, showBanner, state,
 } from "./state.js";
 import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
 
@@ -102,10 +102,11 @@ function subscribe(run) {
   on_("setpoint", (d) => {
     run.step = d.step;
     run.waypoint = d.waypoint;
-    const applied = (d.applied && d.applied.applied_kpa) || { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa };
+    const kpa = pressuresOf(d);
+    const applied = (d.applied && d.applied.applied_kpa) || kpa;
     // a feedback run's corrections carry out no plan step; every other kind's step is its plan's
     run.setpoints.set(d.step, { kind: d.kind, planStep: d.plan_step ?? (run.kind === "feedback" ? null : d.step),
-      waypoint: d.waypoint, kpa: { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa }, applied, t: d.t_wall });
+      waypoint: d.waypoint, kpa, applied, t: d.t_wall });
   });
   on_("sample", (d) => {
     run.samples.push({ step: d.step, waypoint: d.waypoint, tip: d.tip_m, source: d.source, n: d.n_averaged });
@@ -437,7 +438,7 @@ function eventText(e, run) {
     case "suspended": return `suspended at step ${d.step + 1} (wp ${d.waypoint + 1}): ${d.reason}`;
     case "resumed": return `resumed after ${f1(d.suspended_s)} s: wp ${d.waypoint + 1} again from below`;
     case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
-    case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
+    case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${kpaOf(d)} kPa`;
     case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
     case "awaiting_sample": return `waiting for a reading at step ${d.step + 1}`;
     case "fault": return `${d.fault}: ${d.reason || d.error || ""}`;
@@ -472,7 +473,9 @@ async function runControl(action) {
 
 export function initRun() {
   view = new View3D($("#run-canvas"), $("#run-tip"));
-  fill($("#run-legend"), legend("lattice", "marks", "samples"));
+  const keys = () => fill($("#run-legend"), legend("lattice", "marks", "samples"));
+  keys();
+  on("workspace", keys);            // the lattice's sheets are the workspace's (GET /workspace)
   for (const b of document.querySelectorAll("#view-run [data-preset]")) b.addEventListener("click", () => view.preset(b.dataset.preset));
   $("#run-pause").addEventListener("click", () => runControl("pause"));
   $("#run-resume").addEventListener("click", () => runControl("resume"));

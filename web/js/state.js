@@ -6,7 +6,9 @@
 // and a request's defaults (tolerance, feedback, calibration points) live in the service's own
 // request models. GET /health says the limits, the load range, the rig's settle time and the
 // digitizer's unit; /openapi.json (the same request models) says the defaults and bounds of
-// each request field. Nothing here is a number about the arm or the rig.
+// each request field; GET /arm says the arm: its segments, its channels in order (each with
+// its kind, segment and limit), its exclusive groups. Nothing here is a number about the arm
+// or the rig, and no channel's name: every view draws the channels GET /arm lists.
 
 import { get } from "./api.js";
 
@@ -21,7 +23,8 @@ export const state = {
   health: null,            // GET /health
   api: null,               // /openapi.json's component schemas
   rig: null,               // the last GET /rig
-  limits: null,            // kPa per actuator (the rig file's, from GET /health)
+  limits: null,            // kPa per channel (the rig file's, from GET /health)
+  arm: null,               // GET /arm: {name, segments, channels: [{name, kind, segment, limit_kpa}], exclusive}
   model: sessionStorage.getItem("br2lab.model") || null,   // chosen model name; null: the service's
   models: [],              // GET /models
   run: null,               // the run in the Run view (run.js)
@@ -30,10 +33,11 @@ export const state = {
 
 // -- the service's limits and defaults ------------------------------------------------------
 
-/** GET /health and /openapi.json, at start (again until the service answers). */
+/** GET /health, /arm and /openapi.json, at start (again until the service answers). */
 export async function loadService() {
-  const [health, api] = await Promise.all([get("/health"), get("/openapi.json").catch(() => null)]);
+  const [health, arm, api] = await Promise.all([get("/health"), get("/arm"), get("/openapi.json").catch(() => null)]);
   state.health = health;
+  state.arm = arm;
   state.limits = health.limits_kpa;
   state.api = api && api.components ? api.components.schemas : {};
   return health;
@@ -92,10 +96,45 @@ export const f2 = (v) => fmt(v, 2);
 export const cmOf = (p) => (p ? p.map((v) => (100 * v).toFixed(2)).join(", ") : "–");
 /** already-cm values -> "x, y, z". */
 export const cmList = (p) => (p ? p.map((v) => Number(v).toFixed(2)).join(", ") : "–");
-/** {bend, rot1, rot2} or an object with *_kpa keys -> "b / r1 / r2". */
-export function kpaOf(o, d = 1) {
-  const v = (k) => (o[k] !== undefined ? o[k] : o[`${k}_kpa`]);
-  return `${fmt(v("bend"), d)} / ${fmt(v("rot1"), d)} / ${fmt(v("rot2"), d)}`;
+// -- the arm's channels (GET /arm): one way to name, colour and read them ----------------------
+
+/** The arm's channel names, in its order ([] until GET /arm has answered). */
+export const channels = () => (state.arm ? state.arm.channels.map((c) => c.name) : []);
+
+const PALETTE = ["#9f1239", "#2563eb", "#ea820c", "#047857", "#7c3aed", "#0e7490", "#a16207", "#be185d"];
+/** A channel's colour: by its place in the arm (the BR²'s bend, rot1, rot2 keep theirs). */
+export const channelColour = (name) => PALETTE[Math.max(0, channels().indexOf(name)) % PALETTE.length];
+
+/** A channel's limit, kPa: the rig's (GET /health, GET /rig's bridge), else the arm's. */
+export function limitOf(name) {
+  if (state.limits && state.limits[name] !== undefined) return state.limits[name];
+  const c = state.arm && state.arm.channels.find((x) => x.name === name);
+  return c ? c.limit_kpa : undefined;
+}
+
+/** The arm's exclusive groups in words ("rot1 and rot2 never together; ..."), "" if none. */
+export const exclusiveText = () => ((state.arm && state.arm.exclusive) || [])
+  .map((g) => `${g.join(" and ")} never together`).join("; ");
+
+/** {channel: kPa} of a plan step, waypoint, setpoint or report row: its pressures_kpa, else
+ *  its <channel>_kpa fields, else the object itself ({channel: kPa} already). */
+export function pressuresOf(o, names = channels()) {
+  if (!o) return {};
+  if (o.pressures_kpa) return o.pressures_kpa;
+  const out = {};
+  for (const c of names) {
+    const v = o[`${c}_kpa`] !== undefined ? o[`${c}_kpa`] : o[c];
+    if (v !== undefined) out[c] = v;
+  }
+  return out;
+}
+
+/** Channel names as a column head: "a / b / c (kPa)"; `names`: the arm's, or a report's. */
+export const kpaHead = (names = channels()) => `${names.join(" / ")} (kPa)`;
+/** Pressures in the order of `names` -> "a / b / c" ("–" for a channel not given). */
+export function kpaOf(o, d = 1, names = channels()) {
+  const p = pressuresOf(o, names);
+  return names.map((c) => fmt(p[c], d)).join(" / ");
 }
 /** A mean with its sd, the sd only where there is one (n >= 2). */
 export const meanSd = (mean, sd, d = 2) => (missing(sd) ? fmt(mean, d) : `${fmt(mean, d)} ± ${fmt(sd, d)}`);
@@ -138,11 +177,13 @@ export async function loadModels() {
 }
 
 const backbones = new Map();
-/** The arm's centreline (GET /backbone, metres, base first) at a setpoint; cached by query. */
+/** The arm's centreline (GET /backbone, metres, base first) at a setpoint ({channel: kPa} or
+ *  a step), each channel as its <channel>_kpa query field; cached by query. */
 export async function backbone(kpa, loadG, model) {
   const down = (v) => String(Math.max(0, Math.floor(1000 * (Number(v) || 0)) / 1000));  // never past a limit
-  const q = new URLSearchParams({ bend_kpa: down(kpa.bend), rot1_kpa: down(kpa.rot1), rot2_kpa: down(kpa.rot2),
-    load_g: down(loadG) });
+  const p = pressuresOf(kpa);
+  const q = new URLSearchParams(channels().map((c) => [`${c}_kpa`, down(p[c])]));
+  q.set("load_g", down(loadG));
   if (model && state.health && model !== state.health.model) q.set("model", model);
   const key = q.toString();
   if (!backbones.has(key)) {

@@ -1,6 +1,9 @@
-// A small, dependency-free 3D view on a 2D canvas: the workspace lattice of both halves, the
-// waypoints, the planned path, predicted and measured tips, and the arm's backbone. No WebGL (a
-// lab PC or a headless browser may have none); a few thousand segments a frame is cheap.
+// A small, dependency-free 3D view on a 2D canvas: the workspace lattice of each sheet (the BR²'s
+// rot1 and rot2 halves: GET /workspace names them), the waypoints, the planned path, predicted
+// and measured tips, and the arm's backbone, each of its segments (GET /arm: their names and
+// lengths) in a colour of its own. No WebGL (a lab PC or a headless browser may have none); a
+// few thousand segments a frame is cheap. An arm without a two-axis lattice has no lattice
+// drawn: the frame is then its marks.
 //
 // Camera: orbit about the centre of the data (azimuth, elevation), a mild perspective, z up.
 // The frame is the data's bounds (the lattice, else the marks), so the workspace fills the
@@ -10,11 +13,14 @@
 // given in metres and shown in centimetres, waypoints and steps numbered from 1.
 
 import { h } from "./dom.js";
-import { cmOf, dist, kpaOf } from "./state.js";
+import { cmOf, dist, kpaOf, state } from "./state.js";
 
-const HALF_COLOUR = { rot1: "37, 99, 235", rot2: "234, 130, 12" };
+/** A lattice sheet's colour (r, g, b) by its place in GET /workspace's ``sheets``. */
+const SHEET_COLOUR = ["37, 99, 235", "234, 130, 12", "4, 120, 87", "124, 58, 237"];
+const sheetColour = (k) => SHEET_COLOUR[k % SHEET_COLOUR.length];
+/** The arm's segments along the backbone, base first (the first keeps the BR²'s colour). */
+const SEGMENT_COLOUR = ["#0f766e", "#b45309", "#1d4ed8", "#be185d"];
 const DEG = Math.PI / 180;
-const BACKBONE_COLOUR = "#0f766e";
 const ZOOM = { min: 0.3, max: 12 };
 export const PRESETS = {
   iso: { az: -55 * DEG, el: 22 * DEG },
@@ -28,19 +34,29 @@ const fmtCm = (p) => `(${cmOf(p)}) cm`;
 /** The legend of the marks, for the views that draw them: each entry a swatch's style and
  *  its words (`legend("lattice", "marks")` gives the spans). */
 const LEGEND = {
-  lattice: [[{ background: "rgba(37,99,235,.5)" }, "rot1 half"], [{ background: "rgba(234,130,12,.55)" }, "rot2 half"]],
   marks: [[{ border: "2px solid #111", "border-radius": "50%", width: "10px" }, "waypoint"],
     [{ background: "#7c3aed", height: "3px" }, "planned path (predicted tips)"],
     [{ "border-top": "2px dashed #666", height: "0" }, "vent"],
     [{ background: "#7c3aed", "border-radius": "50%", width: "8px", height: "8px" }, "predicted tip"],
-    [{ background: "#0f766e", height: "5px" }, "the arm (model)"],
+    [{ background: SEGMENT_COLOUR[0], height: "5px" }, "the arm (model)"],
     [null, "red: a miss · ✕ unreachable, ◆ its nearest reachable point", { color: "#dc2626" }]],
   samples: [[{ background: "#059669", "border-radius": "50%", width: "8px", height: "8px" }, "measured tip"],
     [{ border: "2px solid #db2777", "border-radius": "50%", width: "10px" }, "current step"]],
 };
 
+/** The lattice's sheets (of the workspace the views draw, `state.ws`) and, on an arm of more
+ *  than one, its segments: legend entries made from what the service says. */
+function armLegend() {
+  const sheets = (state.ws && state.ws.sheets) || [];
+  const segments = (state.arm && state.arm.segments) || [];
+  return [...sheets.map((name, k) => [{ background: `rgba(${sheetColour(k)}, .5)` }, `${name} half`]),
+    ...(segments.length > 1 ? segments.map((seg, k) => [{ background: SEGMENT_COLOUR[k % SEGMENT_COLOUR.length], height: "5px" },
+      `segment ${seg.name} (${(100 * seg.length_m).toFixed(1)} cm)`]) : [])];
+}
+
 export function legend(...groups) {
-  return groups.flatMap((g) => LEGEND[g]).map(([swatch, words, style]) => h("span", { style }, swatch && h("i", { style: swatch }), words));
+  return groups.flatMap((g) => (g === "lattice" ? armLegend() : LEGEND[g]))
+    .map(([swatch, words, style]) => h("span", { style }, swatch && h("i", { style: swatch }), words));
 }
 
 /** A PressurePlan's waypoints and steps as layers (setLayers). */
@@ -70,7 +86,7 @@ export class View3D {
     this.onPick = opts.onPick || null;
     this.canPick = opts.canPick || (() => false);
     this.ws = null;
-    this.show = { rot1: true, rot2: true };
+    this.show = {};           // a lattice sheet's name -> false when hidden
     this.layers = { pending: [], waypoints: [], path: [], samples: [], current: null, backbone: null };
     this.cam = { ...PRESETS.iso, zoom: 1, panX: 0, panY: 0 };
     this.nodes = null;        // projected lattice nodes: Float32Array [x, y, ...] per half
@@ -84,8 +100,10 @@ export class View3D {
 
   // -- data --------------------------------------------------------------------------------
 
+  /** GET /workspace; drawn when its lattice has two axes (the grid of each sheet). */
   setWorkspace(ws) {
-    this.ws = ws;
+    this.ws = ws && ws.sheets && ws.axes && ws.axes.length === 2 && ws.sheets.length ? ws : null;
+    this.canvas.dataset.sheets = this.ws ? this.ws.sheets.join(",") : "";
     this._fitFrame();
     this._fit();
     this.redraw();
@@ -126,7 +144,7 @@ export class View3D {
   _framePoints() {
     const pts = [];
     if (this.ws) {
-      for (const half of ["rot1", "rot2"]) {
+      for (const half of this.ws.sheets) {
         const g = this.ws[half];
         for (let i = 0; i < g.length; i += 2) for (let j = 0; j < g[i].length; j += 2) pts.push(g[i][j]);
         for (const row of g) pts.push(row[row.length - 1]);
@@ -198,7 +216,7 @@ export class View3D {
     return { x, y };
   }
 
-  /** Screen position of lattice node (bend index i, rot index j) of a half. */
+  /** Screen position of lattice node (first axis index i, second j) of a sheet. */
   screenOfNode(half, i, j) {
     return this.screenOf(this.ws[half][i][j]);
   }
@@ -272,7 +290,7 @@ export class View3D {
   _drawLattice(ctx, P) {
     this.nodes = {};
     if (!this.ws) return;
-    for (const half of ["rot1", "rot2"]) {
+    for (const [k, half] of this.ws.sheets.entries()) {
       const grid = this.ws[half];
       const ni = grid.length, nj = grid[0].length;
       const xy = new Float32Array(ni * nj * 2);
@@ -284,17 +302,17 @@ export class View3D {
         }
       }
       this.nodes[half] = { xy, ni, nj };
-      if (!this.show[half]) continue;
-      ctx.strokeStyle = `rgba(${HALF_COLOUR[half]}, ${half === "rot2" ? 0.3 : 0.22})`;
+      if (this.show[half] === false) continue;
+      ctx.strokeStyle = `rgba(${sheetColour(k)}, ${k % 2 ? 0.3 : 0.22})`;
       ctx.lineWidth = 1;
       ctx.beginPath();
-      for (let i = 0; i < ni; i++) {           // lines of constant bend pressure
+      for (let i = 0; i < ni; i++) {           // lines of constant first-axis pressure
         for (let j = 0; j < nj; j++) {
           const k = 2 * (i * nj + j);
           if (j === 0) ctx.moveTo(xy[k], xy[k + 1]); else ctx.lineTo(xy[k], xy[k + 1]);
         }
       }
-      for (let j = 0; j < nj; j += 2) {         // lines of constant rot pressure (every other)
+      for (let j = 0; j < nj; j += 2) {         // lines of constant second-axis pressure (every other)
         for (let i = 0; i < ni; i++) {
           const k = 2 * (i * nj + j);
           if (i === 0) ctx.moveTo(xy[k], xy[k + 1]); else ctx.lineTo(xy[k], xy[k + 1]);
@@ -304,22 +322,50 @@ export class View3D {
     }
   }
 
+  /** The backbone's points split into the arm's segments (GET /arm's lengths, scaled to the
+   *  backbone's own length: an arm that stretches is longer than its description). */
+  _segments(points) {
+    const segments = (state.arm && state.arm.segments) || [];
+    const along = [0];
+    for (let k = 1; k < points.length; k++) along.push(along[k - 1] + dist(points[k - 1], points[k]));
+    const total = segments.reduce((a, seg) => a + seg.length_m, 0);
+    if (segments.length < 2 || !total) return [{ name: "", points }];
+    const scale = along[along.length - 1] / total;
+    const out = [];
+    let end = 0, k = 0;
+    for (const seg of segments) {
+      end += seg.length_m * scale;
+      const pts = k ? [points[k - 1]] : [];
+      while (k < points.length && (along[k] <= end + 1e-9 || seg === segments[segments.length - 1])) pts.push(points[k++]);
+      out.push({ name: seg.name, points: pts });
+    }
+    return out;
+  }
+
   _drawBackbone(ctx, P) {
     const b = this.layers.backbone;
     if (!b || !b.points.length) return;
-    ctx.strokeStyle = BACKBONE_COLOUR;
+    const parts = this._segments(b.points);
+    this.canvas.dataset.segments = String(parts.length);
     ctx.lineWidth = 5;
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
-    ctx.beginPath();
-    b.points.forEach((p, k) => {
-      const q = P(p);
-      if (k === 0) ctx.moveTo(q[0], q[1]); else ctx.lineTo(q[0], q[1]);
+    parts.forEach((part, n) => {
+      ctx.strokeStyle = SEGMENT_COLOUR[n % SEGMENT_COLOUR.length];
+      ctx.beginPath();
+      part.points.forEach((p, k) => {
+        const q = P(p);
+        if (k === 0) ctx.moveTo(q[0], q[1]); else ctx.lineTo(q[0], q[1]);
+      });
+      ctx.stroke();
+      if (n && part.points.length) {            // the joint to the segment below
+        const q = P(part.points[0]);
+        this.hits.push({ x: q[0], y: q[1], r: 6, text: `joint of ${parts[n - 1].name} and ${part.name}: ${fmtCm(part.points[0])}` });
+      }
     });
-    ctx.stroke();
     ctx.lineCap = "butt";
     const tip = P(b.points[b.points.length - 1]);
-    ctx.fillStyle = BACKBONE_COLOUR;
+    ctx.fillStyle = SEGMENT_COLOUR[(parts.length - 1) % SEGMENT_COLOUR.length];
     ctx.beginPath();
     ctx.arc(tip[0], tip[1], 5, 0, 2 * Math.PI);
     ctx.fill();
@@ -334,7 +380,7 @@ export class View3D {
   _drawPath(ctx, P) {
     const path = this.layers.path;
     if (!path.length) return;
-    const start = this.ws ? this.ws.rot1[0][0] : null;   // the vented arm's tip
+    const start = this.ws ? this.ws[this.ws.sheets[0]][0][0] : null;   // the vented arm's tip
     let prev = start ? P(start) : null;
     ctx.lineWidth = 2;
     for (const s of path) {
@@ -467,12 +513,12 @@ export class View3D {
 
   // -- picking and hovering ----------------------------------------------------------------
 
-  /** The lattice node nearest to a screen point (CSS px), within `radius`, of a shown half. */
+  /** The lattice node nearest to a screen point (CSS px), within `radius`, of a shown sheet. */
   nodeAt(x, y, radius = 10) {
     let best = null, bestD = radius * radius;
-    for (const half of ["rot1", "rot2"]) {
+    for (const half of this.ws ? this.ws.sheets : []) {
       const n = this.nodes && this.nodes[half];
-      if (!n || !this.show[half]) continue;
+      if (!n || this.show[half] === false) continue;
       for (let k = 0; k < n.ni * n.nj; k++) {
         const dx = n.xy[2 * k] - x, dy = n.xy[2 * k + 1] - y;
         const d = dx * dx + dy * dy;
@@ -481,7 +527,8 @@ export class View3D {
     }
     if (!best) return null;
     const tip = this.ws[best.half][best.i][best.j];
-    return { ...best, tip, bend_kpa: this.ws.bend_kpa[best.i], rot_kpa: this.ws.rot_kpa[best.j] };
+    const [first, second] = this.ws.axes;
+    return { ...best, tip, first, kpa: [this.ws[`${first}_kpa`][best.i], this.ws[`${second}_kpa`][best.j]] };
   }
 
   _hover(x, y) {
@@ -493,8 +540,8 @@ export class View3D {
     if (!text) {
       const n = this.nodeAt(x, y, 8);
       if (n) {
-        text = `${n.half} half: ${fmtCm(n.tip)} at bend ${n.bend_kpa.toFixed(1)} kPa, `
-          + `${n.half} ${n.rot_kpa.toFixed(1)} kPa` + (this.canPick() ? " (click to add)" : "");
+        text = `${n.half} half: ${fmtCm(n.tip)} at ${n.first} ${n.kpa[0].toFixed(1)} kPa, `
+          + `${n.half} ${n.kpa[1].toFixed(1)} kPa` + (this.canPick() ? " (click to add)" : "");
       }
     }
     this.canvas.style.cursor = this.canPick() && text ? "crosshair" : "grab";
