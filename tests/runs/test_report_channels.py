@@ -23,10 +23,9 @@ from br2lab.runs.report import (
     render_markdown,
 )
 from br2lab.runs.store import RunStore
+from tests.runs.written import stored_run
 
 TWO = "br2-two-segment"
-OFFSET_M = np.array([0.001, 0.0, 0.0])
-"""Where the 'measured' tip is from the predicted one: the report must say 0.1 cm."""
 
 
 @pytest.fixture(scope="module")
@@ -46,26 +45,6 @@ def store(tmp_path):
     store.close()
 
 
-def _stored_run(store: RunStore, plan: dict, label: str = "two") -> int:
-    """A run written through the store as the executor would: each plan step's setpoint with
-    what the bridge applied (its pressures, a little under), a sample at each waypoint's end."""
-    run_id = store.create_run(plan=plan, load_g=0.0, label=label, meta={"rig": "sim"})
-    store.set_state(run_id, "running")
-    last = {w["first_step"] + w["n_steps"] - 1: w for w in plan["waypoints"]}
-    for s in plan["steps"]:
-        row = store.record_setpoint(run_id, step=s["step"], waypoint=s["waypoint"],
-                                    pressures_kpa=s["pressures_kpa"], kind=s["kind"],
-                                    plan_step=s["step"])
-        applied = {c: v - 0.25 if v else 0.0 for c, v in s["pressures_kpa"].items()}
-        store.confirm_setpoint(row, {"seq": s["step"], "applied_kpa": applied})
-        if s["step"] in last:
-            tip = np.asarray(last[s["step"]]["predicted_tip_m"]) + OFFSET_M
-            store.record_sample(run_id, step=s["step"], waypoint=s["waypoint"], tip_m=tip,
-                                source="sim", applied_kpa=applied, measured_kpa=applied)
-    store.set_state(run_id, "done")
-    return run_id
-
-
 def _report(store: RunStore, run_id: int) -> dict:
     return build_report(store.get_run(run_id), store.setpoints(run_id), store.samples(run_id))
 
@@ -74,7 +53,7 @@ def test_a_two_segment_runs_report_csv_and_markdown_list_its_six_channels(store,
     arm, plan = two_plan
     channels = arm.channel_names
     assert len(channels) == 6
-    report = _report(store, _stored_run(store, plan))
+    report = _report(store, stored_run(store, plan))
     assert report["channels"] == list(channels)
     for row, w in zip(report["waypoints"], plan["waypoints"]):
         assert list(row["pressures_kpa"]) == list(channels)
@@ -100,7 +79,7 @@ def test_a_two_segment_runs_report_csv_and_markdown_list_its_six_channels(store,
 def test_a_two_segment_comparison_and_hdf5_carry_every_channel(store, two_plan):
     arm, plan = two_plan
     channels = arm.channel_names
-    ids = [_stored_run(store, plan, "a"), _stored_run(store, plan, "b")]
+    ids = [stored_run(store, plan, "a"), stored_run(store, plan, "b")]
     reports = [_report(store, i) for i in ids]
     document = store.export_json(ids[0])
     table = compare_reports(reports)
@@ -131,7 +110,7 @@ def test_a_br2_report_keeps_the_columns_and_keys_scripts_read(store):
     from br2lab.service.schemas import PAPER_WAYPOINTS
 
     plan = Planner(load_model().model).plan(PAPER_WAYPOINTS[:2], 0.0, method="exact").to_dict()
-    report = _report(store, _stored_run(store, plan))
+    report = _report(store, stored_run(store, plan))
     assert report["channels"] == ["bend", "rot1", "rot2"]
     row = report["waypoints"][0]
     assert {"bend_kpa", "rot1_kpa", "rot2_kpa"} <= set(row)

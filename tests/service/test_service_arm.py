@@ -146,6 +146,19 @@ def test_tips_of_another_arms_model_use_its_channels(two_client):
     assert both.status_code == 422 and "dist_rot1_kpa and dist_rot2_kpa" in both.text
 
 
+def test_get_arm_of_another_model_describes_that_models_arm(two_client):
+    in_use = two_client.get("/arm").json()
+    assert in_use["name"] == LEGACY_ARM
+    body = two_client.get("/arm?model=two").json()
+    arm = load_arm(TWO)
+    assert body["name"] == TWO and body["hash"] == arm.structure_hash
+    assert [c["name"] for c in body["channels"]] == list(arm.channel_names)
+    assert [s["length_m"] for s in body["segments"]] == pytest.approx(
+        [arm.leaves[f"{s.name}.length_m"] for s in arm.segments])
+    missing = two_client.get("/arm?model=nosuch")
+    assert missing.status_code == 422 and "model" in missing.text
+
+
 def test_the_backbone_of_another_arms_model_takes_its_channels_and_refuses_the_rest(two_client):
     """GET /backbone takes a ``<channel>_kpa`` field per channel of the model's arm (the web
     UI draws any arm with it); another arm's field, a value past the limit, an exclusive

@@ -8,10 +8,10 @@
 // count them; the scales come from the data and the limits the caller passes (the service's).
 
 import { fill, h, svg as svgElement } from "./dom.js";
-import { channelColour, channels, f1, kpaOf, pressuresOf } from "./state.js";
+import { channelColour, channelsOf, f1, kpaOf, pressuresOf } from "./state.js";
 
-/** A line per channel of the arm (GET /arm), in its order and colour. */
-const series = () => channels().map((name) => ({ name, colour: channelColour(name) }));
+/** A line per channel the plan's steps name (its arm's, GET /arm), in order, each its colour. */
+const series = (step) => channelsOf(step).map((name, _, names) => ({ name, colour: channelColour(name, names) }));
 
 const el = svgElement;
 
@@ -34,7 +34,7 @@ export function renderPressureChart(host, plan, opts = {}) {
   const W = Math.max(480, host.clientWidth || 800), H = 230;
   const m = { l: 46, r: 12, t: 10, b: 34 };
   const n = steps.length;
-  const CHANNELS = series();
+  const CHANNELS = series(steps[0]);
   const kpa = steps.map((s) => pressuresOf(s));
   const top = Math.max(...Object.values(limits), ...kpa.flatMap((p) => Object.values(p)), 1);
   const yMax = 50 * Math.ceil(top / 50);
@@ -103,7 +103,7 @@ export function renderPressureChart(host, plan, opts = {}) {
     const a = opts.applied && opts.applied.get(s.step);
     el("title", {}, r).textContent = `step ${s.step + 1}, waypoint ${s.waypoint + 1} (${s.kind}): `
       + CHANNELS.map((c) => `${c.name} ${f1(pressuresOf(s)[c.name])}`).join(", ") + " kPa"
-      + (a ? `; applied ${kpaOf(a).replaceAll(" / ", ", ")}` : "");
+      + (a ? `; applied ${kpaOf(a, 1, CHANNELS.map((c) => c.name)).replaceAll(" / ", ", ")}` : "");
   }
 
   // legend

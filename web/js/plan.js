@@ -14,9 +14,9 @@ import { authed, clearErrors, confirmDialog, showApiError, showFieldError } from
 import { pollRig } from "./rig.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, $$, backbone, cmOf, emit, f1, f2, field, fieldDefault, fmt, kpaHead, kpaOf, modelName, on, parseNumber, plural, state,
+  $, $$, armOf, backbone, cmOf, emit, f1, f2, field, fieldDefault, fmt, channelsOf, kpaHead, kpaOf, modelName, on, parseNumber, plural, state,
 } from "./state.js";
-import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
+import { View3D, pathLayer, waypointLayer } from "./view3d.js";
 import { addWaypointM, initWaypoints, renderWaypointTable, setWaypoints, typedCm, waypointsM } from "./waypoints.js";
 
 /** The paper's Table II waypoints, cm (the model's tips at its 0 g pressures). Data, not limits. */
@@ -150,7 +150,7 @@ function planTable(p) {
   cell(w.on_target ? "yes" : h("b", {}, `misses by ${f2(100 * w.predicted_error_m)} cm`), w.on_target ? "ok" : "bad"),
   cell(w.reachable ? "yes" : [h("b", {}, "no"), `: nearest ${cmOf(w.nearest_reachable_m)}, ${f2(100 * w.nearest_distance_m)} cm away`])));
   return [h("div", { className: "table-wrap" }, table({ className: "data report clickable", id: "plan-waypoints" }, ["#", "target (cm)", "half",
-    kpaHead(), ["steps", { title: "the steps this plan takes to the waypoint (venting included), and which" }],
+    kpaHead(channelsOf(p.waypoints[0])), ["steps", { title: "the steps this plan takes to the waypoint (venting included), and which" }],
     ["optimum (Table I)", { title: "Table I's optimum: the fewest actions from where the leg starts to any lattice point within 1 cm of the target (venting excluded)" }],
     ["exact planner", { title: "the exact planner's actions to the nearest lattice point (it goes all the way, not to 1 cm)" }],
     "predicted tip (cm)", "predicted error (cm)", `within ${f2(100 * p.tolerance_m)} cm`, "reachable"], rows)),
@@ -172,6 +172,7 @@ function render3d() {
   const w = plan.shown.waypoints[plan.selected ?? plan.shown.waypoints.length - 1];
   if (!w) return;
   const key = plan.key;
+  armOf(modelName()).then((arm) => { plan.view.setArm(arm); renderWorkspaceKeys(); }).catch(() => {});
   backbone(w, plan.shown.load_g, modelName())
     .then((b) => { if (plan.key === key && planIsFresh()) plan.view.setLayers({ backbone: { points: b.points_m, label: `the arm at waypoint ${w.index + 1}` } }); })
     .catch(() => {});
@@ -180,7 +181,7 @@ function render3d() {
 /** The legend and a show/hide toggle per lattice sheet (GET /workspace's, the BR²'s rot1 and
  *  rot2 halves), made again for each workspace: the arm says what there is to show. */
 function renderWorkspaceKeys() {
-  fill($("#plan-legend"), legend("lattice", "marks"),
+  fill($("#plan-legend"), plan.view.legend("lattice", "marks"),
     h("span", { className: "muted" }, "axes 10 cm · drag: rotate · shift-drag: pan · wheel: zoom at the cursor · double-click: reset"));
   const sheets = (plan.ws && plan.ws.sheets) || [];
   fill($("#sheet-toggles"), sheets.map((name) => {
@@ -200,6 +201,17 @@ async function loadWorkspace() {
   plan.wsKey = key;
   $("#ws-caption").textContent = `(loading ${load} g…)`;
   try {
+    const arm = await armOf(model);
+    if (plan.wsKey !== key) return;
+    if (arm && !arm.lattice) {               // nothing to tabulate: the marks frame the view
+      plan.ws = null;
+      state.ws = null;
+      plan.view.setWorkspace(null);
+      renderWorkspaceKeys();
+      $("#ws-caption").textContent = `arm ${arm.name}: no lattice (continuous planning)${model ? ` · model ${model}` : ""}`;
+      $("#view-plan").dataset.workspaceLoad = String(load);
+      return;
+    }
     const ws = await get(`/workspace?load_g=${encodeURIComponent(load)}${model ? `&model=${encodeURIComponent(model)}` : ""}`);
     if (plan.wsKey !== key) return;
     plan.ws = ws;
@@ -254,6 +266,25 @@ async function loadPolicies() {
   if (!$("input[name=method]:checked")) $(`#method-${m}`).checked = true;
   select.disabled = method() !== "policy";
   inputsChanged();
+  renderMethods();
+}
+
+/** The methods the chosen model's arm (GET /arm) plans with: one without a lattice (the
+ *  two-segment arm's six channels) only the continuous planner, the policy and exact ones
+ *  off. */
+function renderMethods() {
+  const model = modelName();
+  armOf(model).then((arm) => {
+    if (modelName() !== model || !arm) return;
+    const lattice = Boolean(arm.lattice);
+    for (const id of ["#method-policy", "#method-exact", "#continuous"]) $(id).disabled = !lattice;
+    if (!lattice) $("#method-continuous").checked = true;
+    else if (method() === "continuous" && $("#view-plan").dataset.methodFromArm === "1") $("#method-exact").checked = true;
+    $("#view-plan").dataset.methodFromArm = lattice ? "" : "1";
+    $("#view-plan").dataset.arm = arm.name;
+    $("#policy").disabled = method() !== "policy";
+    inputsChanged();
+  }).catch(() => {});
 }
 
 function renderModelNote() {
@@ -433,7 +464,7 @@ export function initPlan() {
     $("#est-sim").hidden = !rig.sim_arm;
     renderSimArm();
   });
-  on("model", () => { plan.wsKey = null; loadWorkspace(); inputsChanged(); renderModelNote(); });
+  on("model", () => { plan.wsKey = null; loadWorkspace(); inputsChanged(); renderModelNote(); renderMethods(); });
   on("models", renderModelNote);
   on("load-estimate", showEstimate);
   on("resize", () => { if (plan.shown) renderPressureChart($("#plan-chart"), plan.shown, { limits: state.limits }); });

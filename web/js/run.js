@@ -16,9 +16,9 @@ import { initReading, renderReading } from "./reading.js";
 import { pollRig, renderGauges } from "./rig.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, LIVE, backbone, cmOf, dist, duration, emit, f1, f2, kpaOf, modelOfHash, on, plural, pressuresOf, showBanner, state,
+  $, LIVE, armOf, backbone, cmOf, dist, duration, emit, f1, f2, kpaOf, modelOfHash, on, plural, pressuresOf, showBanner, state,
 } from "./state.js";
-import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
+import { View3D, pathLayer, waypointLayer } from "./view3d.js";
 
 const SAMPLE_ROWS = 300;
 const RENDER_MS = 120;          // events can come fast (a replay, a short settle): render at most this often
@@ -70,6 +70,8 @@ export async function openRun(id) {
       .then((w) => { if (state.run === run) view.setWorkspace(w); }).catch(() => {});
   }
   view.setLayers({ waypoints: waypointLayer(run.plan), path: pathLayer(run.plan), samples: [], current: null, backbone: null });
+  view.setArm(null);
+  armOf(model).then((arm) => { if (state.run === run) { view.setArm(arm); renderLegend(); } }).catch(() => {});
   render();
   subscribe(run);
 }
@@ -471,11 +473,15 @@ async function runControl(action) {
 // -- wiring ------------------------------------------------------------------------------------
 
 
+/** The 3-D view's legend: the lattice's sheets and the drawn arm's segments. */
+function renderLegend() {
+  fill($("#run-legend"), view.legend("lattice", "marks", "samples"));
+}
+
 export function initRun() {
   view = new View3D($("#run-canvas"), $("#run-tip"));
-  const keys = () => fill($("#run-legend"), legend("lattice", "marks", "samples"));
-  keys();
-  on("workspace", keys);            // the lattice's sheets are the workspace's (GET /workspace)
+  renderLegend();
+  on("workspace", renderLegend);    // the lattice's sheets are the workspace's (GET /workspace)
   for (const b of document.querySelectorAll("#view-run [data-preset]")) b.addEventListener("click", () => view.preset(b.dataset.preset));
   $("#run-pause").addEventListener("click", () => runControl("pause"));
   $("#run-resume").addEventListener("click", () => runControl("resume"));

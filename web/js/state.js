@@ -98,12 +98,24 @@ export const cmOf = (p) => (p ? p.map((v) => (100 * v).toFixed(2)).join(", ") : 
 export const cmList = (p) => (p ? p.map((v) => Number(v).toFixed(2)).join(", ") : "–");
 // -- the arm's channels (GET /arm): one way to name, colour and read them ----------------------
 
-/** The arm's channel names, in its order ([] until GET /arm has answered). */
+/** The arm's channel names, in its order ([] until GET /arm has answered): the rig's. */
 export const channels = () => (state.arm ? state.arm.channels.map((c) => c.name) : []);
+/** The channels a plan's step or waypoint names (its pressures_kpa's, in its arm's order: a
+ *  plan on another arm's model names that arm's), else the arm's. */
+export const channelsOf = (o) => (o && o.pressures_kpa ? Object.keys(o.pressures_kpa) : channels());
+
+const arms = new Map();
+/** GET /arm of a model (what its plans name and its drawing is): the service's arm for the
+ *  model in use, else GET /arm?model=, cached by name. */
+export function armOf(model) {
+  if (!model || (state.health && model === state.health.model)) return Promise.resolve(state.arm);
+  if (!arms.has(model)) arms.set(model, get(`/arm?model=${encodeURIComponent(model)}`).catch((err) => { arms.delete(model); throw err; }));
+  return arms.get(model);
+}
 
 const PALETTE = ["#9f1239", "#2563eb", "#ea820c", "#047857", "#7c3aed", "#0e7490", "#a16207", "#be185d"];
-/** A channel's colour: by its place in the arm (the BR²'s bend, rot1, rot2 keep theirs). */
-export const channelColour = (name) => PALETTE[Math.max(0, channels().indexOf(name)) % PALETTE.length];
+/** A channel's colour: by its place among `names` (the arm's; the BR²'s bend, rot1, rot2 keep theirs). */
+export const channelColour = (name, names = channels()) => PALETTE[Math.max(0, names.indexOf(name)) % PALETTE.length];
 
 /** A channel's limit, kPa: the rig's (GET /health, GET /rig's bridge), else the arm's. */
 export function limitOf(name) {
@@ -131,8 +143,9 @@ export function pressuresOf(o, names = channels()) {
 
 /** Channel names as a column head: "a / b / c (kPa)"; `names`: the arm's, or a report's. */
 export const kpaHead = (names = channels()) => `${names.join(" / ")} (kPa)`;
-/** Pressures in the order of `names` -> "a / b / c" ("–" for a channel not given). */
-export function kpaOf(o, d = 1, names = channels()) {
+/** Pressures in the order of `names` (the row's own, else the arm's) -> "a / b / c" ("–" for
+ *  a channel not given). */
+export function kpaOf(o, d = 1, names = channelsOf(o)) {
   const p = pressuresOf(o, names);
   return names.map((c) => fmt(p[c], d)).join(" / ");
 }
@@ -181,8 +194,8 @@ const backbones = new Map();
  *  a step), each channel as its <channel>_kpa query field; cached by query. */
 export async function backbone(kpa, loadG, model) {
   const down = (v) => String(Math.max(0, Math.floor(1000 * (Number(v) || 0)) / 1000));  // never past a limit
-  const p = pressuresOf(kpa);
-  const q = new URLSearchParams(channels().map((c) => [`${c}_kpa`, down(p[c])]));
+  const p = pressuresOf(kpa, channelsOf(kpa));
+  const q = new URLSearchParams(Object.keys(p).map((c) => [`${c}_kpa`, down(p[c])]));
   q.set("load_g", down(loadG));
   if (model && state.health && model !== state.health.model) q.set("model", model);
   const key = q.toString();

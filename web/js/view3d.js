@@ -46,18 +46,21 @@ const LEGEND = {
 
 /** The lattice's sheets (of the workspace the views draw, `state.ws`) and, on an arm of more
  *  than one, its segments: legend entries made from what the service says. */
-function armLegend() {
+function armLegend(arm) {
   const sheets = (state.ws && state.ws.sheets) || [];
-  const segments = (state.arm && state.arm.segments) || [];
+  const segments = (arm && arm.segments) || [];
   return [...sheets.map((name, k) => [{ background: `rgba(${sheetColour(k)}, .5)` }, `${name} half`]),
     ...(segments.length > 1 ? segments.map((seg, k) => [{ background: SEGMENT_COLOUR[k % SEGMENT_COLOUR.length], height: "5px" },
       `segment ${seg.name} (${(100 * seg.length_m).toFixed(1)} cm)`]) : [])];
 }
 
-export function legend(...groups) {
-  return groups.flatMap((g) => (g === "lattice" ? armLegend() : LEGEND[g]))
+function legendOf(arm, groups) {
+  return groups.flatMap((g) => (g === "lattice" ? armLegend(arm) : LEGEND[g]))
     .map(([swatch, words, style]) => h("span", { style }, swatch && h("i", { style: swatch }), words));
 }
+
+/** The legend's spans, the lattice's of the service's arm (a view's own: `view.legend`). */
+export const legend = (...groups) => legendOf(state.arm, groups);
 
 /** A PressurePlan's waypoints and steps as layers (setLayers). */
 export function waypointLayer(p) {
@@ -87,6 +90,7 @@ export class View3D {
     this.canPick = opts.canPick || (() => false);
     this.ws = null;
     this.show = {};           // a lattice sheet's name -> false when hidden
+    this.arm = null;          // GET /arm of the drawn model (its segments); null: the service's
     this.layers = { pending: [], waypoints: [], path: [], samples: [], current: null, backbone: null };
     this.cam = { ...PRESETS.iso, zoom: 1, panX: 0, panY: 0 };
     this.nodes = null;        // projected lattice nodes: Float32Array [x, y, ...] per half
@@ -127,6 +131,18 @@ export class View3D {
     this.redraw();
   }
 
+  /** The legend's spans for what this view draws (its arm's segments). */
+  legend(...groups) {
+    return legendOf(this.arm || state.arm, groups);
+  }
+
+  /** The arm the backbone is of (GET /arm, or ?model=): its segments are drawn. */
+  setArm(arm) {
+    if (arm === this.arm) return;
+    this.arm = arm;
+    this.redraw();
+  }
+
   setHalfVisible(half, visible) {
     this.show[half] = visible;
     this.redraw();
@@ -140,7 +156,7 @@ export class View3D {
 
   // -- projection --------------------------------------------------------------------------
 
-  /** The points the frame must hold: the lattice (subsampled), else the marks, else the base. */
+  /** The points the frame must hold: the lattice (subsampled), else the marks and the base. */
   _framePoints() {
     const pts = [];
     if (this.ws) {
@@ -153,6 +169,7 @@ export class View3D {
     } else {
       const l = this.layers;
       pts.push(...l.waypoints.map((w) => w.target), ...l.pending, ...l.samples.map((s) => s.tip), ...l.path.map((s) => s.tip));
+      if (pts.length) pts.push([0, 0, 0]);      // the base: the arm drawn whole, base to tip
     }
     return pts.length ? pts : [[0, 0, 0], [0, 0, -0.3]];
   }
@@ -325,7 +342,8 @@ export class View3D {
   /** The backbone's points split into the arm's segments (GET /arm's lengths, scaled to the
    *  backbone's own length: an arm that stretches is longer than its description). */
   _segments(points) {
-    const segments = (state.arm && state.arm.segments) || [];
+    const arm = this.arm || state.arm;
+    const segments = (arm && arm.segments) || [];
     const along = [0];
     for (let k = 1; k < points.length; k++) along.push(along[k - 1] + dist(points[k - 1], points[k]));
     const total = segments.reduce((a, seg) => a + seg.length_m, 0);
