@@ -277,13 +277,14 @@ function renderMethods() {
   armOf(model).then((arm) => {
     if (modelName() !== model || !arm) return;
     const lattice = Boolean(arm.lattice);
+    const before = method();
     for (const id of ["#method-policy", "#method-exact", "#continuous"]) $(id).disabled = !lattice;
     if (!lattice) $("#method-continuous").checked = true;
-    else if (method() === "continuous" && $("#view-plan").dataset.methodFromArm === "1") $("#method-exact").checked = true;
+    else if (before === "continuous" && $("#view-plan").dataset.methodFromArm === "1") $("#method-exact").checked = true;
     $("#view-plan").dataset.methodFromArm = lattice ? "" : "1";
     $("#view-plan").dataset.arm = arm.name;
     $("#policy").disabled = method() !== "policy";
-    inputsChanged();
+    if (method() !== before) inputsChanged();       // only a change of method: a plan's errors stay
   }).catch(() => {});
 }
 
