@@ -14,7 +14,6 @@ from fastapi import Depends, HTTPException, Path, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBearer
 
-from br2lab.physics.arm import ALIAS_SUFFIX
 from br2lab.service.guard import is_estop
 from br2lab.service.lab import Lab
 from br2lab.service.schemas import ErrorReply, ValidationReply
@@ -63,11 +62,9 @@ def _query_names(dependant) -> set[str]:
     return found
 
 
-def takes_pressures(endpoint):
-    """Mark a route that takes the arm's ``<channel>_kpa`` query fields, which no signature can
-    declare (the channels are the arm's): it checks them itself (GET /backbone)."""
-    endpoint.takes_pressures = True
-    return endpoint
+CHANNELS_IN_QUERY = "x-channels-in-query"
+"""A route's ``openapi_extra`` flag: it takes ``<channel>_kpa`` query parameters for the
+channels of the arm (``GET /backbone``), which it checks against the arm itself."""
 
 
 async def known_query_only(request: Request) -> None:
@@ -76,9 +73,9 @@ async def known_query_only(request: Request) -> None:
     if route is None or not route.include_in_schema or is_estop(request.scope):
         return            # the web UI's files: a query there reaches nothing; the e-stop: any
     allowed = _query_names(route.dependant)
-    unknown = sorted(k for k in set(request.query_params) - allowed
-                     if not (getattr(route.endpoint, "takes_pressures", False)
-                             and k.endswith(ALIAS_SUFFIX)))
+    unknown = sorted(set(request.query_params) - allowed)
+    if (route.openapi_extra or {}).get(CHANNELS_IN_QUERY):   # the route checks them itself
+        unknown = [k for k in unknown if not k.endswith("_kpa")]
     if unknown:
         takes = ", ".join(sorted(allowed)) or "none"
         raise RequestValidationError([{

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from br2lab.control.planner import DEFAULT_TOLERANCE_M, PlanError, Planner, PressurePlan
+from br2lab.physics.arm import ALIAS_SUFFIX
 from br2lab.service.workers import WorkerDied, WorkerPool
 
 log = logging.getLogger("br2lab.service")
@@ -98,8 +99,15 @@ class Planners:
 
 def _plan(planners: Planners, waypoints, load_g, method, policy, model=None,
           continuous=False, tolerance_m=DEFAULT_TOLERANCE_M) -> PressurePlan:
-    return planners.get(model).plan(waypoints, load_g, method=method, policy=policy,
-                                    continuous=continuous, tolerance_m=tolerance_m)
+    planner = planners.get(model)
+    return planner.plan(waypoints, load_g, method=method or default_method(planner),
+                        policy=policy, continuous=continuous, tolerance_m=tolerance_m)
+
+
+def default_method(planner) -> str:
+    """A plan's method when the request names none: the policy on an arm with a lattice (the
+    paper's), the continuous planner on one without."""
+    return "continuous" if planner.lattice is None else "policy"
 
 
 def _plan_json(planners: Planners, *args) -> bytes:
@@ -120,17 +128,16 @@ def _tip_table(planners: Planners, load_g: float, model=None):
 
 
 def _workspace(planners: Planners, load_g: float, model=None) -> dict:
-    """GET /workspace: per lattice axis its pressures (``<axis>_kpa``), per sheet its tips
-    under the sheet's name (``Lattice.sheet_label``); ``axes`` and ``sheets`` name them in
-    order. The BR²'s keys are those of the first waves: bend_kpa, rot_kpa, rot1, rot2."""
     ws = planners.get(model).workspace(load_g)
     low, high = ws.bounding_box()
-    lattice = ws.lattice
-    sheets = [lattice.sheet_label(s) for s in range(lattice.n_sheets)]
-    return {"load_g": ws.load_g, "shape": list(lattice.shape),
-            "axes": [a.name for a in lattice.axes], "sheets": sheets,
-            **{f"{a.name}_kpa": a.values_kpa.round(3).tolist() for a in lattice.axes},
-            **{name: np.round(ws.tips_m[s], 5).tolist() for s, name in enumerate(sheets)},
+    lattice = ws.lattice           # keys from the arm's lattice: its axes' pressures, by
+    return {"load_g": ws.load_g, "shape": list(lattice.shape),     # name, and each sheet's
+            "axes": [axis.name for axis in lattice.axes],      # (what the web UI draws by)
+            "sheets": [lattice.sheet_label(s) for s in range(lattice.n_sheets)],
+            **{f"{axis.name}{ALIAS_SUFFIX}": axis.values_kpa.round(3).tolist()   # tips, by label
+               for axis in lattice.axes},
+            **{lattice.sheet_label(s): np.round(ws.tips_m[s], 5).tolist()
+               for s in range(lattice.n_sheets)},
             "bounding_box_m": [low.tolist(), high.tolist()]}
 
 
@@ -210,13 +217,13 @@ class Planning:
             raise CalibrationError(*value)
         return value
 
-    def plan(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan(self, waypoints, load_g: float, method: str | None, policy: str | None,
              model: str | None = None, continuous: bool = False,
              tolerance_m: float = DEFAULT_TOLERANCE_M) -> PressurePlan:
         return self._call(_plan, waypoints, load_g, method, policy, model, continuous,
                           tolerance_m, model=model)
 
-    def plan_json(self, waypoints, load_g: float, method: str, policy: str | None,
+    def plan_json(self, waypoints, load_g: float, method: str | None, policy: str | None,
                   model: str | None = None, continuous: bool = False,
                   tolerance_m: float = DEFAULT_TOLERANCE_M) -> bytes:
         """``plan``'s reply to ``POST /plan``, encoded where it is computed: the service's

@@ -8,9 +8,9 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, Response
 
 from br2lab.errors import FieldError
-from br2lab.physics.arm import ALIAS_SUFFIX, Arm, ModelInputError
+from br2lab.physics.arm import ALIAS_SUFFIX
 from br2lab.physics.model import LOAD_MAX_G
-from br2lab.service.deps import GET, POST, LabDep, takes_pressures
+from br2lab.service.deps import CHANNELS_IN_QUERY, GET, POST, LabDep
 from br2lab.service.schemas import ModelName, PlanRequest, PressurePlanOut
 
 router = APIRouter(tags=["plans"])
@@ -29,42 +29,26 @@ def workspace(lab: LabDep, load_g: Annotated[float, Query(ge=0.0, le=LOAD_MAX_G)
     return JSONResponse(lab.workspace(load_g, model))   # encoded here, not on the event loop
 
 
-@router.get("/backbone", responses=GET)
-@takes_pressures
+@router.get("/backbone", responses=GET, openapi_extra={CHANNELS_IN_QUERY: True})
 def backbone(request: Request, lab: LabDep,
              load_g: Annotated[float, Query(ge=0.0, le=LOAD_MAX_G)] = 0.0,
              model: Annotated[ModelName | None, Query()] = None) -> dict:
     """The arm's centreline at one setpoint (for drawing it): positions along the arm, base
-    first, in metres, on the model in use (or ``model``). The setpoint is a ``<channel>_kpa``
-    query field per channel of the model's arm (``GET /arm``; the BR²'s ``bend_kpa``,
-    ``rot1_kpa``, ``rot2_kpa``), each from 0 to the channel's limit, one exclusive group's
-    channels one at a time; a channel not given is vented."""
-    arm = lab.model(model).arm
-    return lab.backbone(_query_pressures(request, arm), load_g, model)
-
-
-def _query_pressures(request: Request, arm: Arm) -> dict[str, float]:
-    """The ``<channel>_kpa`` query fields as {channel: kPa}, every channel (0: not given),
-    checked by the arm (``Arm.check_pressures``); a FieldError names the field."""
-    fields = {f"{c}{ALIAS_SUFFIX}": c for c in arm.channel_names}
-    kpa = dict.fromkeys(arm.channel_names, 0.0)
-    for key, text in request.query_params.multi_items():
-        if not key.endswith(ALIAS_SUFFIX):
+    first, in metres, on the model in use (or ``model``). The setpoint is given as
+    ``<channel>_kpa`` query parameters, one per channel of the arm (``GET /arm``; a channel
+    not given is vented), each within its limit and its exclusive group."""
+    kpa = {}
+    for key, value in request.query_params.multi_items():
+        if key in ("load_g", "model"):
             continue
-        if key not in fields:
-            raise FieldError(key, f"not a channel of arm {arm.name} (its fields: "
-                                  f"{', '.join(fields)})")
+        if not key.endswith(ALIAS_SUFFIX):
+            raise FieldError(key, "is not a parameter (give load_g, model and <channel>_kpa "
+                                  "for the channels of GET /arm)")
         try:
-            kpa[fields[key]] = float(text)
+            kpa[key.removesuffix(ALIAS_SUFFIX)] = float(value)
         except ValueError:
-            raise FieldError(key, f"must be a number of kPa, got {text[:40]!r}") from None
-    try:
-        arm.check_pressures(arm.vector(kpa))
-    except ModelInputError as exc:            # the message names the channels' fields
-        words = str(exc).split(":")[0].split()
-        raise FieldError(next((f for f in reversed(fields) if f in words), "pressures"),
-                         str(exc)) from None
-    return kpa
+            raise FieldError(key, f"= {value!r} must be a number of kPa") from None
+    return lab.backbone(kpa, load_g, model)
 
 
 @router.post("/plan", response_model=PressurePlanOut, responses=POST)
