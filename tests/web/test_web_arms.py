@@ -3,9 +3,9 @@
 on the two-segment arm (its nominal model in the data folder, chosen in the page) the Plan view
 plans with the continuous planner, tables and charts its six channels and draws the arm in its
 two segments; a two-segment run written into the store (before the service starts: it holds
-its data folder) reads in the History view with its six channels. The simulated rig drives
-the BR² only until the rig is channel-generic (i20-rig): six-channel gauges and a run's live
-charts are not here yet."""
+its data folder) reads in the History view with its six channels; and on ``br2lab serve --arm
+br2-two-segment`` a run is planned, run on the simulated rig and read: six gauges, a chart
+line and applied dots per channel, the report by channel."""
 
 from __future__ import annotations
 
@@ -21,7 +21,8 @@ from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import nominal_model_file, save_model
 from br2lab.runs.store import RunStore
 from tests.runs.written import stored_run
-from tests.web.webui import Server, cm_rows, expect
+from tests.service.svc import fast_rig
+from tests.web.webui import UI_CEILING_MS, VIEWPORT, Browser, Server, cm_rows, expect, number_in
 
 pytestmark = pytest.mark.browser
 
@@ -144,3 +145,79 @@ def test_a_two_segment_runs_report_reads_with_its_six_channels(ui, server):
         " / ".join(f"{first['pressures_kpa'][c]:.2f}" for c in channels))
     expect(table.locator("tbody tr").first.locator("td").nth(7)).to_have_text("0.10")
     ui.screenshot("arms-two-segment-report")
+
+
+@pytest.fixture(scope="module")
+def two_serve(tmp_path_factory, playwright_browser):
+    """``br2lab serve --arm br2-two-segment`` (``BR2LAB_ARM``): the simulated rig drives its
+    six channels, on a rig file whose twins settle at once (the shipped one's five samples a
+    step reach back before its regulators settle while the lattice-less arm's digitizer solves
+    the rod at each reading: tests/service/test_service_arm.py)."""
+    work = tmp_path_factory.mktemp("web-two-serve")
+    s = Server(work, rig=fast_rig(work, "fast", settle_s=1.0), env={"BR2LAB_ARM": TWO})
+    yield s
+    s.stop()
+
+
+@pytest.fixture
+def two_ui(playwright_browser, two_serve, artifacts):
+    two_serve.make_idle()
+    context = playwright_browser.new_context(viewport=VIEWPORT, accept_downloads=True)
+    context.set_default_timeout(UI_CEILING_MS)
+    b = Browser(context.new_page(), two_serve, artifacts)
+    yield b
+    context.close()
+    assert not b.errors, b.errors
+    assert b.requests and not b.offsite_requests(), b.offsite_requests()
+
+
+def test_a_two_segment_run_shows_six_gauges_its_charts_and_its_report(two_ui):
+    """On the two-segment arm's own service: plan, run, watch and read the report, each view
+    by its six channels."""
+    arm = load_arm(TWO)
+    channels = list(arm.channel_names)
+    page = two_ui.open("/#plan")
+    expect(page.locator("#view-plan")).to_have_attribute("data-arm", TWO)
+    expect(page.locator("#method-continuous")).to_be_checked()
+    for i, point in enumerate(_targets_cm()):
+        page.click("#wp-add")
+        for k, value in enumerate(point):
+            page.fill(f'#wp-body tr[data-row="{i}"] input[data-k="{k}"]', str(value))
+    with page.expect_response(lambda r: r.url.endswith("/plan")) as reply:
+        page.click("#plan-button")
+    n_steps = len(reply.value.json()["steps"])
+    page.fill("#label", "two-segment web run")
+    page.click("#run-button")
+    expect(page).to_have_url(re.compile(r"#run/\d+$"))
+    run_id = int(page.url.rsplit("/", 1)[1])
+    expect(page.locator("#run-state")).to_have_text("done")
+
+    # six gauges, each full at its channel's limit, the groups said
+    gauges = page.locator("#run-gauges .gauge")
+    expect(gauges).to_have_count(6)
+    limits = two_ui.server.api("GET", "/health")["limits_kpa"]
+    for i, c in enumerate(channels):
+        assert gauges.nth(i).get_attribute("data-channel") == c
+        assert float(gauges.nth(i).get_attribute("data-limit")) == pytest.approx(limits[c],
+                                                                                 abs=0.05)
+    note = page.locator("#run-gauges p").inner_text()
+    for group in arm.exclusive:
+        assert f"{' and '.join(group)} never together" in note
+    # the run's chart: a planned line and the applied dots of every channel, every step
+    for c in channels:
+        expect(page.locator(f'#run-chart polyline[data-channel="{c}"]')).to_have_attribute(
+            "data-steps", str(n_steps))
+        expect(page.locator(f'#run-chart circle.applied[data-channel="{c}"]')).to_have_count(
+            n_steps)
+    expect(page.locator("#run-canvas")).to_have_attribute("data-segments", "2")
+    two_ui.screenshot("arms-two-segment-run")
+
+    # the report: its six channels, each tip measured where the model put it
+    page.click("#run-report-link")
+    expect(page).to_have_url(re.compile(rf"#history/{run_id}$"))
+    table = page.locator("#report-table")
+    expect(table.locator("th").nth(3)).to_have_text(f"{' / '.join(channels)} (kPa)")
+    rows = table.locator("tbody tr")
+    expect(rows).to_have_count(2)
+    for i in (0, 1):
+        assert 0 <= number_in(rows.nth(i).locator("td").nth(7).inner_text()) < 0.2
