@@ -121,10 +121,7 @@ LEGACY_NAMES = {"ACTUATORS", "MAX_KPA", "BEND_MAX_KPA", "ROT_MAX_KPA"}
 """``br2lab.units``' BR² channels and limits by another name: using them is naming them."""
 
 NOT_YET_CHANNEL_FREE = {
-    "br2lab/rig/digitizer.py", "br2lab/runs/export.py", "br2lab/runs/report.py",
-    "br2lab/units.py",
-    "web/js/chart.js", "web/js/history.js", "web/js/plan.js", "web/js/rig.js", "web/js/run.js",
-    "web/js/state.js", "web/js/view3d.js",
+    "br2lab/rig/digitizer.py", "br2lab/units.py",
 }
 """Core files that still name the BR²'s channels, each to be made generic (issue 20's layers
 not done yet). The list only shrinks: a file on it that names none fails too."""

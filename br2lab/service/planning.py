@@ -132,6 +132,8 @@ def _workspace(planners: Planners, load_g: float, model=None) -> dict:
     low, high = ws.bounding_box()
     lattice = ws.lattice           # keys from the arm's lattice: its axes' pressures, by
     return {"load_g": ws.load_g, "shape": list(lattice.shape),     # name, and each sheet's
+            "axes": [axis.name for axis in lattice.axes],      # (what the web UI draws by)
+            "sheets": [lattice.sheet_label(s) for s in range(lattice.n_sheets)],
             **{f"{axis.name}{ALIAS_SUFFIX}": axis.values_kpa.round(3).tolist()   # tips, by label
                for axis in lattice.axes},
             **{lattice.sheet_label(s): np.round(ws.tips_m[s], 5).tolist()

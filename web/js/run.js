@@ -16,9 +16,9 @@ import { initReading, renderReading } from "./reading.js";
 import { pollRig, renderGauges } from "./rig.js";
 import { fill, h, table } from "./dom.js";
 import {
-  $, LIVE, backbone, cmOf, dist, duration, emit, f1, f2, modelOfHash, on, plural, showBanner, state,
+  $, LIVE, armOf, backbone, cmOf, dist, duration, emit, f1, f2, kpaOf, modelOfHash, on, plural, pressuresOf, showBanner, state,
 } from "./state.js";
-import { View3D, legend, pathLayer, waypointLayer } from "./view3d.js";
+import { View3D, pathLayer, waypointLayer } from "./view3d.js";
 
 const SAMPLE_ROWS = 300;
 const RENDER_MS = 120;          // events can come fast (a replay, a short settle): render at most this often
@@ -70,6 +70,8 @@ export async function openRun(id) {
       .then((w) => { if (state.run === run) view.setWorkspace(w); }).catch(() => {});
   }
   view.setLayers({ waypoints: waypointLayer(run.plan), path: pathLayer(run.plan), samples: [], current: null, backbone: null });
+  view.setArm(null);
+  armOf(model).then((arm) => { if (state.run === run) { view.setArm(arm); renderLegend(); } }).catch(() => {});
   render();
   subscribe(run);
 }
@@ -102,10 +104,11 @@ function subscribe(run) {
   on_("setpoint", (d) => {
     run.step = d.step;
     run.waypoint = d.waypoint;
-    const applied = (d.applied && d.applied.applied_kpa) || { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa };
+    const kpa = pressuresOf(d);
+    const applied = (d.applied && d.applied.applied_kpa) || kpa;
     // a feedback run's corrections carry out no plan step; every other kind's step is its plan's
     run.setpoints.set(d.step, { kind: d.kind, planStep: d.plan_step ?? (run.kind === "feedback" ? null : d.step),
-      waypoint: d.waypoint, kpa: { bend: d.bend_kpa, rot1: d.rot1_kpa, rot2: d.rot2_kpa }, applied, t: d.t_wall });
+      waypoint: d.waypoint, kpa, applied, t: d.t_wall });
   });
   on_("sample", (d) => {
     run.samples.push({ step: d.step, waypoint: d.waypoint, tip: d.tip_m, source: d.source, n: d.n_averaged });
@@ -437,7 +440,7 @@ function eventText(e, run) {
     case "suspended": return `suspended at step ${d.step + 1} (wp ${d.waypoint + 1}): ${d.reason}`;
     case "resumed": return `resumed after ${f1(d.suspended_s)} s: wp ${d.waypoint + 1} again from below`;
     case "state": return `${d.state}${d.reason ? `: ${d.reason}` : ""}`;
-    case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${f1(d.bend_kpa)} / ${f1(d.rot1_kpa)} / ${f1(d.rot2_kpa)} kPa`;
+    case "setpoint": return `step ${d.step + 1} (${goalWord(run.kind)} ${d.waypoint + 1}${d.kind && d.kind !== "move" ? `, ${d.kind}` : ""}): ${kpaOf(d)} kPa`;
     case "sample": return `step ${d.step + 1}: tip ${cmOf(d.tip_m)} cm (${d.source})`;
     case "awaiting_sample": return `waiting for a reading at step ${d.step + 1}`;
     case "fault": return `${d.fault}: ${d.reason || d.error || ""}`;
@@ -470,9 +473,15 @@ async function runControl(action) {
 // -- wiring ------------------------------------------------------------------------------------
 
 
+/** The 3-D view's legend: the lattice's sheets and the drawn arm's segments. */
+function renderLegend() {
+  fill($("#run-legend"), view.legend("lattice", "marks", "samples"));
+}
+
 export function initRun() {
   view = new View3D($("#run-canvas"), $("#run-tip"));
-  fill($("#run-legend"), legend("lattice", "marks", "samples"));
+  renderLegend();
+  on("workspace", renderLegend);    // the lattice's sheets are the workspace's (GET /workspace)
   for (const b of document.querySelectorAll("#view-run [data-preset]")) b.addEventListener("click", () => view.preset(b.dataset.preset));
   $("#run-pause").addEventListener("click", () => runControl("pause"));
   $("#run-resume").addEventListener("click", () => runControl("resume"));
