@@ -115,8 +115,14 @@ def transition(i_bend, i_rot, actions, lattice: Lattice):
 def observe(tips_m: np.ndarray, i_bend, i_rot, target_m, lattice: Lattice,
             spec: MDPSpec) -> np.ndarray:
     """(..., 5) float32: tip minus target (quantised or not, in units of ``spec.delta_unit_m``),
-    bend and rot pressure / limit."""
-    delta = tips_m[i_bend, i_rot] - np.asarray(target_m, dtype=float)
+    bend and rot pressure / limit; ``tips_m`` is the (bend, rot1) sheet's tip table."""
+    return observe_at(tips_m[i_bend, i_rot], i_bend, i_rot, target_m, lattice, spec)
+
+
+def observe_at(tip_m, i_bend, i_rot, target_m, lattice: Lattice, spec: MDPSpec) -> np.ndarray:
+    """``observe`` given the tips at (i_bend, i_rot) themselves: for a batch whose rows are on
+    different arms' tip tables (training over a family, ``BR2LatticeVectorEnv``)."""
+    delta = np.asarray(tip_m) - np.asarray(target_m, dtype=float)
     if spec.observation == "quantised":
         # cells * (grid / unit): exactly the old values for unit 1 m, whole numbers for unit = grid
         delta = np.rint(delta / spec.state_grid_m) * (spec.state_grid_m / spec.delta_unit_m)

@@ -228,12 +228,16 @@ class Planner:
     def __init__(self, model: RodModel, lattice: Lattice | None = None,
                  default_policy: str | None = None, force_policy: bool = False,
                  policies: tuple[QPolicy, ...] = (), workspaces: tuple[Workspace, ...] = (),
-                 model_warnings: tuple[str, ...] = ()):
+                 model_warnings: tuple[str, ...] = (),
+                 model_uncertainty: dict[str, float] | None = None):
         """``policies`` and ``workspaces`` already loaded (evaluation plans with the policy it
         evaluates, on the workspaces it holds) are used as they are. ``model_warnings``: why
-        the model is weak (an acknowledged fit's ``fit.warnings``), repeated in every plan."""
+        the model is weak (an acknowledged fit's ``fit.warnings``), repeated in every plan.
+        ``model_uncertainty``: the fit's sd per parameter, with which a family policy accepts
+        the model (``check_family``)."""
         self.model = model
         self.model_warnings = tuple(model_warnings)
+        self.model_uncertainty = dict(model_uncertainty or {})
         self.lattice = lattice or Lattice.from_arm(model.arm)
         """None for an arm without one: it plans with method continuous only."""
         self.default_policy = default_policy
@@ -270,7 +274,8 @@ class Planner:
             if policy is None:
                 try:
                     policy = load_policy(name, model=self.model, lattice=self.lattice,
-                                         force=self.force_policy)
+                                         force=self.force_policy,
+                                         uncertainty=self.model_uncertainty)
                 except (UnknownPolicyError, PolicyMismatchError) as exc:
                     raise PlanError("policy", str(exc)) from exc
                 self._policies[name] = policy
@@ -292,6 +297,11 @@ class Planner:
                                       f"{self.model.arm.name} has none: use method continuous")
         ws = self.workspace(load_g)
         pol = self.policy(policy) if method == "policy" else None
+        loads = pol.load_range_g if pol is not None else None
+        if loads is not None and not loads[0] <= ws.load_g <= loads[1] and not pol.forced:
+            raise PlanError("load_g", f"= {ws.load_g:g} g is outside the tip loads policy "
+                                      f"{pol.name!r} was trained over, {loads[0]:g} to "
+                                      f"{loads[1]:g} g: plan with method 'exact'")
         mirrored, halves = to_rot1_half(targets)
         nearest_idx, nearest_dist = nearest_reachable(ws, mirrored)
         nearest_idx, nearest_dist = np.atleast_2d(nearest_idx), np.atleast_1d(nearest_dist)

@@ -24,6 +24,7 @@ import io
 import json
 import os
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -148,6 +149,14 @@ class QPolicy:
         """Whether the policy was trained with invalid actions masked (else the -100 rule)."""
         return bool(self.card["config"].get("mask_invalid", False))
 
+    @property
+    def load_range_g(self) -> tuple[float, float] | None:
+        """The tip loads a family policy was trained over; None for a policy bound to one
+        model, planned at every load as it always was."""
+        family = self.card.get("family")
+        return None if family is None else (float(family["load_g"][0]),
+                                            float(family["load_g"][1]))
+
     def observe(self, tips_m: np.ndarray, i_bend, i_rot, target_m) -> np.ndarray:
         """Observations (N, 5) as the policy saw them in training (``br2lab.control.mdp.observe``).
 
@@ -204,6 +213,52 @@ class QPolicy:
             if i < len(layers) - 1:
                 np.tanh(x, out=x)
         return x
+
+
+FAMILY_SD = 2.0
+"""A fitted parameter outside a family's range by at most this many of its sd's is taken as
+within it: the fit cannot tell it from an arm of the family (a BR²'s offsets and stiffening
+start at 0, where a fit of a real arm lands half the time a little below)."""
+
+
+def check_family(card: dict, model: RodModel,
+                 uncertainty: Mapping[str, float] | None = None) -> None:
+    """``PolicyMismatchError`` unless ``model`` is an arm of the card's family: the family's arm
+    (name and structure hash), every parameter the family draws within its range (give or take
+    ``FAMILY_SD`` of the fit's sd in ``uncertainty``), and every other at the value the policy
+    was trained with (``model_params``). The error names the first parameter outside, its
+    value and sd, the range, and by how much it misses it."""
+    family, arm, name = card["family"], model.arm, card["name"]
+    advice = ("Train a policy for this model (br2lab train --model FILE), or plan with method "
+              "'exact' (which works on any model at once).")
+    want = family["arm"]
+    if (arm.name, arm.structure_hash) != (want["name"], want["hash"]):
+        raise PolicyMismatchError(
+            f"policy {name!r} was trained over arms {want['name']} (structure {want['hash']}), "
+            f"but the model in use is arm {arm.name} (structure {arm.structure_hash}). " + advice)
+    ranges, fixed = family["params"], card["model_params"]
+    sds = uncertainty or {}
+    for param, value in arm.parameters.items():
+        if param in ranges:
+            low, high = (float(v) for v in ranges[param])
+        elif param in fixed:
+            low = high = float(fixed[param])
+        else:
+            raise PolicyMismatchError(f"policy {name!r}: its card does not say which values of "
+                                      f"{param} it is valid for. " + advice)
+        sd = float(sds.get(param, 0.0))
+        miss = low - value if value < low else value - high
+        if miss <= FAMILY_SD * sd + 1e-9 * max(1.0, abs(low), abs(high)):
+            continue
+        unit = arm.parameter_info[param].unit
+        unit = f" {unit}" if unit and unit != "1" else ""
+        given = f"{value:.4g}" + (f" ± {sd:.2g}" if sd else "") + unit
+        where = (f"the family's {low:.4g} to {high:.4g}{unit}" if low != high
+                 else f"the {low:.4g}{unit} it was trained with")
+        raise PolicyMismatchError(
+            f"policy {name!r} is valid for a family of {want['name']} arms, and the model in use "
+            f"lies outside it: {param} = {given} is {miss:.3g}{unit} "
+            f"{'below' if value < low else 'above'} {where}. " + advice)
 
 
 POLICY_NAME = NAME_PATTERN
@@ -305,21 +360,27 @@ def read_card(name: str | None = None, directory: str | Path | None = None) -> t
 
 
 def load_policy(name: str | None = None, *, model: RodModel, force: bool = False,
-                directory: str | Path | None = None, lattice: Lattice | None = None) -> QPolicy:
+                directory: str | Path | None = None, lattice: Lattice | None = None,
+                uncertainty: Mapping[str, float] | None = None) -> QPolicy:
     """Load a frozen policy by name from ``directory`` (default ``policy_dir()``); default
     ``DEFAULT_POLICY``. A name is never a path: an offline tool with a policy's folder in hand
     passes its name and its parent (``policy_at``).
 
     Raises ``UnknownPolicyError`` for an unknown name and, unless ``force``,
     ``PolicyMismatchError`` when the policy was trained on another model than ``model`` (the
-    model in use), when its lattice differs from ``lattice`` (the lattice in use; None: the
-    card's own lattice, which must match the card's ``lattice_hash``), or when the weights'
-    SHA-256 differs from the card's ``weights_sha256``. ``rollout`` refuses a policy on a
-    workspace of another lattice as well, unless it was loaded with ``force``.
+    model in use; for a family policy: when ``model`` lies outside its family, ``check_family``
+    with the fit's ``uncertainty``, one sd per parameter), when its lattice differs from
+    ``lattice`` (the lattice in use; None: the card's own lattice, which must match the card's
+    ``lattice_hash``), or when the weights' SHA-256 differs from the card's ``weights_sha256``.
+    ``rollout`` refuses a policy on a workspace of another lattice as well, unless it was
+    loaded with ``force``.
     """
     path, card = read_card(name, directory)
     retrain = "Retrain it (br2lab train) or force the load (force=True / --force)."
-    if card.get("model_hash") != model.hash() and not force:
+    if "family" in card:
+        if not force:
+            check_family(card, model, uncertainty)
+    elif card.get("model_hash") != model.hash() and not force:
         raise PolicyMismatchError(
             f"policy {card['name']!r} was trained on model {card.get('model_hash')}, but the "
             f"model in use is {model.hash()}: its actions were learnt on another workspace. "

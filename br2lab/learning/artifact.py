@@ -3,7 +3,9 @@
 
 The card records what the weights mean and where they came from: the preset and every
 hyperparameter, the seed, the MDP, the hash of the rod model and of the lattice the policy was
-trained on, its evaluation figures, and library versions.
+trained on, its evaluation figures, and library versions. A policy trained over a family of
+arms (the ``family`` preset) says so in ``family``: the arm, the parameter ranges and the load
+range it is valid for (``br2lab.control.policy.check_family``).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import hashlib
 import json
 import platform
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +23,7 @@ import torch
 
 from br2lab.control.policy import CARD_FILE, CARD_VERSION, WEIGHTS_FILE, QPolicy
 from br2lab.learning.dqn import TrainResult
+from br2lab.learning.family import family_of
 from br2lab.physics.model import RodModel
 from br2lab.physics.workspace import Lattice, Workspace
 
@@ -43,23 +47,34 @@ def _git_sha() -> str | None:
     return out.stdout.strip() or None
 
 
-def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace,
-                model: RodModel, name: str | None = None) -> Path:
-    """Write ``weights.pt`` and ``card.json`` for a trained network; returns the directory."""
+def save_policy(directory: str | Path, result: TrainResult,
+                workspace: Workspace | Sequence[Workspace], model: RodModel,
+                name: str | None = None) -> Path:
+    """Write ``weights.pt`` and ``card.json`` for a trained network; returns the directory.
+
+    ``workspace`` is what it was trained on: ``model``'s tip table, or the pool of a run over
+    ``model``'s family (``br2lab.learning.family``), whose card then names the family."""
+    family = family_of(result.config, model.arm)
+    if family is None and not isinstance(workspace, Workspace):
+        raise ValueError("workspace: a pool of tip tables is a family's, and the config "
+                         "trains on the model alone (arms = 0)")
+    if isinstance(workspace, Workspace):
+        if workspace.model_hash != model.hash():
+            raise ValueError("workspace: was computed with another model than the one given")
+    else:
+        workspace = workspace[0]
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     weights = directory / WEIGHTS_FILE
     torch.save(result.q_network.state_dict(), weights)
     digest = hashlib.sha256(weights.read_bytes()).hexdigest()
-    if workspace.model_hash != model.hash():
-        raise ValueError("workspace: was computed with another model than the one given")
     card = {
         "card_version": CARD_VERSION, "name": name or directory.name,
         "preset": result.config.preset, "seed": result.config.seed,
         "config": result.config.to_dict(), "mdp": result.config.mdp_spec().to_dict(),
         "model_hash": model.hash(), "arm": model.arm.name, "model_params": model.arm.parameters,
         "lattice": workspace.lattice.payload(), "lattice_hash": workspace.lattice.hash(),
-        "trained_load_g": workspace.load_g,
+        "trained_load_g": None if family else workspace.load_g,
         "training": {"episodes": result.episodes, "env_steps": result.env_steps,
                      "updates": result.updates, "seconds": round(result.seconds, 1),
                      "cpu_seconds": round(result.cpu_seconds, 1), "threads": result.config.threads,
@@ -68,6 +83,8 @@ def save_policy(directory: str | Path, result: TrainResult, workspace: Workspace
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "evaluation": None,
     }
+    if family is not None:
+        card["family"] = family
     write_card(directory, card)
     return directory
 

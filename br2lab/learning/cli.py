@@ -20,7 +20,7 @@ from br2lab.units import PAPER_LOADS_G
 
 LOADS_G = list(PAPER_LOADS_G)
 TABLE_II_LOADS_G = [0.0, 6.0, 9.0, 12.0]
-PRESET_NAMES = ("improved", "paper")
+PRESET_NAMES = ("improved", "paper", "family")
 """``br2lab.learning.dqn.PRESETS``' names, repeated here so that building the parser does not
 import torch."""
 SWEEP_FLAGS = {"presets": "--preset", "seeds": "--seeds", "models": "--model",
@@ -111,7 +111,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from br2lab.control.policy import policy_dir
     from br2lab.learning.artifact import save_policy
     from br2lab.learning.dqn import PRESETS, train
-    from br2lab.physics.workspace import default_cache_dir, load_workspace
+    from br2lab.learning.family import training_pool
+    from br2lab.physics.workspace import default_cache_dir
 
     config = PRESETS[args.preset].replace(seed=args.seed)
     if args.episodes:
@@ -126,9 +127,11 @@ def cmd_train(args: argparse.Namespace) -> int:
                   else cache / "checkpoints" / f"{out.name}-s{config.seed}.pt")
     model_file = cliargs.load_model_arg(args)
     model = model_file.model
-    workspace = load_workspace(model, 0.0, cache_dir=args.cache_dir)
+    workspace = training_pool(config, model, args.cache_dir)
     print(f"train {config.preset}: seed {config.seed}, {config.episodes} episodes, "
-          f"model {model_file.name} {model.hash()}, checkpoint {checkpoint}")
+          f"model {model_file.name} {model.hash()}"
+          + (f" and {config.arms - 1} random arms of its family" if config.arms else "")
+          + f", checkpoint {checkpoint}")
     result = train(config, workspace, checkpoint=checkpoint, resume=args.resume,
                    progress=not args.quiet)
     save_policy(out, result, workspace, model)

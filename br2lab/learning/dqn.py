@@ -36,7 +36,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -50,6 +50,7 @@ from br2lab.control.policy import ACTIVATIONS, QNetwork, greedy
 from br2lab.errors import FieldError
 from br2lab.learning.env import BR2LatticeVectorEnv
 from br2lab.learning.seeding import SEED_MAX, rng_state, seed_everything, set_rng_state
+from br2lab.physics.model import LOAD_MAX_G
 from br2lab.physics.workspace import Workspace
 
 CHECKPOINT_VERSION = 1
@@ -82,6 +83,9 @@ BOUNDS: dict[str, tuple[float | str, float | str]] = {
     "epsilon_decay_fraction": (0.0, 1.0),
     "threads": (1, 256),                    # more than the cores only slows torch
     "checkpoint_every": (0, 10_000_000),
+    "arms": (0, 1024),                      # a tip table each: 1 024 are a few minutes
+    "load_low_g": (0.0, LOAD_MAX_G),
+    "load_high_g": ("load_low_g", LOAD_MAX_G),
 }
 """Each number's range, inclusive; a bound may be another field's value. Wide around what
 training can use: they refuse what would exhaust the machine or mean nothing."""
@@ -189,6 +193,16 @@ class DQNConfig:
     epsilon_decay_fraction: float = 0.0
     """Fraction of the episodes over which epsilon decays linearly."""
 
+    # -- the arms (br2lab.learning.family) --
+    arms: int = 0
+    """Arms of the model's family in the training pool (the model and random arms around it),
+    every episode on one of them; 0: the model alone at 0 g, as the paper. The card of a policy
+    trained with arms says it is valid for the family (``br2lab.control.policy.check_family``)."""
+    load_low_g: float = 0.0
+    load_high_g: float = 0.0
+    """Each pool arm's tip load is drawn from U(load_low_g, load_high_g): the card's load
+    range."""
+
     # -- bookkeeping --
     threads: int = 1
     """torch threads (part of the seed: CPU results are reproducible for a fixed count)."""
@@ -212,6 +226,8 @@ class DQNConfig:
             raise FieldError("double", "needs a target network (target_update_every > 0)")
         if self.mask_invalid and self.limit_rule != "mask":
             raise FieldError("mask_invalid", "needs limit_rule='mask'")
+        if self.arms == 0 and self.load_high_g > 0:
+            raise FieldError("load_high_g", "needs arms > 0 (the model alone trains at 0 g)")
 
     def mdp_spec(self) -> MDPSpec:
         return MDPSpec(observation=self.observation, delta_unit_m=self.delta_unit_m,
@@ -256,7 +272,11 @@ PRESETS: dict[str, DQNConfig] = {
         double=True, n_step=3, epsilon_start=1.0, epsilon_end=0.02,
         epsilon_decay_fraction=0.4),
 }
-"""The two named configurations: ``paper`` (Algorithms 1-2) and ``improved``."""
+# the improved recipe over a pool of the model and random arms of its family, each at a load
+# of 0-20 g (br2lab.learning.family says why 64); the observation is the improved one
+PRESETS["family"] = PRESETS["improved"].replace(preset="family", arms=64, load_high_g=20.0)
+"""The named configurations: ``paper`` (Algorithms 1-2), ``improved``, and ``family`` (the
+improved one over random arms and loads)."""
 
 
 # -- the network -------------------------------------------------------------------------------
@@ -419,10 +439,12 @@ def epsilon_at(config: DQNConfig, episode: int) -> float:
     return config.epsilon_start + frac * (config.epsilon_end - config.epsilon_start)
 
 
-def train(config: DQNConfig, workspace: Workspace, *, checkpoint: str | Path | None = None,
+def train(config: DQNConfig, workspace: Workspace | Sequence[Workspace], *,
+          checkpoint: str | Path | None = None,
           resume: str | Path | None = None, stop_after_episodes: int | None = None,
           progress: bool = False, log: Callable[[dict], None] | None = None) -> TrainResult:
-    """Train a Q-network on ``workspace``'s (bend, rot1) lattice with ``config``.
+    """Train a Q-network on ``workspace``'s (bend, rot1) lattice with ``config``; a pool of
+    workspaces (``br2lab.learning.family.training_pool``) puts every episode on one of them.
 
     ``checkpoint``: file written every ``config.checkpoint_every`` episodes and at the end.
     ``resume``: a checkpoint to continue from (its config must equal ``config``).
@@ -621,13 +643,14 @@ def _progress_bar(enabled: bool, total: int, initial: int, desc: str):
 def _env_state(env: BR2LatticeVectorEnv) -> dict:
     return {"i_bend": env.i_bend.copy(), "i_rot": env.i_rot.copy(),
             "target_m": env.target_m.copy(), "steps": env.steps.copy(), "done": env.done.copy(),
-            "np_random": env.np_random.bit_generator.state}
+            "table": env.table.copy(), "np_random": env.np_random.bit_generator.state}
 
 
 def _set_env_state(env: BR2LatticeVectorEnv, state: dict) -> None:
     env.i_bend, env.i_rot = state["i_bend"].copy(), state["i_rot"].copy()
     env.target_m, env.steps = state["target_m"].copy(), state["steps"].copy()
     env.done = state["done"].copy()
+    env.table = state.get("table", env.table).copy()
     env.np_random.bit_generator.state = state["np_random"]
 
 

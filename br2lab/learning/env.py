@@ -13,6 +13,7 @@ policy's pressures are then applied to rot2 (the rod model is mirror symmetric, 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -27,6 +28,7 @@ from br2lab.control.mdp import (
     MDPSpec,
     check_target_m,
     observe,
+    observe_at,
     transition,
     valid_actions,
 )
@@ -98,6 +100,18 @@ def _check_workspace(workspace: Workspace) -> Workspace:
         raise TypeError(f"workspace must be a Workspace (the tip table of the model in use), "
                         f"got {type(workspace).__name__}")
     return workspace
+
+
+def _check_pool(workspaces) -> tuple[Workspace, ...]:
+    """One workspace, or a pool of them on one lattice (a family's arms and loads)."""
+    pool = (workspaces,) if isinstance(workspaces, Workspace) else tuple(workspaces)
+    if not pool:
+        raise ValueError("workspace: the pool of tip tables is empty")
+    for ws in pool:
+        _check_workspace(ws)
+        if ws.lattice.hash() != pool[0].lattice.hash():
+            raise ValueError("workspace: the pool's tip tables are on different lattices")
+    return pool
 
 
 def _observation_space(spec: MDPSpec) -> spaces.Box:
@@ -225,9 +239,13 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
                  render_mode: str | None = None):
         if render_mode is not None:
             raise ValueError(f"render_mode: this environment does not render, got {render_mode!r}")
-        self.workspace = _check_workspace(workspace)
+        pool = _check_pool(workspace)
+        self.workspace = pool[0]
         self.lattice = self.workspace.lattice
         self.tips_m = self.workspace.tips_m[0]
+        self.pool_tips_m = np.stack([ws.tips_m[0] for ws in pool])
+        """(tables, *lattice.shape, 3): each table's (bend, rot1) sheet."""
+        self.table = np.zeros(self.num_envs, dtype=np.int64)
         self.spec_mdp = spec or MDPSpec()
         self.action_space = spaces.Discrete(N_ACTIONS)
         self.observation_space = _observation_space(self.spec_mdp)
@@ -299,11 +317,17 @@ class BR2LatticeVectorEnv(VectorEnv):
 
     Reset options are batched: ``source`` (n, 2), ``target`` (n, 2) or ``target_m`` (n, 3), where
     n is the number of True rows of ``reset_mask`` (all envs when it is absent).
+
+    ``workspace`` may be a pool of tip tables on one lattice (training over a family of arms and
+    loads, ``br2lab.learning.family``): every episode is on one of them, drawn uniformly at its
+    reset (``table``, per row). One table draws nothing more: the episodes are those it drew
+    before pools existed.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs: int, workspace: Workspace, *, spec: MDPSpec | None = None,
+    def __init__(self, num_envs: int, workspace: Workspace | Sequence[Workspace], *,
+                 spec: MDPSpec | None = None,
                  max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS, autoreset: bool = True):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -315,9 +339,13 @@ class BR2LatticeVectorEnv(VectorEnv):
         self.autoreset = autoreset
         if not autoreset:
             self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode.DISABLED}
-        self.workspace = _check_workspace(workspace)
+        pool = _check_pool(workspace)
+        self.workspace = pool[0]
         self.lattice = self.workspace.lattice
         self.tips_m = self.workspace.tips_m[0]
+        self.pool_tips_m = np.stack([ws.tips_m[0] for ws in pool])
+        """(tables, *lattice.shape, 3): each table's (bend, rot1) sheet."""
+        self.table = np.zeros(self.num_envs, dtype=np.int64)
         self.spec_mdp = spec or MDPSpec()
         self.single_action_space = spaces.Discrete(N_ACTIONS)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -349,8 +377,19 @@ class BR2LatticeVectorEnv(VectorEnv):
                              "expected 'source', 'target', 'target_m' or 'reset_mask'")
         if target is not None and target_m is not None:
             raise ValueError("options: give 'target' (lattice indices) or 'target_m', not both")
-        drawn_s, drawn_t = sample_pairs(self.np_random, rows.size, self.tips_m,
-                                        self.spec_mdp.target_tol_m)
+        tables = len(self.pool_tips_m)
+        if tables == 1:
+            drawn_s, drawn_t = sample_pairs(self.np_random, rows.size, self.tips_m,
+                                            self.spec_mdp.target_tol_m)
+        else:
+            self.table[rows] = self.np_random.integers(0, tables, size=rows.size)
+            drawn_s = np.empty((rows.size, 2), dtype=np.int64)
+            drawn_t = np.empty((rows.size, 2), dtype=np.int64)
+            for table in np.unique(self.table[rows]):
+                on = self.table[rows] == table
+                drawn_s[on], drawn_t[on] = sample_pairs(self.np_random, int(on.sum()),
+                                                        self.pool_tips_m[table],
+                                                        self.spec_mdp.target_tol_m)
         if source is not None:
             drawn_s = self._check_indices(source, rows.size, "options['source']")
         if target is not None:
@@ -360,7 +399,8 @@ class BR2LatticeVectorEnv(VectorEnv):
             target_m = check_target_m(target_m, "options['target_m']")
             self.target_m[rows] = np.broadcast_to(target_m, (rows.size, 3))
         else:
-            self.target_m[rows] = self.tips_m[drawn_t[:, 0], drawn_t[:, 1]]
+            tables = self.table[rows]
+            self.target_m[rows] = self.pool_tips_m[tables, drawn_t[:, 0], drawn_t[:, 1]]
         self.steps[rows] = 0
         self.done[rows] = False
 
@@ -404,12 +444,15 @@ class BR2LatticeVectorEnv(VectorEnv):
         info = {**self._info(error), **extra}
         return self._obs(), reward.astype(np.float64), terminated, truncated, info
 
+    def _tips(self) -> np.ndarray:
+        return self.pool_tips_m[self.table, self.i_bend, self.i_rot]
+
     def _error(self) -> np.ndarray:
-        return np.linalg.norm(self.tips_m[self.i_bend, self.i_rot] - self.target_m, axis=1)
+        return np.linalg.norm(self._tips() - self.target_m, axis=1)
 
     def _obs(self) -> np.ndarray:
-        return observe(self.tips_m, self.i_bend, self.i_rot, self.target_m, self.lattice,
-                       self.spec_mdp)
+        return observe_at(self._tips(), self.i_bend, self.i_rot, self.target_m, self.lattice,
+                          self.spec_mdp)
 
     def _info(self, error: np.ndarray) -> dict[str, Any]:
         return {"error_m": error, "reached": error <= self.spec_mdp.target_tol_m,

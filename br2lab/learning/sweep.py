@@ -285,6 +285,7 @@ def train_trial(trial: dict) -> dict:
     from br2lab.control.policy import CARD_FILE, load_policy, read_card
     from br2lab.learning.artifact import save_policy, write_card
     from br2lab.learning.dqn import DQNConfig, train
+    from br2lab.learning.family import training_pool
     from br2lab.physics.modelfile import from_dict
     from br2lab.physics.workspace import load_workspaces
 
@@ -292,10 +293,11 @@ def train_trial(trial: dict) -> dict:
     model = from_dict(trial["model"], source=f"trial {trial['trial']}").model
     loads = [float(v) for v in trial["loads"]]
     workspaces = load_workspaces(model, sorted(set(loads) | {0.0}))
-    result = train(config, workspaces[0.0])  # seeds everything, torch threads included
+    pool = training_pool(config, model)
+    result = train(config, pool)  # seeds everything, torch threads included
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp) / trial["trial"]
-        save_policy(directory, result, workspaces[0.0], model)
+        save_policy(directory, result, pool, model)
         policy = load_policy(directory.name, model=model, directory=directory.parent)
         evaluation = run_evaluation(policy, model, {load: workspaces[load] for load in loads},
                                     trial["trajectories"], 0)

@@ -30,3 +30,16 @@ def random_arm(seed: int, arm: Arm) -> Arm:
         draw = float(rng.uniform(low, high))
         values[name] = base[name] * draw if kind == "scale" else draw
     return arm.with_params(values)
+
+
+def random_ranges(arm: Arm) -> dict[str, tuple[float, float]]:
+    """The range of each parameter ``random_arm`` draws around ``arm``, with ``arm``'s own value
+    (a BR² draws 1-4 kPa of play around the model's none): public name -> (low, high), in
+    ``arm.random_spreads`` order. The family a policy trained over random arms is valid for
+    (``br2lab.control.policy.check_family``)."""
+    base = arm.parameters
+    ranges = {}
+    for name, (kind, low, high) in arm.random_spreads.items():
+        ends = (base[name] * low, base[name] * high) if kind == "scale" else (low, high)
+        ranges[name] = (float(min(*ends, base[name])), float(max(*ends, base[name])))
+    return ranges

@@ -494,7 +494,8 @@ class Lab:
                 try:
                     policy = load_policy(name, model=model_file.model,
                                          lattice=Lattice.from_arm(model_file.model.arm),
-                                         force=self.settings.force_policy)
+                                         force=self.settings.force_policy,
+                                         uncertainty=model_file.uncertainty)
                 except (UnknownPolicyError, PolicyMismatchError) as exc:
                     raise PlanError("policy", str(exc)) from exc
                 self._feedback_policies = {key: policy}

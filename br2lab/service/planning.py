@@ -51,7 +51,8 @@ def make_planner(model, policy: str | None, force_policy: bool,
         model = load_model(model, directories=dirs)
     planner = Planner(model.model, default_policy=policy, force_policy=force_policy,
                       model_warnings=tuple(f"model {model.name}: {w}"
-                                           for w in (model.fit or {}).get("warnings", ())))
+                                           for w in (model.fit or {}).get("warnings", ())),
+                      model_uncertainty=model.uncertainty)
     if planner.lattice is None:            # continuous plans only: their starts at 0 g
         planner.sampled(0.0)
         return planner
