@@ -29,6 +29,9 @@ KEYS = {
     "policy": {"quick", "trajectories", "seed", "policies", "exact", "greedy", "paper"},
     "policy_ablation": {"quick", "trajectories", "episodes", "rows"},
     "policy_last_point": {"quick", "trajectories", "policies"},
+    "policy_arms": {"quick", "heldout_arms", "success_0g", "success_18g", "steps_over_optimal",
+                    "per_arm_success_min", "train_seconds", "exact_steps_over_optimal",
+                    "improved_on_arms", "own_arm", "load_average_1min", "targets_met"},
     "rig": {"roundtrip_p50_ms", "roundtrip_p99_ms", "setpoints_per_second", "lost_setpoints",
             "vent_delay_max_s", "vent_trials", "serial_roundtrip_p99_ms",
             "inprocess_roundtrip_p99_ms", "load_average_1min", "targets_met"},
@@ -152,7 +155,17 @@ def _planner(f):
     assert all(a["error_max_mm"] < 1.0 for a in f["arms"]), f   # reachable targets: reached
 
 
-CHECKS = {"rod": _rod, "policy": _policy, "policy_ablation": _ablation,
+def _policy_arms(f):
+    """Correctness with generous bounds: every held-out arm is in the family, the exact planner
+    reaches every target (so it is the optimum's fair comparison), and even a short run of the
+    family preset plans most pairs."""
+    assert f["accepted_arms"] == f["heldout_arms"], f
+    assert f["loads"]["0"]["exact_success_rate"] == 1.0, f
+    assert f["success_0g"] > 0.5 and f["steps_over_optimal"] < 2.0, f
+    assert len(f["own_arm"]) == 1 and f["own_arm"][0]["own"]["0"]["success_rate"] > 0.5, f
+
+
+CHECKS = {"rod": _rod, "policy": _policy, "policy_ablation": _ablation, "policy_arms": _policy_arms,
           "policy_last_point": _last_point, "rig": _rig, "service": _service,
           "estop": _estop, "estop_second_wave": _second_wave, "planner": _planner,
           "faults": _faults}

@@ -67,6 +67,10 @@ def add_commands(subparsers) -> None:
     ev.add_argument("--update-card", action="store_true",
                     help="store the figures in the policy's card.json")
     ev.add_argument("--force", action="store_true", help="load a policy trained on another model")
+    ev.add_argument("--arms", type=cliargs.positive_int, metavar="N",
+                    help="Table I on N held-out random arms around the model (seeds 0 to N-1, "
+                         "never a family policy's training arms), each against its own exact "
+                         "optimum, instead of on the model itself")
     cliargs.add_model_option(ev)
     cliargs.add_cache_option(ev)
     ev.set_defaults(func=cmd_evaluate)
@@ -144,9 +148,52 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    return _evaluate_and_report(args.policy, cliargs.load_model_arg(args).model, args.loads,
+    model_file = cliargs.load_model_arg(args)
+    if args.arms:
+        return _evaluate_arms(args, model_file)
+    return _evaluate_and_report(args.policy, model_file.model, args.loads,
                                 args.trajectories, args.seed, args.json, args.plots,
-                                args.update_card, args.force, args.cache_dir)
+                                args.update_card, args.force, args.cache_dir,
+                                model_file.uncertainty)
+
+
+def _evaluate_arms(args: argparse.Namespace, model_file) -> int:
+    """``br2lab evaluate --arms N``: Table I per held-out arm and over them all."""
+    from br2lab.control.policy import load_policy, policy_at
+    from br2lab.learning.family import evaluate_arms, heldout_arms
+
+    name, policies = policy_at(args.policy) if args.policy else (None, None)
+    policy = load_policy(name, model=model_file.model, force=args.force, directory=policies,
+                         uncertainty=model_file.uncertainty)
+    result = evaluate_arms(policy, model_file.model, heldout_arms(model_file.arm, args.arms),
+                           args.loads, args.trajectories, args.seed, args.cache_dir)
+    print(format_arms(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+def format_arms(result: dict) -> str:
+    """``evaluate_arms``' figures: a line per arm (success and steps over the optimum at each
+    load, the exact planner's steps beside), then over all arms."""
+    keys = list(result["summary"]["loads"])
+    head = "  ".join(f"{k + ' g':>7} succ  steps/opt  exact" for k in keys)
+    lines = [f"Table I of {result['policy']} on {len(result['arms'])} held-out arms, "
+             f"{result['trajectories']} trajectories per arm and load, seed {result['seed']}; "
+             "success = plan error <= 1.5 cm; steps over that arm's exact optimum",
+             f"{'arm':>5} {'accepted':>8}  {head}"]
+    for row in result["arms"]:
+        cells = "  ".join(f"{'':>7} {_pct(r['success_rate'])} {r['steps_ratio']:9.3f} "
+                          f"{r['exact']['steps_ratio']:6.3f}" for r in row["loads"].values())
+        lines.append(f"{row['seed']:>5} {'yes' if row['accepted'] else 'no':>8}  {cells}")
+    summary = result["summary"]
+    cells = "  ".join(f"{'':>7} {_pct(v['success_rate'])} {v['steps_over_optimal']:9.3f} "
+                      f"{v['exact_steps_over_optimal']:6.3f}" for v in summary["loads"].values())
+    lines.append(f"{'all':>5} {summary['accepted']:>8}  {cells}")
+    lines.append(f"worst arm: {_pct(summary['per_arm_success_min'])}")
+    return "\n".join(lines)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -216,13 +263,14 @@ def run_evaluation(policy, model, workspaces: dict, n: int, seed: int) -> dict:
 
 
 def _evaluate_and_report(name, model, loads, n, seed, json_path, plots, update_card, force,
-                         cache_dir) -> int:
+                         cache_dir, uncertainty=None) -> int:
     from br2lab.control.policy import load_policy, policy_at, read_card
     from br2lab.learning.artifact import write_card
     from br2lab.physics.workspace import load_workspaces
 
     name, policies = policy_at(name)          # --policy NAME, or a policy's folder
-    policy = load_policy(name, model=model, force=force, directory=policies)
+    policy = load_policy(name, model=model, force=force, directory=policies,
+                         uncertainty=uncertainty)
     workspaces = load_workspaces(model, sorted(set(loads) | {0.0}), policy.lattice,
                                  cache_dir=cache_dir)
     evaluation = run_evaluation(policy, model, {k: workspaces[k] for k in sorted(set(loads))},

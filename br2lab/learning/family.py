@@ -1,5 +1,6 @@
 """Training over a family of arms: the pool of tip tables a ``family`` run draws its episodes
-from, what its card says the policy is valid for, and the held-out arms it is evaluated on.
+from, what its card says the policy is valid for, and its evaluation on held-out arms (Table I
+per arm against that arm's exact optimum, ``br2lab evaluate --arms N``).
 
 A real arm differs from its model the way ``br2lab.physics.arms.random_arm`` draws it, so a
 policy trained over such arms plans on a calibrated arm without retraining. Every pool entry is
@@ -24,15 +25,18 @@ Training arms are drawn with seeds from ``TRAIN_SEED_BASE`` up, disjoint from th
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from br2lab.control.policy import PolicyMismatchError, check_family
 from br2lab.learning.dqn import DQNConfig
+from br2lab.learning.evaluation import load_key, table_one
 from br2lab.physics.arm import Arm
 from br2lab.physics.arms import random_arm, random_ranges
 from br2lab.physics.model import RodModel
-from br2lab.physics.workspace import Workspace, load_workspace
+from br2lab.physics.workspace import Workspace, load_workspace, load_workspaces
 
 TRAIN_SEED_BASE = 1 << 31
 """The first training arm's seed; run seed s draws arms TRAIN_SEED_BASE + s * 4096 + i."""
@@ -82,3 +86,55 @@ def heldout_arms(arm: Arm, count: int, first: int = 0) -> list[tuple[int, Arm]]:
     """(seed, arm) of ``count`` held-out random arms, seeds ``first`` on (never a training
     arm's)."""
     return [(s, random_arm(s, arm)) for s in range(first, first + count)]
+
+
+def accepts(policy, model: RodModel, uncertainty: Mapping[str, float] | None = None) -> bool:
+    """Whether ``policy`` would be loaded for ``model`` unforced (its family holds the model, or
+    it was trained on the model itself)."""
+    if "family" not in policy.card:
+        return policy.card.get("model_hash") == model.hash()
+    try:
+        check_family(policy.card, model, uncertainty)
+    except PolicyMismatchError:
+        return False
+    return True
+
+
+def evaluate_arms(policy, model: RodModel, arms: Sequence[tuple[int | None, Arm]],
+                  loads_g: Sequence[float], n: int, seed: int = 0,
+                  cache_dir: str | Path | None = None) -> dict:
+    """Table I of ``policy`` on every arm at every load, each against that arm's own exact
+    optimum and beside the exact planner on the same seeded pairs; and the figures over all
+    arms (``summarise_arms``). ``arms``: (seed or None, arm), e.g. ``heldout_arms``."""
+    rows = []
+    for arm_seed, arm in arms:
+        on_arm = arm_model(model, arm)
+        workspaces = load_workspaces(on_arm, sorted(set(loads_g)), policy.lattice,
+                                     cache_dir=cache_dir)
+        rows.append({"seed": arm_seed, "model_hash": on_arm.hash(),
+                     "accepted": accepts(policy, on_arm),
+                     "loads": {load_key(g): table_one(policy, ws, n, seed, baselines=True)
+                               for g, ws in workspaces.items()}})
+    return {"policy": policy.name, "trajectories": n, "seed": seed, "arms": rows,
+            "summary": summarise_arms(rows)}
+
+
+def summarise_arms(rows: list[dict]) -> dict:
+    """Per load over all arms: the success rate and the steps over the optimum (pooled over
+    every arm's pairs), the exact planner's steps over the optimum, and the worst arm's success;
+    ``per_arm_success_min`` is the worst arm at any load."""
+    loads = {}
+    for key in rows[0]["loads"]:
+        table = [row["loads"][key] for row in rows]
+        pairs = sum(r["n"] for r in table)
+        optimal = sum(r["mean_optimal_steps"] * r["n"] for r in table)
+        loads[key] = {
+            "success_rate": sum(r["le_1_5cm"] for r in table) / pairs,
+            "steps_over_optimal": sum(r["mean_steps"] * r["n"] for r in table) / optimal,
+            "exact_steps_over_optimal": sum(r["exact"]["mean_steps"] * r["n"]
+                                            for r in table) / optimal,
+            "exact_success_rate": sum(r["exact"]["le_1_5cm"] for r in table) / pairs,
+            "per_arm_success_min": min(r["success_rate"] for r in table)}
+    return {"arms": len(rows), "accepted": sum(row["accepted"] for row in rows),
+            "loads": loads,
+            "per_arm_success_min": min(v["per_arm_success_min"] for v in loads.values())}
