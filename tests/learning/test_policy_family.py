@@ -140,3 +140,37 @@ def test_the_planner_accepts_refuses_and_keeps_to_the_load_range(family_dir, mon
         Planner(arm_model(NOMINAL, near)).plan(targets, 0.0, policy="fam")
     Planner(arm_model(NOMINAL, near), model_uncertainty={"kappa_max_per_m": 0.05}).plan(
         targets, 0.0, policy="fam")
+
+
+def test_training_over_a_family_is_reproducible_from_its_seed():
+    pool = training_pool(TINY, NOMINAL)
+    first, again = train(TINY, pool), train(TINY, training_pool(TINY, NOMINAL))
+    for a, b in zip(first.q_network.state_dict().values(), again.q_network.state_dict().values()):
+        assert (a == b).all()
+    other = train(TINY.replace(seed=1), training_pool(TINY.replace(seed=1), NOMINAL))
+    assert any((a != b).any() for a, b in zip(first.q_network.state_dict().values(),
+                                              other.q_network.state_dict().values()))
+
+
+def test_evaluate_over_held_out_arms_gives_table_one_per_arm(family_dir, tmp_path, capsys):
+    from br2lab.cli import main
+
+    out = tmp_path / "arms.json"
+    assert main(["evaluate", "--policy", str(family_dir / "fam"), "--arms", "2", "--loads",
+                 "0,18", "--trajectories", "60", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "on 2 held-out arms" in printed and "worst arm" in printed
+    result = json.loads(out.read_text())
+    assert [row["seed"] for row in result["arms"]] == [0, 1]
+    assert all(row["accepted"] for row in result["arms"])
+    assert result["arms"][0]["model_hash"] != result["arms"][1]["model_hash"]
+    for row in result["arms"]:
+        for key in ("0", "18"):
+            table = row["loads"][key]
+            assert table["n"] == 60 and table["exact"]["success_rate"] == 1.0
+            assert table["mean_optimal_steps"] > 0
+    summary = result["summary"]
+    assert summary["per_arm_success_min"] == min(
+        row["loads"][k]["success_rate"] for row in result["arms"] for k in ("0", "18"))
+    assert summary["loads"]["0"]["success_rate"] == pytest.approx(
+        sum(row["loads"]["0"]["le_1_5cm"] for row in result["arms"]) / 120)
