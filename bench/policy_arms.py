@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from br2lab.control.policy import load_policy  # noqa: E402
+from br2lab.control.policy import UnknownPolicyError, load_policy, read_card  # noqa: E402
 from br2lab.learning.artifact import save_policy  # noqa: E402
 from br2lab.learning.dqn import PRESETS, train  # noqa: E402
 from br2lab.learning.family import (  # noqa: E402
@@ -53,6 +53,18 @@ def _trained(config, model, directory: Path, name: str):
     result = train(config, pool)
     save_policy(directory / name, result, pool, model)
     return load_policy(name, model=model, directory=directory), result.seconds, result.cpu_seconds
+
+
+def _same_as_shipped(policy) -> bool | None:
+    """Whether a full run of the preset gave the shipped ``family`` weights bit for bit (None
+    when the run was not the shipped one's: quick, or other episodes)."""
+    try:
+        _, shipped = read_card("family")
+    except UnknownPolicyError:
+        return None
+    if shipped["config"] != policy.card["config"]:
+        return None
+    return shipped["weights_sha256"] == policy.card["weights_sha256"]
 
 
 def main() -> int:
@@ -83,6 +95,8 @@ def main() -> int:
         family, train_s, train_cpu_s = _trained(config, model, directory, "family")
         print(f"family: {config.arms} arms, {config.episodes} episodes, trained in {train_s:.1f} s "
               f"wall, {train_cpu_s:.1f} s CPU (load average {before} to {_loadavg()})", flush=True)
+        same = _same_as_shipped(family)
+        print(f"same weights as the shipped family policy: {same}", flush=True)
         start = time.perf_counter()
         result = evaluate_arms(family, model, arms, LOADS_G, args.trajectories)
         eval_s = time.perf_counter() - start
@@ -111,6 +125,7 @@ def main() -> int:
         "accepted_arms": summary["accepted"],
         "exact_steps_over_optimal": max(v["exact_steps_over_optimal"] for v in loads.values()),
         "train_seconds": round(train_s, 1), "train_cpu_seconds": round(train_cpu_s, 1),
+        "same_weights_as_shipped": same,
         "eval_seconds": round(eval_s, 1), "loads": loads,
         "improved_on_arms": improved["summary"]["loads"], "own_arm": own_rows,
         "load_average_1min": _loadavg()}

@@ -96,6 +96,20 @@ def test_a_policy_trained_on_another_model_is_refused_naming_both(sim, fitted):
     assert card["hash"] in detail["msg"] and "exact" in detail["msg"] and "train" in detail["msg"]
 
 
+def test_the_family_policy_plans_on_the_fitted_model_at_once(sim, fitted):
+    """The fitted arm is one of the shipped family policy's (with the fit's sd's): a Q-network
+    plan on it without retraining, refused only at a load the family was not trained over."""
+    _, card = fitted
+    body = {"waypoints": PAPER_WAYPOINTS[:2], "model": "arm5", "policy": "family"}
+    plan = post(sim, "/plan", body, status=200)
+    assert plan["method"] == "policy" and plan["policy"] == "family"
+    assert plan["model_hash"] == card["hash"]
+    reply = sim.post("/plan", json=body | {"load_g": 30})
+    assert reply.status_code == 422, reply.text
+    detail = reply.json()["detail"][0]
+    assert detail["loc"] == ["body", "load_g"] and "0 to 20 g" in detail["msg"]
+
+
 def test_bad_fits_are_refused_naming_the_field_and_nothing_is_kept(sim, fitted):
     run_id, _ = fitted
     few = post(sim, "/runs", {"waypoints": PAPER_WAYPOINTS[:1], "load_g": 0, "method": "exact"})
