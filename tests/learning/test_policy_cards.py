@@ -101,7 +101,7 @@ def test_shipped_policies_load_and_carry_their_figures():
             == cards["paper"]["mdp"].get("delta_unit_m", 1.0))
 
 
-@pytest.mark.parametrize("name", ["improved", "paper"])
+@pytest.mark.parametrize("name", ["improved", "paper", "family"])
 def test_small_batch_numpy_forward_picks_the_networks_actions(name):
     import torch
 

@@ -174,3 +174,17 @@ def test_evaluate_over_held_out_arms_gives_table_one_per_arm(family_dir, tmp_pat
         row["loads"][k]["success_rate"] for row in result["arms"] for k in ("0", "18"))
     assert summary["loads"]["0"]["success_rate"] == pytest.approx(
         sum(row["loads"]["0"]["le_1_5cm"] for row in result["arms"]) / 120)
+
+
+def test_a_family_run_resumes_exactly_with_every_rows_arm(tmp_path):
+    config = TINY.replace(episodes=80, checkpoint_every=30, target_update_every=20)
+    pool = training_pool(config, NOMINAL)
+    straight = train(config, pool)
+    checkpoint = tmp_path / "run.pt"
+    first = train(config, pool, checkpoint=checkpoint, stop_after_episodes=40)
+    assert first.stopped_early
+    resumed = train(config, pool, checkpoint=checkpoint, resume=checkpoint)
+    for a, b in zip(straight.q_network.state_dict().values(),
+                    resumed.q_network.state_dict().values()):
+        assert (a == b).all()
+    assert (straight.env_steps, straight.updates) == (resumed.env_steps, resumed.updates)
