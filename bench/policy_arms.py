@@ -62,7 +62,10 @@ def _same_as_shipped(policy) -> bool | None:
         _, shipped = read_card("family")
     except UnknownPolicyError:
         return None
-    if shipped["config"] != policy.card["config"]:
+    def recipe(config: dict) -> dict:          # checkpoints change nothing of the run
+        return {k: v for k, v in config.items() if k != "checkpoint_every"}
+
+    if recipe(shipped["config"]) != recipe(policy.card["config"]):
         return None
     return shipped["weights_sha256"] == policy.card["weights_sha256"]
 

@@ -188,3 +188,30 @@ def test_a_family_run_resumes_exactly_with_every_rows_arm(tmp_path):
                     resumed.q_network.state_dict().values()):
         assert (a == b).all()
     assert (straight.env_steps, straight.updates) == (resumed.env_steps, resumed.updates)
+
+
+def test_evaluate_on_a_fitted_model_file_takes_its_sds(family_dir, tmp_path, capsys):
+    """A model file of an arm just outside the family: refused (exit 2, the parameter named)
+    with a small sd, evaluated when its sd covers the miss."""
+    import dataclasses
+
+    from br2lab.cli import main
+    from br2lab.physics.modelfile import save_model
+
+    high = random_ranges(BR2)["kappa_max_per_m"][1]
+    arm = random_arm(4, BR2).with_params({"kappa_max_per_m": high + 0.1})
+    base = load_model()
+    for name, sd, code in (("sure", 0.01, 2), ("loose", 0.1, 0)):
+        path = tmp_path / f"{name}.json"
+        save_model(dataclasses.replace(base, name=name, arm=arm,
+                                       uncertainty={"kappa_max_per_m": sd}), path)
+        argv = ["evaluate", "--policy", str(family_dir / "fam"), "--model", str(path),
+                "--loads", "0", "--trajectories", "40"]
+        if code:
+            with pytest.raises(SystemExit) as info:
+                main(argv)
+            assert info.value.code == 2
+            assert "kappa_max_per_m = 8.955 ± 0.01 1/m is 0.1 1/m above" in capsys.readouterr().err
+        else:
+            assert main(argv) == 0
+            assert "Table I: fam" in capsys.readouterr().out
