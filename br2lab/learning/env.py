@@ -239,13 +239,9 @@ class BR2LatticeEnv(gym.Env[np.ndarray, np.int64]):
                  render_mode: str | None = None):
         if render_mode is not None:
             raise ValueError(f"render_mode: this environment does not render, got {render_mode!r}")
-        pool = _check_pool(workspace)
-        self.workspace = pool[0]
+        self.workspace = _check_workspace(workspace)
         self.lattice = self.workspace.lattice
         self.tips_m = self.workspace.tips_m[0]
-        self.pool_tips_m = np.stack([ws.tips_m[0] for ws in pool])
-        """(tables, *lattice.shape, 3): each table's (bend, rot1) sheet."""
-        self.table = np.zeros(self.num_envs, dtype=np.int64)
         self.spec_mdp = spec or MDPSpec()
         self.action_space = spaces.Discrete(N_ACTIONS)
         self.observation_space = _observation_space(self.spec_mdp)
