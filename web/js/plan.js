@@ -221,8 +221,11 @@ async function loadPolicies() {
     const o = document.createElement("option");
     o.value = card.name;
     o.textContent = card.name + (card.default ? " (default)" : "");
-    o.title = [["preset", card.preset], ["seed", card.seed], ["trained at", card.trained_load_g !== undefined ? `${card.trained_load_g} g` : undefined],
-      ["model", card.model_hash], ["lattice", card.lattice_hash]].filter(([, v]) => v !== undefined && v !== null)
+    // a family policy (issue 23) has no one load or model: it names its arms and loads instead
+    const family = card.family && card.family.arm && Array.isArray(card.family.load_g)
+      ? `${card.family.arm.name} arms, ${card.family.load_g[0]}–${card.family.load_g[1]} g` : undefined;
+    o.title = [["preset", card.preset], ["seed", card.seed], ["trained at", card.trained_load_g != null ? `${card.trained_load_g} g` : undefined],
+      ["valid for", family], ["model", family ? undefined : card.model_hash], ["lattice", card.lattice_hash]].filter(([, v]) => v !== undefined && v !== null)
       .map(([k, v]) => `${k}: ${v}`).join(" · ");
     o.selected = Boolean(card.default);
     select.appendChild(o);
