@@ -215,3 +215,18 @@ def test_evaluate_on_a_fitted_model_file_takes_its_sds(family_dir, tmp_path, cap
         else:
             assert main(argv) == 0
             assert "Table I: fam" in capsys.readouterr().out
+
+
+def test_a_sweep_trial_of_the_family_preset_trains_over_the_family():
+    """What a Ray task of ``br2lab sweep --preset family`` runs (``train_trial``), cut to 64
+    episodes: its card names the family, and it is the run ``train`` makes on the pool."""
+    from br2lab.learning.sweep import parse_sweep, train_trial, trials
+
+    sweep = parse_sweep({"presets": ["family"], "seeds": [0], "episodes": 64, "loads": [0],
+                         "trajectories": 20})
+    result = train_trial(trials(sweep)[0])
+    card = json.loads(result["files"]["card.json"])
+    assert card["family"]["arm"]["name"] == "br2" and card["family"]["arms"] == 64
+    config = PRESETS["family"].replace(episodes=64)
+    direct = train(config, training_pool(config, NOMINAL))
+    assert (result["episodes"], result["env_steps"]) == (direct.episodes, direct.env_steps)
