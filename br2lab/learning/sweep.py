@@ -296,7 +296,8 @@ def train_trial(trial: dict) -> dict:
     pool = training_pool(config, model)
     result = train(config, pool)  # seeds everything, torch threads included
     with tempfile.TemporaryDirectory() as tmp:
-        directory = Path(tmp) / trial["trial"]
+        # a trial's name has '+variant' and '@model', which a policy's name may not have
+        directory = Path(tmp) / re.sub(r"[^A-Za-z0-9_.-]", "_", trial["trial"])
         save_policy(directory, result, pool, model)
         policy = load_policy(directory.name, model=model, directory=directory.parent)
         evaluation = run_evaluation(policy, model, {load: workspaces[load] for load in loads},

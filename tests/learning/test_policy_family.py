@@ -230,3 +230,17 @@ def test_a_sweep_trial_of_the_family_preset_trains_over_the_family():
     config = PRESETS["family"].replace(episodes=64)
     direct = train(config, training_pool(config, NOMINAL))
     assert (result["episodes"], result["env_steps"]) == (direct.episodes, direct.env_steps)
+
+
+def test_a_sweep_trial_of_a_variant_loads_its_policy():
+    """A variant's trial is named ``family+tiny-s0``, not a policy's name: its policy is
+    still saved, loaded and evaluated."""
+    from br2lab.learning.sweep import parse_sweep, train_trial, trials
+
+    overrides = {"arms": 3, "num_envs": 4, "learning_starts": 32, "batch_size": 32,
+                 "buffer_size": 1000, "max_episode_steps": 20}
+    sweep = parse_sweep({"presets": ["family"], "seeds": [0], "episodes": 40, "loads": [0],
+                         "trajectories": 20, "variants": {"tiny": overrides}})
+    result = train_trial(trials(sweep)[0])
+    assert result["trial"] == "family+tiny-s0" and result["loads"]["0"]["success_rate"] >= 0
+    assert json.loads(result["files"]["card.json"])["family"]["arms"] == 3
