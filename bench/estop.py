@@ -1,8 +1,8 @@
 """E-stop benchmark: from ``POST /estop`` to the bridge's own record of the vent, on an idle
 service, under planning clients, and with thousands of idle connections held open.
 
-    python bench/estop.py [--trials 40] [--clients 60] [--idle-connections 5000] [--quick]
-                          [--json]
+    python bench/estop.py [--trials 40] [--clients 60] [--idle-connections 5000] [--no-curve]
+                          [--quick] [--json]
 
 A real ``br2lab serve`` (``ServiceProcess``) drives a sim bridge in a process of its own
 (``BridgeProcess``, ZeroMQ on loopback) that logs every DAC write with its CLOCK_MONOTONIC time,
@@ -15,11 +15,13 @@ Phases: idle; ``--clients`` clients (in ``--client-processes`` processes of thei
 process's GIL is not theirs) posting ``POST /plan`` back to back, retrying at once when refused
 (hostile, not polite); ``--export-clients`` downloading the export of a run of
 ``--export-waypoints`` waypoints back to back; ``--idle-connections`` sockets held open, half of
-them silent, half with a request line sent and nothing more (slowloris). With ``--json`` the
-last line is one JSON object with ``estop_p99_ms_idle``, ``estop_p99_ms_loaded``,
-``estop_ok_under_idle_connections`` and the rest. Targets (issues 9 and 18): p99 <= 20 ms idle,
-with the planning clients, with the export clients, and with the idle connections held (closed
-ones are opened again before each trial, as an attacker would). ``--quick`` (what CI runs: every
+them silent, half with a request line sent and nothing more (slowloris); then the idle phase
+again on a bridge that takes only CURVE-authenticated hosts (``--no-curve`` skips it). With
+``--json`` the last line is one JSON object with ``estop_p99_ms_idle``, ``estop_p99_ms_loaded``,
+``estop_ok_under_idle_connections``, ``estop_p99_ms_curve`` and the rest. Targets (issues 9, 18
+and 21): p99 <= 20 ms idle, with the planning clients, with the export clients, with the idle
+connections held (closed ones are opened again before each trial, as an attacker would), and
+over CURVE. ``--quick`` (what CI runs: every
 phase, the same code, in seconds) takes 5 trials a phase, 12 planning clients, 2 export clients
 of a 30-waypoint run and 500 idle connections; its figures say the benchmark works, not what the
 service does.
@@ -38,6 +40,7 @@ import multiprocessing
 import os
 import resource
 import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -283,6 +286,34 @@ def top_up(port: int, socks: list[socket.socket]) -> int:
     return len(fresh)
 
 
+def curve_trials(tmp: Path, args) -> dict:
+    """The idle phase again over a CURVE link: a bridge allowing only the service's key, the
+    service pinning the bridge's (keys by ``br2bridge keys``), its e-stop line authenticated."""
+    keys = tmp / "keys"
+    public = {}
+    for name in ("bridge", "host"):
+        made = subprocess.run([sys.executable, "-m", "br2bridge", "keys", str(keys), "--name",
+                               name], capture_output=True, text=True, check=True)
+        public[name] = made.stdout.strip()
+    log_path = tmp / "bridge-curve.jsonl"
+    with BridgeProcess(zmq="tcp://127.0.0.1:*", log=log_path,
+                       extra=["--curve-key", str(keys / "bridge.key_secret"),
+                              "--curve-allow", public["host"]]) as bridge:
+        rig = tmp / "bench-curve.toml"
+        rig.write_text(f'name = "bench-curve"\n[transport]\nkind = "zmq"\nendpoint = '
+                       f'"{bridge.endpoint}"\n[transport.curve]\nbridge_key = '
+                       f'"{public["bridge"]}"\nhost_key_file = "keys/host.key_secret"\n'
+                       '[digitizer]\nkind = "none"\n')
+        with ServiceProcess(tmp / "data-curve", rig=rig, token=TOKEN,
+                            extra_args=tuple(args.serve_arg)) as server:
+            log = BridgeLog(log_path)
+            estop_trials(server.port, log, 3, args.timeout, "curve warm-up")
+            curve = estop_trials(server.port, log, args.trials, args.timeout, "curve")
+    print(f"CURVE link: request to vented p50 {curve['p50_ms']} ms, p99 {curve['p99_ms']} ms, "
+          f"max {curve['max_ms']} ms; {len(curve['failures'])} failed", flush=True)
+    return curve
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=40, help="e-stops per phase")
@@ -298,6 +329,8 @@ def main() -> int:
                         help="the service's RLIMIT_NOFILE (e.g. 1024, a common default)")
     parser.add_argument("--serve-arg", action="append", default=[],
                         help="extra argument for br2lab serve (repeatable)")
+    parser.add_argument("--no-curve", dest="curve", action="store_false",
+                        help="skip the phase over a CURVE-authenticated link")
     parser.add_argument("--quick", action="store_true",
                         help="every phase, small: 5 trials, 12 + 2 clients, 500 connections")
     parser.add_argument("--json", action="store_true", help="last line: one JSON object")
@@ -357,6 +390,8 @@ def main() -> int:
                       f"{crowded['max_ms']} ms; {len(crowded['failures'])} failed "
                       f"{crowded['failures'][:3]}", flush=True)
 
+        curve = curve_trials(tmp, args) if args.curve else None
+
     figures.update({
         "estop_p50_ms_idle": idle["p50_ms"], "estop_p99_ms_idle": idle["p99_ms"],
         "estop_max_ms_idle": idle["max_ms"],
@@ -370,6 +405,8 @@ def main() -> int:
         "estop_p50_ms_idle_connections": crowded["p50_ms"],
         "estop_p99_ms_idle_connections": crowded["p99_ms"],
         "estop_ok_under_idle_connections": not crowded["failures"],
+        **({"estop_p99_ms_curve": curve["p99_ms"], "estop_max_ms_curve": curve["max_ms"],
+            "estop_failures_curve": len(curve["failures"])} if curve else {}),
         "idle_connections_held": [held_before, held_after],
         "idle_connections_reopened": sum(reopened),
         "trials": args.trials,
@@ -378,6 +415,8 @@ def main() -> int:
     met = {"idle_p99_le_20ms": idle["p99_ms"] <= 20, "loaded_p99_le_20ms":
            loaded["p99_ms"] <= 20, "idle_connections_p99_le_20ms": crowded["p99_ms"] <= 20
            and not crowded["failures"]}
+    if curve:
+        met["curve_p99_le_20ms"] = curve["p99_ms"] <= 20 and not curve["failures"]
     if exports:
         met["exports_p99_le_20ms"] = exports["p99_ms"] <= 20 and not exports["failures"]
     figures["targets_met"] = met

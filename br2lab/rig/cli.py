@@ -49,14 +49,16 @@ def cmd_rig_check(args: argparse.Namespace) -> int:
     rig = load_rig(args.rigfile)  # RigFileError (a ValueError): exit 2 via br2lab.cli.main
     model = load_model_arg(args).model   # the simulated digitizer's arm
     rig.check_arm(model.arm)             # the rig drives that arm's channels: exit 2 if not
+    curve = rig.transport.curve
     report: dict = {"rig": rig.name, "source": rig.source, "transport": rig.transport.kind,
-                    "ok": False}
+                    "curve": curve is not None, "ok": False}
 
     def say(text: str) -> None:
         if not args.json:
             print(text, flush=True)
 
-    say(f"rig {rig.name} ({rig.source}), transport {rig.transport.kind}")
+    say(f"rig {rig.name} ({rig.source}), transport {rig.transport.kind}"
+        + (f", CURVE to bridge key {curve.bridge_key[:8]}..." if curve else ""))
     regulator = rig.make_regulator()
     try:
         info = regulator.connect()

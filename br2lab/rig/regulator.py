@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from br2bridge import protocol as wire
+from br2bridge.curve import ClientKeys, handshake_events, handshake_failure
 from br2lab.rig.rigfile import SimSpec, TransportSpec
 from br2lab.rig.safety import ChannelLimits, LimitError
 
@@ -217,24 +218,42 @@ class _Link(Protocol):
 class _ZmqLink:
     """DEALER with Lazy Pirate: poll, and on timeout close (LINGER 0), reopen and resend."""
 
-    def __init__(self, endpoint: str, request_timeout_s: float, retries: int, context=None):
+    def __init__(self, endpoint: str, request_timeout_s: float, retries: int, context=None,
+                 curve=None):
         import zmq
         self.zmq = zmq
         self.endpoint = endpoint
         self.request_timeout_s = request_timeout_s
         self.retries = retries
         self.ctx = context or zmq.Context.instance()
+        self.curve = curve
         self.sock = None
+        self._monitors = {}
 
     def _new_socket(self):
+        """A DEALER to the bridge (a CURVE client with ``curve``), and a monitor of its failed
+        handshakes, so a refused key is told apart from a bridge that does not answer."""
         zmq = self.zmq
         sock = self.ctx.socket(zmq.DEALER)
         sock.setsockopt(zmq.LINGER, 0)
         sock.setsockopt(zmq.RECONNECT_IVL, 50)
         sock.setsockopt(zmq.RECONNECT_IVL_MAX, 500)
         sock.setsockopt(zmq.SNDHWM, 100)
+        if self.curve is not None:
+            self.curve.secure(sock)
+        self._monitors[sock] = sock.get_monitor_socket(handshake_events())
         sock.connect(self.endpoint)
         return sock
+
+    def _close_socket(self, sock) -> str | None:
+        """Close ``sock``; what its handshakes said, if one failed."""
+        monitor = self._monitors.pop(sock, None)
+        failure = handshake_failure(monitor) if monitor is not None else None
+        if monitor is not None:
+            sock.disable_monitor()
+            monitor.close(0)
+        sock.close(0)
+        return failure
 
     def open(self) -> None:
         if self.sock is None:
@@ -242,7 +261,7 @@ class _ZmqLink:
 
     def close(self) -> None:
         if self.sock is not None:
-            self.sock.close(0)
+            self._close_socket(self.sock)
             self.sock = None
 
     def exchange(self, request: dict) -> dict:
@@ -259,6 +278,7 @@ class _ZmqLink:
     def _exchange(self, request: dict, holder) -> dict:
         zmq = self.zmq
         data = wire.encode_json(request)
+        failure = None
         for _attempt in range(self.retries + 1):
             if holder.sock is None:
                 holder.sock = self._new_socket()
@@ -285,12 +305,13 @@ class _ZmqLink:
                 if _answers(reply, request):
                     return reply
                 # a late reply to an earlier request: drop it
-            holder.sock.close(0)
+            failure = self._close_socket(holder.sock) or failure
             holder.sock = None
         total = self.request_timeout_s * (self.retries + 1)
+        why = f": {failure}" if failure else ""
         raise BridgeLostError(f"bridge at {self.endpoint} did not answer within {total:.2f} s "
                               f"({self.retries + 1} attempts of {self.request_timeout_s:g} s, "
-                              f"op {request.get('op')})")
+                              f"op {request.get('op')}){why}")
 
 
 def _answers(reply: dict, request: dict) -> bool:
@@ -302,11 +323,12 @@ def _answers(reply: dict, request: dict) -> bool:
 
 class _SocketHolder:
     def __init__(self, link: _ZmqLink):
+        self.link = link
         self.sock = None
 
     def close(self) -> None:
         if self.sock is not None:
-            self.sock.close(0)
+            self.link._close_socket(self.sock)
             self.sock = None
 
 
@@ -720,15 +742,18 @@ def _refusal(op, reply: dict) -> BridgeError:
 # -- the three regulators ---------------------------------------------------------------------
 
 class ZmqRegulator(BridgeClient):
-    """The bridge over ZeroMQ (``tcp://host:5555``), Lazy Pirate on a DEALER socket."""
+    """The bridge over ZeroMQ (``tcp://host:5555``), Lazy Pirate on a DEALER socket; with
+    ``curve`` (``br2bridge.curve.ClientKeys``) an authenticated, encrypted CURVE link."""
 
     def __init__(self, endpoint: str, *, limits: ChannelLimits | None = None,
                  request_timeout_s: float = _LINK.request_timeout_s, retries: int = _LINK.retries,
                  heartbeat_interval_s: float = _LINK.heartbeat_interval_s,
                  ttl_s: float = _LINK.ttl_s,
-                 expected_cal_id: str | None = None, context=None):
+                 expected_cal_id: str | None = None, context=None,
+                 curve: ClientKeys | None = None):
         _check_link_params(request_timeout_s, retries)
-        super().__init__(_ZmqLink(endpoint, request_timeout_s, retries, context), limits=limits,
+        super().__init__(_ZmqLink(endpoint, request_timeout_s, retries, context, curve),
+                         limits=limits,
                          heartbeat_interval_s=heartbeat_interval_s, ttl_s=ttl_s,
                          expected_cal_id=expected_cal_id)
 

@@ -29,6 +29,7 @@ from pydantic import (
     model_validator,
 )
 
+from br2bridge.curve import ClientKeys, CurveError, check_public_key, load_key_pair
 from br2lab.resources import RIGS_DIR, FileRefused, read_regular_file
 from br2lab.rig.registration import RigidTransform
 from br2lab.rig.safety import ChannelLimits
@@ -135,6 +136,43 @@ def _default_channels() -> tuple[ChannelSpec, ...]:
     return tuple(ChannelSpec(name=n, limit_kpa=MAX_KPA[n]) for n in ACTUATORS)
 
 
+class CurveSpec(_Table):
+    """ZeroMQ CURVE on the link (``[transport.curve]``): the bridge's public key pinned, the
+    host's own key pair; both made by ``br2bridge keys`` (hardware/PROTOCOL.md section 11)."""
+
+    bridge_key: str
+    """the bridge's public key, 40 Z85 characters (what ``br2bridge keys --name bridge`` printed)"""
+    host_key_file: str
+    """the host's ``.key_secret`` (relative to the rig file), mode 0600"""
+
+    @field_validator("bridge_key")
+    @classmethod
+    def _z85(cls, key: str) -> str:
+        try:
+            check_public_key(key, "bridge_key")
+        except CurveError as exc:
+            raise ValueError(str(exc).removeprefix("bridge_key ")) from None
+        return key
+
+    @field_validator("host_key_file")
+    @classmethod
+    def _key_pair(cls, name: str, info: ValidationInfo) -> str:
+        path = Path(name)
+        base_dir = (info.context or {}).get("base_dir")
+        if not path.is_absolute() and base_dir is not None:
+            path = Path(base_dir) / path
+        try:
+            load_key_pair(str(path), "host_key_file")
+        except CurveError as exc:
+            raise ValueError(str(exc).removeprefix("host_key_file ")) from None
+        return str(path)
+
+    def keys(self) -> ClientKeys:
+        """The keys the host's sockets use (read from the key file now)."""
+        public, secret = load_key_pair(self.host_key_file, "transport.curve.host_key_file")
+        return ClientKeys(self.bridge_key.encode("ascii"), public, secret)
+
+
 class TransportSpec(_Table):
     """How the host reaches the bridge, and its timing rules (Lazy Pirate, heartbeat, TTL)."""
 
@@ -149,6 +187,19 @@ class TransportSpec(_Table):
     heartbeat_interval_s: Seconds = Field(0.2, ge=0.01, le=0.25)
     ttl_s: Seconds = Field(0.5, ge=0.001, le=60)
     expected_cal_id: str | None = Field(None, min_length=1)
+    curve: CurveSpec | None = None
+    """zmq: CURVE keys; without them the link is open to whoever reaches the port"""
+
+    @field_validator("curve")
+    @classmethod
+    def _curve_for_zmq(cls, curve: CurveSpec | None, info: ValidationInfo) -> CurveSpec | None:
+        if curve is not None and info.data.get("kind") != "zmq":
+            raise ValueError("applies to transport.kind = \"zmq\" only (a serial link is a "
+                             "cable; the sim rig has no link)")
+        return curve
+
+    def curve_keys(self) -> ClientKeys | None:
+        return self.curve.keys() if self.curve is not None else None
 
     @field_validator("endpoint")
     @classmethod
@@ -490,7 +541,7 @@ class RigConfig(_Table):
                 **common)
         if t.kind == "zmq":
             return ZmqRegulator(t.endpoint, request_timeout_s=t.request_timeout_s,
-                                retries=t.retries, **common)
+                                retries=t.retries, curve=t.curve_keys(), **common)
         return SerialRegulator(t.port, baud=t.baud, request_timeout_s=t.request_timeout_s,
                                retries=t.retries, **common)
 

@@ -169,7 +169,7 @@ class EStopLine:
     waiting: ``ZMQ_IMMEDIATE`` queues it only on a live connection (never for a bridge that
     comes back later), and the replies are dropped (the driver's own e-stop confirms)."""
 
-    def __init__(self, endpoint: str):
+    def __init__(self, endpoint: str, curve=None):
         import zmq
 
         self.zmq = zmq
@@ -178,13 +178,17 @@ class EStopLine:
                               (zmq.RCVHWM, 8), (zmq.RECONNECT_IVL, 50),
                               (zmq.RECONNECT_IVL_MAX, 500)):
             self.sock.setsockopt(option, value)
+        if curve is not None:                 # authenticated as the driver's link is
+            curve.secure(self.sock)
         self.sock.connect(endpoint)
         self._ids = itertools.count(1)
 
     @classmethod
     def for_rig(cls, rig) -> EStopLine | None:
         transport = rig.transport
-        return cls(transport.endpoint) if transport.kind == "zmq" else None
+        if transport.kind != "zmq":
+            return None
+        return cls(transport.endpoint, transport.curve_keys())
 
     def fire(self, reason: str = PENDING_REASON) -> bool:
         """Send the e-stop now, never blocking; True if it was handed to a live connection."""

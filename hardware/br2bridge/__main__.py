@@ -6,6 +6,7 @@ Examples::
     python -m br2bridge --backend sim --serial /dev/ttyUSB0 --baud 115200
     python -m br2bridge --config /home/admin/br2bridge.json          # on the myRIO
     python -m br2bridge install-service --config /home/admin/br2bridge.json   # start on boot
+    python -m br2bridge keys /home/admin/keys --name bridge   # CURVE keys (PROTOCOL.md 11)
 
 Configuration is a JSON file (``--config``) and/or flags; flags win. The bridge prints one line
 ``br2bridge ready ...`` on stdout when it listens, vents on exit and on every catchable signal
@@ -41,7 +42,7 @@ CONFIG_FORMAT = "br2bridge-config/1"
 """The configuration file's ``format`` (optional: a file without one is of this format)."""
 CONFIG_KEYS = {"format", "channels", "heartbeat_timeout_s", "backend", "sim", "nifpga", "zmq",
                "pub", "serial", "baud", "log", "tick_ms", "telemetry_hz", "rt_priority",
-               "allow_nominal_calibration"}
+               "allow_nominal_calibration", "curve"}
 CHANNEL_KEYS = {"name", "limit_kpa", "calibration", "slew_kpa_s", "ao", "monitor"}
 SIM_KEYS = {"tau_s", "hysteresis_kpa", "noise_kpa", "accuracy_fs", "seed", "supply_kpa"}
 NIFPGA_KEYS = {"bitfile", "resource", "supply", "supply_full_scale_kpa"}
@@ -106,6 +107,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zmq", metavar="ENDPOINT", help="bind a ROUTER for commands, e.g. "
                    "tcp://*:5555 (tcp://127.0.0.1:* picks a free port)")
     p.add_argument("--pub", metavar="ENDPOINT", help="bind a PUB for status telemetry")
+    p.add_argument("--curve-key", metavar="FILE", help="the bridge's CURVE .key_secret: only "
+                   "the hosts given by --curve-allow may connect over ZeroMQ")
+    p.add_argument("--curve-allow", action="append", metavar="KEY",
+                   help="a host's CURVE public key (40 Z85 characters) to let in")
     p.add_argument("--serial", metavar="PORT", help="serve the line protocol on a serial port")
     p.add_argument("--baud", type=int, help="serial baud rate (default 115200)")
     p.add_argument("--heartbeat-timeout", type=float, metavar="S",
@@ -200,6 +205,7 @@ def load_config(args) -> dict:
         raise ConfigError("config: nifpga: unknown field(s) %s"
                           % ", ".join(sorted(set(ni) - NIFPGA_KEYS)))
     cfg["nifpga"] = ni
+    _merge_curve(cfg, args, base_dir)
     cfg.setdefault("backend", "sim")
     if cfg["backend"] not in ("sim", "nifpga"):
         raise ConfigError("config: backend must be sim or nifpga, got %r" % cfg["backend"])
@@ -208,7 +214,28 @@ def load_config(args) -> dict:
         raise ConfigError("give a transport: --zmq ENDPOINT or --serial PORT")
     if cfg.get("zmq") and cfg.get("serial"):
         raise ConfigError("give one transport, --zmq or --serial, not both")
+    if "curve" in cfg and not cfg.get("zmq"):
+        raise ConfigError("config: curve secures the ZeroMQ link only: the serial link is a "
+                          "cable (drop curve, or serve --zmq)")
     return cfg
+
+
+def _merge_curve(cfg: dict, args, base_dir: str) -> None:
+    """The ``curve`` table from the file and the flags, its key file relative to the file."""
+    if "curve" not in cfg and not (args.curve_key or args.curve_allow):
+        return
+    curve = cfg.get("curve", {})
+    if not isinstance(curve, dict):
+        raise ConfigError("config: curve must be an object {secret_key_file, allowed_hosts}")
+    curve = dict(curve)
+    path = curve.get("secret_key_file")
+    if isinstance(path, str) and not os.path.isabs(path):
+        curve["secret_key_file"] = os.path.join(base_dir, path)
+    if args.curve_key:
+        curve["secret_key_file"] = args.curve_key
+    if args.curve_allow:
+        curve["allowed_hosts"] = list(curve.get("allowed_hosts") or []) + args.curve_allow
+    cfg["curve"] = curve
 
 
 MAX_TICK_MS = 20.0
@@ -277,15 +304,49 @@ def build_core(cfg: dict, clock=None) -> BridgeCore:
     return BridgeCore(config, backend, log=SetpointLog(cfg.get("log")), **kwargs)
 
 
+def make_keys(argv) -> int:
+    """``br2bridge keys FOLDER [--name NAME]``: a CURVE key pair, its public key printed."""
+    from .curve import CurveError
+    from .curve import make_keys as write
+    p = argparse.ArgumentParser(prog="br2bridge keys", description="Write a CURVE key pair: "
+                                "NAME.key (public) and NAME.key_secret (0600) in FOLDER.")
+    p.add_argument("folder")
+    p.add_argument("--name", default="bridge", help="bridge (on the myRIO) or host (default "
+                   "bridge)")
+    args = p.parse_args(argv)
+    try:
+        public_file, secret_file, public = write(args.folder, args.name)
+    except (CurveError, OSError) as exc:
+        print("br2bridge: %s" % exc, file=sys.stderr)
+        return 2
+    print("wrote %s and %s (0600)" % (public_file, secret_file), file=sys.stderr)
+    print(public)
+    return 0
+
+
+def curve_server(cfg: dict):
+    """The CurveServer the configuration asks for, or None (raises ConfigError)."""
+    if "curve" not in cfg:
+        return None
+    from .curve import CurveError, server_from_config
+    try:
+        return server_from_config(cfg["curve"])
+    except CurveError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["install-service"]:
         from .install import main as install_service
         return install_service(argv[1:])
+    if argv[:1] == ["keys"]:
+        return make_keys(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         cfg = load_config(args)
         core = build_core(cfg)
+        curve = curve_server(cfg)
     except ConfigError as exc:
         print("br2bridge: %s" % exc, file=sys.stderr)
         return 2
@@ -315,8 +376,9 @@ def main(argv=None) -> int:
         if cfg.get("zmq"):
             from .transports import ZmqServer
             server = ZmqServer(core, cfg["zmq"], cfg.get("pub"), tick_s=tick_s,
-                               telemetry_hz=float(cfg.get("telemetry_hz", 20.0)))
-            where = "zmq=%s pub=%s" % (server.endpoint, server.pub_endpoint or "-")
+                               telemetry_hz=float(cfg.get("telemetry_hz", 20.0)), curve=curve)
+            where = "zmq=%s pub=%s curve=%s" % (server.endpoint, server.pub_endpoint or "-",
+                                                "on" if curve else "off")
         else:
             from .transports import SerialServer
             server = SerialServer(core, cfg["serial"], int(cfg.get("baud", 115200)),

@@ -31,17 +31,24 @@ MAX_MESSAGE_BYTES and this, the bridge replies OVERSIZE."""
 
 
 class ZmqServer:
-    """ROUTER for commands (DEALER or REQ peers), optional PUB for status telemetry."""
+    """ROUTER for commands (DEALER or REQ peers), optional PUB for status telemetry; with
+    ``curve`` (a ``curve.CurveServer``) both are CURVE servers letting in the allowed hosts."""
 
     def __init__(self, core, endpoint: str, pub_endpoint: str = None, *, tick_s: float = 0.005,
-                 telemetry_hz: float = 20.0, context=None):
+                 telemetry_hz: float = 20.0, context=None, curve=None):
         import zmq
         self.zmq = zmq
         self.core = core
         self.tick_s = tick_s
         self.telemetry_period = 1.0 / telemetry_hz if telemetry_hz > 0 else None
         self.ctx = context or zmq.Context.instance()
+        self.curve = curve
         self.router = self.ctx.socket(zmq.ROUTER)
+        self.monitor = None
+        if curve is not None:
+            curve.start(self.ctx)         # the ZAP handler, before the ROUTER binds
+            curve.secure(self.router)
+            self.monitor = curve.watch(self.router)
         self.router.setsockopt(zmq.LINGER, 0)
         self.router.setsockopt(zmq.MAXMSGSIZE, HARD_MAX_MESSAGE_BYTES)
         self.router.setsockopt(zmq.SNDHWM, 1000)
@@ -51,6 +58,8 @@ class ZmqServer:
         self.pub_endpoint = None
         if pub_endpoint:
             self.pub = self.ctx.socket(zmq.PUB)
+            if curve is not None:
+                curve.secure(self.pub)
             self.pub.setsockopt(zmq.LINGER, 0)
             self.pub.setsockopt(zmq.SNDHWM, 100)
             self.pub.bind(pub_endpoint)
@@ -92,10 +101,16 @@ class ZmqServer:
         zmq = self.zmq
         poller = zmq.Poller()
         poller.register(self.router, zmq.POLLIN)
+        monitor = self.monitor
+        if monitor is not None:
+            poller.register(monitor, zmq.POLLIN)
         next_pub = time.monotonic()
         timeout_ms = max(1, int(self.tick_s * 1000))
         while not stop.is_set():
-            if poller.poll(timeout_ms):
+            ready = dict(poller.poll(timeout_ms))
+            if monitor is not None and monitor in ready:
+                self.curve.read()
+            if self.router in ready:
                 for _ in range(64):  # drain, but keep ticking under a flood
                     try:
                         frames = self.router.recv_multipart(zmq.NOBLOCK)
@@ -109,6 +124,8 @@ class ZmqServer:
                 next_pub = now + self.telemetry_period
 
     def close(self) -> None:
+        if self.curve is not None:
+            self.curve.close()
         self.router.close(0)
         if self.pub is not None:
             self.pub.close(0)
