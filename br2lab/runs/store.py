@@ -67,9 +67,28 @@ run was live)."""
 
 RUN_STATES = ("pending",) + LIVE_STATES + END_STATES
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """``PRAGMA user_version`` of a store this release writes. 0 is the first release's store (no
 version yet); ``MIGRATIONS[v]`` takes a store from version v to v + 1."""
+
+QUEUE_SCHEMA = """
+CREATE TABLE queue (
+    id          INTEGER PRIMARY KEY AUTOINCREMENT,
+    position    REAL NOT NULL,            -- the order of the pending items
+    kind        TEXT NOT NULL,            -- run | calibration | load_estimate | prompt
+    request     TEXT NOT NULL,            -- the item's request body as JSON ({text} for a prompt)
+    label       TEXT NOT NULL DEFAULT '',
+    meta        TEXT NOT NULL DEFAULT '{}', -- the lab's own key/values
+    state       TEXT NOT NULL,            -- pending | running | waiting | done | failed
+    run_id      INTEGER REFERENCES runs(id),
+    reason      TEXT NOT NULL DEFAULT '',
+    created_at  REAL NOT NULL,
+    started_at  REAL,
+    ended_at    REAL
+);
+"""
+"""The session queue (``br2lab.service.queue``): its items, pending and ended, kept over
+restarts."""
 
 SCHEMA = """
 CREATE TABLE runs (
@@ -127,7 +146,7 @@ CREATE TABLE events (
 CREATE INDEX setpoints_run ON setpoints(run_id, step);
 CREATE INDEX samples_run ON samples(run_id, step);
 CREATE INDEX events_run ON events(run_id, id);
-"""
+""" + QUEUE_SCHEMA
 """The schema of a new store (version ``SCHEMA_VERSION``)."""
 
 
@@ -164,13 +183,14 @@ UPDATE runs SET state = 'aborted' WHERE state = 'failed' AND reason LIKE 'aborte
 UPDATE runs SET state = 'estopped' WHERE state = 'failed' AND reason LIKE 'e-stop:%';
 """,
     3: _pressures_by_channel,
+    4: QUEUE_SCHEMA,
 }
 """From the first release (0): runs know their controller, setpoints their kind and plan step
 (an open-loop run of that release applied its plan's steps in order, so plan_step = step),
 samples their raw readings and the pressures reached. Version 1 was never released. From 2:
 aborts and e-stops, stored as failed runs with their reason, get outcomes of their own. From
 3: a setpoint's pressures by channel name (``_pressures_by_channel``: a step in Python, since
-SQLite's JSON functions print a REAL to 15 digits)."""
+SQLite's JSON functions print a REAL to 15 digits). From 4: the session queue's items."""
 
 
 
@@ -211,6 +231,16 @@ def default_data_dir() -> Path:
 
 class RunNotFound(KeyError):
     """No run with that id."""
+
+
+class QueueItemNotFound(KeyError):
+    """No queue item with that id."""
+
+
+QUEUE_STATES = ("pending", "running", "waiting", "done", "failed")
+"""A queue item: pending (not started), running (its run is live), waiting (a prompt for the
+operator), and its ends: done, failed (its run did not end done, or it could not start)."""
+QUEUE_END_STATES = ("done", "failed")
 
 
 class DataFolderBusy(RuntimeError):
@@ -343,6 +373,7 @@ class RunStore:
                                       f"({exc}): free space in its disk") from None
             raise
         self.interrupted_on_open = self._mark_interrupted()
+        self._end_open_queue_items()
 
     def _unreadable(self, why) -> str:
         return (f"the run store {self.path} is damaged ({why}): restore it from a backup, or "
@@ -563,6 +594,19 @@ class RunStore:
                 log.error("run %d not marked interrupted yet: %s", run_id, exc)
         return ids
 
+    def _end_open_queue_items(self) -> None:
+        """A queue item that was running or waiting when the service died has failed: the
+        queue itself never starts again by itself after a restart."""
+        with self._lock:
+            ids = [row["id"] for row in self._db.execute(
+                "SELECT id FROM queue WHERE state IN ('running', 'waiting')")]
+        for item_id in ids:
+            try:
+                self.queue_set(item_id, "failed", reason="the service stopped while the item "
+                                                         "was under way")
+            except StoreWriteError as exc:
+                log.error("queue item %d not marked failed yet: %s", item_id, exc)
+
     # -- writes ------------------------------------------------------------------------------
 
     def create_run(self, *, plan: dict, load_g: float, policy: str = "", method: str = "",
@@ -685,6 +729,88 @@ class RunStore:
         cursor = db.execute("INSERT INTO events (run_id, kind, data, t_wall) VALUES (?, ?, ?, ?)",
                             (run_id, kind, json.dumps(data), now))
         return Event(int(cursor.lastrowid), run_id, kind, data, now)
+
+    # -- the session queue -------------------------------------------------------------------
+
+    def queue_add(self, *, kind: str, request: dict, label: str = "",
+                  meta: dict | None = None) -> dict[str, Any]:
+        """A pending item at the end of the queue."""
+        with self._transaction() as db:
+            last = db.execute("SELECT MAX(position) FROM queue").fetchone()[0]
+            cursor = db.execute(
+                "INSERT INTO queue (position, kind, request, label, meta, state, created_at) "
+                "VALUES (?, ?, ?, ?, ?, 'pending', ?)",
+                ((last or 0.0) + 1.0, kind, json.dumps(request), label, json.dumps(meta or {}),
+                 time.time()))
+            return self._queue_item(db, int(cursor.lastrowid))
+
+    def queue_set(self, item_id: int, state: str, *, reason: str = "",
+                  run_id: int | None = None) -> dict[str, Any]:
+        """An item's new state (and the run it started); the times follow the state."""
+        if state not in QUEUE_STATES:
+            raise ValueError(f"state must be one of {QUEUE_STATES}, got {state!r}")
+        now = time.time()
+        with self._transaction() as db:
+            self._queue_item(db, item_id)
+            db.execute("UPDATE queue SET state=?, reason=?, run_id=COALESCE(?, run_id) "
+                       "WHERE id=?", (state, reason, run_id, item_id))
+            if state in ("running", "waiting"):
+                db.execute("UPDATE queue SET started_at=COALESCE(started_at, ?) WHERE id=?",
+                           (now, item_id))
+            if state in QUEUE_END_STATES:
+                db.execute("UPDATE queue SET ended_at=? WHERE id=?", (now, item_id))
+            if state == "pending":
+                db.execute("UPDATE queue SET started_at=NULL, ended_at=NULL WHERE id=?",
+                           (item_id,))
+            return self._queue_item(db, item_id)
+
+    def queue_move(self, item_id: int, index: int) -> list[dict[str, Any]]:
+        """Put a pending item at ``index`` among the pending ones (clamped); their new order."""
+        with self._transaction() as db:
+            item = self._queue_item(db, item_id)
+            if item["state"] != "pending":
+                raise ValueError(f"queue item {item_id} is {item['state']}: only a pending "
+                                 "item moves")
+            ids = [row[0] for row in db.execute(
+                "SELECT id FROM queue WHERE state='pending' AND id<>? ORDER BY position, id",
+                (item_id,))]
+            ids.insert(max(0, min(index, len(ids))), item_id)
+            db.executemany("UPDATE queue SET position=? WHERE id=?",
+                           [(float(i + 1), n) for i, n in enumerate(ids)])
+        return self.queue_items(("pending",))
+
+    def queue_remove(self, item_id: int) -> None:
+        """Take a pending item out of the queue (it was never started: nothing to keep)."""
+        with self._transaction() as db:
+            item = self._queue_item(db, item_id)
+            if item["state"] != "pending":
+                raise ValueError(f"queue item {item_id} is {item['state']}: only a pending "
+                                 "item is removed (an ended one is history)")
+            db.execute("DELETE FROM queue WHERE id=?", (item_id,))
+
+    def queue_items(self, states=None, *, limit: int = 1000) -> list[dict[str, Any]]:
+        """Items in ``states`` (all by default): the open ones in queue order, then the ended
+        ones, newest first."""
+        states = tuple(states or QUEUE_STATES)
+        with self._reading() as db:
+            rows = db.execute(
+                f"SELECT * FROM queue WHERE state IN ({','.join('?' * len(states))}) ORDER BY "
+                "CASE WHEN ended_at IS NULL THEN 0 ELSE 1 END, "
+                "CASE WHEN ended_at IS NULL THEN position ELSE -ended_at END, "
+                "CASE WHEN ended_at IS NULL THEN id ELSE -id END LIMIT ?",
+                (*states, limit)).fetchall()
+            return [_queue_dict(row) for row in rows]
+
+    def queue_item(self, item_id: int) -> dict[str, Any]:
+        with self._reading() as db:
+            return self._queue_item(db, item_id)
+
+    @staticmethod
+    def _queue_item(db, item_id: int) -> dict[str, Any]:
+        row = db.execute("SELECT * FROM queue WHERE id=?", (item_id,)).fetchone()
+        if row is None:
+            raise QueueItemNotFound(f"no queue item {item_id}")
+        return _queue_dict(row)
 
     # -- reads -------------------------------------------------------------------------------
 
@@ -843,6 +969,18 @@ def _statements(script: str) -> list[str]:
 
 def _code(exc: sqlite3.Error) -> str:
     return getattr(exc, "sqlite_errorname", None) or type(exc).__name__
+
+
+def _queue_dict(row: sqlite3.Row) -> dict[str, Any]:
+    item = dict(row)
+    item.pop("position")
+    for column in ("request", "meta"):
+        try:
+            item[column] = json.loads(item[column])
+        except (ValueError, TypeError, RecursionError):
+            item[column] = {}
+            item["damaged"] = f"its {column} is not JSON"
+    return item
 
 
 def _run_dict(row: sqlite3.Row, with_plan: bool = True) -> dict[str, Any]:

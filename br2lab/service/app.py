@@ -32,17 +32,18 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from br2lab import __version__
 from br2lab.errors import FieldError
 from br2lab.runs.executor import RigBusy
-from br2lab.runs.store import RunNotFound, RunStore, StoreFault
+from br2lab.runs.store import QueueItemNotFound, RunNotFound, RunStore, StoreFault
 from br2lab.service.deps import detail, known_query_only
 from br2lab.service.estop import request_checks
 from br2lab.service.guard import Admission, SameOrigin
 from br2lab.service.headers import SecurityHeaders, add_docs_pages
 from br2lab.service.lab import Lab, ModelNotFound, RigUnavailable
 from br2lab.service.planning import PlanningUnavailable
-from br2lab.service.routers import arm, models, plans, rig, runs
+from br2lab.service.queue import QueueRefused, SessionQueue
+from br2lab.service.routers import arm, models, plans, queue, rig, runs
 from br2lab.service.settings import Settings
 
-ROUTERS = (rig.router, arm.router, plans.router, runs.router, models.router)
+ROUTERS = (rig.router, arm.router, plans.router, runs.router, queue.router, models.router)
 DOCS_STATIC = "/docs-static"
 
 
@@ -54,6 +55,7 @@ def create_app(settings: Settings | None = None, store: RunStore | None = None) 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         app.state.lab = await run_in_threadpool(Lab, settings, store)
+        app.state.queue = SessionQueue(app.state.lab)
         # Everything loaded so far (torch, numpy, the drivers: ~240 000 objects) lives as long
         # as the service: out of the collector's sight, a full collection no longer stops every
         # thread, the e-stop's included, for 100-200 ms (measured under export load).
@@ -62,6 +64,7 @@ def create_app(settings: Settings | None = None, store: RunStore | None = None) 
         try:
             yield
         finally:
+            await run_in_threadpool(app.state.queue.close)
             await run_in_threadpool(app.state.lab.close)
             gc.unfreeze()                    # what this app held can be collected again
 
@@ -106,6 +109,10 @@ def create_app(settings: Settings | None = None, store: RunStore | None = None) 
                                        f"(it takes {', '.join(methods)})"}, status_code=405,
                             headers={"Allow": ", ".join(methods)})
 
+    @app.exception_handler(QueueItemNotFound)
+    async def _no_item(request, exc: QueueItemNotFound):
+        return JSONResponse({"detail": exc.args[0]}, status_code=404)
+
     @app.exception_handler(RunNotFound)
     async def _not_found(request, exc: RunNotFound):
         return JSONResponse({"detail": f"no run with id {exc.args[0]}"}, status_code=404)
@@ -117,7 +124,8 @@ def create_app(settings: Settings | None = None, store: RunStore | None = None) 
                                        "/models lists those there are)"}, status_code=404)
 
     @app.exception_handler(RigBusy)
-    async def _busy(request, exc: RigBusy):
+    @app.exception_handler(QueueRefused)
+    async def _busy(request, exc: RuntimeError):
         return JSONResponse({"detail": public(str(exc))}, status_code=409)
 
     @app.exception_handler(RigUnavailable)

@@ -410,3 +410,57 @@ class PressurePlanOut(BaseModel):
     meta: dict[str, Any] = {}
     tolerance_m: float
     warnings: list[str] = Field(description="what the plan misses, in words")
+
+
+# -- the session queue ----------------------------------------------------------------------
+
+MetaKey = Annotated[str, Field(min_length=1, max_length=40, pattern=r"^[A-Za-z][A-Za-z0-9_.-]*$")]
+MetaValue = Annotated[str, Field(max_length=200)] | bool | int | Finite
+Meta = Annotated[dict[MetaKey, MetaValue], Field(
+    max_length=32, description="the lab's own key/values (up to 32; keys start with a letter)")]
+
+
+class _QueueItem(_Strict):
+    label: Label = ""
+    meta: Meta = Field(default_factory=dict)
+
+
+class QueueRun(_QueueItem):
+    kind: Literal["run"]
+    request: RunRequest = Field(description="what POST /runs takes")
+
+
+class QueueCalibration(_QueueItem):
+    kind: Literal["calibration"]
+    request: CalibrationRequest = Field(description="what POST /calibrations takes")
+
+
+class QueueLoadEstimate(_QueueItem):
+    kind: Literal["load_estimate"]
+    request: LoadEstimateRequest = Field(description="what POST /load-estimates takes")
+
+
+class QueuePrompt(_QueueItem):
+    kind: Literal["prompt"]
+    text: str = Field(min_length=1, max_length=500, description="what the operator is asked "
+                      "to do before the queue goes on (POST /queue/continue)")
+
+
+QueueItemRequest = Annotated[QueueRun | QueueCalibration | QueueLoadEstimate | QueuePrompt,
+                             Field(discriminator="kind")]
+
+
+class QueueStart(_Strict):
+    ignore_failures: bool = Field(False, description="go on past an item that failed (it is "
+                                  "marked failed) instead of stopping the queue; an e-stop "
+                                  "stops it whatever this says")
+
+
+class QueueStop(_Strict):
+    abort: bool = Field(False, description="abort the item's run now, instead of letting it "
+                                           "finish")
+
+
+class QueueMove(_Strict):
+    position: int = Field(ge=0, le=10_000, description="its place among the pending items, "
+                                                       "from 0")

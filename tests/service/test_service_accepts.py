@@ -109,12 +109,12 @@ def test_every_route_documents_its_error_replies(client):
             if any("HTTPBearer" in s or "APIKeyHeader" in s for s in
                    (k for req in op.get("security", []) for k in req)):
                 expected |= {"401"}
-            if "{run_id}" in path:
+            if "{run_id}" in path or "{item_id}" in path:
                 expected |= {"404"}
             if path not in ("/estop",):
                 expected |= {"503"}
-            if method == "post" and path.startswith(("/runs", "/rig", "/calibrations",
-                                                     "/load-estimates", "/models")):
+            if method in ("post", "delete") and path.startswith((
+                    "/runs", "/rig", "/calibrations", "/load-estimates", "/models", "/queue")):
                 expected |= {"401", "409"}
             missing = expected - documented
             assert not missing, (method, path, missing)
@@ -122,7 +122,9 @@ def test_every_route_documents_its_error_replies(client):
                if op.get("security")}
     assert secured == {"/runs", "/runs/{run_id}/abort", "/runs/{run_id}/pause", "/calibrations",
                        "/load-estimates", "/models",
-                       "/runs/{run_id}/resume", "/runs/{run_id}/samples", "/rig/clear"}
+                       "/runs/{run_id}/resume", "/runs/{run_id}/samples", "/rig/clear",
+                       "/queue", "/queue/items/{item_id}", "/queue/items/{item_id}/move",
+                       "/queue/start", "/queue/stop", "/queue/continue"}
 
 
 # -- local means local -------------------------------------------------------------------------

@@ -10,12 +10,11 @@ from fastapi import APIRouter, Header, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, PlainTextResponse, Response, StreamingResponse
 
-from br2lab.errors import FieldError
 from br2lab.runs.report import render_comparison, render_csv, render_markdown
+from br2lab.service import starts
 from br2lab.service.deps import AUTH, GET, LabDep, RunId, replies, sse, text_200
 from br2lab.service.lab import ImplausibleReading
 from br2lab.service.schemas import (
-    PLAN_CARRIES,
     CalibrationRequest,
     LoadEstimateRequest,
     PauseRequest,
@@ -45,24 +44,7 @@ def _created(lab, run_id: int) -> dict:
 def create_run(body: RunRequest, lab: LabDep):
     """Plan (or take a given plan) and run it on the rig, open loop or with ``feedback`` on
     the measured tip; 409 while another run holds the rig or a fault is latched."""
-    if (body.plan is None) == (body.waypoints is None):
-        raise FieldError("waypoints", "give either waypoints or a plan, not both or neither")
-    if body.plan is not None:
-        given = body.model_fields_set & set(PLAN_CARRIES)
-        if given:
-            raise FieldError(sorted(given)[0], "a plan carries its own load, method, policy, "
-                                               "model and tolerance: give these with waypoints")
-        the_plan = lab.plan_from_dict(body.plan)
-    else:
-        if body.load_g is None:
-            raise FieldError("load_g", "is required with waypoints: the load planned for (0 "
-                                       "for none)")
-        the_plan = lab.plan(body.waypoints, body.load_g, body.method, body.policy, body.model,
-                            body.continuous, body.tolerance_m)
-    feedback = None if body.feedback is None else lab.feedback_spec(body.feedback.model_dump())
-    run_id = lab.start_run(the_plan, settle_s=body.settle_s, label=body.label,
-                           feedback=feedback)
-    return _created(lab, run_id)
+    return _created(lab, starts.start_run(lab, body))
 
 
 @router.post("/calibrations", status_code=202, response_model=RunCreated, dependencies=AUTH,
@@ -72,9 +54,7 @@ def start_calibration(body: CalibrationRequest, lab: LabDep):
     setpoints spread over both halves, each pose approached from below and from above. With a
     manual digitizer it asks for a reading at every measured point (``GET /rig``). Fit a model
     to it with ``POST /models``."""
-    return _created(lab, lab.start_calibration(load_g=body.load_g, points=body.points,
-                                               settle_s=body.settle_s, label=body.label,
-                                               seed=body.seed))
+    return _created(lab, starts.start_calibration(lab, body))
 
 
 @router.post("/load-estimates", status_code=202, response_model=RunCreated,
@@ -82,9 +62,7 @@ def start_calibration(body: CalibrationRequest, lab: LabDep):
 def start_load_estimate(body: LoadEstimateRequest, lab: LabDep):
     """A short run over strongly bent probe poses; its report carries ``load_estimate_g``
     and ``load_estimate_sd_g``, fitted from the measured sag with the model in use."""
-    return _created(lab, lab.start_load_estimate(model=body.model, points=body.points,
-                                                 settle_s=body.settle_s, label=body.label,
-                                                 load_g=body.load_g))
+    return _created(lab, starts.start_load_estimate(lab, body))
 
 
 @router.get("/runs", response_model=list[RunOut], responses=GET)
