@@ -256,6 +256,33 @@ class Client:
     def resume(self, run_id: int) -> dict:
         return self._call("POST", f"/runs/{run_id}/resume")
 
+    # -- the session queue (GET /queue) ---------------------------------------------------
+
+    def queue(self) -> dict:
+        """The queue's state, the item under way, the pending items and the ended ones."""
+        return self._call("GET", "/queue")
+
+    def queue_add(self, item: dict) -> dict:
+        """Add ``{"kind": "run" | "calibration" | "load_estimate", "request": {...}}`` (what
+        the kind's route takes) or ``{"kind": "prompt", "text": ...}``, with ``label``/``meta``."""
+        return self._call("POST", "/queue", json=item)
+
+    def queue_remove(self, item_id: int) -> None:
+        self._call("DELETE", f"/queue/items/{item_id}")
+
+    def queue_move(self, item_id: int, position: int) -> list[dict]:
+        return self._call("POST", f"/queue/items/{item_id}/move", json={"position": position})
+
+    def queue_start(self, ignore_failures: bool = False) -> dict:
+        return self._call("POST", "/queue/start", json={"ignore_failures": ignore_failures})
+
+    def queue_stop(self, abort: bool = False) -> dict:
+        return self._call("POST", "/queue/stop", json={"abort": abort})
+
+    def queue_continue(self) -> dict:
+        """The operator did what the queue's prompt asked."""
+        return self._call("POST", "/queue/continue")
+
     def estop(self, reason: str = "emergency stop") -> dict:
         """Vent and latch (no token needed)."""
         return self._call("POST", "/estop", json={"reason": reason})
@@ -411,6 +438,69 @@ def cmd_resume(args) -> int:
     return 0 if run["state"] == "done" else 1
 
 
+def cmd_queue(args) -> int:
+    """The session queue of a running service: list it, add items (a JSON file of one item or
+    a list, or a prompt), start, stop, go on after a prompt, remove or move a pending item."""
+    with Client(args.url, token=_token(args)) as lab:
+        try:
+            if args.action == "add":
+                items = [{"kind": "prompt", "text": args.prompt}] if args.prompt else \
+                    _items_file(args.file)
+                for item in items:
+                    added = lab.queue_add(item)
+                    print(f"item {added['id']} ({added['kind']}) added", flush=True)
+            elif args.action == "start":
+                lab.queue_start(args.ignore_failures)
+            elif args.action == "stop":
+                lab.queue_stop(args.abort)
+            elif args.action == "continue":
+                lab.queue_continue()
+            elif args.action == "remove":
+                lab.queue_remove(args.item)
+            elif args.action == "move":
+                lab.queue_move(args.item, args.position)
+            _print_queue(lab.queue())
+        except ApiError as exc:
+            raise ValueError(str(exc)) from None
+        except httpx.TransportError as exc:
+            raise ValueError(f"--url: the service at {args.url} did not answer ({exc})") from None
+    return 0
+
+
+def _items_file(path: str | None) -> list[dict]:
+    import json
+
+    if not path:
+        raise ValueError("queue add: give a JSON file of items, or --prompt TEXT")
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.loads(f.read(1 << 20))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"queue add {path}: {exc}") from None
+    items = data if isinstance(data, list) else [data]
+    if not all(isinstance(i, dict) for i in items):
+        raise ValueError(f"queue add {path}: an item is a JSON object, or a list of them")
+    return items
+
+
+def _print_queue(status: dict) -> None:
+    line = f"queue {status['state']}" + (f": {status['reason']}" if status["reason"] else "")
+    print(line)
+
+    def show(item: dict) -> str:
+        what = item["request"].get("text") if item["kind"] == "prompt" else item["label"]
+        run = f", run {item['run_id']}" if item.get("run_id") else ""
+        why = f": {item['reason']}" if item.get("reason") else ""
+        return f"  {item['id']:>4} {item['kind']:<13} {item['state']:<8} {what or ''}{run}{why}"
+
+    for title, items in (("now", [status["current"]] if status["current"] else []),
+                         ("pending", status["pending"]), ("ended", status["history"][:10])):
+        if items:
+            print(title)
+            for item in items:
+                print(show(item))
+
+
 def _service_args(q, os) -> None:
     q.add_argument("--url", default=os.environ.get("BR2LAB_URL", "http://127.0.0.1:8000"),
                    help="the service (default $BR2LAB_URL or http://127.0.0.1:8000)")
@@ -444,3 +534,26 @@ def add_commands(sub) -> None:
     r.add_argument("run_id", type=int, help="the run")
     _service_args(r, os)
     r.set_defaults(func=cmd_resume)
+    q = sub.add_parser("queue", help="the session queue of a running service: list, add, "
+                                     "start, stop, continue, remove, move",
+                       description=cmd_queue.__doc__)
+    actions = q.add_subparsers(dest="action", required=True, metavar="ACTION")
+    actions.add_parser("list", help="the queue's state and items")
+    add = actions.add_parser("add", help="items from a JSON file, or a prompt")
+    add.add_argument("file", nargs="?", help="a JSON item or list of items (GET /docs: "
+                                             "POST /queue)")
+    add.add_argument("--prompt", help="a prompt for the operator, e.g. 'hang 6 g on the tip'")
+    start = actions.add_parser("start", help="start the pending items")
+    start.add_argument("--ignore-failures", action="store_true",
+                       help="go on past a failed item (an e-stop stops the queue anyway)")
+    stop = actions.add_parser("stop", help="start no further item")
+    stop.add_argument("--abort", action="store_true", help="abort the item's run now")
+    actions.add_parser("continue", help="the prompt's task is done: go on")
+    rm = actions.add_parser("remove", help="remove a pending item")
+    rm.add_argument("item", type=int)
+    mv = actions.add_parser("move", help="put a pending item at a place (from 0)")
+    mv.add_argument("item", type=int)
+    mv.add_argument("position", type=int)
+    for a in actions.choices.values():
+        _service_args(a, os)
+        a.set_defaults(func=cmd_queue)

@@ -189,3 +189,52 @@ def test_items_survive_a_restart_and_nothing_starts_by_itself(tmp_path):
         time.sleep(0.5)
         assert client.get("/queue").json()["pending"][0]["state"] == "pending"
         assert len(client.get("/runs").json()) == 1
+
+
+def test_the_cli_and_the_client_run_a_queued_session_on_a_real_service(tmp_path):
+    """``br2lab queue add/start/continue/list`` against ``br2lab serve``, as a lab's shell
+    script would, and the client reading what they did."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from br2lab.client import Client
+    from br2lab.service.process import ServiceProcess
+    from tests.service.svc import TOKEN
+
+    items = tmp_path / "session.json"
+    items.write_text(json.dumps([RUN, {"kind": "calibration", "label": "cal",
+                                       "request": {"load_g": 0, "points": 8,
+                                                   "settle_s": FAST}}]))
+    server = ServiceProcess(tmp_path / "data", rig=fast_rig(tmp_path, "queue-cli"), token=TOKEN)
+    cli = [str(Path(sys.executable).with_name("br2lab")), "queue"]
+    service = ["--url", server.url, "--token", TOKEN]
+
+    def queue(*args) -> subprocess.CompletedProcess:
+        return subprocess.run([*cli, *args, *service], capture_output=True, text=True,
+                              timeout=120)
+
+    try:
+        added = queue("add", str(items))
+        assert added.returncode == 0 and added.stdout.count("added") == 2, added.stderr
+        assert queue("add", "--prompt", "hang 6 g on the tip").returncode == 0
+        bad = queue("move", "99", "0")
+        assert bad.returncode == 2 and "no queue item 99" in bad.stderr
+        assert queue("start").returncode == 0
+        with Client(server.url, token=TOKEN) as lab:
+            end = time.monotonic() + CEILING_S
+            while lab.queue()["state"] != "waiting" and time.monotonic() < end:
+                time.sleep(0.1)
+            assert lab.queue()["current"]["kind"] == "prompt"
+            assert queue("continue").returncode == 0
+            while lab.queue()["pending"] or lab.queue()["state"] != "stopped":
+                assert time.monotonic() < end, lab.queue()
+                time.sleep(0.1)
+            listed = queue("list")
+            assert "queue stopped: done" in listed.stdout
+            assert listed.stdout.count(" done ") == 3 and "hang 6 g" in listed.stdout
+            kinds = sorted(r["kind"] for r in lab.runs())
+            assert kinds == ["calibration", "open_loop"]
+    finally:
+        server.stop()
