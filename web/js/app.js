@@ -3,7 +3,7 @@
 //
 // This module only starts the others and routes between the views: #plan, #run/<id>,
 // #history[/<id>], #compare/<id>,<id>,…, #calibrate[/<model>]. Each view is a module of its
-// own (plan.js, run.js with reading.js, history.js, calibrate.js); the top bar with the e-stop is rig.js, the
+// own (plan.js, run.js with reading.js, history.js, calibrate.js, queue.js); the top bar with the e-stop is rig.js, the
 // shared state and helpers state.js, forms and field errors forms.js (web/README.md).
 
 import { get, takeTokenFromAddress, token } from "./api.js";
@@ -11,13 +11,14 @@ import { calibrateReady, initCalibrate, showCalibrate } from "./calibrate.js";
 import { askToken, renderTokenStatus } from "./forms.js";
 import { initHistory, showHistory } from "./history.js";
 import { initPlan, planReady, planView, showPlan } from "./plan.js";
+import { initQueue, showQueue } from "./queue.js";
 import { initRig } from "./rig.js";
 import { readingReady } from "./reading.js";
 import { initRun, openRun, runView } from "./run.js";
 import { $, $$, LIVE, emit, loadModels, loadService, setModel, showBanner, state } from "./state.js";
 import { parseCsv } from "./waypoints.js";
 
-const VIEWS = { plan: "plan", run: "run", history: "history", compare: "history", calibrate: "calibrate" };
+const VIEWS = { plan: "plan", run: "run", history: "history", compare: "history", calibrate: "calibrate", queue: "queue" };
 
 function route() {
   const [name = "plan", arg] = location.hash.replace(/^#\/?/, "").split("/");
@@ -34,6 +35,8 @@ function route() {
     showHistory(arg, route_ === "compare");
   } else if (view === "calibrate") {
     showCalibrate(arg);
+  } else if (view === "queue") {
+    showQueue();
   } else {
     showPlan();
   }
@@ -64,6 +67,7 @@ async function main() {
   initRun();
   initHistory();
   initCalibrate();
+  initQueue();
   let resizing = null;       // the SVG charts are drawn to their width: again after a resize
   window.addEventListener("resize", () => { clearTimeout(resizing); resizing = setTimeout(() => emit("resize"), 150); });
   window.br2lab = { state, planView, runView, parseCsv };

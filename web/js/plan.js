@@ -295,7 +295,8 @@ function feedbackBody() {
   return ok ? { tolerance_m: tol / 1000, max_corrections: corrections, method: $("#fb-method").value } : undefined;
 }
 
-async function startRun() {
+/** Start the plan shown now, or (`queued`) add it to the session queue as a run item. */
+async function startRun(queued = false) {
   clearErrors(scope());
   $("#run-status").textContent = "";
   const settle = settleValue();
@@ -318,6 +319,16 @@ async function startRun() {
   const body = { plan: p, label: $("#label").value };
   if (settle !== null) body.settle_s = settle;
   if (feedback) body.feedback = feedback;
+  if (queued === true) {
+    try {
+      const item = await authed("POST", "/queue", { kind: "run", label: body.label, request: body });
+      $("#run-status").textContent = `Queued as item ${item.id}.`;
+      emit("queue-changed");
+    } catch (err) {
+      showApiError(err, $("#err-run"), scope());
+    }
+    return;
+  }
   $("#run-button").disabled = true;
   $("#run-status").textContent = "Starting…";
   try {
@@ -402,7 +413,8 @@ export function initPlan() {
   for (const id of ["#policy", "#continuous"]) $(id).addEventListener("change", inputsChanged);
   $("#tolerance").addEventListener("input", inputsChanged);
   $("#plan-button").addEventListener("click", doPlan);
-  $("#run-button").addEventListener("click", startRun);
+  $("#run-button").addEventListener("click", () => startRun());
+  $("#queue-button").addEventListener("click", () => startRun(true));
   $("#estimate-button").addEventListener("click", startLoadEstimate);
   $("#feedback-on").addEventListener("change", (e) => { $("#feedback-fields").hidden = !e.target.checked; });
   $("#plan-table").addEventListener("click", (e) => {
