@@ -790,11 +790,13 @@ class RunStore:
 
     def queue_items(self, states=None, *, limit: int = 1000) -> list[dict[str, Any]]:
         """Items in ``states`` (all by default): the open ones in queue order, then the ended
-        ones, newest first."""
+        ones, newest first. A queued plan is listed without its steps (SQLite cuts them, so a
+        list of long plans is not decoded in Python): ``queue_item`` has the whole request."""
         states = tuple(states or QUEUE_STATES)
         with self._reading() as db:
             rows = db.execute(
-                f"SELECT * FROM queue WHERE state IN ({','.join('?' * len(states))}) ORDER BY "
+                f"SELECT {_QUEUE_LISTED} FROM queue WHERE state IN "
+                f"({','.join('?' * len(states))}) ORDER BY "
                 "CASE WHEN ended_at IS NULL THEN 0 ELSE 1 END, "
                 "CASE WHEN ended_at IS NULL THEN position ELSE -ended_at END, "
                 "CASE WHEN ended_at IS NULL THEN id ELSE -id END LIMIT ?",
@@ -969,6 +971,10 @@ def _statements(script: str) -> list[str]:
 
 def _code(exc: sqlite3.Error) -> str:
     return getattr(exc, "sqlite_errorname", None) or type(exc).__name__
+
+
+_QUEUE_LISTED = ("id, position, kind, json_remove(request, '$.plan.steps') AS request, label, "
+                 "meta, state, run_id, reason, created_at, started_at, ended_at")
 
 
 def _queue_dict(row: sqlite3.Row) -> dict[str, Any]:

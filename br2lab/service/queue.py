@@ -18,6 +18,7 @@ has ended, through the very code ``POST /runs``, ``/calibrations`` and ``/load-e
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 from typing import Any
@@ -33,8 +34,11 @@ from br2lab.service.starts import STARTERS, check_run_request
 
 log = logging.getLogger("br2lab.service.queue")
 
-MAX_PENDING = 500
-"""Pending items at most: a session of days is a few hundred runs."""
+MAX_PENDING = 200
+"""Pending items at most: a session of a day or two."""
+MAX_ITEM_BYTES = 256 * 1024
+"""An item's request as JSON at most (a plan of ~90 waypoints): the store keeps every item, and
+a long plan is better queued as its waypoints, planned when the item starts."""
 HISTORY = 100
 """Ended items ``GET /queue`` lists, newest first."""
 TICK_S = 0.1
@@ -75,6 +79,11 @@ class SessionQueue:
                                "remove some, or let it run")
         request = ({"text": item.text} if item.kind == "prompt" else
                    item.request.model_dump(mode="json", exclude_unset=True))
+        size = len(json.dumps(request))
+        if size > MAX_ITEM_BYTES:
+            raise FieldError("request", f"is {size} bytes as JSON, over the queue's "
+                                        f"{MAX_ITEM_BYTES} an item: queue the waypoints (planned "
+                                        "when the item starts) rather than a long plan")
         added = self.store.queue_add(kind=item.kind, request=request, label=item.label,
                                      meta=item.meta)
         self._wake.set()
@@ -137,7 +146,9 @@ class SessionQueue:
 
     def status(self) -> dict[str, Any]:
         with self._lock:
-            current = self.store.queue_item(self.current) if self.current is not None else None
+            current = None if self.current is None else next(
+                (i for i in self.store.queue_items(("running", "waiting"), limit=10)
+                 if i["id"] == self.current), None)
             state, reason, ignore = self.state, self.reason, self.ignore_failures
         return {"state": "waiting" if current and current["state"] == "waiting" and
                 state == "running" else state,
@@ -190,7 +201,7 @@ class SessionQueue:
         if not pending:
             self._halt("done: every item has ended")
             return
-        item = pending[0]
+        item = self.store.queue_item(pending[0]["id"])      # whole: a listed plan has no steps
         if item["kind"] == "prompt":
             self.store.queue_set(item["id"], "waiting")
             self.current = item["id"]

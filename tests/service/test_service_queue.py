@@ -238,3 +238,23 @@ def test_the_cli_and_the_client_run_a_queued_session_on_a_real_service(tmp_path)
             assert kinds == ["calibration", "open_loop"]
     finally:
         server.stop()
+
+
+def test_a_queued_plan_is_listed_without_its_steps_and_a_long_one_is_refused(client):
+    plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS, "load_g": 0,
+                                      "method": "exact"}).json()
+    item = add(client, {"kind": "run", "request": {"plan": plan, "settle_s": FAST}})
+    listed = client.get("/queue").json()["pending"][0]
+    assert listed["id"] == item["id"] and "steps" not in listed["request"]["plan"]
+    assert listed["request"]["plan"]["waypoints"] == plan["waypoints"]
+    long_plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS * 30, "load_g": 0,
+                                           "method": "exact"}).json()
+    refused = client.post("/queue", json={"kind": "run", "request": {"plan": long_plan}},
+                          headers=AUTH)
+    assert refused.status_code == 422 and refused.json()["detail"][0]["loc"] == \
+        ["body", "request"] and "queue the waypoints" in refused.json()["detail"][0]["msg"]
+    client.post("/queue/start", headers=AUTH)
+    done = wait_queue(client, lambda s: s["state"] == "stopped" and not s["pending"])
+    assert done["history"][0]["state"] == "done", done["history"][0]["reason"]
+    run = client.get(f"/runs/{done['history'][0]['run_id']}").json()
+    assert run["state"] == "done" and run["n_setpoints"] == len(plan["steps"])
