@@ -9,7 +9,8 @@ A real ``br2lab serve`` (``ServiceProcess``) drives a sim bridge in a process of
 the clock every process on the machine shares. A trial takes the time, sends ``POST /estop`` on
 a fresh connection (as a browser tab that has not talked to the service yet would), and finds
 the bridge's ``fault:ESTOP`` write in that log: the figure is request to vented, in the bridge's
-record. Between trials the latch is cleared with the token, as an operator would.
+record. Every rig here has suspenders installed (``SUSPENDERS``). Between trials the latch is
+cleared with the token, as an operator would.
 
 Phases: idle; ``--clients`` clients (in ``--client-processes`` processes of their own, so this
 process's GIL is not theirs) posting ``POST /plan`` back to back, retrying at once when refused
@@ -55,6 +56,18 @@ from br2lab.rig.harness import BridgeProcess  # noqa: E402
 from br2lab.service.process import ServiceProcess  # noqa: E402
 
 TOKEN = "bench-estop-token"
+SUSPENDERS = """
+[[suspenders]]
+watch = "setpoint"
+suspend = 15.0
+resume = 5.0
+hold_s = 0.3
+[[suspenders]]
+watch = "bridge"
+"""
+"""Installed on every rig the benchmark runs (issue 21: the e-stop's p99 with suspenders
+watching); the supply and the digitizer are not watched: the sim bridge has no supply sensor
+and the rig here no digitizer."""
 
 
 class BridgeLog:
@@ -303,7 +316,7 @@ def curve_trials(tmp: Path, args) -> dict:
         rig.write_text(f'name = "bench-curve"\n[transport]\nkind = "zmq"\nendpoint = '
                        f'"{bridge.endpoint}"\n[transport.curve]\nbridge_key = '
                        f'"{public["bridge"]}"\nhost_key_file = "keys/host.key_secret"\n'
-                       '[digitizer]\nkind = "none"\n')
+                       '[digitizer]\nkind = "none"\n' + SUSPENDERS)
         with ServiceProcess(tmp / "data-curve", rig=rig, token=TOKEN,
                             extra_args=tuple(args.serve_arg)) as server:
             log = BridgeLog(log_path)
@@ -351,7 +364,7 @@ def main() -> int:
         with BridgeProcess(zmq="tcp://127.0.0.1:*", log=log_path) as bridge:
             rig = tmp / "bench-zmq.toml"
             rig.write_text(f'name = "bench-zmq"\n[transport]\nkind = "zmq"\nendpoint = '
-                           f'"{bridge.endpoint}"\n[digitizer]\nkind = "none"\n')
+                           f'"{bridge.endpoint}"\n[digitizer]\nkind = "none"\n' + SUSPENDERS)
             with ServiceProcess(tmp / "data", rig=rig, token=TOKEN,
                                 extra_args=tuple(args.serve_arg),
                                 fd_limit=args.service_fd_limit) as server:
