@@ -120,11 +120,10 @@ SHIPPED_ARMS = ("br2", "br2-two-segment")
 LEGACY_NAMES = {"ACTUATORS", "MAX_KPA", "BEND_MAX_KPA", "ROT_MAX_KPA"}
 """``br2lab.units``' BR² channels and limits by another name: using them is naming them."""
 
-NOT_YET_CHANNEL_FREE = {
-    "br2lab/rig/digitizer.py", "br2lab/units.py",
-}
-"""Core files that still name the BR²'s channels, each to be made generic (issue 20's layers
-not done yet). The list only shrinks: a file on it that names none fails too."""
+NOT_YET_CHANNEL_FREE: set[str] = set()
+"""Core files that still name the BR²'s channels: none since issue 20's layers (every core file
+reads its channels from the arm). Kept for a file on its way out; a listed file that names none
+fails too."""
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 

@@ -213,16 +213,16 @@ class SimDigitizer:
         first, second = (axis.channels for axis in splines.lattice.axes)
         felt = {}
         for sheet, name in enumerate(second):
-            bend, felt[name] = splines.felt(kpa.get(first[0], 0.0), kpa.get(name, 0.0), sheet)
-        bend = round(float(bend), 2)                               # 0.01 kPa, as a gauge reads
+            along, felt[name] = splines.felt(kpa.get(first[0], 0.0), kpa.get(name, 0.0), sheet)
+        along = round(float(along), 2)                             # 0.01 kPa, as a gauge reads
         if len(second) == 1:
-            return splines.tip(bend, round(float(felt[second[0]]), 2), 0)[0]
+            return splines.tip(along, round(float(felt[second[0]]), 2), 0)[0]
         gain = [arm.leaves[f"{name}.gain"] for name in second]
         twist1, twist2 = gain[0] * float(felt[second[0]]), gain[1] * float(felt[second[1]])
         half = 0 if twist1 >= twist2 else 1
         rot = (twist1 - twist2) / gain[0] if half == 0 else (twist2 - twist1) / gain[1]
         rot = round(min(rot, arm.limits_kpa[arm.index(second[half])]), 2)
-        return splines.tip(bend, rot, half)[0]
+        return splines.tip(along, rot, half)[0]
 
     def _true_kpa(self) -> dict[str, float] | None:
         """The twin's output without its sensor noise, when the twin is in this process: the

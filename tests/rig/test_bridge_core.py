@@ -24,9 +24,13 @@ from br2bridge.calibration import (
     load_calibration,
 )
 from br2bridge.core import BridgeConfig, BridgeCore, ChannelConfig
-from br2lab.units import MAX_KPA
+from br2lab.physics.arm import LEGACY_ARM, load_arm
 
 HARDWARE = Path(__file__).resolve().parents[2] / "hardware"
+
+MAX_KPA = {c: float(k) for c, k in zip(load_arm(LEGACY_ARM).channel_names,
+                                         load_arm(LEGACY_ARM).limits_kpa)}
+"""The BR²'s channels and limits, from its arm file (what the bridge's default carries)."""
 
 
 class Clock:

@@ -15,9 +15,13 @@ from br2bridge import protocol as wire
 from br2bridge.backends import BackendError, SimBackend
 from br2bridge.calibration import NominalCalibration
 from br2bridge.core import BridgeConfig, BridgeCore, ChannelConfig, SetpointLog
+from br2lab.physics.arm import LEGACY_ARM, load_arm
 from br2lab.rig import BridgeError, SimRegulator
 from br2lab.rig.regulator import VentFailedError
-from br2lab.units import MAX_KPA
+
+MAX_KPA = {c: float(k) for c, k in zip(load_arm(LEGACY_ARM).channel_names,
+                                         load_arm(LEGACY_ARM).limits_kpa)}
+"""The BR²'s channels and limits, from its arm file (what the bridge's default carries)."""
 
 
 class Clock:
