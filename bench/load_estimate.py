@@ -33,11 +33,11 @@ KNOWN_LOAD_G = 12.0
 def session(model, setpoints, load_g: float, noise_m: float, rng, run_id: int):
     """A run's records on ``model`` (the true arm): the store's rows, as the executor keeps."""
     from br2lab.control.calibration import FitRun
-    from br2lab.units import ACTUATORS
 
-    path = np.array([[sp.kpa[k] for k in ACTUATORS] for sp in setpoints])
+    channels = model.arm.channel_names
+    path = np.array([[sp.kpa[k] for k in channels] for sp in setpoints])
     tips = model.tip_path(path, load_g) + rng.normal(0.0, noise_m, (len(path), 3))
-    rows = [{"step": i, "kind": sp.kind, **{f"{k}_kpa": sp.kpa[k] for k in ACTUATORS}}
+    rows = [{"step": i, "kind": sp.kind, **{f"{k}_kpa": sp.kpa[k] for k in channels}}
             for i, sp in enumerate(setpoints)]
     samples = [{"step": i, "x_m": t[0], "y_m": t[1], "z_m": t[2], "measured_kpa": {}}
                for i, t in enumerate(tips)]

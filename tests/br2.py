@@ -11,6 +11,13 @@ from br2lab.physics.model import RodModel
 
 BR2 = load_arm("br2")
 
+ACTUATORS = BR2.channel_names
+"""The BR²'s channels by name (bend, rot1, rot2), from its arm file: core code reads them from
+the arm in use; tests written for the BR² may name them."""
+MAX_KPA = {c: float(k) for c, k in zip(BR2.channel_names, BR2.limits_kpa)}
+"""The BR²'s limits by channel (the paper's 172.36 and 193.05 kPa)."""
+BEND_MAX_KPA, ROT_MAX_KPA = MAX_KPA[ACTUATORS[0]], MAX_KPA[ACTUATORS[1]]
+
 
 def br2_arm(seed: int | None = None, **params) -> Arm:
     """The BR² (or the random BR² arm ``seed``) with ``params`` (public names) set."""

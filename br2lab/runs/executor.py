@@ -485,7 +485,11 @@ class Executor:
         return dict(reading.commanded_kpa), dict(reading.kpa)
 
     def _settle_and_sample(self, run_id: int, step: int, waypoint: int) -> Measurement | None:
-        """Sample through the settle window; store the mean of the last k samples."""
+        """Sample through the settle window; store the mean of the last k samples begun in
+        its last k sample periods. A digitizer slower than the rate (the simulated arm of an
+        arm without a lattice solves the rod at each read) gives fewer, and is read once more
+        past the window if none began in them: never a tip taken as the regulators had only
+        begun to move."""
         if self.digitizer is None:
             self._sleep(self.settle_s)
             return None
@@ -493,7 +497,9 @@ class Executor:
         sample = None
         period = 1.0 / self.sample_rate_hz
         end = time.monotonic() + self.settle_s
+        recent = end - self.samples_per_step * period     # the window's last k periods
         while True:
+            started = time.monotonic()
             try:
                 sample = self.digitizer.read()
             except Exception as exc:  # noqa: BLE001 - a digitizer fault may be waited out
@@ -507,13 +513,14 @@ class Executor:
             self._observe("digitizer", float(np.linalg.norm(sample.tip_m)))
             if self._watching("supply"):
                 self._observe("supply", self.regulator.read().supply_kpa)
-            window.append(sample.tip_m)
+            window.append((started, sample.tip_m))
             now = time.monotonic()
-            if now >= end:
+            if now >= end and started >= recent:     # a slow read: once more, settled
                 break
             self._sleep(min(period, end - now))
             self._check(run_id)
         self._check(run_id)         # a reading taken after an e-stop is not this step's tip
+        window = [tip for t, tip in window if t >= recent]
         tip = tuple(float(v) for v in np.mean(np.asarray(window), axis=0))
         applied, measured = self._pressures()
         self._observe("setpoint", self._shortfall(applied, measured))

@@ -19,8 +19,7 @@ from br2lab.control.calibration import (
 from br2lab.physics.arm import Arm
 from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import load_model
-from br2lab.units import ACTUATORS, MAX_KPA
-from tests.br2 import br2_arm, kpa
+from tests.br2 import ACTUATORS, MAX_KPA, br2_arm, kpa
 
 TWIN = br2_arm(bend_stiffness_nm2=0.018, kappa_max_per_m=7.1, tau_max_rad_per_m=4.8,
                bend_exponent=1.18, bend_offset_kpa=9.0, rot1_offset_kpa=4.0,

@@ -13,8 +13,7 @@ from br2lab.control.feedback import Feedback, FeedbackSpec
 from br2lab.control.planner import Planner
 from br2lab.physics.model import RodModel
 from br2lab.physics.modelfile import load_model
-from br2lab.units import ACTUATORS, MAX_KPA
-from tests.br2 import br2_model, kpa
+from tests.br2 import ACTUATORS, MAX_KPA, br2_model, kpa
 
 
 @pytest.fixture(scope="module")

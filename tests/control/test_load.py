@@ -7,8 +7,7 @@ import pytest
 
 from br2lab.control.load import LoadEstimate, design, estimate_load
 from br2lab.physics.model import RodModel
-from br2lab.units import ACTUATORS, MAX_KPA
-from tests.br2 import br2_arm
+from tests.br2 import ACTUATORS, MAX_KPA, br2_arm
 from tests.control.test_calibration import synthesize
 
 

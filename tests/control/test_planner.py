@@ -9,7 +9,7 @@ import pytest
 from br2lab.control.oracle import min_actions
 from br2lab.control.planner import PlanError, Planner, PressurePlan
 from br2lab.physics.modelfile import load_model
-from br2lab.units import MAX_KPA
+from tests.br2 import MAX_KPA
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from scipy.linalg import expm
 
 from br2lab.physics.arm import ArmError, load_arm
 from br2lab.physics.model import LOAD_MAX_G, R0, ModelInputError, RodModel
-from br2lab.units import BEND_MAX_KPA, ROT_MAX_KPA
+from tests.br2 import BEND_MAX_KPA, ROT_MAX_KPA
 from tests.rod_reference import reference_tip
 
 LOADS = (0.0, 6.0, 9.0, 12.0, 18.0)

@@ -19,7 +19,8 @@ from br2lab.physics.workspace import (
     sample_pressures,
     sampled_workspace,
 )
-from br2lab.units import BEND_MAX_KPA, KPA_PER_PSI, ROT_MAX_KPA
+from br2lab.units import KPA_PER_PSI
+from tests.br2 import BEND_MAX_KPA, ROT_MAX_KPA
 
 BR2 = load_arm("br2")
 PAPER = Lattice.from_arm(BR2)

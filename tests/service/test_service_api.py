@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from br2lab.service.schemas import PAPER_WAYPOINTS
-from br2lab.units import MAX_KPA
+from tests.br2 import MAX_KPA
 from tests.service.svc import AUTH, FAST, TOKEN, clear, make_client, read_events, wait_state
 
 

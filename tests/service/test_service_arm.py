@@ -291,10 +291,11 @@ def _target(arm, setpoint) -> list[float]:
 @pytest.mark.parametrize("rig", ["fast", "sim-two-segment"])
 def test_the_two_segment_arm_runs_open_loop_on_the_simulated_rig(tmp_path, rig):
     """On the shipped rig file of the arm, and on a rig file that names no channel (it drives
-    the arm in use) whose twins settle at once: there the tips are the model's. (The simulated
-    digitizer of an arm without a lattice solves the rod at each reading, ~0.1 s on a loaded
-    machine: the shipped rig's window of 5 samples then reaches back before the regulators
-    settled.)"""
+    the arm in use) whose twins settle at once: there the tips are the model's. On the shipped
+    rig the twins' hysteresis and accuracy leave ~0.7 cm (the simulated digitizer of an arm
+    without a lattice solves the rod at each reading, ~0.1 s: the executor reads it once more
+    past the settle window rather than average a tip from before the regulators settled; it
+    took 10 cm before)."""
     if rig == "fast":
         rig = str(fast_rig(tmp_path, "fast", settle_s=1.0))
     arm = load_arm(TWO)
@@ -328,6 +329,8 @@ def test_the_two_segment_arm_runs_open_loop_on_the_simulated_rig(tmp_path, rig):
         assert report["summary"]["n_measured"] == 2
         if "fast" in rig:                     # the twin is the model: on target within noise
             assert report["summary"]["measured_error_mean_cm"] < 0.2
+        else:                                 # the twins' hysteresis and accuracy: ~0.7 cm
+            assert report["summary"]["measured_error_mean_cm"] < 1.5, report["summary"]
         csv = client.get(f"/runs/{run['id']}/report", params={"format": "csv"}).text
         header = next(line for line in csv.splitlines() if not line.startswith("#"))
         assert [f"{c}_kpa" for c in channels] == [h for h in header.split(",")

@@ -74,7 +74,7 @@ def test_fuzzed_gets_never_get_a_500(tmp_path):
 @pytest.mark.slow
 def test_mutated_real_plans_never_get_a_500_and_never_run_past_a_limit(tmp_path):
     from br2lab.service.schemas import PAPER_WAYPOINTS
-    from br2lab.units import MAX_KPA
+    from tests.br2 import MAX_KPA
 
     with make_client(tmp_path) as client:
         plan = client.post("/plan", json={"waypoints": PAPER_WAYPOINTS[:2], "load_g": 0,
