@@ -194,7 +194,7 @@ class FitRun:
         order = {sp["step"]: t for t, sp in enumerate(setpoints)}
         try:
             path = np.array([[p[c] for c in channels] for p in pressures],
-                            dtype=float).reshape(-1, len(channels))
+                            dtype=float).reshape(len(pressures), len(channels))
         except KeyError as exc:
             raise CalibrationError("runs", f"run {run['id']}: a setpoint has no pressure of "
                                            f"channel {exc.args[0]}") from None

@@ -44,8 +44,8 @@ def test_a_two_segment_session_fit_closed_loop_and_load_estimate_over_the_servic
         fit = card["fit"]
         assert fit["rms_m"] < fit["rms_before_m"]
         diagnosis = fit["diagnosis"]         # judged against the default noise, mapped per channel
-        assert diagnosis["ratio"] == pytest.approx(
-            diagnosis["rms_m"] / diagnosis["expected_rms_m"], rel=1e-3)
+        assert diagnosis["ratio"] == pytest.approx(     # the card rounds it to 3 decimals
+            diagnosis["rms_m"] / diagnosis["expected_rms_m"], abs=5.1e-4)
         assert diagnosis["misses"] == (diagnosis["ratio"] > 2.0)
         assert [c["channel"] for c in diagnosis["by_channel"]] == channels
         listed = {m["name"]: m for m in client.get("/models").json()}
