@@ -71,7 +71,9 @@ def test_rig_files_are_read_for_their_arm(tmp_path, two):
     default = default_rig(two)
     assert [(c.name, c.limit_kpa, c.ao) for c in default.channels] == \
         [(c.name, c.limit_kpa, c.ao) for c in two.channels]
-    assert default.model_copy(update={"source": rig.source, "name": rig.name}) == rig
+    assert rig.run.settle_s == 0.8         # the distal tip carries both modules' lag
+    assert default.model_copy(update={"source": rig.source, "name": rig.name,
+                                      "run": rig.run}) == rig
     path = tmp_path / "rig.toml"
     path.write_text("[channels.dist_bend]\nlimit_kpa = 180\n")
     with pytest.raises(RigFileError, match=r"channels.dist_bend.limit_kpa = 180 exceeds the "
